@@ -1,0 +1,2 @@
+"""The foamlab engine: Durian's bubble model with coarsening (imports nothing from the
+service)."""

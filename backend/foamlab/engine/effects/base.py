@@ -1,0 +1,96 @@
+"""What an effect is, and the evaluation context handed to it.
+
+An effect contributes to the right-hand side of the equations of motion of a stage:
+position rates ``dx/dt`` [n, dim], volume rates ``dV/dt`` [n], and/or a schedule for the box
+(side lengths and Lees–Edwards tilt as functions of time). A stage builds its right-hand side
+from the effects it lists and nothing else (SPEC §5), like HOOMD's ``forces=[...]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Constants:
+    """Scene-wide physical constants (SPEC §1), in box units and mechanical time.
+
+    ``f0 = sigma0 <R_in>`` force scale, ``mu0`` drag coefficient, ``K = epsilon <R_in>^2``
+    film permeability, ``r_in = <R_in>``.
+    """
+
+    dim: int
+    r_in: float
+    f0: float
+    mu0: float
+    epsilon: float
+    k_film: float
+    r_min: float
+    gas_bulk_ratio: float
+
+
+@dataclass
+class Evaluation:
+    """The state one right-hand-side evaluation sees (arrays are not to be modified).
+
+    ``x`` [n, dim], ``rad`` [n], ``box`` [dim], ``tilt``; the pair list ``pi, pj`` [p] and image
+    vectors ``m`` [p, dim] (see :mod:`foamlab.engine.neighbors`). Effects may leave results
+    (``energy``) for observers.
+    """
+
+    t: float
+    x: np.ndarray
+    rad: np.ndarray
+    box: np.ndarray
+    tilt: float
+    pi: np.ndarray
+    pj: np.ndarray
+    m: np.ndarray
+    energy: float = 0.0
+
+
+class Effect:
+    """Base class: subclasses set the class flags and implement what they declare.
+
+    Flags: ``moves_positions`` (adds to dx/dt), ``moves_volumes`` (adds to dV/dt),
+    ``deforms_box`` (implements :meth:`box_at`), ``needs_pairs`` (reads the pair list),
+    ``exchanges_gas`` (counts for the coarsening clock t*).
+    """
+
+    name: ClassVar[str] = ""
+    moves_positions: ClassVar[bool] = False
+    moves_volumes: ClassVar[bool] = False
+    deforms_box: ClassVar[bool] = False
+    needs_pairs: ClassVar[bool] = False
+    exchanges_gas: ClassVar[bool] = False
+    #: a pydantic model for the effect's scene block, or None when it takes no parameters
+    Params: ClassVar[Any] = None
+
+    def __init__(self, consts: Constants, params: Any = None):
+        self.consts = consts
+        self.params = params
+
+    def start(self, t0: float, box: np.ndarray, tilt: float, state: Any) -> None:
+        """Called once when the stage begins (box schedules anchor here)."""
+
+    def box_at(self, t: float, box: np.ndarray, tilt: float) -> tuple[np.ndarray, float]:
+        """Box side lengths and tilt at time t (deforming effects only)."""
+        return box, tilt
+
+    def state_dict(self) -> dict:
+        """Anchors set by :meth:`start`, for checkpoints (arrays or floats)."""
+        return {}
+
+    def load_state_dict(self, d: dict) -> None:
+        pass
+
+    def end_time(self) -> float | None:
+        """A time at which the effect ends the stage (compression reaching its target)."""
+        return None
+
+    def add_rates(self, ev: Evaluation, dx: np.ndarray, dv: np.ndarray) -> None:
+        """Accumulate this effect's contribution into dx [n, dim] and/or dv [n]."""
+        raise NotImplementedError

@@ -1,0 +1,73 @@
+"""Gas-bulk effect (optional, beyond the paper): liquid-mediated exchange in wetter foams.
+
+Mean-field Lifshitz–Slyozov-like term (SPEC §1): ``dV_i/dt = K_b a_i (1/R_m - 1/R_i)``, with
+``a_i`` the bubble's free (non-contact) surface, approximated as its full surface (``2 pi R``
+in 2D, ``4 pi R^2`` in 3D) minus its contact areas ``A_ij`` (clipped at 0), and
+``1/R_m = sum_i a_i / R_i / sum_i a_i`` so that ``sum_i dV_i/dt = 0``.
+``K_b = gas_bulk_ratio * K``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .base import Effect, Evaluation
+from .gas_film import contact_area
+
+
+@njit(cache=True)
+def free_surface(x, rad, pi, pj, m, box, tilt, out):
+    """out[i] = max(S_i - sum_j A_ij, 0): the free surface of each bubble."""
+    n, dim = x.shape
+    for i in range(n):
+        out[i] = 2.0 * math.pi * rad[i] if dim == 2 else 4.0 * math.pi * rad[i] ** 2
+    sh = tilt * box[1]
+    for q in range(pi.shape[0]):
+        i = pi[q]
+        j = pj[q]
+        rx = x[j, 0] - x[i, 0] + m[q, 0] * box[0] + m[q, 1] * sh
+        ry = x[j, 1] - x[i, 1] + m[q, 1] * box[1]
+        d2 = rx * rx + ry * ry
+        if dim == 3:
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
+            d2 += rz * rz
+        a = contact_area(math.sqrt(d2), rad[i], rad[j], dim)
+        out[i] -= a
+        out[j] -= a
+    for i in range(n):
+        if out[i] < 0.0:
+            out[i] = 0.0
+
+
+@njit(cache=True)
+def bulk_rates(rad, a, k_bulk, dv):
+    """Add K_b a_i (1/R_m - 1/R_i) to dv [n]; bubbles of radius 0 take no part."""
+    sa = 0.0
+    sc = 0.0
+    for i in range(rad.shape[0]):
+        if rad[i] > 0.0:
+            sa += a[i]
+            sc += a[i] / rad[i]
+    if sa <= 0.0:
+        return
+    inv_rm = sc / sa
+    for i in range(rad.shape[0]):
+        if rad[i] > 0.0:
+            dv[i] += k_bulk * a[i] * (inv_rm - 1.0 / rad[i])
+
+
+class GasBulk(Effect):
+    """Mean-field exchange through the liquid, strength ``gas_bulk_ratio * K``."""
+
+    name = "gas_bulk"
+    moves_volumes = True
+    needs_pairs = True
+    exchanges_gas = True
+
+    def add_rates(self, ev: Evaluation, dx, dv) -> None:
+        a = np.empty(ev.rad.shape[0])
+        free_surface(ev.x, ev.rad, ev.pi, ev.pj, ev.m, ev.box, ev.tilt, a)
+        bulk_rates(ev.rad, a, self.consts.gas_bulk_ratio * self.consts.k_film, dv)

@@ -1,0 +1,122 @@
+"""Periodic box geometry: volumes and radii, minimum image under Lees–Edwards shear.
+
+Conventions (SPEC §1):
+
+- Positions ``x`` have shape ``[n, dim]`` (``dim`` = 2 or 3), Cartesian, box units.
+- The box is ``box = [Lx, Ly(, Lz)]`` plus a shear ``tilt`` (dimensionless strain gamma):
+  the periodic images of a point are ``x + a*Lx*e_x + b*(Ly*e_y + tilt*Ly*e_x) (+ c*Lz*e_z)``
+  (Lees–Edwards with offset ``tilt*Ly``; the gradient direction is y, flow along x).
+- ``r_ij = x_j - x_i`` (minimum image), ``d = |r_ij|``.
+- A bubble's "volume" is ``pi R^2`` in 2D and ``4/3 pi R^3`` in 3D.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def volume_prefactor(dim: int) -> float:
+    """c_D in V = c_D R^D: pi (2D) or 4 pi / 3 (3D)."""
+    if dim == 2:
+        return math.pi
+    if dim == 3:
+        return 4.0 * math.pi / 3.0
+    raise ValueError(f"dim must be 2 or 3, got {dim}")
+
+
+def volume_of(radii: np.ndarray, dim: int) -> np.ndarray:
+    """V_i = c_D R_i^D; shape [n]."""
+    return volume_prefactor(dim) * np.asarray(radii, dtype=np.float64) ** dim
+
+
+def radius_of(volumes: np.ndarray, dim: int) -> np.ndarray:
+    """R_i = (V_i / c_D)^(1/D), with non-positive volumes mapped to radius 0; shape [n]."""
+    v = np.maximum(np.asarray(volumes, dtype=np.float64), 0.0)
+    return (v / volume_prefactor(dim)) ** (1.0 / dim)
+
+
+@njit(cache=True)
+def radii_from_volumes(vol, dim, out):
+    """In-place R_i = (max(V_i, 0)/c_D)^(1/D)."""
+    if dim == 2:
+        c = 1.0 / math.pi
+        for i in range(vol.shape[0]):
+            v = vol[i]
+            out[i] = math.sqrt(v * c) if v > 0.0 else 0.0
+    else:
+        c = 3.0 / (4.0 * math.pi)
+        for i in range(vol.shape[0]):
+            v = vol[i]
+            out[i] = (v * c) ** (1.0 / 3.0) if v > 0.0 else 0.0
+
+
+def box_volume(box: np.ndarray) -> float:
+    """prod(L): the tilt does not change the volume."""
+    return float(np.prod(box))
+
+
+def gas_fraction(radii: np.ndarray, box: np.ndarray) -> float:
+    """phi = sum V_i / prod(L) (overlaps counted twice)."""
+    dim = len(box)
+    return float(volume_of(radii, dim).sum() / box_volume(box))
+
+
+@njit(cache=True)
+def minimum_image(dr, box, tilt):
+    """Map one separation vector ``dr`` (shape [dim]) to its minimum image, in place.
+
+    Under Lees–Edwards shear, crossing the y boundary shifts x by ``tilt*Ly``.
+    Exact for |dr| below half the smallest box width.
+    """
+    dim = dr.shape[0]
+    if dim == 3:
+        dr[2] -= box[2] * np.rint(dr[2] / box[2])
+    ky = np.rint(dr[1] / box[1])
+    dr[1] -= ky * box[1]
+    dr[0] -= ky * tilt * box[1]
+    dr[0] -= box[0] * np.rint(dr[0] / box[0])
+
+
+def minimum_image_array(dr: np.ndarray, box: np.ndarray, tilt: float = 0.0) -> np.ndarray:
+    """Vectorised minimum image of separations ``dr`` [m, dim]; returns a new array."""
+    dr = np.array(dr, dtype=np.float64, copy=True)
+    box = np.asarray(box, dtype=np.float64)
+    if dr.shape[1] == 3:
+        dr[:, 2] -= box[2] * np.rint(dr[:, 2] / box[2])
+    ky = np.rint(dr[:, 1] / box[1])
+    dr[:, 1] -= ky * box[1]
+    dr[:, 0] -= ky * tilt * box[1]
+    dr[:, 0] -= box[0] * np.rint(dr[:, 0] / box[0])
+    return dr
+
+
+def wrap_positions(x: np.ndarray, box: np.ndarray, tilt: float = 0.0) -> np.ndarray:
+    """Map positions into the primary cell, a parallelogram under shear: 0 <= y < Ly,
+    0 <= x - tilt*y < Lx (0 <= z < Lz); returns a new array."""
+    x = np.array(x, dtype=np.float64, copy=True)
+    box = np.asarray(box, dtype=np.float64)
+    if x.shape[1] == 3:
+        x[:, 2] -= box[2] * np.floor(x[:, 2] / box[2])
+    ky = np.floor(x[:, 1] / box[1])
+    x[:, 1] -= ky * box[1]
+    x[:, 0] -= ky * tilt * box[1]
+    x[:, 0] -= box[0] * np.floor((x[:, 0] - tilt * x[:, 1]) / box[0])
+    return x
+
+
+def brute_force_contacts(
+    x: np.ndarray, radii: np.ndarray, box: np.ndarray, tilt: float = 0.0, extra: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """All pairs i<j with d < R_i + R_j + extra, by the O(N^2) minimum-image definition.
+
+    Returns ``(pairs [m, 2], r_ij [m, dim])``. A reference for tests and tiny systems only.
+    """
+    n = len(radii)
+    ii, jj = np.triu_indices(n, k=1)
+    dr = minimum_image_array(x[jj] - x[ii], box, tilt)
+    d = np.sqrt((dr**2).sum(axis=1))
+    keep = d < radii[ii] + radii[jj] + extra
+    return np.stack([ii[keep], jj[keep]], axis=1), dr[keep]

@@ -1,0 +1,276 @@
+"""Time integrators over positions and gas volumes together (SPEC §3).
+
+- :class:`PC2`: adaptive second-order predictor–corrector, PECE form: Adams–Bashforth-2
+  predictor (variable step), trapezoidal corrector, error = max |predicted - corrected| over
+  all moved coordinates and radii in units of ``<R_in>``; a step is rejected and shrunk when
+  the error exceeds ``tol`` (or a volume would become negative) and grown when well below
+  (factor ``0.9 (tol/err)^(1/3)`` clipped to [0.2, 2]). A floor ``dt_min`` stops the run with
+  :class:`StepSizeFloor` instead of stalling.
+- :class:`Euler`: fixed step ``dt`` (explicit forward Euler), for comparisons.
+
+Both keep ``f_n = f(t_n, y_n)`` of the current state, so each accepted step costs two
+right-hand-side evaluations (PC2) or one (Euler). :meth:`reset` forgets the history (after a
+bubble removal or at a stage change).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .dynamics import StageDynamics
+from .geometry import radii_from_volumes
+from .state import State
+
+
+class StepSizeFloor(RuntimeError):
+    """The adaptive step fell below its floor: the run cannot proceed at this tolerance."""
+
+
+class StepStats:
+    """Counts of accepted and rejected steps and the extreme accepted step sizes."""
+
+    def __init__(self):
+        self.accepted = 0
+        self.rejected = 0
+        self.dt_smallest = math.inf
+        self.dt_largest = 0.0
+
+    def accept(self, h: float, clipped: bool) -> None:
+        h = float(h)
+        self.accepted += 1
+        if not clipped:
+            self.dt_smallest = min(self.dt_smallest, h)
+        self.dt_largest = max(self.dt_largest, h)
+
+    def as_dict(self) -> dict:
+        return {
+            "accepted": self.accepted,
+            "rejected": self.rejected,
+            "dt_smallest": None if math.isinf(self.dt_smallest) else float(self.dt_smallest),
+            "dt_largest": float(self.dt_largest) if self.accepted else None,
+        }
+
+    def to_array(self) -> np.ndarray:
+        return np.array([self.accepted, self.rejected, self.dt_smallest, self.dt_largest])
+
+    def load_array(self, a: np.ndarray) -> None:
+        self.accepted, self.rejected = int(a[0]), int(a[1])
+        self.dt_smallest, self.dt_largest = float(a[2]), float(a[3])
+
+
+class _Base:
+    """Shared bookkeeping: f_n of the current state, work arrays, statistics."""
+
+    method = ""
+
+    def __init__(self, r_in: float):
+        self.r_in = r_in
+        self.stats = StepStats()
+        self.fx = None  # dx/dt at the current state
+        self.fv = None  # dV/dt at the current state
+        self.energy = 0.0  # elastic energy of the current state (if an effect computes it)
+
+    def reset(self) -> None:
+        self.fx = None
+        self.fv = None
+
+    def _ensure_current(self, dyn: StageDynamics, state: State) -> None:
+        """Evaluate f at the (accepted) current state if not known; wraps positions when the
+        pair list is rebuilt here."""
+        if self.fx is not None and self.fx.shape == state.x.shape:
+            return
+        self.reset()
+        self.fx = np.zeros_like(state.x)
+        self.fv = np.zeros_like(state.vol)
+        self._prepare(state)
+        self._refresh(dyn, state)
+
+    def _refresh(self, dyn: StageDynamics, state: State) -> None:
+        if dyn.deformers:
+            box, tilt = dyn.box_at(state.t, state.box, state.tilt)
+            state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
+        if dyn.needs_pairs:
+            dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True)
+        ev = dyn.evaluate(state.t, state.x, state.rad, state.box, state.tilt, self.fx, self.fv)
+        self.energy = ev.energy
+
+    def _prepare(self, state: State) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        d = {"int_stats": self.stats.to_array(), "int_energy": np.array([self.energy])}
+        if self.fx is not None:
+            d["int_fx"], d["int_fv"] = self.fx, self.fv
+        return d
+
+    def load_state_dict(self, d: dict, state: State) -> None:
+        self.stats.load_array(d["int_stats"])
+        self.energy = float(d["int_energy"][0])
+        if "int_fx" in d:
+            self.fx, self.fv = np.array(d["int_fx"]), np.array(d["int_fv"])
+            self._prepare(state)
+
+
+class Euler(_Base):
+    """Fixed-step forward Euler: y_{n+1} = y_n + dt f(t_n, y_n)."""
+
+    method = "euler"
+
+    def __init__(self, r_in: float, dt: float):
+        super().__init__(r_in)
+        self.dt = float(dt)
+
+    def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf) -> float:
+        """Advance one step (shortened to land on ``t_limit``); returns the step taken."""
+        self._ensure_current(dyn, state)
+        h = min(self.dt, t_limit - state.t)
+        clipped = h < self.dt
+        if dyn.moves_positions:
+            state.x += h * self.fx
+        if dyn.moves_volumes:
+            state.vol += h * self.fv
+            radii_from_volumes(state.vol, state.dim, state.rad)
+        state.t = state.t + h if not clipped else t_limit
+        self.stats.accept(h, clipped)
+        self._refresh(dyn, state)
+        return h
+
+
+class PC2(_Base):
+    """Adaptive AB2 predictor / trapezoidal corrector (PECE), error in units of <R_in>."""
+
+    method = "pc2"
+
+    def __init__(self, r_in: float, tol: float = 1e-6, dt_initial: float = 1e-2,
+                 dt_min: float = 1e-10, dt_max: float = 1e6):
+        super().__init__(r_in)
+        self.tol = float(tol)
+        self.h = float(dt_initial)
+        self.h_prev = 0.0
+        self.dt_min = float(dt_min)
+        self.dt_max = float(dt_max)
+        self.fx_prev = None
+        self.fv_prev = None
+
+    def reset(self) -> None:
+        super().reset()
+        self.fx_prev = None
+        self.fv_prev = None
+
+    def _prepare(self, state: State) -> None:
+        self._xp = np.empty_like(state.x)
+        self._vp = np.empty_like(state.vol)
+        self._rp = np.empty_like(state.rad)
+        self._fxp = np.zeros_like(state.x)
+        self._fvp = np.zeros_like(state.vol)
+        self._xc = np.empty_like(state.x)
+        self._vc = np.empty_like(state.vol)
+        self._rc = np.empty_like(state.rad)
+
+    def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf) -> float:
+        """Advance one accepted step (shortened to land on ``t_limit``); returns its size."""
+        self._ensure_current(dyn, state)
+        mx, mv = dyn.moves_positions, dyn.moves_volumes
+        x, vol, rad = state.x, state.vol, state.rad
+        xp, vp, rp, xc, vc, rc = self._xp, self._vp, self._rp, self._xc, self._vc, self._rc
+        while True:
+            h = min(self.h, self.dt_max)
+            clipped = False
+            if state.t + h >= t_limit:
+                h = t_limit - state.t
+                clipped = True
+            if self.fx_prev is not None:
+                r = h / self.h_prev
+                a, b = 1.0 + 0.5 * r, -0.5 * r
+            else:
+                a, b = 1.0, 0.0
+            # predictor (AB2; Euler on the first step of a history)
+            if mx:
+                np.multiply(self.fx, h * a, out=xp)
+                if b != 0.0:
+                    xp += (h * b) * self.fx_prev
+                xp += x
+            else:
+                xp[:] = x
+            if mv:
+                np.multiply(self.fv, h * a, out=vp)
+                if b != 0.0:
+                    vp += (h * b) * self.fv_prev
+                vp += vol
+                radii_from_volumes(vp, state.dim, rp)
+            else:
+                vp[:] = vol
+                rp[:] = rad
+            dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
+            # corrector (trapezoid)
+            err = 0.0
+            if mx:
+                np.add(self.fx, self._fxp, out=xc)
+                xc *= 0.5 * h
+                xc += x
+                err = float(np.max(np.abs(xp - xc), initial=0.0))
+            if mv:
+                np.add(self.fv, self._fvp, out=vc)
+                vc *= 0.5 * h
+                vc += vol
+                if vc.size and float(vc.min()) < 0.0:
+                    err = math.inf  # a volume would turn negative: shrink the step
+                else:
+                    radii_from_volumes(vc, state.dim, rc)
+                    err = max(err, float(np.max(np.abs(rp - rc), initial=0.0)))
+            err /= self.r_in
+            if err <= self.tol:
+                break
+            self.stats.rejected += 1
+            factor = 0.2 if math.isinf(err) else max(0.2, 0.9 * (self.tol / err) ** (1 / 3))
+            self.h = h * factor
+            if self.h < self.dt_min:
+                raise StepSizeFloor(
+                    f"pc2 step size fell below dt_min={self.dt_min:g} at t={state.t:.6g} "
+                    f"(error {err:.3g} > tol {self.tol:g}); loosen integrator.tol, lower "
+                    f"integrator.dt_min, or use a smaller epsilon"
+                )
+        # accept
+        if mx:
+            x[:] = xc
+        if mv:
+            vol[:] = vc
+            rad[:] = rc
+        state.t = t_limit if clipped else state.t + h
+        self.stats.accept(h, clipped)
+        self.h_prev = h
+        # f_n becomes f_{n-1}; its buffer (or a new one) receives f_{n+1}
+        spare_x = self.fx_prev if self.fx_prev is not None else np.zeros_like(x)
+        spare_v = self.fv_prev if self.fv_prev is not None else np.zeros_like(vol)
+        self.fx_prev, self.fv_prev = self.fx, self.fv
+        self.fx, self.fv = spare_x, spare_v
+        self._refresh(dyn, state)
+        grow = 2.0 if err == 0.0 else min(2.0, max(0.2, 0.9 * (self.tol / err) ** (1 / 3)))
+        if not clipped:
+            self.h = h * grow
+        return h
+
+    def state_dict(self) -> dict:
+        d = super().state_dict()
+        d["pc2_scalars"] = np.array([self.h, self.h_prev])
+        if self.fx_prev is not None:
+            d["pc2_fx_prev"] = self.fx_prev
+            d["pc2_fv_prev"] = self.fv_prev
+        return d
+
+    def load_state_dict(self, d: dict, state: State) -> None:
+        super().load_state_dict(d, state)
+        self.h, self.h_prev = (float(v) for v in d["pc2_scalars"])
+        if "pc2_fx_prev" in d:
+            self.fx_prev = np.array(d["pc2_fx_prev"])
+            self.fv_prev = np.array(d["pc2_fv_prev"])
+
+
+def make_integrator(cfg: dict, r_in: float):
+    """From the scene's ``integrator`` block (validated)."""
+    if cfg["method"] == "euler":
+        return Euler(r_in, cfg["dt"])
+    return PC2(r_in, tol=cfg["tol"], dt_initial=cfg.get("dt_initial", 1e-2),
+               dt_min=cfg.get("dt_min", 1e-10), dt_max=cfg.get("dt_max", 1e6))

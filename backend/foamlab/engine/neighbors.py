@@ -1,0 +1,324 @@
+"""Verlet pair list built with a cell list, for any N >= 1 and any periodic (sheared) box.
+
+A :class:`PairList` holds every pair ``i < j`` whose minimum-image distance at build time was
+below ``R_i + R_j + skin``, with the integer image vector ``m`` that makes
+``r_ij = x_j - x_i + H m`` (``H`` the current box matrix, columns the lattice vectors
+``(Lx, 0[, 0])``, ``(tilt*Ly, Ly[, 0])``, ``(0, 0, Lz)``). Between rebuilds the positions are
+not wrapped, so ``m`` stays valid while the box deforms affinely (compression, shear).
+
+The list stays valid while no pair can have come into contact unseen. With ``m_i`` the
+displacement of bubble i from the affine image ``F x_ref`` of its build position plus its radius
+growth, and ``s`` the smallest singular value of the box deformation ``F`` since the build, a
+missed contact needs ``2 max_i m_i >= min(skin, s*(2 R_max + skin) - 2 R_max)``: for a fixed box
+this is SPEC §3's "displacement plus radius growth reaches half the skin".
+
+Cells are laid out in the fractional coordinates of the sheared box, each at least one cutoff
+wide (perpendicular width); an axis with fewer than 3 such cells is scanned whole, so small
+boxes, N = 1 and bubbles larger than a cell are all handled (JAX-MD's ``partition`` and
+HOOMD's neighbour lists were the models).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .geometry import wrap_positions
+
+
+@njit(cache=True)
+def _build_cells(s, ncell):
+    """Counting sort of particles into cells. s: fractional coords [n, dim] in [0, 1)."""
+    n, dim = s.shape
+    ncz = ncell[2] if dim == 3 else 1
+    ntot = ncell[0] * ncell[1] * ncz
+    cell_of = np.empty(n, np.int64)
+    for i in range(n):
+        cx = min(int(s[i, 0] * ncell[0]), ncell[0] - 1)
+        cy = min(int(s[i, 1] * ncell[1]), ncell[1] - 1)
+        c = cx + ncell[0] * cy
+        if dim == 3:
+            cz = min(int(s[i, 2] * ncz), ncz - 1)
+            c += ncell[0] * ncell[1] * cz
+        cell_of[i] = c
+    start = np.zeros(ntot + 1, np.int64)
+    for i in range(n):
+        start[cell_of[i] + 1] += 1
+    for c in range(ntot):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        c = cell_of[i]
+        order[fill[c]] = i
+        fill[c] += 1
+    return cell_of, start, order
+
+
+@njit(cache=True)
+def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
+    """Scan neighbouring cells; return (count, pi, pj, m) with m the image vectors.
+
+    If more than ``cap`` pairs are found, count is returned > cap and the caller retries.
+    """
+    n, dim = x.shape
+    ncz = ncell[2] if dim == 3 else 1
+    pi = np.empty(cap, np.int32)
+    pj = np.empty(cap, np.int32)
+    m = np.empty((cap, dim), np.int32)
+    count = 0
+    # distinct neighbour offsets along each axis: {0} when the axis has one cell
+    offx = np.arange(-1, 2) if ncell[0] >= 3 else np.zeros(1, np.int64)
+    offy = np.arange(-1, 2) if ncell[1] >= 3 else np.zeros(1, np.int64)
+    offz = np.zeros(1, np.int64)
+    if dim == 3 and ncz >= 3:
+        offz = np.arange(-1, 2)
+    ly = box[1]
+    for i in range(n):
+        c = cell_of[i]
+        cx = c % ncell[0]
+        cy = (c // ncell[0]) % ncell[1]
+        cz = c // (ncell[0] * ncell[1])
+        for oz in offz:
+            nz = (cz + oz) % ncz
+            for oy in offy:
+                ny = (cy + oy) % ncell[1]
+                for ox in offx:
+                    nx = (cx + ox) % ncell[0]
+                    nc = nx + ncell[0] * (ny + ncell[1] * nz)
+                    for q in range(start[nc], start[nc + 1]):
+                        j = order[q]
+                        if j <= i:
+                            continue
+                        # minimum image in fractional coordinates
+                        kz = 0.0
+                        if dim == 3:
+                            kz = -np.rint(s[j, 2] - s[i, 2])
+                        ky = -np.rint(s[j, 1] - s[i, 1])
+                        kx = -np.rint(s[j, 0] - s[i, 0])
+                        dx = x[j, 0] - x[i, 0] + kx * box[0] + ky * tilt * ly
+                        dy = x[j, 1] - x[i, 1] + ky * ly
+                        d2 = dx * dx + dy * dy
+                        if dim == 3:
+                            dz = x[j, 2] - x[i, 2] + kz * box[2]
+                            d2 += dz * dz
+                        cut = rad[i] + rad[j] + skin
+                        if d2 < cut * cut:
+                            if count < cap:
+                                pi[count] = i
+                                pj[count] = j
+                                m[count, 0] = np.int32(kx)
+                                m[count, 1] = np.int32(ky)
+                                if dim == 3:
+                                    m[count, 2] = np.int32(kz)
+                            count += 1
+    return count, pi, pj, m
+
+
+@njit(cache=True)
+def max_shift(x, x_ref, rad, rad_ref):
+    """max_i ( |x_i - x_ref_i| + max(R_i - R_ref_i, 0) ): displacement from the (affinely
+    mapped) build position plus radius growth."""
+    n, dim = x.shape
+    best = 0.0
+    for i in range(n):
+        d2 = 0.0
+        for k in range(dim):
+            dk = x[i, k] - x_ref[i, k]
+            d2 += dk * dk
+        g = rad[i] - rad_ref[i]
+        v = math.sqrt(d2) + (g if g > 0.0 else 0.0)
+        if v > best:
+            best = v
+    return best
+
+
+def box_matrix(box: np.ndarray, tilt: float) -> np.ndarray:
+    """H with the lattice vectors as columns: (Lx,0[,0]), (tilt*Ly, Ly[,0]), (0,0,Lz)."""
+    h = np.diag(np.asarray(box, dtype=np.float64))
+    h[0, 1] = tilt * box[1]
+    return h
+
+
+def perpendicular_widths(box: np.ndarray, tilt: float) -> np.ndarray:
+    """Distances between opposite faces of the sheared cell, shape [dim]."""
+    w = np.array(box, dtype=np.float64)
+    w[0] = box[0] / math.sqrt(1.0 + tilt * tilt)
+    return w
+
+
+class PairList:
+    """Verlet list of candidate contacts; rebuilt by :meth:`ensure` when it may be stale.
+
+    Attributes (valid after a build): ``pi, pj`` [p] int32, ``m`` [p, dim] int32 image vectors,
+    ``n_builds`` number of builds so far.
+    """
+
+    def __init__(self, skin: float):
+        if not skin > 0:
+            raise ValueError("skin must be positive")
+        self.skin = float(skin)
+        self.n_builds = 0
+        self.pi = np.empty(0, np.int32)
+        self.pj = np.empty(0, np.int32)
+        self.m = np.empty((0, 2), np.int32)
+        self._cap = 0
+        self._x_ref = None
+        self._rad_ref = None
+        self._box_ref = None
+        self._tilt_ref = 0.0
+        self._rmax_ref = 0.0
+
+    @property
+    def n_pairs(self) -> int:
+        return int(self.pi.shape[0])
+
+    def build(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
+              wrap: bool = False) -> None:
+        """Build from scratch for positions ``x`` as given (wrapped or not).
+
+        With ``wrap=True`` the positions are first mapped into the primary cell, in place.
+        """
+        n, dim = x.shape
+        box = np.asarray(box, dtype=np.float64)
+        xw = wrap_positions(x, box, tilt)
+        if wrap:
+            x[:] = xw
+        rmax = float(rad.max()) if n else 0.0
+        cutoff = 2.0 * rmax + self.skin
+        widths = perpendicular_widths(box, tilt)
+        ncell = np.maximum(np.floor(widths / max(cutoff, 1e-300)), 1).astype(np.int64)
+        ncell[ncell < 3] = 1
+        # also cap cell count so empty cells never dominate memory (>= 1 particle per cell)
+        while ncell.prod() > max(4 * n, 1):
+            k = int(np.argmax(ncell))
+            ncell[k] = max(ncell[k] // 2, 1)
+            if ncell[k] < 3:
+                ncell[k] = 1
+        if dim == 2:
+            ncell = np.array([ncell[0], ncell[1], 1], np.int64)
+        s = np.empty_like(xw)
+        s[:, 1] = xw[:, 1] / box[1]
+        s[:, 0] = (xw[:, 0] - tilt * xw[:, 1]) / box[0]
+        if dim == 3:
+            s[:, 2] = xw[:, 2] / box[2]
+        np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
+        cell_of, start, order = _build_cells(s, ncell)
+        cap = max(self._cap, 8 * n, 16)
+        while True:
+            count, pi, pj, m = _pairs_from_cells(
+                xw, s, rad, box, float(tilt), ncell, self.skin, cell_of, start, order, cap
+            )
+            if count <= cap:
+                break
+            cap = int(count * 1.25) + 16  # overflow: grow and rebuild (never truncate)
+        self._cap = cap
+        self.pi, self.pj, m = pi[:count].copy(), pj[:count].copy(), m[:count]
+        if not wrap:
+            # images of the given (unwrapped) positions: x = xw + H k  =>  m += k_i - k_j
+            k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int32)
+            m = m + k[self.pi] - k[self.pj]
+        self.m = np.ascontiguousarray(m, dtype=np.int32)
+        self._x_ref = x.copy()
+        self._rad_ref = np.array(rad, dtype=np.float64, copy=True)
+        self._box_ref = box.copy()
+        self._tilt_ref = float(tilt)
+        self._rmax_ref = rmax
+        self.n_builds += 1
+
+    def is_valid(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> bool:
+        """Can any pair have come within contact without being listed?
+
+        With F = H H_b^-1 the affine deformation since the build and s its smallest singular
+        value, a listed-as-apart pair can touch only if
+        ``2 max_i (|x_i - F x_ref_i| + growth_i) >= min(skin, s*(2 R_max + skin) - 2 R_max)``.
+        """
+        if self._x_ref is None or self._x_ref.shape != x.shape:
+            return False
+        box = np.asarray(box, dtype=np.float64)
+        if tilt == self._tilt_ref and np.array_equal(box, self._box_ref):
+            budget = self.skin
+            shift = max_shift(x, self._x_ref, rad, self._rad_ref)
+        else:
+            f = box_matrix(box, tilt) @ np.linalg.inv(box_matrix(self._box_ref, self._tilt_ref))
+            smin = float(np.linalg.svd(f, compute_uv=False).min())
+            rm = self._rmax_ref
+            budget = min(self.skin, smin * (2.0 * rm + self.skin) - 2.0 * rm)
+            if budget <= 0.0:
+                return False
+            x_aff = self._x_ref @ f.T
+            shift = max_shift(x, x_aff, rad, self._rad_ref)
+        return 2.0 * shift < budget
+
+    def ensure(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
+               wrap: bool = False) -> bool:
+        """Rebuild if needed; returns True when it rebuilt (with ``wrap``, ``x`` was then
+        mapped into the primary cell in place)."""
+        if self.is_valid(x, rad, box, tilt):
+            return False
+        self.build(x, rad, box, tilt, wrap=wrap)
+        return True
+
+    def drop_particle(self, k: int) -> None:
+        """Forget bubble k and renumber the rest (after a removal); stays valid."""
+        if self._x_ref is None:
+            return
+        keep = (self.pi != k) & (self.pj != k)
+        pi, pj = self.pi[keep], self.pj[keep]
+        self.pi = (pi - (pi > k)).astype(np.int32)
+        self.pj = (pj - (pj > k)).astype(np.int32)
+        self.m = np.ascontiguousarray(self.m[keep])
+        self._x_ref = np.delete(self._x_ref, k, axis=0)
+        self._rad_ref = np.delete(self._rad_ref, k)
+
+    # -- checkpointing -------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {
+            "nl_pi": self.pi, "nl_pj": self.pj, "nl_m": self.m,
+            "nl_x_ref": self._x_ref, "nl_rad_ref": self._rad_ref, "nl_box_ref": self._box_ref,
+            "nl_scalars": np.array([self._tilt_ref, self._rmax_ref, self.n_builds, self._cap],
+                                   dtype=np.float64),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.pi, self.pj, self.m = d["nl_pi"], d["nl_pj"], d["nl_m"]
+        self._x_ref, self._rad_ref, self._box_ref = d["nl_x_ref"], d["nl_rad_ref"], d["nl_box_ref"]
+        sc = d["nl_scalars"]
+        self._tilt_ref, self._rmax_ref = float(sc[0]), float(sc[1])
+        self.n_builds, self._cap = int(sc[2]), int(sc[3])
+
+
+@njit(cache=True)
+def pair_vectors(x, pi, pj, m, box, tilt):
+    """r_ij = x_j - x_i + H m for every listed pair; returns [p, dim]."""
+    p = pi.shape[0]
+    dim = x.shape[1]
+    out = np.empty((p, dim))
+    for q in range(p):
+        i = pi[q]
+        j = pj[q]
+        out[q, 0] = x[j, 0] - x[i, 0] + m[q, 0] * box[0] + m[q, 1] * tilt * box[1]
+        out[q, 1] = x[j, 1] - x[i, 1] + m[q, 1] * box[1]
+        if dim == 3:
+            out[q, 2] = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
+    return out
+
+
+def contact_pairs(positions, radii, box, tilt: float = 0.0):
+    """All touching pairs (d < R_i + R_j), found with a cell list.
+
+    Returns ``(pairs [m, 2] int64 with i < j, r_ij [m, dim] float64)``. Does not modify inputs.
+    """
+    x = np.array(positions, dtype=np.float64, copy=True)
+    rad = np.asarray(radii, dtype=np.float64)
+    box = np.asarray(box, dtype=np.float64)
+    nl = PairList(skin=max(1e-12, 1e-9 * float(box.min())))
+    nl.build(x, rad, box, tilt)
+    r = pair_vectors(x, nl.pi, nl.pj, nl.m, box, float(tilt))
+    d = np.sqrt((r**2).sum(axis=1))
+    keep = d < rad[nl.pi] + rad[nl.pj]
+    pairs = np.stack([nl.pi[keep], nl.pj[keep]], axis=1).astype(np.int64)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0])) if len(pairs) else np.arange(0)
+    return pairs[order], r[keep][order]

@@ -1,0 +1,70 @@
+"""Removal of vanished bubbles with their gas handed on (SPEC §1).
+
+A bubble whose radius falls below ``r_min <R_in>`` is removed; its remaining gas goes to the
+bubbles it touches in proportion to contact area, or to all remaining bubbles uniformly if it
+touches none, so ``sum V`` is unchanged up to round-off.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .effects.gas_film import contact_area
+
+
+@njit(cache=True)
+def contact_areas_of(k, x, rad, pi, pj, m, box, tilt):
+    """(partners, areas) of bubble k's contacts among the listed pairs."""
+    dim = x.shape[1]
+    sh = tilt * box[1]
+    partners = np.empty(pi.shape[0], np.int64)
+    areas = np.empty(pi.shape[0])
+    c = 0
+    for q in range(pi.shape[0]):
+        i = pi[q]
+        j = pj[q]
+        if i != k and j != k:
+            continue
+        rx = x[j, 0] - x[i, 0] + m[q, 0] * box[0] + m[q, 1] * sh
+        ry = x[j, 1] - x[i, 1] + m[q, 1] * box[1]
+        d2 = rx * rx + ry * ry
+        if dim == 3:
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
+            d2 += rz * rz
+        a = contact_area(math.sqrt(d2), rad[i], rad[j], dim)
+        if a > 0.0:
+            partners[c] = j if i == k else i
+            areas[c] = a
+            c += 1
+    return partners[:c], areas[:c]
+
+
+def remove_vanished(state, pairs, threshold: float) -> int:
+    """Remove every bubble with radius below ``threshold``, smallest first; returns how many.
+
+    The pair list is used for contacts (it must be valid for ``state``) and is invalidated.
+    """
+    removed = 0
+    while state.n > 0 and float(state.rad.min()) < threshold:
+        k = int(np.argmin(state.rad))
+        gas = float(state.vol[k])
+        if state.n > 1:
+            partners, areas = contact_areas_of(k, state.x, state.rad, pairs.pi, pairs.pj,
+                                               pairs.m, state.box, state.tilt)
+            if areas.size:
+                state.vol[partners] += gas * (areas / areas.sum())
+            else:
+                others = np.arange(state.n) != k
+                state.vol[others] += gas / (state.n - 1)
+        keep = np.arange(state.n) != k
+        state.x = state.x[keep]
+        state.vol = state.vol[keep]
+        state.ids = state.ids[keep]
+        state.sync_radii()
+        removed += 1
+        # re-index the pair list without a rebuild (positions are unchanged)
+        pairs.drop_particle(k)
+    return removed

@@ -46,11 +46,13 @@ class StageDynamics:
             box, tilt = e.box_at(t, box, tilt)
         return box, tilt
 
-    def evaluate(self, t, x, rad, box, tilt, dx, dv) -> Evaluation:
-        """Fill dx [n, dim] and dv [n] (zeroed here if moved) at state (t, x, rad)."""
+    def evaluate(self, t, x, rad, box, tilt, dx, dv, check_pairs: bool = True) -> Evaluation:
+        """Fill dx [n, dim] and dv [n] (zeroed here if moved) at state (t, x, rad).
+
+        ``check_pairs=False`` when the caller has just made the pair list valid for x."""
         box, tilt = self.box_at(t, box, tilt)
         pl = self.pairs
-        if self.needs_pairs:
+        if self.needs_pairs and check_pairs:
             pl.ensure(x, rad, box, tilt)
         ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m)
         if self.moves_positions:

@@ -18,10 +18,20 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from .dynamics import StageDynamics
 from .geometry import radii_from_volumes
 from .state import State
+
+
+@njit(cache=True)
+def axpy(a, x, y):
+    """y += a * x in place (any shape, C-contiguous)."""
+    xf = x.reshape(-1)
+    yf = y.reshape(-1)
+    for k in range(xf.shape[0]):
+        yf[k] += a * xf[k]
 
 
 class StepSizeFloor(RuntimeError):
@@ -93,7 +103,8 @@ class _Base:
             state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
         if dyn.needs_pairs:
             dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True)
-        ev = dyn.evaluate(state.t, state.x, state.rad, state.box, state.tilt, self.fx, self.fv)
+        ev = dyn.evaluate(state.t, state.x, state.rad, state.box, state.tilt, self.fx, self.fv,
+                          check_pairs=False)
         self.energy = ev.energy
 
     def _prepare(self, state: State) -> None:
@@ -128,9 +139,9 @@ class Euler(_Base):
         h = min(self.dt, t_limit - state.t)
         clipped = h < self.dt
         if dyn.moves_positions:
-            state.x += h * self.fx
+            axpy(h, self.fx, state.x)
         if dyn.moves_volumes:
-            state.vol += h * self.fv
+            axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)
         state.t = state.t + h if not clipped else t_limit
         self.stats.accept(h, clipped)

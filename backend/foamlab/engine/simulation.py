@@ -80,6 +80,7 @@ class Simulation:
         self.ok = True
         self.resumed = resume is not None
         self.snap_next = 1
+        self.row_step = -1  # accepted-step count at the last series row
         self.dyn: StageDynamics | None = None
         self._effect_states: list[dict] | None = None
         if resume is not None:
@@ -102,6 +103,7 @@ class Simulation:
     def _row(self) -> Frame:
         row = observe(self.state, self.pairs, self.consts, self.t_star())
         self.rows_emitted += 1
+        self.row_step = self.integrator.stats.accepted
         return Frame("series", {"index": self.rows_emitted - 1, "row": row})
 
     def _snapshot(self) -> Frame:
@@ -354,7 +356,8 @@ class Simulation:
                         last_ckpt = now
                         yield Frame("checkpoint", {"blob": self.checkpoint(t_wall0)})
             self._end_stage(k, dyn, reason)
-            yield self._row()
+            if self.row_step != self.integrator.stats.accepted:
+                yield self._row()  # the stage's last state, unless just written
             if reason in ("step_floor", "bubble_too_large", "cancelled"):
                 break
             self.stage_index += 1
@@ -412,7 +415,7 @@ class Simulation:
             "snapshots": self.snapshots_emitted, "spectra": self.spectra_emitted,
             "next_row_t": self.next_row_t, "next_row_ts": self.next_row_ts,
             "probe_index": self.probe_index, "removed": self.removed,
-            "snap_next": self.snap_next, "r_in": self.r_in,
+            "snap_next": self.snap_next, "r_in": self.r_in, "row_step": self.row_step,
             "wall": self.wall_before + time.perf_counter() - t_wall0,
             "n_effects": len(effect_states),
         }
@@ -446,6 +449,7 @@ class Simulation:
         self.next_row_ts = _inf(meta["next_row_ts"])
         self.probe_index, self.removed = meta["probe_index"], meta["removed"]
         self.snap_next, self.wall_before = meta["snap_next"], meta["wall"]
+        self.row_step = meta["row_step"]
         states = []
         for k in range(meta["n_effects"]):
             prefix = f"effect{k}__"

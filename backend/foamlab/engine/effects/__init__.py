@@ -11,6 +11,7 @@ from .compress import Compress
 from .elastic import Elastic
 from .gas_bulk import GasBulk
 from .gas_film import GasFilm
+from .shear import Shear
 
 REGISTRY: dict[str, type[Effect]] = {}
 
@@ -23,7 +24,7 @@ def register(cls: type[Effect]) -> type[Effect]:
     return cls
 
 
-for _cls in (Elastic, GasFilm, GasBulk, Compress):
+for _cls in (Elastic, GasFilm, GasBulk, Compress, Shear):
     register(_cls)
 
 

@@ -1,0 +1,60 @@
+"""Service settings: flags of ``foamlab serve`` or ``FOAMLAB_*`` environment variables."""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
+
+
+def is_loopback(host: str) -> bool:
+    """True when ``host`` only accepts connections from this machine."""
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+class Settings(BaseSettings):
+    """Everything the service can be told. Environment: ``FOAMLAB_<NAME>``."""
+
+    model_config = SettingsConfigDict(env_prefix="FOAMLAB_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="address to bind; non-loopback needs a token")
+    port: int = Field(8000, ge=0, le=65535)
+    data_dir: Path = Field(Path("foamlab-data"), description="where jobs, events, files live")
+    workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=1024,
+                         description="worker processes (jobs running at once)")
+    token: str | None = Field(None, description="bearer token required for state changes")
+    max_n: int = Field(1_000_000, ge=1, description="largest n a scene may ask for")
+    max_queued: int = Field(100, ge=1, description="jobs waiting at once before 429")
+    max_body_bytes: int = Field(64 * 2**20, ge=1024, description="largest request body")
+    max_json_depth: int = Field(64, ge=4, description="deepest JSON nesting accepted")
+    checkpoint_every: float = Field(10.0, gt=0, le=30.0,
+                                    description="seconds of wall time between checkpoints")
+    progress_interval: float = Field(0.5, ge=0, description="min seconds between progress events")
+    snapshot_interval: float = Field(0.4, ge=0,
+                                     description="min seconds between streamed snapshots")
+    snapshot_inline_max: int = Field(250_000, ge=0,
+                                     description="largest n whose snapshot arrays ride inline")
+    cancel_grace: float = Field(1.2, gt=0, le=1.8,
+                                description="seconds a worker gets to stop before it is killed")
+    max_attempts: int = Field(3, ge=1, description="runs of one job across crashes before it fails")
+    warm_up: bool = Field(True, description="run a tiny scene in each worker at start")
+    executor: str = Field("local", description="job executor: 'local' (processes)")
+
+    @property
+    def db_path(self) -> Path:
+        return self.data_dir / "foamlab.sqlite3"
+
+    @property
+    def auth_required(self) -> bool:
+        """State changes need the bearer token when one is set (always off loopback)."""
+        return self.token is not None

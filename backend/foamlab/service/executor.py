@@ -1,0 +1,240 @@
+"""Executors run :class:`~foamlab.service.worker.Task` objects somewhere else than the web
+process and hand their messages back, in order, to a sink.
+
+The interface is small on purpose, so a Dask executor (parameter sweeps on a cluster) can be
+added without touching the routes or the store::
+
+    class Executor(Protocol):
+        def start(self, sink): ...          # sink(job_id, message), called in order per job
+        def submit(self, task) -> bool: ... # False: no free worker now (try later)
+        def cancel(self, job_id): ...       # stop within cancel_grace seconds
+        def capacity(self) -> int: ...      # how many tasks may run at once
+        def idle(self) -> int: ...          # ready workers without a task
+        def info(self) -> dict: ...         # for /api/health
+        def shutdown(self): ...
+
+Messages are those of :func:`~foamlab.service.worker.run_task`, and every submitted task ends
+with one ``("end", error)`` message, also when its worker died or was killed on cancel.
+A Dask executor would run ``run_task`` in ``client.submit`` with ``emit`` publishing to a
+``distributed.Queue`` per job and ``should_stop`` reading a ``distributed.Variable``; the
+checkpoint frames come back the same way, so the server keeps them and can resume anywhere.
+
+:class:`LocalProcessExecutor`: ``workers`` long-lived processes (``spawn``ed: the web process
+has threads), each warm (numba cache loaded once), each with a duplex pipe and one thread
+here that feeds it tasks and forwards its messages. Cancellation is cooperative (a ``cancel``
+message, polled by the engine every ~0.25 s); if a worker has not ended its task after
+``cancel_grace`` seconds (e.g. inside a long G* solve), its process is killed and replaced.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+from .worker import Task, process_main
+
+log = logging.getLogger("foamlab.service")
+
+Sink = Callable[[str, tuple], None]
+
+
+class Executor(Protocol):
+    def start(self, sink: Sink, on_idle: Callable[[], None]) -> None: ...
+    def submit(self, task: Task) -> bool: ...
+    def cancel(self, job_id: str) -> None: ...
+    def capacity(self) -> int: ...
+    def idle(self) -> int: ...
+    def info(self) -> dict: ...
+    def shutdown(self) -> None: ...
+
+
+class _Slot:
+    """One worker process and the thread that drives it."""
+
+    def __init__(self, ex: LocalProcessExecutor, index: int):
+        self.ex, self.index = ex, index
+        self.proc = None
+        self.conn = None
+        self.ready = False
+        self.job_id: str | None = None
+        self.cancel_at: float | None = None
+        self.tasks: queue.Queue[Task | None] = queue.Queue(maxsize=1)
+        self.info: dict = {}
+        self.thread = threading.Thread(target=self._run, name=f"foamlab-slot-{index}",
+                                       daemon=True)
+
+    # process lifecycle
+    def _spawn(self) -> None:
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=True)
+        p = ctx.Process(target=process_main, args=(child, os.getpid(), self.ex.warm),
+                        name=f"foamlab-worker-{self.index}", daemon=True)
+        p.start()
+        child.close()
+        self.proc, self.conn = p, parent
+        while not self.ex.stopping:
+            if parent.poll(0.2):
+                try:
+                    msg = parent.recv()
+                except (EOFError, OSError):
+                    break
+                if msg[0] == "ready":
+                    self.info = msg[1]
+                    self.ready = True
+                    log.info("worker %d ready (pid %s, warm-up %s s)", self.index,
+                             self.info.get("pid"), self.info.get("warm_s"))
+                    return
+            elif not p.is_alive():
+                break
+        if not self.ex.stopping:
+            raise RuntimeError(f"worker {self.index} did not start (exit {p.exitcode})")
+
+    def _kill(self) -> None:
+        self.ready = False
+        if self.proc is not None and self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join(5)
+        if self.conn is not None:
+            self.conn.close()
+        self.proc = self.conn = None
+
+    def _run(self) -> None:
+        failures = 0
+        while not self.ex.stopping:
+            if self.proc is None:
+                try:
+                    self._spawn()
+                    failures = 0
+                except Exception as exc:  # noqa: BLE001
+                    failures += 1
+                    log.error("worker %d: %s", self.index, exc)
+                    self._kill()
+                    time.sleep(min(30.0, 0.5 * 2**failures))
+                    continue
+                self.ex.on_idle()
+            task = self.tasks.get()
+            if task is None:
+                break
+            self._drive(task)
+            self.job_id, self.cancel_at = None, None
+            self.ex.on_idle()
+        self._kill()
+
+    def _drive(self, task: Task) -> None:
+        sink = self.ex.sink
+        try:
+            self.conn.send(task)
+        except OSError as exc:
+            self._kill()
+            sink(task.job_id, ("end", f"worker lost before start: {exc}"))
+            return
+        while True:
+            try:
+                has = self.conn.poll(0.1)
+            except OSError:
+                has = False
+            if has:
+                try:
+                    msg = self.conn.recv()
+                except (EOFError, OSError):
+                    msg = None
+                if msg is not None:
+                    sink(task.job_id, msg)
+                    if msg[0] == "end":
+                        return
+                    continue
+            if self.ex.stopping:
+                self._kill()
+                return
+            if self.cancel_at is not None and \
+                    time.monotonic() - self.cancel_at > self.ex.cancel_grace:
+                log.warning("worker %d did not stop job %s in time: killed", self.index,
+                            task.job_id)
+                self._kill()
+                sink(task.job_id, ("end", "cancelled: worker stopped by force"))
+                return
+            if self.proc is None or not self.proc.is_alive():
+                code = None if self.proc is None else self.proc.exitcode
+                self._kill()
+                if self.ex.stopping:
+                    return
+                sink(task.job_id, ("end", f"worker process died (exit code {code})"))
+                return
+
+
+class LocalProcessExecutor:
+    """``workers`` warm local processes; see the module docstring."""
+
+    name = "local"
+
+    def __init__(self, workers: int, *, cancel_grace: float = 1.2, warm: bool = True):
+        self.workers, self.cancel_grace, self.warm = workers, cancel_grace, warm
+        self.stopping = False
+        self.slots = [_Slot(self, i) for i in range(workers)]
+        self._lock = threading.Lock()
+        self.sink: Sink = lambda job_id, msg: None
+        self.on_idle: Callable[[], None] = lambda: None
+
+    def start(self, sink: Sink, on_idle: Callable[[], None]) -> None:
+        self.sink, self.on_idle = sink, on_idle
+        for s in self.slots:
+            s.thread.start()
+
+    def submit(self, task: Task) -> bool:
+        with self._lock:
+            for s in self.slots:
+                if s.ready and s.job_id is None:
+                    s.job_id, s.cancel_at = task.job_id, None
+                    s.tasks.put(task)
+                    return True
+        return False
+
+    def cancel(self, job_id: str) -> None:
+        with self._lock:
+            for s in self.slots:
+                if s.job_id == job_id and s.cancel_at is None:
+                    s.cancel_at = time.monotonic()
+                    try:
+                        s.conn.send("cancel")
+                    except (OSError, AttributeError):
+                        pass
+
+    def running(self) -> list[str]:
+        return [s.job_id for s in self.slots if s.job_id is not None]
+
+    def capacity(self) -> int:
+        return self.workers
+
+    def idle(self) -> int:
+        return sum(1 for s in self.slots if s.ready and s.job_id is None)
+
+    def info(self) -> dict:
+        return {"executor": self.name, "workers": self.workers,
+                "ready": sum(1 for s in self.slots if s.ready),
+                "busy": sum(1 for s in self.slots if s.job_id is not None),
+                "pids": [s.info.get("pid") for s in self.slots if s.ready]}
+
+    def shutdown(self) -> None:
+        self.stopping = True
+        for s in self.slots:
+            try:
+                s.tasks.put_nowait(None)
+            except queue.Full:
+                pass
+        for s in self.slots:
+            if s.thread.is_alive():
+                s.thread.join(timeout=5)
+            s._kill()
+
+
+def make_executor(settings) -> Executor:
+    if settings.executor == "local":
+        return LocalProcessExecutor(settings.workers, cancel_grace=settings.cancel_grace,
+                                    warm=settings.warm_up)
+    raise ValueError(f"unknown executor {settings.executor!r} (known: local)")

@@ -1,0 +1,308 @@
+"""Persistence: SQLite in WAL mode in the data folder, one writer thread, files beside it.
+
+Tables
+- ``jobs``: one row per job (scene, status, timestamps, error text, summary, provenance,
+  latest checkpoint file).
+- ``events``: the event log that ``/events`` streams, in id order (``id`` is the SSE id).
+  ``key`` names an event that a resumed run regenerates (``series:12``, ``gstar:0``,
+  ``snapshot:3``, ``stage:2``, ``done``); ``UNIQUE(job_id, key)`` keeps each once.
+- ``snapshots``: every snapshot the engine produced (the log streams a throttled subset);
+  the arrays live in ``jobs/<id>/snapshots/<k>.npz`` (float64, as produced).
+
+All writes go through :meth:`Store.write` to one thread that batches them into transactions;
+after a commit it calls ``on_commit(job_ids)`` so live streams wake up. Reads use per-thread
+connections (WAL lets them run beside the writer). A committed transaction survives the
+process being killed (WAL pages are in the OS before ``commit`` returns); ``synchronous=NORMAL``
+trades only power-loss durability of the last commits for speed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import Future
+from pathlib import Path
+
+SCHEMA_VERSION = 1
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    status TEXT NOT NULL,
+    name TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    n INTEGER NOT NULL,
+    dim INTEGER NOT NULL,
+    scene TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    started_at REAL,
+    finished_at REAL,
+    progress REAL NOT NULL DEFAULT 0,
+    error TEXT,
+    message TEXT,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    summary TEXT,
+    provenance TEXT,
+    checkpoint_file TEXT,
+    checkpoint_at REAL,
+    checkpoint_t REAL,
+    origin TEXT NOT NULL DEFAULT 'submitted'
+);
+CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
+CREATE TABLE IF NOT EXISTS events (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    job_id TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    key TEXT,
+    created_at REAL NOT NULL,
+    data TEXT NOT NULL,
+    UNIQUE (job_id, key)
+);
+CREATE INDEX IF NOT EXISTS events_job ON events(job_id, id);
+CREATE TABLE IF NOT EXISTS snapshots (
+    job_id TEXT NOT NULL,
+    k INTEGER NOT NULL,
+    t REAL NOT NULL,
+    t_star REAL NOT NULL,
+    n INTEGER NOT NULL,
+    file TEXT NOT NULL,
+    meta TEXT NOT NULL,
+    PRIMARY KEY (job_id, k)
+);
+"""
+
+TERMINAL = ("completed", "failed", "cancelled")
+JOB_COLUMNS = ("id", "seq", "status", "name", "seed", "n", "dim", "scene", "created_at",
+               "started_at", "finished_at", "progress", "error", "message", "cancel_requested",
+               "attempts", "summary", "provenance", "checkpoint_file", "checkpoint_at",
+               "checkpoint_t", "origin")
+
+
+def _connect(path: Path) -> sqlite3.Connection:
+    con = sqlite3.connect(path, timeout=30, check_same_thread=False, isolation_level=None)
+    con.row_factory = sqlite3.Row
+    con.execute("PRAGMA busy_timeout=30000")
+    return con
+
+
+class Op:
+    """A write: ``fn(con) -> result``; ``barrier`` ops run after a commit of what came before
+    (so a file they write never refers to rows that are not yet durable)."""
+
+    __slots__ = ("fn", "future", "barrier", "jobs")
+
+    def __init__(self, fn, jobs: Iterable[str] = (), barrier: bool = False):
+        self.fn, self.barrier, self.jobs = fn, barrier, tuple(jobs)
+        self.future: Future = Future()
+
+
+class Store:
+    """The data folder's database. ``write(fn)`` queues a write; ``read(fn)`` runs a read."""
+
+    def __init__(self, data_dir: Path, on_commit: Callable[[set[str]], None] | None = None):
+        self.data_dir = Path(data_dir)
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        (self.data_dir / "jobs").mkdir(exist_ok=True)
+        self.path = self.data_dir / "foamlab.sqlite3"
+        self.on_commit = on_commit
+        self._q: queue.Queue[Op | None] = queue.Queue()
+        self._local = threading.local()
+        self._thread: threading.Thread | None = None
+        con = _connect(self.path)
+        con.execute("PRAGMA journal_mode=WAL")
+        con.executescript(SCHEMA)
+        row = con.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+        if row is None:
+            con.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
+        elif int(row[0]) != SCHEMA_VERSION:
+            raise RuntimeError(f"{self.path}: schema {row[0]}, this foamlab reads "
+                               f"{SCHEMA_VERSION}")
+        con.execute("PRAGMA synchronous=NORMAL")
+        self._wcon = con
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._writer, name="foamlab-store-writer",
+                                        daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._q.put(None)
+            self._thread.join(timeout=30)
+            self._thread = None
+        self._wcon.close()
+
+    # -- writes -----------------------------------------------------------------------------
+    def write(self, fn: Callable[[sqlite3.Connection], object], *, jobs: Iterable[str] = (),
+              barrier: bool = False) -> Future:
+        op = Op(fn, jobs, barrier)
+        if self._thread is None:  # not started (tests, recovery): run inline
+            self._run_batch([op])
+        else:
+            self._q.put(op)
+        return op.future
+
+    def call(self, fn, *, jobs: Iterable[str] = (), timeout: float = 60.0):
+        """A write whose result (or exception) the caller waits for."""
+        return self.write(fn, jobs=jobs).result(timeout)
+
+    def flush(self, timeout: float = 60.0) -> None:
+        self.call(lambda con: None, timeout=timeout)
+
+    def _writer(self) -> None:
+        while True:
+            op = self._q.get()
+            if op is None:
+                return
+            batch = [op]
+            while len(batch) < 500:
+                try:
+                    nxt = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                if nxt is None:
+                    self._run_batch(batch)
+                    return
+                batch.append(nxt)
+            self._run_batch(batch)
+
+    def _run_batch(self, batch: list[Op]) -> None:
+        con = self._wcon
+        done: list[tuple[Op, object, BaseException | None]] = []
+        touched: set[str] = set()
+
+        def commit():
+            if con.in_transaction:
+                con.execute("COMMIT")
+            for o, res, err in done:
+                if err is None:
+                    o.future.set_result(res)
+                else:
+                    o.future.set_exception(err)
+            done.clear()
+            if touched and self.on_commit is not None:
+                try:
+                    self.on_commit(set(touched))
+                except Exception:  # pragma: no cover - a listener must not stop the writer
+                    pass
+            touched.clear()
+
+        for op in batch:
+            if op.barrier:
+                commit()
+            if not con.in_transaction:
+                con.execute("BEGIN IMMEDIATE")
+            con.execute("SAVEPOINT op")
+            try:
+                res = op.fn(con)
+            except BaseException as exc:  # noqa: BLE001 - handed to the waiting caller
+                con.execute("ROLLBACK TO op")
+                con.execute("RELEASE op")
+                done.append((op, None, exc))
+                continue
+            con.execute("RELEASE op")
+            done.append((op, res, None))
+            touched.update(op.jobs)
+            if op.barrier:
+                commit()
+        commit()
+
+    # -- reads ------------------------------------------------------------------------------
+    def _rcon(self) -> sqlite3.Connection:
+        con = getattr(self._local, "con", None)
+        if con is None:
+            con = _connect(self.path)
+            con.execute("PRAGMA query_only=1")
+            self._local.con = con
+        return con
+
+    def read(self, sql: str, params=()) -> list[sqlite3.Row]:
+        return self._rcon().execute(sql, params).fetchall()
+
+    def job(self, job_id: str) -> dict | None:
+        rows = self.read("SELECT * FROM jobs WHERE id=?", (job_id,))
+        return dict(rows[0]) if rows else None
+
+    def jobs(self, *, status: str | None = None, limit: int = 100, offset: int = 0) -> list[dict]:
+        cols = ", ".join(c for c in JOB_COLUMNS if c != "scene")
+        if status:
+            rows = self.read(f"SELECT {cols} FROM jobs WHERE status=? ORDER BY seq DESC "
+                             "LIMIT ? OFFSET ?", (status, limit, offset))
+        else:
+            rows = self.read(f"SELECT {cols} FROM jobs ORDER BY seq DESC LIMIT ? OFFSET ?",
+                             (limit, offset))
+        return [dict(r) for r in rows]
+
+    def count(self, status: str) -> int:
+        return self.read("SELECT COUNT(*) FROM jobs WHERE status=?", (status,))[0][0]
+
+    def events(self, job_id: str, after: int = 0, limit: int = 1000) -> list[sqlite3.Row]:
+        return self.read("SELECT id, kind, key, data FROM events WHERE job_id=? AND id>? "
+                         "ORDER BY id LIMIT ?", (job_id, after, limit))
+
+    def events_of_kind(self, job_id: str, kind: str) -> list[sqlite3.Row]:
+        return self.read("SELECT id, key, data FROM events WHERE job_id=? AND kind=? "
+                         "ORDER BY id", (job_id, kind))
+
+    def keys(self, job_id: str) -> set[str]:
+        rows = self.read("SELECT key FROM events WHERE job_id=? AND key IS NOT NULL "
+                         "UNION SELECT 'snapfile:' || k FROM snapshots WHERE job_id=?",
+                         (job_id, job_id))
+        return {r[0] for r in rows}
+
+    def snapshots(self, job_id: str) -> list[dict]:
+        rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
+                         "ORDER BY k", (job_id,))
+        return [dict(r) for r in rows]
+
+    def snapshot(self, job_id: str, k: int) -> dict | None:
+        rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
+                         "AND k=?", (job_id, k))
+        return dict(rows[0]) if rows else None
+
+    def job_dir(self, job_id: str) -> Path:
+        """The folder of a job's files; ``job_id`` is server-made (hex), never client text."""
+        if not job_id.isalnum():
+            raise ValueError("bad job id")
+        return self.data_dir / "jobs" / job_id
+
+
+# -- write helpers (run on the writer thread) -------------------------------------------------
+def insert_event(con: sqlite3.Connection, job_id: str, kind: str, data: str,
+                 key: str | None = None) -> int | None:
+    """Append an event; a keyed event that is already stored is skipped (returns None)."""
+    cur = con.execute("INSERT OR IGNORE INTO events (job_id, kind, key, created_at, data) "
+                      "VALUES (?, ?, ?, ?, ?)", (job_id, kind, key, time.time(), data))
+    return cur.lastrowid if cur.rowcount else None
+
+
+def update_job(con: sqlite3.Connection, job_id: str, **fields) -> None:
+    if not fields:
+        return
+    bad = set(fields) - set(JOB_COLUMNS)
+    if bad:
+        raise KeyError(f"unknown job columns {bad}")
+    sets = ", ".join(f"{k}=?" for k in fields)
+    con.execute(f"UPDATE jobs SET {sets} WHERE id=?", (*fields.values(), job_id))
+
+
+def status_event(con: sqlite3.Connection, job_id: str, status: str, **extra) -> None:
+    update_job(con, job_id, status=status)
+    insert_event(con, job_id, "status", json.dumps({"status": status, **extra}))
+
+
+def write_file_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)

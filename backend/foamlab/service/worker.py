@@ -1,0 +1,105 @@
+"""What a worker runs, whatever executes it (a local process now, a Dask worker later).
+
+:func:`run_task` runs one :class:`Task` through :func:`foamlab.api.stream` and hands each
+frame, as a plain message, to ``emit``; it never touches the database or the web process.
+Messages: ``("frame", kind, data)`` for engine frames (numpy arrays in snapshot data,
+``bytes`` in checkpoint data), then exactly one ``("end", error_text_or_None)``.
+:func:`process_main` is the loop of a local worker process: it warms numba up once, then
+takes tasks from its pipe until told to stop; a ``"cancel"`` message on the pipe is picked up
+by the engine's ``should_stop`` poll (every ~0.25 s of work).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass
+class Task:
+    """One run of a job: its validated scene (JSON dict), an optional checkpoint to resume."""
+
+    job_id: str
+    scene: dict
+    resume: bytes | None = None
+    checkpoint_every: float = 10.0
+    attempt: int = 1
+
+
+def warm_up() -> float:
+    """Run a tiny scene touching every kernel (pair list, effects, removal, G*), so the
+    numba cache is loaded (or compiled and stored) before real jobs come. Returns seconds."""
+    from foamlab.api import run
+    from foamlab.presets import get_preset
+
+    t0 = time.perf_counter()
+    s = get_preset("quick")
+    s.update(name="warm-up", n=40)
+    s["stages"][2]["until"] = {"n_below": 35, "t_star": 0.3}
+    s["probes"]["gstar"]["at_t_star"] = [0.1]
+    s["probes"]["gstar"]["omega"]["points"] = 4
+    s["output"]["snapshots"] = 3
+    run(s)
+    return time.perf_counter() - t0
+
+
+def run_task(task: Task, emit: Callable[[tuple], None],
+             should_stop: Callable[[], bool] | None = None) -> None:
+    """Run ``task``, emitting its frames then one ``("end", error)`` message."""
+    from foamlab.api import stream
+
+    try:
+        for fr in stream(task.scene, should_stop=should_stop,
+                         checkpoint_every=task.checkpoint_every, resume=task.resume):
+            emit(("frame", fr.kind, fr.data))
+    except Exception as exc:  # noqa: BLE001 - reported as the job's error text
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
+        emit(("end", f"{type(exc).__name__}: {exc}{where}"))
+        return
+    emit(("end", None))
+
+
+def _watch_parent(ppid: int) -> None:
+    """Exit when the web process is gone (also after SIGKILL), so no orphan keeps running."""
+    while True:
+        if os.getppid() != ppid:
+            os._exit(3)
+        time.sleep(0.3)
+
+
+def process_main(conn, ppid: int, warm: bool) -> None:
+    """Entry point of a local worker process (started with the ``spawn`` method)."""
+    threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
+    info = {"pid": os.getpid(), "warm_s": None}
+    try:
+        if warm:
+            info["warm_s"] = warm_up()
+    except Exception as exc:  # noqa: BLE001 - the worker still runs; report it
+        info["warm_error"] = f"{type(exc).__name__}: {exc}"
+    conn.send(("ready", info))
+    cancelled = False
+
+    def should_stop() -> bool:
+        nonlocal cancelled
+        while conn.poll():
+            msg = conn.recv()
+            if msg == "cancel":
+                cancelled = True
+        return cancelled
+
+    try:
+        while True:
+            msg = conn.recv()
+            if msg == "cancel":
+                continue  # a cancel that arrived after its task ended
+            if msg == "stop" or msg is None:
+                return
+            cancelled = False
+            run_task(msg, conn.send, should_stop)
+    except (EOFError, BrokenPipeError, ConnectionResetError, KeyboardInterrupt):
+        return

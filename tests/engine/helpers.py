@@ -1,0 +1,26 @@
+"""Small scene builders shared by the engine tests."""
+
+import numpy as np
+
+
+def explicit_scene(box, positions, radii, stages, **extra):
+    sc = {
+        "initial": {"box": list(map(float, box)),
+                    "positions": np.asarray(positions, dtype=float).tolist(),
+                    "radii": list(map(float, radii))},
+        "stages": stages,
+        "output": {"snapshots": 2},
+    }
+    for k, v in extra.items():
+        sc[k] = v
+    return sc
+
+
+def pair_energy(x, rad, box, f0, tilt=0.0):
+    """Brute-force Durian energy sum_(i<j) (f0/2) s (1 - d/s)^2."""
+    from foamlab.engine.geometry import brute_force_contacts
+
+    p, r = brute_force_contacts(x, rad, box, tilt)
+    d = np.sqrt((r**2).sum(1))
+    s = rad[p[:, 0]] + rad[p[:, 1]]
+    return float((0.5 * f0 * s * (1 - d / s) ** 2).sum())

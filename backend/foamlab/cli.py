@@ -155,6 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 _EXTRA_COMMANDS: list = []
 
+from .service.serve import register as _register_serve  # noqa: E402  (foamlab serve)
+
+_EXTRA_COMMANDS.append(_register_serve)
+
 
 def main(argv=None) -> int:
     ap = build_parser()

@@ -49,6 +49,8 @@ class Settings(BaseSettings):
     max_attempts: int = Field(3, ge=1, description="runs of one job across crashes before it fails")
     warm_up: bool = Field(True, description="run a tiny scene in each worker at start")
     executor: str = Field("local", description="job executor: 'local' (processes)")
+    allowed_hosts: list[str] = Field(default_factory=list,
+                                     description="Host headers accepted; empty: automatic")
 
     @property
     def db_path(self) -> Path:
@@ -58,3 +60,12 @@ class Settings(BaseSettings):
     def auth_required(self) -> bool:
         """State changes need the bearer token when one is set (always off loopback)."""
         return self.token is not None
+
+
+def effective_allowed_hosts(settings: Settings) -> list[str] | None:
+    """Host headers accepted (guards a loopback-bound lab against DNS rebinding); None: any."""
+    if settings.allowed_hosts:
+        return list(settings.allowed_hosts)
+    if is_loopback(settings.host):
+        return ["127.0.0.1", "localhost", "::1", "[::1]"]
+    return None

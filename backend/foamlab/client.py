@@ -1,0 +1,252 @@
+"""A Python client for the lab (``foamlab serve``), over httpx.
+
+    from foamlab.client import Client
+    from foamlab.presets import get_preset
+
+    with Client("http://127.0.0.1:8000") as lab:
+        job = lab.submit(get_preset("quick"))            # or lab.submit(preset="quick")
+        for ev in lab.events(job["id"]):                  # live; resumes after a drop
+            if ev.event == "series":
+                print(ev.data["row"]["t_star"], ev.data["row"]["N"])
+        s = lab.series(job["id"])                         # column -> numpy array
+        spectra = lab.gstar(job["id"])                    # list of dicts, numpy arrays
+        snap = lab.snapshot(job["id"], -1)                # positions [n, dim], radii, ids
+        lab.archive(job["id"], "quick.zip")               # the run folder as one file
+
+``events`` reconnects by itself with ``Last-Event-ID`` when the connection drops (also
+across a server restart), so the events it yields have no gaps and no repeats.
+This module needs only httpx and numpy; it does not import the service.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+SERIES_INT_COLUMNS = ("N",)
+TERMINAL = ("completed", "failed", "cancelled")
+
+
+class LabError(RuntimeError):
+    """An error answer of the lab: ``status`` (HTTP code) and ``detail`` (its JSON)."""
+
+    def __init__(self, status: int, detail):
+        self.status, self.detail = status, detail
+        super().__init__(f"HTTP {status}: {detail}")
+
+
+@dataclass
+class Event:
+    """One Server-Sent Event: ``id`` (increasing), ``event`` (status, progress, series,
+    snapshot, gstar, done) and ``data`` (parsed JSON)."""
+
+    id: int
+    event: str
+    data: dict
+
+    def snapshot(self) -> dict:
+        """A snapshot event's arrays (float32 positions [n, dim], radii, int32 ids)."""
+        return decode_snapshot(self.data)
+
+
+def decode_snapshot(data: dict | str) -> dict:
+    """Decode the compact snapshot form of the event stream (base64 little-endian float32
+    positions [n, dim] and radii, int32 ids); other keys are returned as they are."""
+    d = json.loads(data) if isinstance(data, str) else dict(data)
+    if d.get("encoding") != "base64":
+        return d
+    shape = [int(s) for s in d["shape"]]
+    d["positions"] = np.frombuffer(base64.b64decode(d["positions"]), "<f4").reshape(shape)
+    d["radii"] = np.frombuffer(base64.b64decode(d["radii"]), "<f4")
+    d["ids"] = np.frombuffer(base64.b64decode(d["ids"]), "<i4")
+    return d
+
+
+class Client:
+    """The lab's HTTP API as Python calls. ``token``: the bearer token of a lab bound to a
+    non-loopback address (``foamlab serve --host 0.0.0.0`` prints where it is)."""
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", *, token: str | None = None,
+                 timeout: float = 30.0, transport: httpx.BaseTransport | None = None):
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self.http = httpx.Client(base_url=base_url.rstrip("/"), headers=headers,
+                                 timeout=timeout, transport=transport)
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.http.close()
+
+    # -- plumbing ---------------------------------------------------------------------------
+    def _call(self, method: str, url: str, **kw) -> httpx.Response:
+        r = self.http.request(method, url, **kw)
+        if r.status_code >= 400:
+            try:
+                detail = r.json().get("detail", r.text)
+            except ValueError:
+                detail = r.text
+            raise LabError(r.status_code, detail)
+        return r
+
+    def _json(self, method: str, url: str, **kw):
+        return self._call(method, url, **kw).json()
+
+    # -- jobs -------------------------------------------------------------------------------
+    def health(self) -> dict:
+        return self._json("GET", "/api/health")
+
+    def presets(self) -> dict:
+        return self._json("GET", "/api/presets")["presets"]
+
+    def submit(self, scene: dict | str | None = None, *, preset: str | None = None) -> dict:
+        """Queue a scene (dict or JSON text) or a named preset; returns the job."""
+        if (scene is None) == (preset is None):
+            raise ValueError("give a scene or a preset name")
+        if preset is not None:
+            return self._json("POST", "/api/jobs", params={"preset": preset})
+        body = scene if isinstance(scene, str) else json.dumps(scene, allow_nan=False)
+        return self._json("POST", "/api/jobs", content=body,
+                          headers={"Content-Type": "application/json"})
+
+    def job(self, job_id: str) -> dict:
+        return self._json("GET", f"/api/jobs/{job_id}")
+
+    def jobs(self, status: str | None = None, limit: int = 100) -> list[dict]:
+        params = {"limit": limit, **({"status": status} if status else {})}
+        return self._json("GET", "/api/jobs", params=params)["jobs"]
+
+    def cancel(self, job_id: str) -> dict:
+        return self._json("POST", f"/api/jobs/{job_id}/cancel")
+
+    def events(self, job_id: str, *, last_event_id: int | None = None,
+               reconnect: bool = True, retry_for: float = 60.0) -> Iterator[Event]:
+        """Follow the job's events to its end (``done``). After a dropped connection it
+        reconnects with the last id seen, for up to ``retry_for`` seconds of failures."""
+        last = last_event_id
+        failing_since = None
+        while True:
+            headers = {"Accept": "text/event-stream"}
+            if last is not None:
+                headers["Last-Event-ID"] = str(last)
+            try:
+                with self.http.stream("GET", f"/api/jobs/{job_id}/events", headers=headers,
+                                      timeout=httpx.Timeout(30.0, read=60.0)) as r:
+                    if r.status_code >= 400:
+                        r.read()
+                        raise LabError(r.status_code, r.text)
+                    failing_since = None
+                    for ev in _parse_sse(r.iter_lines()):
+                        last = ev.id
+                        yield ev
+                        if ev.event == "done":
+                            return
+                # the server ended the stream without 'done' (it is shutting down): retry
+            except (httpx.TransportError, httpx.RemoteProtocolError):
+                if not reconnect:
+                    raise
+            if not reconnect:
+                return
+            now = time.monotonic()
+            failing_since = failing_since or now
+            if now - failing_since > retry_for:
+                raise LabError(503, f"lost the event stream of {job_id} for {retry_for} s")
+            time.sleep(0.5)
+
+    def wait(self, job_id: str, timeout: float | None = None) -> dict:
+        """Block until the job has ended; returns the job. Raises TimeoutError."""
+        t0 = time.monotonic()
+        while True:
+            job = self.job(job_id)
+            if job["status"] in TERMINAL:
+                return job
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"job {job_id} still {job['status']} after {timeout} s")
+            try:
+                for ev in self.events(job_id, reconnect=False):
+                    if ev.event == "done":
+                        break
+                    if timeout is not None and time.monotonic() - t0 > timeout:
+                        break
+            except httpx.TransportError:
+                time.sleep(0.5)
+
+    # -- results ----------------------------------------------------------------------------
+    def series(self, job_id: str) -> dict[str, np.ndarray]:
+        """Series columns (SPEC §2 names) as numpy arrays (float64; N as int64)."""
+        d = self._json("GET", f"/api/jobs/{job_id}/series")
+        out = {}
+        for c in d["columns"]:
+            vals = [np.nan if v is None else v for v in d["series"][c]]
+            out[c] = np.array(vals, dtype=np.int64 if c in SERIES_INT_COLUMNS else np.float64)
+        return out
+
+    def snapshots(self, job_id: str) -> list[dict]:
+        return self._json("GET", f"/api/jobs/{job_id}/snapshots")
+
+    def snapshot(self, job_id: str, k: int = -1) -> dict[str, np.ndarray]:
+        """Snapshot ``k`` (negative: from the end) with full float64 arrays."""
+        if k < 0:
+            snaps = self.snapshots(job_id)
+            if not snaps:
+                raise LabError(404, "the job has no snapshots")
+            k = snaps[k]["index"]
+        r = self._call("GET", f"/api/jobs/{job_id}/snapshots/{k}", params={"format": "npz"})
+        with np.load(io.BytesIO(r.content), allow_pickle=False) as z:
+            return {key: z[key] for key in z.files}
+
+    def gstar(self, job_id: str) -> list[dict]:
+        """G*(omega) spectra; list values become numpy arrays."""
+        out = []
+        for s in self._json("GET", f"/api/jobs/{job_id}/gstar"):
+            out.append({k: np.array(v, dtype=float) if isinstance(v, list) else v
+                        for k, v in s.items()})
+        return out
+
+    def archive(self, job_id: str, path: str | Path) -> Path:
+        """Save the job's archive (zip of its run folder) to ``path``."""
+        path = Path(path)
+        with self.http.stream("GET", f"/api/jobs/{job_id}/archive") as r:
+            if r.status_code >= 400:
+                r.read()
+                raise LabError(r.status_code, r.text)
+            with open(path, "wb") as f:
+                for chunk in r.iter_bytes():
+                    f.write(chunk)
+        return path
+
+    def import_archive(self, path: str | Path) -> dict:
+        """Reopen an archive (or a zipped ``foamlab run`` folder) as a finished job."""
+        return self._json("POST", "/api/jobs/import", content=Path(path).read_bytes(),
+                          headers={"Content-Type": "application/zip"})
+
+
+def _parse_sse(lines) -> Iterator[Event]:
+    ev_id, ev_name, data = None, "message", []
+    for line in lines:
+        if line == "":
+            if data and ev_id is not None:
+                yield Event(int(ev_id), ev_name, json.loads("\n".join(data)))
+            ev_id, ev_name, data = None, "message", []
+            continue
+        if line.startswith(":"):
+            continue
+        field, _, value = line.partition(":")
+        value = value[1:] if value.startswith(" ") else value
+        if field == "id":
+            ev_id = value
+        elif field == "event":
+            ev_name = value
+        elif field == "data":
+            data.append(value)

@@ -1,0 +1,51 @@
+"""Typed dependencies (``Annotated[..., Depends(...)]``), as in the full-stack template."""
+
+from __future__ import annotations
+
+import re
+from typing import Annotated
+
+from fastapi import Depends, Header, HTTPException, Path, Request
+
+from ..core.config import Settings
+from ..core.security import token_ok
+from ..manager import JobManager
+
+JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+
+
+def get_manager(request: Request) -> JobManager:
+    return request.app.state.manager
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+ManagerDep = Annotated[JobManager, Depends(get_manager)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def require_token(settings: SettingsDep,
+                  authorization: Annotated[str | None, Header()] = None) -> None:
+    """State changes need ``Authorization: Bearer <token>`` when the lab has a token."""
+    if not token_ok(settings, authorization):
+        raise HTTPException(401, "a bearer token is required for this request",
+                            headers={"WWW-Authenticate": "Bearer"})
+
+
+TokenDep = Depends(require_token)
+
+
+def get_job(manager: ManagerDep,
+            job_id: Annotated[str, Path(description="job id (32 hex digits)")]) -> dict:
+    """The stored job; 404 for an unknown or malformed id (ids are server-made)."""
+    if not JOB_ID.match(job_id):
+        raise HTTPException(404, f"no job {job_id[:40]!r}")
+    job = manager.store.job(job_id)
+    if job is None:
+        raise HTTPException(404, f"no job {job_id!r}")
+    return job
+
+
+JobDep = Annotated[dict, Depends(get_job)]

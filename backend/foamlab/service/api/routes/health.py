@@ -1,0 +1,19 @@
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from foamlab import __version__
+
+from ...schemas import Health
+from ..deps import ManagerDep, SettingsDep
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=Health)
+def health(manager: ManagerDep, settings: SettingsDep) -> Health:
+    """Liveness and the worker pool's state."""
+    h = manager.health()
+    return Health(version=__version__, auth_required=settings.auth_required,
+                  **{k: h[k] for k in ("status", "uptime_s", "queued", "running", "executor",
+                                       "workers", "ready", "busy")})

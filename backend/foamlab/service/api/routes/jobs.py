@@ -1,0 +1,240 @@
+"""Jobs: submit, list, read, cancel, and their results (series, snapshots, G*, archive)."""
+
+from __future__ import annotations
+
+import io
+import json
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, PlainTextResponse
+from starlette.background import BackgroundTask
+
+from foamlab.engine.observables import SERIES_COLUMNS
+from foamlab.output import format_value
+from foamlab.presets import PRESETS, get_preset
+from foamlab.scene import SceneError, load_scene
+
+from ... import archive as archive_mod
+from ...manager import NotCancellable, QueueFull
+from ...payloads import compact_snapshot
+from ...schemas import JobList, JobPublic, SeriesPublic, SnapshotInfo
+from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+
+class BadBody(Exception):
+    def __init__(self, status: int, detail):
+        self.status, self.detail = status, detail
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed in a scene (JSON has no NaN or infinity)")
+
+
+def _depth_ok(obj, limit: int) -> bool:
+    stack = [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if d > limit:
+            return False
+        if isinstance(o, dict):
+            stack.extend((v, d + 1) for v in o.values())
+        elif isinstance(o, list):
+            # long flat arrays (positions) are common: only nested containers go on the stack
+            stack.extend((v, d + 1) for v in o if isinstance(v, dict | list))
+    return True
+
+
+def parse_json_body(body: bytes, content_type: str | None, max_depth: int):
+    """Strict JSON: no NaN/Infinity, bounded nesting; raises :class:`BadBody` (4xx)."""
+    ctype = (content_type or "").split(";")[0].strip().lower()
+    if ctype and ctype != "application/json" and not ctype.endswith("+json"):
+        raise BadBody(415, f"send the scene as application/json, not {ctype[:60]!r}")
+    if not body.strip():
+        raise BadBody(422, [{"field": "(body)", "msg": "the body is empty; send a scene"}])
+    try:
+        data = json.loads(body, parse_constant=_reject_constant)
+    except RecursionError:
+        raise BadBody(422, [{"field": "(body)", "msg": "JSON nested too deeply"}]) from None
+    except UnicodeDecodeError:
+        raise BadBody(400, "the body is not UTF-8 text") from None
+    except json.JSONDecodeError as exc:
+        raise BadBody(400, f"malformed JSON: {exc.msg} at line {exc.lineno} column "
+                           f"{exc.colno}") from None
+    except ValueError as exc:  # NaN/Infinity, huge integers
+        raise BadBody(422, [{"field": "(body)", "msg": str(exc)[:200]}]) from None
+    if not _depth_ok(data, max_depth):
+        raise BadBody(422, [{"field": "(body)",
+                             "msg": f"JSON nested deeper than {max_depth} levels"}])
+    return data
+
+
+def _scene_from(data, max_n: int):
+    try:
+        return load_scene(data, max_n=max_n)
+    except SceneError as exc:
+        raise BadBody(422, [{"field": loc, "msg": msg} for loc, msg in exc.errors]) from None
+    except (TypeError, ValueError, OverflowError) as exc:  # pragma: no cover - defensive
+        raise BadBody(422, [{"field": "(scene)", "msg": str(exc)[:200]}]) from None
+
+
+@router.post("", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
+             openapi_extra={"requestBody": {"required": False, "content": {
+                 "application/json": {"schema": {"$ref": "/api/schema/scene"}}},
+                 "description": "the scene (SPEC §5); or none with ?preset=NAME"}})
+async def create_job(request: Request, manager: ManagerDep, settings: SettingsDep,
+                     response: Response,
+                     preset: Annotated[str | None, Query(description="run a named preset",
+                                                         max_length=100)] = None) -> JobPublic:
+    """Queue a scene. 422 names the bad field; 413 too large; 429 when the queue is full."""
+    body = await request.body()
+    try:
+        if preset is not None:
+            if preset not in PRESETS:
+                raise BadBody(422, [{"field": "preset", "msg": f"unknown preset; known: "
+                                                               f"{', '.join(PRESETS)}"}])
+            if body.strip():
+                raise BadBody(422, [{"field": "(body)",
+                                     "msg": "give a scene body or ?preset, not both"}])
+            data = get_preset(preset)
+        else:
+            data = parse_json_body(body, request.headers.get("content-type"),
+                                   settings.max_json_depth)
+        scene = await run_in_threadpool(_scene_from, data, settings.max_n)
+    except BadBody as exc:
+        raise HTTPException(exc.status, exc.detail) from None
+    try:
+        row = await run_in_threadpool(manager.submit, scene)
+    except QueueFull as exc:
+        raise HTTPException(429, str(exc), headers={"Retry-After": "10"}) from None
+    response.headers["Location"] = f"/api/jobs/{row['id']}"
+    return JobPublic.from_row(row)
+
+
+@router.get("", response_model=JobList)
+def list_jobs(manager: ManagerDep,
+              status: Annotated[Literal["queued", "running", "completed", "failed",
+                                        "cancelled"] | None, Query()] = None,
+              limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+              offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
+    """Jobs, newest first."""
+    rows = manager.store.jobs(status=status, limit=limit, offset=offset)
+    return JobList(jobs=[JobPublic.from_row(r, full=False) for r in rows], count=len(rows))
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def read_job(job: JobDep) -> JobPublic:
+    """One job: status, progress 0..1, timestamps, error text, summary when finished."""
+    return JobPublic.from_row(job)
+
+
+@router.post("/{job_id}/cancel", response_model=JobPublic, dependencies=[TokenDep])
+def cancel_job(job: JobDep, manager: ManagerDep) -> JobPublic:
+    """Cancel: a queued job at once; a running one within 2 s (status then 'cancelled')."""
+    try:
+        row = manager.cancel(job["id"])
+    except NotCancellable as exc:
+        raise HTTPException(409, str(exc)) from None
+    return JobPublic.from_row(row)
+
+
+@router.get("/{job_id}/scene")
+def job_scene(job: JobDep) -> dict:
+    """The validated scene the job runs (defaults filled in)."""
+    return json.loads(job["scene"])
+
+
+@router.get("/{job_id}/provenance")
+def job_provenance(job: JobDep) -> dict:
+    """Versions, machine, timings (once the job has finished)."""
+    return json.loads(job["provenance"]) if job["provenance"] else {}
+
+
+def series_rows(manager, job_id: str) -> list[dict]:
+    rows = [json.loads(r["data"]) for r in manager.store.events_of_kind(job_id, "series")]
+    rows.sort(key=lambda d: d["index"])
+    return [d["row"] for d in rows]
+
+
+@router.get("/{job_id}/series", response_model=SeriesPublic,
+            responses={200: {"content": {"text/csv": {}}}})
+def job_series(job: JobDep, manager: ManagerDep,
+               format: Annotated[Literal["json", "csv"], Query()] = "json"):
+    """R(t), N(t), z(t), ...: SPEC §2 columns, one row per output time (so far)."""
+    rows = series_rows(manager, job["id"])
+    if format == "csv":
+        out = io.StringIO()
+        out.write(",".join(SERIES_COLUMNS) + "\r\n")
+        for r in rows:
+            out.write(",".join("nan" if r[c] is None else format_value(r[c])
+                               for c in SERIES_COLUMNS) + "\r\n")
+        return PlainTextResponse(out.getvalue(), media_type="text/csv")
+    return SeriesPublic(columns=list(SERIES_COLUMNS), rows=len(rows),
+                        series={c: [r[c] for r in rows] for c in SERIES_COLUMNS})
+
+
+@router.get("/{job_id}/snapshots", response_model=list[SnapshotInfo])
+def job_snapshots(job: JobDep, manager: ManagerDep) -> list[SnapshotInfo]:
+    """Every stored snapshot (the event stream carries a throttled subset)."""
+    base = f"/api/jobs/{job['id']}/snapshots"
+    return [SnapshotInfo(index=s["k"], t=s["t"], t_star=s["t_star"], n=s["n"],
+                         url=f"{base}/{s['k']}") for s in manager.store.snapshots(job["id"])]
+
+
+@router.get("/{job_id}/snapshots/{k}", responses={200: {"content": {
+    "application/json": {}, "application/octet-stream": {}}}})
+def job_snapshot(job: JobDep, manager: ManagerDep, k: int,
+                 format: Annotated[Literal["json", "npz", "f32"], Query()] = "json"):
+    """Snapshot ``k``: ``json`` (float64 lists), ``npz`` (the stored file: positions [n, dim],
+    radii [n], ids [n], box, tilt, t, t_star, index) or ``f32`` (the compact form the event
+    stream uses: base64 little-endian float32/int32)."""
+    row = manager.store.snapshot(job["id"], k)
+    if row is None:
+        raise HTTPException(404, f"job has no snapshot {k}")
+    if format == "npz":
+        return FileResponse(manager.data_path(row["file"]), media_type="application/octet-stream",
+                            filename=f"snapshot_{k:04d}.npz")
+    meta, arrays = manager.snapshot_arrays(job["id"], k)
+    if format == "f32":
+        return Response(compact_snapshot(job["id"], meta, arrays, inline=True),
+                        media_type="application/json")
+    return {**meta, "positions": arrays["positions"].tolist(),
+            "radii": arrays["radii"].tolist(), "ids": arrays["ids"].tolist()}
+
+
+@router.get("/{job_id}/gstar")
+def job_gstar(job: JobDep, manager: ManagerDep) -> list[dict]:
+    """G*(omega) spectra as in gstar.json (SPEC §6), in the order they were taken."""
+    spectra = [json.loads(r["data"]) for r in manager.store.events_of_kind(job["id"], "gstar")]
+    spectra.sort(key=lambda d: d["index"])
+    return spectra
+
+
+@router.get("/{job_id}/archive", responses={200: {"content": {"application/zip": {}}}})
+def job_archive(job: JobDep, manager: ManagerDep) -> FileResponse:
+    """One zip file holding the CLI's run folder (scene.json, series.csv, summary.json,
+    gstar.json, snapshots/*.npz, radius_pdf.json) plus provenance.json and job.json."""
+    path, tmp = archive_mod.build_archive(manager, job)
+    return FileResponse(path, media_type="application/zip",
+                        filename=f"foamlab-job-{job['id']}.zip",
+                        background=BackgroundTask(tmp.cleanup))
+
+
+@router.post("/import", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/zip": {"schema": {"type": "string", "format": "binary"}}}}})
+async def import_archive(request: Request, manager: ManagerDep,
+                         response: Response) -> JobPublic:
+    """Reopen a result: an archive from ``/archive`` or a zipped CLI run folder becomes a
+    finished job (origin 'imported') that the dashboard and the API read like any other."""
+    body = await request.body()
+    try:
+        row = await run_in_threadpool(archive_mod.import_archive, manager, body)
+    except archive_mod.ArchiveError as exc:
+        raise HTTPException(422, [{"field": "(archive)", "msg": str(exc)}]) from None
+    response.headers["Location"] = f"/api/jobs/{row['id']}"
+    return JobPublic.from_row(row)
+

@@ -1,0 +1,36 @@
+"""Where the static dashboard lives: ``frontend/`` beside the source tree, or the package data
+``foamlab/_frontend`` of an installed wheel. None when neither has an ``index.html``."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+
+def frontend_dir() -> Path | None:
+    here = Path(__file__).resolve().parent  # backend/foamlab/service
+    candidates = [here.parents[2] / "frontend"]
+    try:
+        candidates.append(Path(str(resources.files("foamlab") / "_frontend")))
+    except (ModuleNotFoundError, TypeError):  # pragma: no cover
+        pass
+    for c in candidates:
+        if (c / "index.html").is_file():
+            return c
+    return None
+
+
+FALLBACK_PAGE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>foamlab</title>
+<style>body{font-family:system-ui,sans-serif;max-width:42rem;margin:3rem auto;padding:0 1rem}
+code{background:#f3f3f3;padding:0 .2em}</style></head>
+<body><h1>foamlab</h1>
+<p>The lab is running. The dashboard is not installed here yet; use the API:</p>
+<ul>
+<li><a href="/docs">/docs</a> &mdash; the HTTP API (OpenAPI), try requests in the browser</li>
+<li><a href="/api/health">/api/health</a>, <a href="/api/jobs">/api/jobs</a>,
+<a href="/api/presets">/api/presets</a>, <a href="/api/schema/scene">/api/schema/scene</a></li>
+</ul>
+<p>From Python: <code>from foamlab.client import Client</code> (see docs/service.md).</p>
+</body></html>
+"""

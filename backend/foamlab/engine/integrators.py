@@ -102,12 +102,28 @@ class _Base:
             box, tilt = dyn.box_at(state.t, state.box, state.tilt)
             state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
         if dyn.needs_pairs:
-            dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True)
+            if dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True) and \
+                    dyn.pairs.wants_sort(state.n):
+                self._reorder(dyn.pairs.cell_order, state)
+                dyn.pairs.build(state.x, state.rad, state.box, state.tilt, wrap=True)
         ev = dyn.evaluate(state.t, state.x, state.rad, state.box, state.tilt, self.fx, self.fv,
                           check_pairs=False)
         self.energy = ev.energy
 
     def _prepare(self, state: State) -> None:
+        pass
+
+    def _reorder(self, perm: np.ndarray, state: State) -> None:
+        """Permute the bubbles (memory order only; ``ids`` keep their identity)."""
+        state.x = np.ascontiguousarray(state.x[perm])
+        state.vol = state.vol[perm]
+        state.rad = state.rad[perm]
+        state.ids = state.ids[perm]
+        self.fx = np.ascontiguousarray(self.fx[perm])
+        self.fv = self.fv[perm]
+        self._reorder_history(perm)
+
+    def _reorder_history(self, perm: np.ndarray) -> None:
         pass
 
     def state_dict(self) -> dict:
@@ -262,6 +278,11 @@ class PC2(_Base):
         if not clipped:
             self.h = h * grow
         return h
+
+    def _reorder_history(self, perm: np.ndarray) -> None:
+        if self.fx_prev is not None:
+            self.fx_prev = np.ascontiguousarray(self.fx_prev[perm])
+            self.fv_prev = self.fv_prev[perm]
 
     def state_dict(self) -> dict:
         d = super().state_dict()

@@ -135,6 +135,10 @@ def max_shift(x, x_ref, rad, rad_ref):
     return best
 
 
+SORT_MIN_N = 4096
+SORT_EVERY = 10
+
+
 def box_matrix(box: np.ndarray, tilt: float) -> np.ndarray:
     """H with the lattice vectors as columns: (Lx,0[,0]), (tilt*Ly, Ly[,0]), (0,0,Lz)."""
     h = np.diag(np.asarray(box, dtype=np.float64))
@@ -152,7 +156,7 @@ def perpendicular_widths(box: np.ndarray, tilt: float) -> np.ndarray:
 class PairList:
     """Verlet list of candidate contacts; rebuilt by :meth:`ensure` when it may be stale.
 
-    Attributes (valid after a build): ``pi, pj`` [p] int32, ``m`` [p, dim] int32 image vectors,
+    Attributes (valid after a build): ``pi, pj`` [p] int32, ``m`` [p, dim] int8 image vectors,
     ``n_builds`` number of builds so far.
     """
 
@@ -163,7 +167,8 @@ class PairList:
         self.n_builds = 0
         self.pi = np.empty(0, np.int32)
         self.pj = np.empty(0, np.int32)
-        self.m = np.empty((0, 2), np.int32)
+        self.m = np.empty((0, 2), np.int8)
+        self.cell_order = np.empty(0, np.int64)
         self._cap = 0
         self._x_ref = None
         self._rad_ref = None
@@ -206,6 +211,7 @@ class PairList:
             s[:, 2] = xw[:, 2] / box[2]
         np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
         cell_of, start, order = _build_cells(s, ncell)
+        self.cell_order = order  # particles in cell order: a space-filling-ish sort
         cap = max(self._cap, 8 * n, 16)
         while True:
             count, pi, pj, m = _pairs_from_cells(
@@ -220,7 +226,9 @@ class PairList:
             # images of the given (unwrapped) positions: x = xw + H k  =>  m += k_i - k_j
             k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int32)
             m = m + k[self.pi] - k[self.pj]
-        self.m = np.ascontiguousarray(m, dtype=np.int32)
+        if m.size and int(np.abs(m).max()) > 127:
+            raise OverflowError("pair image vector beyond int8: positions drifted > 100 boxes")
+        self.m = np.ascontiguousarray(m, dtype=np.int8)
         self._x_ref = x.copy()
         self._rad_ref = np.array(rad, dtype=np.float64, copy=True)
         self._box_ref = box.copy()
@@ -260,6 +268,11 @@ class PairList:
             return False
         self.build(x, rad, box, tilt, wrap=wrap)
         return True
+
+    def wants_sort(self, n: int) -> bool:
+        """Reorder bubbles in memory by cell after this build? (every SORT_EVERY builds for
+        large N: keeps the pair loop's memory access local as bubbles wander.)"""
+        return n >= SORT_MIN_N and self.n_builds % SORT_EVERY == 1
 
     def drop_particle(self, k: int) -> None:
         """Forget bubble k and renumber the rest (after a removal); stays valid."""

@@ -30,7 +30,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from .base import Effect, Evaluation
 
@@ -53,34 +60,42 @@ class ShearParams(BaseModel):
     rate: float | None = Field(
         None, description="steady shear: strain rate gamma_dot (1/time), non-zero"
     )
-    gamma0: float | None = Field(
-        None, description="oscillatory shear: strain amplitude, non-zero (needs omega)"
-    )
     omega: float | None = Field(
         None, gt=0, description="oscillatory shear: angular frequency in 1/time (needs gamma0)"
     )
+    # declared after omega, and validated even when absent, so that a missing or zero gamma0
+    # is reported at its own field (the scene's error paths come from pydantic's locations)
+    gamma0: float | None = Field(
+        None, validate_default=True,
+        description="oscillatory shear: strain amplitude, non-zero (needs omega)",
+    )
+
+    @field_validator("gamma0")
+    @classmethod
+    def _amplitude(cls, v, info: ValidationInfo):
+        if v is None:
+            if info.data.get("omega") is not None and info.data.get("rate") is None:
+                raise ValueError("oscillatory shear needs gamma0 with omega")
+        elif v == 0.0:
+            raise ValueError("must be non-zero (leave 'shear' out for no shear)")
+        return v
 
     @model_validator(mode="after")
     def _one_mode(self):
-        steady = self.rate is not None
-        if steady and (self.gamma0 is not None or self.omega is not None):
-            raise ValueError(
-                "rate: give either rate (steady shear) or gamma0 and omega (oscillatory), "
-                "not both"
-            )
-        if steady and self.rate == 0.0:
-            raise ValueError("rate: must be non-zero (leave 'shear' out for no shear)")
-        if not steady:
-            if self.gamma0 is None and self.omega is None:
+        if self.rate is not None:
+            if self.gamma0 is not None or self.omega is not None:
                 raise ValueError(
-                    "give either rate (steady shear) or gamma0 and omega (oscillatory shear)"
+                    "rate: give either rate (steady shear) or gamma0 and omega (oscillatory), "
+                    "not both"
                 )
-            if self.omega is None:
-                raise ValueError("omega: oscillatory shear needs omega with gamma0")
-            if self.gamma0 is None:
-                raise ValueError("gamma0: oscillatory shear needs gamma0 with omega")
-            if self.gamma0 == 0.0:
-                raise ValueError("gamma0: must be non-zero (leave 'shear' out for no shear)")
+            if self.rate == 0.0:
+                raise ValueError("rate: must be non-zero (leave 'shear' out for no shear)")
+        elif self.gamma0 is None and self.omega is None:
+            raise ValueError(
+                "give either rate (steady shear) or gamma0 and omega (oscillatory shear)"
+            )
+        elif self.omega is None:
+            raise ValueError("omega: oscillatory shear needs omega with gamma0")
         return self
 
     @property

@@ -44,7 +44,8 @@ def test_forces_are_minus_energy_gradient(dim, rng):
     pl = PairList(0.01)
     pl.build(x, rad, box, 0.0)
     v = np.zeros_like(x)
-    e = elastic_rates(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, f0, 1.0, v)
+    r, d, s = pl.geometry(x, rad, box, 0.0)
+    e = elastic_rates(r, d, s, pl.pi, pl.pj, f0, 1.0, v)
     assert e == pytest.approx(pair_energy(x, rad, box, f0), rel=1e-12)
     h = 1e-7
     for i in rng.choice(n, 8, replace=False):

@@ -54,7 +54,7 @@ class StageDynamics:
         pl = self.pairs
         if self.needs_pairs and check_pairs:
             pl.ensure(x, rad, box, tilt)
-        ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m)
+        ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m, pl)
         if self.moves_positions:
             dx[:] = 0.0
         if self.moves_volumes:

@@ -169,6 +169,7 @@ class PairList:
         self.pj = np.empty(0, np.int32)
         self.m = np.empty((0, 2), np.int8)
         self.cell_order = np.empty(0, np.int64)
+        self._geom = None
         self._cap = 0
         self._x_ref = None
         self._rad_ref = None
@@ -179,6 +180,16 @@ class PairList:
     @property
     def n_pairs(self) -> int:
         return int(self.pi.shape[0])
+
+    def geometry(self, x, rad, box, tilt):
+        """(r [p, dim], d [p], s [p]) of the listed pairs for this state, in reused buffers."""
+        p, dim = self.n_pairs, x.shape[1]
+        if self._geom is None or self._geom[1].shape[0] != p or self._geom[0].shape[1] != dim:
+            self._geom = (np.empty((p, dim)), np.empty(p), np.empty(p))
+        r, d, s = self._geom
+        pair_geometry(x, rad, self.pi, self.pj, self.m, np.asarray(box, dtype=np.float64),
+                      float(tilt), r, d, s)
+        return r, d, s
 
     def build(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
               wrap: bool = False) -> None:
@@ -301,6 +312,41 @@ class PairList:
         sc = d["nl_scalars"]
         self._tilt_ref, self._rmax_ref = float(sc[0]), float(sc[1])
         self.n_builds, self._cap = int(sc[2]), int(sc[3])
+
+
+@njit(cache=True)
+def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
+    """For every listed pair: r_ij [p, dim], d = |r_ij| [p], s = R_i + R_j [p] (in place).
+
+    Computed once per right-hand-side evaluation and shared by the effects that need it.
+    """
+    dim = x.shape[1]
+    lx = box[0]
+    ly = box[1]
+    sh = tilt * ly
+    if dim == 2:
+        for q in range(pi.shape[0]):
+            i = pi[q]
+            j = pj[q]
+            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+            r[q, 0] = rx
+            r[q, 1] = ry
+            d[q] = math.sqrt(rx * rx + ry * ry)
+            s[q] = rad[i] + rad[j]
+    else:
+        lz = box[2]
+        for q in range(pi.shape[0]):
+            i = pi[q]
+            j = pj[q]
+            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+            r[q, 0] = rx
+            r[q, 1] = ry
+            r[q, 2] = rz
+            d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
+            s[q] = rad[i] + rad[j]
 
 
 @njit(cache=True)

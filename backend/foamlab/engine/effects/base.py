@@ -49,7 +49,16 @@ class Evaluation:
     pi: np.ndarray
     pj: np.ndarray
     m: np.ndarray
+    pairs: Any = None
     energy: float = 0.0
+    _geom: Any = None
+
+    def geometry(self):
+        """(r_ij [p, dim], d [p], s = R_i + R_j [p]) of the listed pairs, computed once per
+        evaluation (shared by the effects that need it)."""
+        if self._geom is None:
+            self._geom = self.pairs.geometry(self.x, self.rad, self.box, self.tilt)
+        return self._geom
 
 
 class Effect:

@@ -7,8 +7,6 @@ Pair law (SPEC §1, Durian PRL 75, 4780 (1995), doi:10.1103/PhysRevLett.75.4780)
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
 from .base import Effect, Evaluation
@@ -24,67 +22,33 @@ def harmonic_overlap(d, s, f0):
 
 
 @njit(cache=True)
-def elastic_rates(x, rad, pi, pj, m, box, tilt, f0, mu0, dx):
-    """Add ``F_i / mu0`` to dx [n, dim] for every listed pair in contact; return total energy.
+def elastic_rates(r, d, s, pi, pj, f0, mu0, dx):
+    """Add ``F_i / mu0`` to dx [n, dim] for every listed pair (r_ij [p, dim], d [p],
+    s = R_i + R_j [p]); return the total elastic energy.
 
     Branch-free over the listed pairs (a pair out of contact contributes exactly 0): measured
     1.35x faster than skipping them, since contact/no-contact is unpredictable.
     Coincident centres (d = 0) are pushed apart along +x (a deterministic choice).
     """
-    dim = x.shape[1]
-    inv_mu = 1.0 / mu0
-    lx = box[0]
-    ly = box[1]
-    sh = tilt * ly
+    dim = dx.shape[1]
+    c = f0 / mu0
     energy = 0.0
-    if dim == 2:
-        for q in range(pi.shape[0]):
-            i = pi[q]
-            j = pj[q]
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            s = rad[i] + rad[j]
-            d = math.sqrt(rx * rx + ry * ry)
-            xi = max(1.0 - d / s, 0.0)
-            energy += 0.5 * f0 * s * xi * xi
-            if d > 1e-14 * s:
-                g = f0 * inv_mu * xi / d
-                gx = g * rx
-                gy = g * ry
-            else:
-                gx = f0 * inv_mu * xi
-                gy = 0.0
-            dx[i, 0] -= gx
-            dx[i, 1] -= gy
-            dx[j, 0] += gx
-            dx[j, 1] += gy
-    else:
-        lz = box[2]
-        for q in range(pi.shape[0]):
-            i = pi[q]
-            j = pj[q]
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
-            s = rad[i] + rad[j]
-            d = math.sqrt(rx * rx + ry * ry + rz * rz)
-            xi = max(1.0 - d / s, 0.0)
-            energy += 0.5 * f0 * s * xi * xi
-            if d > 1e-14 * s:
-                g = f0 * inv_mu * xi / d
-                gx = g * rx
-                gy = g * ry
-                gz = g * rz
-            else:
-                gx = f0 * inv_mu * xi
-                gy = 0.0
-                gz = 0.0
-            dx[i, 0] -= gx
-            dx[i, 1] -= gy
-            dx[i, 2] -= gz
-            dx[j, 0] += gx
-            dx[j, 1] += gy
-            dx[j, 2] += gz
+    for q in range(pi.shape[0]):
+        i = pi[q]
+        j = pj[q]
+        dq = d[q]
+        sq = s[q]
+        xi = max(1.0 - dq / sq, 0.0)
+        energy += 0.5 * f0 * sq * xi * xi
+        if dq > 1e-14 * sq:
+            g = c * xi / dq
+            for k in range(dim):
+                gk = g * r[q, k]
+                dx[i, k] -= gk
+                dx[j, k] += gk
+        else:
+            dx[i, 0] -= c * xi
+            dx[j, 0] += c * xi
     return energy
 
 
@@ -96,7 +60,5 @@ class Elastic(Effect):
     needs_pairs = True
 
     def add_rates(self, ev: Evaluation, dx, dv) -> None:
-        c = self.consts
-        ev.energy = elastic_rates(
-            ev.x, ev.rad, ev.pi, ev.pj, ev.m, ev.box, ev.tilt, c.f0, c.mu0, dx
-        )
+        r, d, s = ev.geometry()
+        ev.energy = elastic_rates(r, d, s, ev.pi, ev.pj, self.consts.f0, self.consts.mu0, dx)

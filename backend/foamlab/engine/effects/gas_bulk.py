@@ -19,22 +19,15 @@ from .gas_film import contact_area
 
 
 @njit(cache=True)
-def free_surface(x, rad, pi, pj, m, box, tilt, out):
+def free_surface(d, pi, pj, rad, dim, out):
     """out[i] = max(S_i - sum_j A_ij, 0): the free surface of each bubble."""
-    n, dim = x.shape
+    n = rad.shape[0]
     for i in range(n):
         out[i] = 2.0 * math.pi * rad[i] if dim == 2 else 4.0 * math.pi * rad[i] ** 2
-    sh = tilt * box[1]
     for q in range(pi.shape[0]):
         i = pi[q]
         j = pj[q]
-        rx = x[j, 0] - x[i, 0] + m[q, 0] * box[0] + m[q, 1] * sh
-        ry = x[j, 1] - x[i, 1] + m[q, 1] * box[1]
-        d2 = rx * rx + ry * ry
-        if dim == 3:
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
-            d2 += rz * rz
-        a = contact_area(math.sqrt(d2), rad[i], rad[j], dim)
+        a = contact_area(d[q], rad[i], rad[j], dim)
         out[i] -= a
         out[j] -= a
     for i in range(n):
@@ -69,5 +62,6 @@ class GasBulk(Effect):
 
     def add_rates(self, ev: Evaluation, dx, dv) -> None:
         a = np.empty(ev.rad.shape[0])
-        free_surface(ev.x, ev.rad, ev.pi, ev.pj, ev.m, ev.box, ev.tilt, a)
+        _, d, _ = ev.geometry()
+        free_surface(d, ev.pi, ev.pj, ev.rad, ev.x.shape[1], a)
         bulk_rates(ev.rad, a, self.consts.gas_bulk_ratio * self.consts.k_film, dv)

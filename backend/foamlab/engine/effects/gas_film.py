@@ -34,28 +34,19 @@ def contact_area(d, ri, rj, dim):
 
 
 @njit(cache=True)
-def film_rates(x, rad, pi, pj, m, box, tilt, k_film, dv):
-    """Add the film flux of every touching listed pair to dv [n]."""
-    dim = x.shape[1]
-    lx = box[0]
-    ly = box[1]
-    sh = tilt * ly
+def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
+    """Add the film flux of every touching listed pair to dv [n] (d, s as in the pair
+    geometry)."""
     for q in range(pi.shape[0]):
+        if d[q] >= s[q]:
+            continue
         i = pi[q]
         j = pj[q]
-        rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-        ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-        d2 = rx * rx + ry * ry
-        if dim == 3:
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
-            d2 += rz * rz
         ri = rad[i]
         rj = rad[j]
-        s = ri + rj
-        if d2 >= s * s or ri <= 0.0 or rj <= 0.0:
+        if ri <= 0.0 or rj <= 0.0:
             continue
-        a = contact_area(math.sqrt(d2), ri, rj, dim)
-        flux = k_film * a * (1.0 / rj - 1.0 / ri)
+        flux = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
         dv[i] += flux
         dv[j] -= flux
 
@@ -69,4 +60,5 @@ class GasFilm(Effect):
     exchanges_gas = True
 
     def add_rates(self, ev: Evaluation, dx, dv) -> None:
-        film_rates(ev.x, ev.rad, ev.pi, ev.pj, ev.m, ev.box, ev.tilt, self.consts.k_film, dv)
+        _, d, s = ev.geometry()
+        film_rates(d, s, ev.pi, ev.pj, ev.rad, self.consts.k_film, ev.x.shape[1], dv)

@@ -34,6 +34,51 @@ def axpy(a, x, y):
         yf[k] += a * xf[k]
 
 
+@njit(cache=True)
+def ab2_predict(y, f, f_old, ha, hb, out):
+    """out = y + ha f + hb f_old (flattened; AB2 with ha = h(1 + r/2), hb = -h r/2)."""
+    yf, ff, fo, of = y.reshape(-1), f.reshape(-1), f_old.reshape(-1), out.reshape(-1)
+    for k in range(yf.shape[0]):
+        of[k] = yf[k] + (ha * ff[k] + hb * fo[k])
+
+
+@njit(cache=True)
+def trapezoid_correct(y, f, fp, half_h, yp, out):
+    """out = y + h/2 (f + fp); returns max |yp - out|."""
+    yf, ff, fpf, ypf, of = y.reshape(-1), f.reshape(-1), fp.reshape(-1), yp.reshape(-1), \
+        out.reshape(-1)
+    err = 0.0
+    for k in range(yf.shape[0]):
+        v = yf[k] + half_h * (ff[k] + fpf[k])
+        of[k] = v
+        e = abs(ypf[k] - v)
+        if e > err:
+            err = e
+    return err
+
+
+@njit(cache=True)
+def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
+    """Corrected volumes and radii; returns (min corrected volume, max |R_p - R_c|)."""
+    c = 1.0 / math.pi if dim == 2 else 3.0 / (4.0 * math.pi)
+    vmin = math.inf
+    err = 0.0
+    for i in range(vol.shape[0]):
+        v = vol[i] + half_h * (f[i] + fp[i])
+        v_out[i] = v
+        if v < vmin:
+            vmin = v
+        if v > 0.0:
+            r = math.sqrt(v * c) if dim == 2 else (v * c) ** (1.0 / 3.0)
+        else:
+            r = 0.0
+        r_out[i] = r
+        e = abs(rp[i] - r)
+        if e > err:
+            err = e
+    return vmin, err
+
+
 class StepSizeFloor(RuntimeError):
     """The adaptive step fell below its floor: the run cannot proceed at this tolerance."""
 
@@ -224,39 +269,28 @@ class PC2(_Base):
             else:
                 a, b = 1.0, 0.0
             # predictor (AB2; Euler on the first step of a history)
+            fxo = self.fx_prev if b != 0.0 else self.fx
+            fvo = self.fv_prev if b != 0.0 else self.fv
             if mx:
-                np.multiply(self.fx, h * a, out=xp)
-                if b != 0.0:
-                    xp += (h * b) * self.fx_prev
-                xp += x
+                ab2_predict(x, self.fx, fxo, h * a, h * b, xp)
             else:
                 xp[:] = x
             if mv:
-                np.multiply(self.fv, h * a, out=vp)
-                if b != 0.0:
-                    vp += (h * b) * self.fv_prev
-                vp += vol
+                ab2_predict(vol, self.fv, fvo, h * a, h * b, vp)
                 radii_from_volumes(vp, state.dim, rp)
             else:
                 vp[:] = vol
                 rp[:] = rad
             dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
-            # corrector (trapezoid)
+            # corrector (trapezoid) and the error estimate |predicted - corrected|
             err = 0.0
             if mx:
-                np.add(self.fx, self._fxp, out=xc)
-                xc *= 0.5 * h
-                xc += x
-                err = float(np.max(np.abs(xp - xc), initial=0.0))
+                err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
             if mv:
-                np.add(self.fv, self._fvp, out=vc)
-                vc *= 0.5 * h
-                vc += vol
-                if vc.size and float(vc.min()) < 0.0:
-                    err = math.inf  # a volume would turn negative: shrink the step
-                else:
-                    radii_from_volumes(vc, state.dim, rc)
-                    err = max(err, float(np.max(np.abs(rp - rc), initial=0.0)))
+                vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp, vc,
+                                                       rc, state.dim)
+                # a volume that would turn negative: shrink the step
+                err = math.inf if vmin < 0.0 else max(err, rerr)
             err /= self.r_in
             if err <= self.tol:
                 break

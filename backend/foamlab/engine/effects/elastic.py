@@ -42,10 +42,17 @@ def elastic_rates(r, d, s, pi, pj, f0, mu0, dx):
         energy += 0.5 * f0 * sq * xi * xi
         if dq > 1e-14 * sq:
             g = c * xi / dq
-            for k in range(dim):
-                gk = g * r[q, k]
-                dx[i, k] -= gk
-                dx[j, k] += gk
+            # components written out: a loop over dim measured 1.5x slower in 2D
+            gx = g * r[q, 0]
+            gy = g * r[q, 1]
+            dx[i, 0] -= gx
+            dx[i, 1] -= gy
+            dx[j, 0] += gx
+            dx[j, 1] += gy
+            if dim == 3:
+                gz = g * r[q, 2]
+                dx[i, 2] -= gz
+                dx[j, 2] += gz
         else:
             dx[i, 0] -= c * xi
             dx[j, 0] += c * xi

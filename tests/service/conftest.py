@@ -7,8 +7,7 @@ import pytest
 
 from .labserver import LabServer
 
-LIMITS = {"FOAMLAB_MAX_N": "20000", "FOAMLAB_MAX_BODY_BYTES": str(2 * 2**20),
-          "FOAMLAB_CHECKPOINT_EVERY": "2"}
+LIMITS = {"FOAMLAB_MAX_N": "20000", "FOAMLAB_MAX_BODY_BYTES": str(2 * 2**20)}
 
 
 @pytest.fixture(scope="session")

@@ -66,6 +66,7 @@ class Health(BaseModel):
     workers: int
     ready: int
     busy: int
+    worker_pids: list[int] = Field(default_factory=list)
     auth_required: bool
 
 

@@ -52,14 +52,17 @@ def run_task(task: Task, emit: Callable[[tuple], None],
     """Run ``task``, emitting its frames then one ``("end", error)`` message."""
     from foamlab.api import stream
 
+    frames = 0
     try:
         for fr in stream(task.scene, should_stop=should_stop,
                          checkpoint_every=task.checkpoint_every, resume=task.resume):
+            frames += 1
             emit(("frame", fr.kind, fr.data))
     except Exception as exc:  # noqa: BLE001 - reported as the job's error text
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" (at {tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
-        emit(("end", f"{type(exc).__name__}: {exc}{where}"))
+        prefix = "cannot resume from the checkpoint: " if task.resume and not frames else ""
+        emit(("end", f"{prefix}{type(exc).__name__}: {exc}{where}"))
         return
     emit(("end", None))
 

@@ -15,5 +15,6 @@ def health(manager: ManagerDep, settings: SettingsDep) -> Health:
     """Liveness and the worker pool's state."""
     h = manager.health()
     return Health(version=__version__, auth_required=settings.auth_required,
+                  worker_pids=[p for p in h.get("pids", []) if p is not None],
                   **{k: h[k] for k in ("status", "uptime_s", "queued", "running", "executor",
                                        "workers", "ready", "busy")})

@@ -150,6 +150,11 @@ class _StageBase(Strict):
             block = getattr(self, name)
             if block is not None and name not in self.effects:
                 raise ValueError(f"{name}: parameters given but '{name}' is not in effects")
+            if block is None and name in self.effects:
+                try:  # an effect whose parameters all have defaults may omit its block
+                    setattr(self, name, REGISTRY[name].Params())
+                except ValidationError:
+                    raise ValueError(f"{name}: parameters missing for '{name}'") from None
         if "compress" not in self.effects and self.until is None:
             raise ValueError("until: a stage without compress needs a stop condition")
         return self
@@ -251,9 +256,7 @@ class Scene(Strict):
             if gas and self.physics.epsilon <= 0:
                 raise ValueError(f"stages[{k}]: gas exchange needs physics.epsilon > 0")
             comp = getattr(st, "compress", None)
-            if "compress" in st.effects:
-                if comp is None:
-                    raise ValueError(f"stages[{k}].compress: parameters missing")
+            if comp is not None:
                 if comp.phi_start is not None and (self.initial is not None or k > 0):
                     raise ValueError(
                         f"stages[{k}].compress.phi_start: only the first stage of a generated "
@@ -279,7 +282,8 @@ class SceneError(ValueError):
         super().__init__("; ".join(f"{loc}: {msg}" for loc, msg in errors))
 
 
-_FIELD_PREFIX = re.compile(r"^([a-z_]+(?:\.[a-z_]+|\[\d+\])*): (.+)$", re.S)
+_FIELD_PREFIX = re.compile(r"^([a-z_][a-z0-9_]*(?:\.[a-z_][a-z0-9_]*|\[\d+\])*): (.+)$",
+                           re.S)
 
 
 def format_loc(loc: tuple) -> str:

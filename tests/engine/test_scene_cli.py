@@ -27,7 +27,7 @@ BAD = [
     ({"stages": [{"effects": ["elastic"], "until": {}}]}, "stages[0].until"),
     ({"stages": [{"effects": ["elastic"], "until": {"t": 1},
                   "compress": {"rate": 1}}]}, "stages[0].compress"),
-    ({"stages": [{"effects": ["elastic", "compress"]}]}, "stages[0].compress"),
+    ({"stages": [{"effects": ["elastic", "shear"], "until": {"t": 1}}]}, "stages[0].shear"),
     ({"stages": [{"effects": ["elastic", "elastic"], "until": {"t": 1}}]}, "stages[0].effects"),
     ({"n": 10**9}, "n"),
     ({"initial": {"box": [1, 1], "positions": [[0.5, 0.5]], "radii": [0.1, 0.2]}},

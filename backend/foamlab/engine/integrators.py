@@ -147,10 +147,14 @@ class _Base:
             box, tilt = dyn.box_at(state.t, state.box, state.tilt)
             state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
         if dyn.needs_pairs:
-            if dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True) and \
-                    dyn.pairs.wants_sort(state.n):
-                self._reorder(dyn.pairs.cell_order, state)
-                dyn.pairs.build(state.x, state.rad, state.box, state.tilt, wrap=True)
+            if dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True):
+                if dyn.deformers and dyn.pairs.wrapped_any:
+                    # an affine background velocity depends on position: a bubble moved to
+                    # another image makes the stored f_{n-1} inconsistent
+                    self._reorder_history(None)
+                if dyn.pairs.wants_sort(state.n):
+                    self._reorder(dyn.pairs.cell_order, state)
+                    dyn.pairs.build(state.x, state.rad, state.box, state.tilt, wrap=True)
         ev = dyn.evaluate(state.t, state.x, state.rad, state.box, state.tilt, self.fx, self.fv,
                           check_pairs=False)
         self.energy = ev.energy
@@ -168,7 +172,7 @@ class _Base:
         self.fv = self.fv[perm]
         self._reorder_history(perm)
 
-    def _reorder_history(self, perm: np.ndarray) -> None:
+    def _reorder_history(self, perm: np.ndarray | None) -> None:
         pass
 
     def state_dict(self) -> dict:
@@ -322,8 +326,11 @@ class PC2(_Base):
             self.h = h * self._growth(err)
         return h
 
-    def _reorder_history(self, perm: np.ndarray) -> None:
-        if self.fx_prev is not None:
+    def _reorder_history(self, perm: np.ndarray | None) -> None:
+        """Permute the stored f_{n-1} (or, with ``perm=None``, forget it)."""
+        if perm is None:
+            self.fx_prev = self.fv_prev = None
+        elif self.fx_prev is not None:
             self.fx_prev = np.ascontiguousarray(self.fx_prev[perm])
             self.fv_prev = self.fv_prev[perm]
 

@@ -170,6 +170,7 @@ class PairList:
         self.m = np.empty((0, 2), np.int8)
         self.cell_order = np.empty(0, np.int64)
         self._geom = None
+        self.wrapped_any = False  # did the last build move a bubble to another image?
         self._cap = 0
         self._x_ref = None
         self._rad_ref = None
@@ -200,7 +201,9 @@ class PairList:
         n, dim = x.shape
         box = np.asarray(box, dtype=np.float64)
         xw = wrap_positions(x, box, tilt)
+        self.wrapped_any = False
         if wrap:
+            self.wrapped_any = not np.array_equal(x, xw)
             x[:] = xw
         rmax = float(rad.max()) if n else 0.0
         cutoff = 2.0 * rmax + self.skin

@@ -89,7 +89,9 @@ def test_bad_request_gets_its_4xx(http, name, method, url, kw, status, field):
 
 
 def test_bad_last_event_id_and_finished_cancel(http):
-    jid = http.post("/api/jobs", json=small_scene(n=100, n_below=50)).json()["id"]
+    scene = small_scene(n=100, n_below=50)
+    scene["probes"] = {}
+    jid = http.post("/api/jobs", json=scene).json()["id"]
     r = http.get(f"/api/jobs/{jid}/events", headers={"Last-Event-ID": "abc"})
     assert r.status_code == 400
     assert wait_done(http, jid)["status"] == "completed"

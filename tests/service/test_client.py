@@ -14,7 +14,7 @@ from .labserver import small_scene
 def test_client_submit_follow_resume_and_fetch(lab, tmp_path):
     with Client(lab.url) as c:
         assert c.health()["status"] == "ok" and "quick" in c.presets()
-        job = c.submit(small_scene(seed=21))
+        job = c.submit(small_scene(seed=1))
         events = []
         for ev in c.events(job["id"]):
             events.append(ev)

@@ -29,7 +29,7 @@ def test_state_changes_need_the_token(guarded):
         assert anon.get("/api/jobs").status_code == 200  # reads stay open
         assert anon.get("/api/jobs").json()["count"] == 0  # nothing was created
     with guarded.client() as http:
-        r = http.post("/api/jobs", json=small_scene(n=100, n_below=50))
+        r = http.post("/api/jobs", json=small_scene(n=100, n_below=50, probes={}))
         assert r.status_code == 201
         jid = r.json()["id"]
         with httpx.Client(base_url=guarded.url, timeout=30) as anon:
@@ -48,7 +48,8 @@ def test_full_queue_answers_429_with_a_message(guarded):
         for jid in [*queued, running]:
             assert http.post(f"/api/jobs/{jid}/cancel").status_code == 200
         assert wait_done(http, running, timeout=10)["status"] == "cancelled"
-        assert http.post("/api/jobs", json=small_scene(n=100, n_below=50)).status_code == 201
+        again = http.post("/api/jobs", json=small_scene(n=100, n_below=50, probes={}))
+        assert again.status_code == 201
 
 
 def test_settings_from_environment_and_token_rules(tmp_path, monkeypatch):

@@ -1,5 +1,6 @@
 """Where the static dashboard lives: ``frontend/`` beside the source tree, or the package data
-``foamlab/_frontend`` of an installed wheel. None when neither has an ``index.html``."""
+``foamlab/_frontend`` of an installed wheel (:mod:`foamlab.frontend`, the dashboard's own
+module, knows both). None when neither has an ``index.html``."""
 
 from __future__ import annotations
 
@@ -8,6 +9,15 @@ from pathlib import Path
 
 
 def frontend_dir() -> Path | None:
+    try:
+        from foamlab.frontend import frontend_dir as _dashboard_dir
+    except ImportError:  # pragma: no cover - the dashboard module is not there
+        _dashboard_dir = None
+    if _dashboard_dir is not None:
+        try:
+            return _dashboard_dir()
+        except FileNotFoundError:
+            return None
     here = Path(__file__).resolve().parent  # backend/foamlab/service
     candidates = [here.parents[2] / "frontend"]
     try:
@@ -18,6 +28,18 @@ def frontend_dir() -> Path | None:
         if (c / "index.html").is_file():
             return c
     return None
+
+
+def add_dashboard_routes(app) -> None:
+    """The dashboard's extra routes (plotly.js from the installed plotly package)."""
+    try:
+        from foamlab.frontend import add_vendor_routes
+    except ImportError:  # pragma: no cover
+        return
+    try:
+        add_vendor_routes(app)
+    except FileNotFoundError:  # pragma: no cover - plotly missing: the page still loads
+        pass
 
 
 FALLBACK_PAGE = """<!doctype html>

@@ -18,7 +18,7 @@ from foamlab import __version__
 
 from .api.routes import events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
-from .frontend import FALLBACK_PAGE, frontend_dir
+from .frontend import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
 from .manager import JobManager
 
 log = logging.getLogger("foamlab.service")
@@ -135,6 +135,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     front = frontend_dir()
     if front is not None:
+        add_dashboard_routes(app)
         app.mount("/", StaticFiles(directory=front, html=True), name="dashboard")
     else:
         @app.get("/", include_in_schema=False)

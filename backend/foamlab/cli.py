@@ -159,6 +159,10 @@ from .service.serve import register as _register_serve  # noqa: E402  (foamlab s
 
 _EXTRA_COMMANDS.append(_register_serve)
 
+from .accuracy import register as _register_accuracy  # noqa: E402  (foamlab accuracy)
+
+_EXTRA_COMMANDS.append(_register_accuracy)
+
 
 def main(argv=None) -> int:
     ap = build_parser()

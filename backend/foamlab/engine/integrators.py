@@ -82,6 +82,14 @@ def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
 class StepSizeFloor(RuntimeError):
     """The adaptive step fell below its floor: the run cannot proceed at this tolerance."""
 
+    stop_reason = "step_floor"
+
+
+class UnstableStep(StepSizeFloor):
+    """A fixed step would drive a gas volume negative (a bubble vanishing within one step)."""
+
+    stop_reason = "unstable"
+
 
 class StepStats:
     """Counts of accepted and rejected steps and the extreme accepted step sizes."""
@@ -206,6 +214,11 @@ class Euler(_Base):
         if dyn.moves_positions:
             axpy(h, self.fx, state.x)
         if dyn.moves_volumes:
+            if state.n and float((state.vol + h * self.fv).min()) < 0.0:
+                raise UnstableStep(
+                    f"euler step dt={h:g} drives a gas volume negative at t={state.t:.6g} (a "
+                    f"bubble would vanish within one step); use a smaller integrator.dt or pc2"
+                )
             axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)
         state.t = state.t + h if not clipped else t_limit
@@ -285,17 +298,22 @@ class PC2(_Base):
             else:
                 vp[:] = vol
                 rp[:] = rad
-            dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
-            # corrector (trapezoid) and the error estimate |predicted - corrected|
-            err = 0.0
-            if mx:
-                err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
-            if mv:
-                vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp, vc,
-                                                       rc, state.dim)
-                # a volume that would turn negative: shrink the step
-                err = math.inf if vmin < 0.0 else max(err, rerr)
-            err /= self.r_in
+            if mv and vp.size and float(vp.min()) < 0.0:
+                # a predicted volume is negative: shrink the step without evaluating a state
+                # with vanished bubbles (two radii of 0 in one pair would give s = 0)
+                err = math.inf
+            else:
+                dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
+                # corrector (trapezoid) and the error estimate |predicted - corrected|
+                err = 0.0
+                if mx:
+                    err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
+                if mv:
+                    vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp,
+                                                           vc, rc, state.dim)
+                    # a volume that would turn negative: shrink the step
+                    err = math.inf if vmin < 0.0 else max(err, rerr)
+                err /= self.r_in
             if err <= self.tol:
                 break
             self.stats.rejected += 1

@@ -187,7 +187,10 @@ class Simulation:
             return "n_below"
         if until.steps is not None and ctx["steps"] >= until.steps:
             return "steps"
-        if until.relaxed is not None:
+        # the integrator's energy is that of the current state only once the stage has taken
+        # a step (before, it is 0 or left from another stage: a first-stage relax would end
+        # at once)
+        if until.relaxed is not None and ctx["steps"] > 0:
             e = self.integrator.energy
             if e < 1e-16 * st.n * self.consts.f0 * self.r_in:
                 return "relaxed"
@@ -311,9 +314,9 @@ class Simulation:
             while reason is None:
                 try:
                     self.integrator.step(dyn, self.state, self.stage_ctx["t_end"])
-                except StepSizeFloor as exc:
-                    self.ok, self.stop_reason, self.message = False, "step_floor", str(exc)
-                    reason = "step_floor"
+                except StepSizeFloor as exc:  # also UnstableStep (stop_reason "unstable")
+                    self.ok, self.stop_reason, self.message = False, exc.stop_reason, str(exc)
+                    reason = exc.stop_reason
                     break
                 self.stage_ctx["steps"] += 1
                 if dyn.moves_volumes:
@@ -358,7 +361,7 @@ class Simulation:
             self._end_stage(k, dyn, reason)
             if self.row_step != self.integrator.stats.accepted:
                 yield self._row()  # the stage's last state, unless just written
-            if reason in ("step_floor", "bubble_too_large", "cancelled"):
+            if reason in ("step_floor", "unstable", "bubble_too_large", "cancelled"):
                 break
             self.stage_index += 1
             self.stage_ctx = None

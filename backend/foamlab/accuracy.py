@@ -366,37 +366,39 @@ def write_csv(rows: list[dict], path: Path) -> None:
 
 
 def figure(rows: list[dict], title: str = "work–precision"):
-    """Plotly figure: error versus wall time (log–log), one panel per observable."""
+    """Plotly figure: error versus wall time (log–log), one panel per measure (the three
+    quantised series errors and the removal-time shift). Zero errors cannot be shown on a
+    log axis and are left out (the CSV has them)."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
-    labels = {"err_mean_R": "⟨R⟩(t*)", "err_N": "N(t*)", "err_z": "z(t*)"}
-    fig = make_subplots(rows=1, cols=3, subplot_titles=[labels[c] for c in ERROR_COLUMNS],
-                        shared_yaxes=True, horizontal_spacing=0.04)
+    panels = [("err_mean_R", "⟨R⟩(t*): max relative error"),
+              ("err_N", "N(t*): max relative error"),
+              ("err_z", "z(t*): max relative error"),
+              ("dt_star_removal", "removal times: max shift in t*")]
+    fig = make_subplots(rows=1, cols=len(panels), subplot_titles=[t for _, t in panels],
+                        horizontal_spacing=0.05)
     groups = [("pc2 (tol)", "tol", "tol", "#1f77b4", "circle"),
               ("euler (dt)", "dt", "dt", "#d62728", "square"),
               ("ε (vs smallest ε)", "epsilon", "epsilon", "#2ca02c", "diamond")]
-    for k, col in enumerate(ERROR_COLUMNS):
+    for k, (col, _) in enumerate(panels):
         for name, role, key, color, symbol in groups:
             sel = [r for r in rows if r["role"] == role and r["ok"]
-                   and r[col] is not None and np.isfinite(r[col])]
+                   and r.get(col) is not None and np.isfinite(r[col]) and r[col] > 0]
             if not sel:
                 continue
-            floor = 1e-16  # zero error (identical N) shown at the axis floor
             fig.add_trace(go.Scatter(
-                x=[r["wall_s"] for r in sel], y=[max(r[col], floor) for r in sel],
+                x=[r["wall_s"] for r in sel], y=[r[col] for r in sel],
                 mode="lines+markers+text", name=name, legendgroup=name, showlegend=(k == 0),
                 line={"color": color}, marker={"symbol": symbol, "size": 8},
                 text=[f"{r[key]:g}" for r in sel], textposition="top center",
                 textfont={"size": 9},
-                hovertemplate=f"{key}=%{{text}}<br>wall %{{x:.3g}} s<br>error %{{y:.3g}}"
-                              "<extra></extra>"))
+                hovertemplate=f"{key}=%{{text}}<br>wall %{{x:.3g}} s<br>%{{y:.3g}}"
+                              "<extra></extra>"), row=1, col=k + 1)
         fig.update_xaxes(type="log", title_text="wall time [s]", row=1, col=k + 1)
-    fig.update_yaxes(type="log", title_text="max relative error vs reference", row=1, col=1,
-                     exponentformat="power")
-    fig.update_yaxes(type="log", exponentformat="power")
-    fig.update_layout(title=title, width=1300, height=480, template="plotly_white",
-                      legend={"orientation": "h", "y": -0.22})
+        fig.update_yaxes(type="log", exponentformat="power", row=1, col=k + 1)
+    fig.update_layout(title=title, width=1500, height=480, template="plotly_white",
+                      legend={"orientation": "h", "y": -0.22}, font={"size": 11})
     return fig
 
 

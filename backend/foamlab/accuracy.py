@@ -231,8 +231,12 @@ def relative_errors(ref: dict, run: dict, dt_star: float) -> dict:
     out = {"grid_points": int(ts.size)}
     rel = {}
     for key in ("mean_R", "N", "z"):
-        den = np.maximum(np.abs(b[key]), 1e-300)
-        rel[key] = np.abs(s[key][sel] - b[key]) / den
+        a, ref_v = s[key][sel], b[key]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # relative error; where the reference is 0 (z of an unjammed state) it is 0 if
+            # the run is 0 too and undefined (inf) otherwise
+            rel[key] = np.where(ref_v != 0, np.abs(a - ref_v) / np.abs(ref_v),
+                                np.where(a == ref_v, 0.0, np.inf))
         out[f"err_{key}"] = float(rel[key].max()) if ts.size else math.nan
     same = s["N"][sel] == b["N"]
     out["err_mean_R_same_N"] = float(rel["mean_R"][same].max()) if same.any() else math.nan
@@ -259,7 +263,7 @@ def _row(method, tol, dt, epsilon, role, r, errs) -> dict:
     }
     for c in ERROR_COLUMNS + EXTRA_ERROR_COLUMNS:
         row[c] = errs.get(c, math.nan)
-    if method == "euler" and row["ok"] and max(row[c] for c in ERROR_COLUMNS) > 0.5:
+    if method == "euler" and row["ok"] and max(row["err_mean_R"], row["err_N"]) > 0.5:
         row["note"] = (row["note"] + "; " if row["note"] else "") + \
             "error above 50%: dt is beyond the stability limit of the elastic relaxation"
     return row

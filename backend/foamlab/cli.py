@@ -163,6 +163,10 @@ from .accuracy import register as _register_accuracy  # noqa: E402  (foamlab acc
 
 _EXTRA_COMMANDS.append(_register_accuracy)
 
+from .report import register as _register_report  # noqa: E402  (foamlab report)
+
+_EXTRA_COMMANDS.append(_register_report)
+
 
 def main(argv=None) -> int:
     ap = build_parser()

@@ -1,0 +1,99 @@
+// Small helpers around the lab's HTTP API (SPEC §6).
+
+export class ApiError extends Error {
+  constructor(status, detail) {
+    super(typeof detail === "string" ? detail : `HTTP ${status}`);
+    this.status = status;
+    this.detail = detail;
+  }
+  /** [{field, msg}] for a 422 naming fields; otherwise one entry. */
+  fieldErrors() {
+    if (Array.isArray(this.detail)) {
+      return this.detail.map((e) => ({
+        field: e.field ?? (Array.isArray(e.loc) ? e.loc.filter((x) => x !== "body").join(".") : "(scene)"),
+        msg: e.msg ?? String(e),
+      }));
+    }
+    return [{ field: "(scene)", msg: this.message }];
+  }
+}
+
+async function request(method, url, body, headers) {
+  const opts = { method, headers: { Accept: "application/json", ...(headers || {}) } };
+  if (body !== undefined) {
+    if (body instanceof Blob || body instanceof ArrayBuffer) {
+      opts.body = body;
+    } else {
+      opts.body = JSON.stringify(body);
+      opts.headers["Content-Type"] = "application/json";
+    }
+  }
+  const r = await fetch(url, opts);
+  const ctype = r.headers.get("content-type") || "";
+  const data = ctype.includes("json") ? await r.json() : await r.text();
+  if (!r.ok) throw new ApiError(r.status, data && data.detail !== undefined ? data.detail : data);
+  return data;
+}
+
+export const api = {
+  health: () => request("GET", "/api/health"),
+  presets: () => request("GET", "/api/presets"),
+  schema: () => request("GET", "/api/schema/scene"),
+  jobs: () => request("GET", "/api/jobs?limit=200"),
+  job: (id) => request("GET", `/api/jobs/${id}`),
+  scene: (id) => request("GET", `/api/jobs/${id}/scene`),
+  submit: (scene) => request("POST", "/api/jobs", scene),
+  cancel: (id) => request("POST", `/api/jobs/${id}/cancel`),
+  series: (id) => request("GET", `/api/jobs/${id}/series`),
+  gstar: (id) => request("GET", `/api/jobs/${id}/gstar`),
+  snapshots: (id) => request("GET", `/api/jobs/${id}/snapshots`),
+  snapshot: (id, k) => request("GET", `/api/jobs/${id}/snapshots/${k}?format=f32`),
+  importArchive: (blob) => request("POST", "/api/jobs/import", blob,
+                                   { "Content-Type": "application/zip" }),
+};
+
+export const TERMINAL = new Set(["completed", "failed", "cancelled"]);
+
+export function downloadText(name, text, type) {
+  const url = URL.createObjectURL(new Blob([text], { type: type || "text/plain" }));
+  const a = document.createElement("a");
+  a.href = url;
+  a.download = name;
+  document.body.appendChild(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+/** G* spectra as a long CSV: one row per (spectrum, omega). */
+export function gstarCsv(spectra) {
+  const lines = ["t,t_star,omega,omega_t_star,g_prime,g_double_prime,g0,g_aff,tau_r,damping"];
+  for (const s of spectra) {
+    s.omega.forEach((w, i) => {
+      lines.push([s.t, s.t_star, w, s.omega_t_star ? s.omega_t_star[i] : "", s.g_prime[i],
+                  s.g_double_prime[i], s.g0, s.g_aff, s.tau_r ?? "", s.damping].join(","));
+    });
+  }
+  return lines.join("\n") + "\n";
+}
+
+export function el(tag, attrs, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === null || v === undefined || v === false) continue;
+    if (k === "class") e.className = v;
+    else if (k === "text") e.textContent = v;
+    else if (k.startsWith("on")) e.addEventListener(k.slice(2), v);
+    else e.setAttribute(k, v === true ? "" : v);
+  }
+  for (const c of children) if (c !== null && c !== undefined) e.append(c);
+  return e;
+}
+
+export function fmtDuration(s) {
+  if (!Number.isFinite(s) || s < 0) return "?";
+  if (s < 60) return `${s.toFixed(s < 10 ? 1 : 0)} s`;
+  const m = Math.floor(s / 60), r = Math.round(s % 60);
+  if (m < 60) return `${m} min ${r} s`;
+  return `${Math.floor(m / 60)} h ${m % 60} min`;
+}

@@ -1,0 +1,85 @@
+// foamlab dashboard: wires the scene builder, the live view, the runs list and the
+// accuracy panel together. Plain ES modules, no build step.
+
+import { api } from "./api.js";
+import { Accuracy } from "./accuracy.js";
+import { Builder } from "./builder.js";
+import { Live } from "./live.js";
+import { Runs } from "./runs.js";
+
+const $ = (id) => document.getElementById(id);
+
+function banner(text) {
+  const b = $("banner");
+  b.textContent = text;
+  b.hidden = !text;
+}
+
+// ---- tabs (WAI-ARIA tabs pattern: arrow keys move between tabs) ---------------------------
+const TABS = ["live", "runs", "accuracy"];
+let active = "live";
+function selectTab(name, focus) {
+  active = name;
+  for (const t of TABS) {
+    const tab = $(`tab-${t}`), panel = $(`panel-${t}`);
+    const on = t === name;
+    tab.setAttribute("aria-selected", String(on));
+    tab.tabIndex = on ? 0 : -1;
+    panel.hidden = !on;
+    if (on && focus) tab.focus();
+  }
+  if (window.Plotly) {
+    for (const d of $(`panel-${name}`).querySelectorAll(".js-plotly-plot")) window.Plotly.Plots.resize(d);
+  }
+  if (name === "runs") runs.refresh().then(() => runs.drawOverlay());
+  if (name === "accuracy") accuracy.redraw();
+  history.replaceState(null, "", `#${name}`);
+}
+for (const t of TABS) {
+  const tab = $(`tab-${t}`);
+  tab.addEventListener("click", () => selectTab(t));
+  tab.addEventListener("keydown", (e) => {
+    const i = TABS.indexOf(t);
+    if (e.key === "ArrowRight") selectTab(TABS[(i + 1) % TABS.length], true);
+    else if (e.key === "ArrowLeft") selectTab(TABS[(i + TABS.length - 1) % TABS.length], true);
+    else if (e.key === "Home") selectTab(TABS[0], true);
+    else if (e.key === "End") selectTab(TABS[TABS.length - 1], true);
+    else return;
+    e.preventDefault();
+  });
+}
+
+// ---- parts ----------------------------------------------------------------------------
+const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); } });
+const runs = new Runs({ onOpen: (id) => { live.open(id); selectTab("live"); },
+                        isActive: () => active === "runs" });
+const accuracy = new Accuracy();
+const builder = new Builder($("scene-form"), {
+  onSubmitted: (job) => { live.open(job.id); selectTab("live"); runs.refresh(); },
+});
+
+if (window.__plotlyMissing || !window.Plotly) {
+  banner("plotly.js could not be loaded from /vendor/plotly.min.js: the plots are off. " +
+         "Is the Python package 'plotly' installed where the lab runs?");
+}
+
+async function health() {
+  const h = $("health");
+  try {
+    const d = await api.health();
+    h.textContent = `lab ${d.version || ""}: ${d.running} running, ${d.queued} queued, ${d.workers} workers`;
+    h.className = "health ok";
+  } catch {
+    h.textContent = "lab unreachable";
+    h.className = "health bad";
+  }
+}
+health();
+setInterval(health, 5000);
+
+builder.init().catch((err) => banner(`Could not load presets or the scene schema: ${err.message}`));
+live.restore();
+runs.refresh();
+const hash = location.hash.replace("#", "");
+selectTab(TABS.includes(hash) ? hash : "live");
+window.foamlab = { live, runs, builder, accuracy, selectTab };

@@ -1,0 +1,497 @@
+// Scene builder: a form over the scene JSON, driven by /api/schema/scene (SPEC §5).
+// Every input names its scene path in data-path ("stages[0].until.t"); a 422 from the lab
+// names the same paths, so its message lands next to the field.
+
+import { api, ApiError, downloadText, el } from "./api.js";
+
+const fmt = (v) => {
+  if (v === null || v === undefined) return "";
+  if (typeof v !== "number") return String(v);
+  const a = Math.abs(v);
+  if (a !== 0 && (a < 1e-3 || a >= 1e6)) {
+    const [m, e] = v.toExponential().split("e");
+    return `${parseFloat(m)}e${parseInt(e, 10)}`;
+  }
+  return String(v);
+};
+
+// ---- paths -------------------------------------------------------------------------------
+export function parsePath(p) {
+  const out = [];
+  for (const part of p.split(".")) {
+    const m = part.match(/^([^[\]]+)((?:\[\d+\])*)$/);
+    if (!m) return null;
+    out.push(m[1]);
+    for (const ix of m[2].matchAll(/\[(\d+)\]/g)) out.push(Number(ix[1]));
+  }
+  return out;
+}
+const getIn = (o, path) => parsePath(path).reduce((a, k) => (a == null ? undefined : a[k]), o);
+function setIn(o, path, v) {
+  const ks = parsePath(path);
+  let a = o;
+  ks.slice(0, -1).forEach((k, i) => {
+    if (a[k] == null || typeof a[k] !== "object") a[k] = typeof ks[i + 1] === "number" ? [] : {};
+    a = a[k];
+  });
+  a[ks[ks.length - 1]] = v;
+}
+function deleteIn(o, path) {
+  const ks = parsePath(path);
+  const parent = ks.slice(0, -1).reduce((a, k) => (a == null ? undefined : a[k]), o);
+  if (parent && typeof parent === "object") delete parent[ks[ks.length - 1]];
+}
+/** "stages[0].until" -> ["stages[0].until", "stages[0]", "stages"] */
+function ancestors(path) {
+  const out = [path];
+  let p = path;
+  while (true) {
+    const m = p.match(/^(.*)(\.[^.[\]]+|\[\d+\])$/);
+    if (!m || !m[1]) break;
+    p = m[1];
+    out.push(p);
+  }
+  return out;
+}
+
+// ---- schema ------------------------------------------------------------------------------
+let SCHEMA = null;
+function resolve(node) {
+  let nullable = false;
+  let n = node || {};
+  for (let guard = 0; guard < 8; guard++) {
+    if (n.$ref) {
+      n = { ...SCHEMA.$defs[n.$ref.split("/").pop()], ...Object.fromEntries(
+        Object.entries(n).filter(([k]) => k !== "$ref")) };
+    } else if (n.anyOf) {
+      const rest = n.anyOf.filter((x) => x.type !== "null");
+      nullable = nullable || rest.length < n.anyOf.length;
+      const { anyOf: _drop, ...meta } = n;
+      n = { ...meta, ...(rest[0] || {}) };
+    } else break;
+  }
+  return { ...n, nullable };
+}
+export function schemaAt(path) {
+  if (!SCHEMA) return null;
+  let node = resolve(SCHEMA);
+  for (const k of parsePath(path)) {
+    if (typeof k === "number") node = resolve(node.items);
+    else if (node.properties && node.properties[k]) node = resolve(node.properties[k]);
+    else return null;
+  }
+  return node;
+}
+/** Client-side check of one value against its schema node; a message or null. */
+function checkValue(node, v) {
+  if (!node || v === null || v === undefined) return null;
+  if (typeof v === "number") {
+    if (node.type === "integer" && !Number.isInteger(v)) return "must be a whole number";
+    if (node.minimum !== undefined && v < node.minimum) return `must be ≥ ${node.minimum}`;
+    if (node.maximum !== undefined && v > node.maximum) return `must be ≤ ${node.maximum}`;
+    if (node.exclusiveMinimum !== undefined && v <= node.exclusiveMinimum) return `must be > ${node.exclusiveMinimum}`;
+    if (node.exclusiveMaximum !== undefined && v >= node.exclusiveMaximum) return `must be < ${node.exclusiveMaximum}`;
+  }
+  if (node.enum && !node.enum.includes(v)) return `must be one of ${node.enum.join(", ")}`;
+  return null;
+}
+
+// ---- labels for generated fields ----------------------------------------------------------
+const LABELS = {
+  t: "t (μ₀/σ₀)", t_star: "t*", n_below: "N below", steps: "accepted steps",
+  rtol: "relaxed: rtol", window: "relaxed: window (steps)",
+  phi_start: "φ start (placement)", phi_target: "φ target (default φ)",
+  rate: "rate", gamma0: "γ₀ (amplitude)", omega: "ω (1/time)",
+};
+const EFFECT_HELP = {
+  elastic: "harmonic overlap forces + drag",
+  gas_film: "coarsening through films (t* runs)",
+  gas_bulk: "mean-field exchange through the liquid",
+  compress: "affine box rescaling to a target φ",
+  shear: "Lees–Edwards shear",
+};
+
+export class Builder {
+  constructor(form, { onSubmitted }) {
+    this.form = form;
+    this.onSubmitted = onSubmitted;
+    this.scene = {};
+    this.presets = {};
+    this.lastGstar = null;
+    this.uid = 0;
+  }
+
+  async init() {
+    const [schema, presets] = await Promise.all([api.schema(), api.presets()]);
+    SCHEMA = schema;
+    this.presets = presets.presets || presets;
+    const sel = this.form.querySelector("#preset");
+    sel.replaceChildren(...Object.entries(this.presets).map(([k, s]) =>
+      el("option", { value: k, text: `${k} — ${s.name}` })));
+    sel.value = "quick" in this.presets ? "quick" : Object.keys(this.presets)[0];
+    sel.addEventListener("change", () => this.load(structuredClone(this.presets[sel.value])));
+    this.applySchemaHints();
+    this.form.addEventListener("input", (e) => this.onInput(e));
+    this.form.addEventListener("change", (e) => this.onInput(e));
+    this.form.addEventListener("submit", (e) => { e.preventDefault(); this.submit(); });
+    this.form.querySelector("#add-stage").addEventListener("click", () => {
+      this.scene.stages = this.scene.stages || [];
+      this.scene.stages.push({ effects: ["elastic"], until: { t: 100 } });
+      this.render();
+      this.form.querySelector(`[data-path="stages[${this.scene.stages.length - 1}]"] input`)?.focus();
+    });
+    this.form.querySelector("#f-gstar-on").addEventListener("change", (e) => {
+      this.scene.probes = this.scene.probes || {};
+      if (e.target.checked) {
+        this.scene.probes.gstar = this.lastGstar || { at_t_star: [1, 3, 10], damping: "contact",
+          omega: { min: 1e-5, max: 10, points: 40 } };
+      } else {
+        this.lastGstar = this.scene.probes.gstar;
+        delete this.scene.probes.gstar;
+      }
+      this.render();
+    });
+    this.form.querySelector("#json-apply").addEventListener("click", () => this.applyJson());
+    this.form.querySelector("#json-copy").addEventListener("click", () =>
+      downloadText("scene.json", JSON.stringify(this.scene, null, 2), "application/json"));
+    this.load(structuredClone(this.presets[sel.value]));
+  }
+
+  /** Field titles/ranges from the schema (descriptions become tooltips). */
+  applySchemaHints() {
+    for (const inp of this.form.querySelectorAll("[data-path]")) {
+      if (!["INPUT", "SELECT"].includes(inp.tagName)) continue;
+      const node = schemaAt(inp.dataset.path);
+      if (node && node.description && !inp.title) inp.title = node.description;
+    }
+  }
+
+  load(scene) {
+    this.scene = scene;
+    this.lastGstar = null;
+    this.clearErrors();
+    this.render();
+  }
+
+  render() {
+    const s = this.scene;
+    for (const inp of this.form.querySelectorAll("[data-path]")) {
+      if (!["INPUT", "SELECT"].includes(inp.tagName) || inp.closest("#stages")) continue;
+      if (inp === document.activeElement && inp.dataset.dirty) continue;
+      const v = getIn(s, inp.dataset.path);
+      inp.value = inp.dataset.type === "floatlist" ? (v || []).map(fmt).join(", ") : fmt(v);
+    }
+    const method = getIn(s, "integrator.method") || "pc2";
+    for (const f of this.form.querySelectorAll("[data-show]")) f.hidden = f.dataset.show !== method;
+    const gOn = !!getIn(s, "probes.gstar");
+    this.form.querySelector("#f-gstar-on").checked = gOn;
+    for (const inp of this.form.querySelectorAll("#gstar-fields input, #gstar-fields select")) {
+      inp.disabled = !gOn;
+    }
+    this.renderStages();
+    this.syncJson();
+  }
+
+  syncJson() {
+    const ta = this.form.querySelector("#scene-json");
+    if (ta !== document.activeElement) ta.value = JSON.stringify(this.scene, null, 2);
+  }
+
+  applyJson() {
+    const ta = this.form.querySelector("#scene-json");
+    try {
+      this.scene = JSON.parse(ta.value);
+      this.clearErrors();
+      this.render();
+    } catch (err) {
+      this.showErrors([{ field: "(json)", msg: `not valid JSON: ${err.message}` }]);
+    }
+  }
+
+  // ---- stages ---------------------------------------------------------------------------
+  renderStages() {
+    const box = this.form.querySelector("#stages");
+    const focusPath = document.activeElement?.dataset?.path || document.activeElement?.dataset?.effect;
+    const stageNode = schemaAt("stages[0]");
+    const effects = stageNode?.properties?.effects ? resolve(stageNode.properties.effects.items).enum
+      : ["elastic", "gas_film", "gas_bulk", "compress", "shear"];
+    const stages = this.scene.stages || [];
+    box.replaceChildren(...stages.map((st, k) => this.stageEl(st, k, effects, stages.length)));
+    if (!stages.length) {
+      box.append(el("p", { class: "help", text: "No stages: the given state is only measured (probes at t* = 0)." }));
+    }
+    if (focusPath) {
+      const again = box.querySelector(`[data-path="${focusPath}"], [data-effect="${focusPath}"]`);
+      if (again) again.focus();
+    }
+  }
+
+  stageEl(st, k, effects, count) {
+    const base = `stages[${k}]`;
+    const on = new Set(st.effects || []);
+    const idp = () => `sf${++this.uid}`;
+    const move = (d) => {
+      const arr = this.scene.stages;
+      [arr[k], arr[k + d]] = [arr[k + d], arr[k]];
+      this.render();
+    };
+    const head = el("div", { class: "stage-head" },
+      el("strong", { text: `Stage ${k + 1}` }),
+      el("button", { type: "button", class: "small", "aria-label": `move stage ${k + 1} up`,
+                     disabled: k === 0, onclick: () => move(-1) }, "↑"),
+      el("button", { type: "button", class: "small", "aria-label": `move stage ${k + 1} down`,
+                     disabled: k === count - 1, onclick: () => move(1) }, "↓"),
+      el("button", { type: "button", class: "small danger", "aria-label": `remove stage ${k + 1}`,
+                     onclick: () => { this.scene.stages.splice(k, 1); this.render(); } }, "✕"));
+    const effBox = el("div", { class: "effects", role: "group", "aria-label": `effects of stage ${k + 1}`,
+                               "data-path": `${base}.effects` });
+    for (const name of effects) {
+      const id = idp();
+      const cb = el("input", { type: "checkbox", id, "data-effect": `${base}:${name}`, checked: on.has(name) });
+      cb.addEventListener("change", () => this.toggleEffect(k, name, cb.checked));
+      effBox.append(el("label", { class: `effect${on.has(name) ? " on" : ""}`, for: id,
+                                  title: EFFECT_HELP[name] || name }, cb, name));
+    }
+    const offList = effects.filter((e) => !on.has(e));
+    const summary = el("div", { class: "effect-summary" },
+      `Runs ${[...on].join(" + ") || "nothing"}; off (cost nothing): ${offList.join(", ") || "none"}.`);
+    const div = el("div", { class: "stage", "data-path": base }, head, effBox, summary);
+    div.append(el("span", { class: "field-error", "data-err-slot": base }));
+
+    // parameter blocks of listed effects (compress, shear, ...)
+    const stageNode = schemaAt(base) || {};
+    for (const name of on) {
+      if (!stageNode.properties || !stageNode.properties[name]) continue;
+      const node = resolve(stageNode.properties[name]);
+      const grid = el("div", { class: "subgrid", "data-path": `${base}.${name}` },
+        el("div", { class: "subhead", text: `${name} parameters` }),
+        el("span", { class: "field-error", "data-err-slot": `${base}.${name}` }));
+      for (const [key, sub] of Object.entries(node.properties || {})) {
+        grid.append(this.genField(`${base}.${name}.${key}`, resolve(sub), key, name));
+      }
+      div.append(grid);
+    }
+    // stop conditions
+    const until = el("div", { class: "subgrid", "data-path": `${base}.until` },
+      el("div", { class: "subhead", text: on.has("compress") ? "until (optional: compress ends at the target φ)" : "until (first condition met ends the stage)" }),
+      el("span", { class: "field-error", "data-err-slot": `${base}.until` }));
+    const untilNode = schemaAt(`${base}.until`) || resolve({ $ref: "#/$defs/Until" });
+    for (const [key, sub] of Object.entries(untilNode.properties || {})) {
+      const r = resolve(sub);
+      if (r.type === "object") {
+        for (const [k2, s2] of Object.entries(r.properties || {})) {
+          until.append(this.genField(`${base}.until.${key}.${k2}`, resolve(s2), k2, "until",
+                                     `${base}.until.${key}`));
+        }
+      } else {
+        until.append(this.genField(`${base}.until.${key}`, r, key, "until"));
+      }
+    }
+    div.append(until);
+    return div;
+  }
+
+  genField(path, node, key, group, nullParent) {
+    const id = `sf${++this.uid}`;
+    const type = node.type === "integer" ? "int" : node.type === "number" ? "float" : "string";
+    let input;
+    if (node.enum) {
+      input = el("select", { id, "data-path": path, "data-type": "string" },
+        ...node.enum.map((v) => el("option", { value: v, text: v })));
+    } else {
+      input = el("input", { id, "data-path": path, "data-type": type, "data-nullable": "1",
+                            inputmode: type === "int" ? "numeric" : "decimal",
+                            placeholder: node.default !== undefined && node.default !== null ? `default ${fmt(node.default)}` : "—" });
+    }
+    if (nullParent) input.dataset.nullParent = nullParent;
+    if (node.description) input.title = node.description;
+    input.value = fmt(getIn(this.scene, path));
+    let label = LABELS[key] || key;
+    if (group === "compress" && key === "rate") label = "rate (⟨R_in⟩ per μ₀/σ₀)";
+    if (group === "shear" && key === "rate") label = "γ̇ (1/time)";
+    return el("div", { class: "field" }, el("label", { for: id, text: label }), input);
+  }
+
+  toggleEffect(k, name, checked) {
+    const st = this.scene.stages[k];
+    const set = new Set(st.effects || []);
+    if (checked) set.add(name); else set.delete(name);
+    const order = ["elastic", "gas_film", "gas_bulk", "compress", "shear"];
+    st.effects = [...set].sort((a, b) => order.indexOf(a) - order.indexOf(b));
+    const stageNode = schemaAt(`stages[${k}]`);
+    if (stageNode?.properties?.[name]) {
+      if (checked && !st[name]) st[name] = name === "compress" ? { rate: 0.01 } : name === "shear" ? { rate: 1e-4 } : {};
+      if (!checked) delete st[name];
+    }
+    this.render();
+  }
+
+  // ---- editing ---------------------------------------------------------------------------
+  parseInput(inp) {
+    const raw = inp.value.trim();
+    const t = inp.dataset.type;
+    if (raw === "") {
+      if (inp.dataset.nullable || t === "string") return { empty: true };
+      return { error: "a value is required" };
+    }
+    if (t === "string") return { value: raw };
+    if (t === "floatlist") {
+      const parts = raw.split(/[\s,;]+/).filter(Boolean).map(Number);
+      if (parts.some((x) => !Number.isFinite(x))) return { error: "give numbers separated by commas" };
+      return { value: parts };
+    }
+    const v = Number(raw);
+    if (!Number.isFinite(v)) return { error: "not a number" };
+    if (t === "int" && !Number.isInteger(v)) return { error: "must be a whole number" };
+    return { value: v };
+  }
+
+  onInput(e) {
+    const inp = e.target;
+    if (!inp.dataset || !inp.dataset.path || !["INPUT", "SELECT"].includes(inp.tagName)) return;
+    const path = inp.dataset.path;
+    const r = this.parseInput(inp);
+    this.clearFieldError(path);
+    if (r.error) {
+      this.placeError(path, r.error);
+      return;
+    }
+    if (r.empty) {
+      if (inp.dataset.nullParent) {
+        deleteIn(this.scene, path);
+        const parent = getIn(this.scene, inp.dataset.nullParent);
+        if (parent && Object.keys(parent).length === 0) deleteIn(this.scene, inp.dataset.nullParent);
+      } else if (path === "output.radius_pdf.bins") {
+        deleteIn(this.scene, "output.radius_pdf");
+      } else {
+        deleteIn(this.scene, path);
+      }
+    } else {
+      const msg = checkValue(schemaAt(path), r.value);
+      if (msg) this.placeError(path, msg);
+      setIn(this.scene, path, r.value);
+    }
+    if (e.type === "change" && (path === "integrator.method" || path === "dim")) this.render();
+    else this.syncJson();
+  }
+
+  /** Client checks of every bound field (the lab's 422 remains the authority). */
+  validate() {
+    const errs = [];
+    for (const inp of this.form.querySelectorAll("input[data-path], select[data-path]")) {
+      if (inp.disabled || inp.closest("[hidden]")) continue;
+      const r = this.parseInput(inp);
+      if (r.error) { errs.push({ field: inp.dataset.path, msg: r.error }); continue; }
+      if (r.empty) continue;
+      const values = Array.isArray(r.value) ? r.value : [r.value];
+      const node = schemaAt(inp.dataset.path);
+      const itemNode = node && node.type === "array" ? resolve(node.items) : node;
+      for (const v of values) {
+        const msg = checkValue(itemNode, v);
+        if (msg) { errs.push({ field: inp.dataset.path, msg }); break; }
+      }
+    }
+    return errs;
+  }
+
+  // ---- errors ----------------------------------------------------------------------------
+  clearErrors() {
+    for (const e of this.form.querySelectorAll(".field-error")) e.textContent = "";
+    for (const e of this.form.querySelectorAll("[aria-invalid]")) e.removeAttribute("aria-invalid");
+    const box = this.form.querySelector("#form-errors");
+    box.hidden = true;
+    box.replaceChildren();
+  }
+
+  clearFieldError(path) {
+    const slot = this.form.querySelector(`.field-error[data-err-for="${CSS.escape(path)}"]`);
+    if (slot) slot.textContent = "";
+    const inp = this.form.querySelector(`[data-path="${CSS.escape(path)}"]`);
+    if (inp) inp.removeAttribute("aria-invalid");
+  }
+
+  /** Put a message next to the field a path names (or its nearest named ancestor). */
+  placeError(field, msg) {
+    for (const p of ancestors(field)) {
+      const slot = this.form.querySelector(`[data-err-slot="${CSS.escape(p)}"]`);
+      const target = this.form.querySelector(`[data-path="${CSS.escape(p)}"]`);
+      if (!slot && !target) continue;
+      const text = p === field ? msg : `${field.slice(p.length).replace(/^\./, "")}: ${msg}`;
+      if (slot) {
+        slot.textContent = text;
+        target?.setAttribute("aria-invalid", "true");
+        return slot;
+      }
+      let err;
+      if (["INPUT", "SELECT"].includes(target.tagName)) {
+        const holder = target.closest(".field") || target.parentElement;
+        err = holder.querySelector(".field-error");
+        if (!err) {
+          err = el("span", { class: "field-error", id: `err-${++this.uid}` });
+          holder.append(err);
+        }
+        target.setAttribute("aria-describedby", err.id || (err.id = `err-${++this.uid}`));
+      } else {
+        err = target.querySelector(":scope > .field-error");
+        if (!err) {
+          err = el("span", { class: "field-error" });
+          const after = target.querySelector(":scope > legend");
+          if (after) after.after(err); else target.prepend(err);
+        }
+      }
+      err.dataset.errFor = field;
+      err.textContent = text;
+      target.setAttribute("aria-invalid", "true");
+      return err;
+    }
+    return null;
+  }
+
+  showErrors(errors) {
+    this.clearErrors();
+    const box = this.form.querySelector("#form-errors");
+    const items = [];
+    let first = null;
+    for (const { field, msg } of errors) {
+      const where = this.placeError(field, msg);
+      if (where && !first) first = where;
+      items.push(el("li", {}, el("code", { text: field }), ` ${msg}`));
+    }
+    box.replaceChildren(el("strong", { text: errors.length === 1 ? "The scene has a problem:" : `The scene has ${errors.length} problems:` }),
+                        el("ul", {}, ...items));
+    box.hidden = false;
+    const inp = first && (first.closest(".field")?.querySelector("input, select")
+                          || first.parentElement?.querySelector("input, select"));
+    if (first) first.scrollIntoView({ block: "center", behavior: "instant" });
+    if (inp && inp.focus) inp.focus({ preventScroll: true });
+  }
+
+  async submit() {
+    const note = this.form.querySelector("#submit-note");
+    const errs = this.validate();
+    if (errs.length) {
+      this.showErrors(errs);
+      note.textContent = "Fix the marked fields first.";
+      return;
+    }
+    this.clearErrors();
+    const btn = this.form.querySelector("#run-btn");
+    btn.disabled = true;
+    note.textContent = "Submitting…";
+    try {
+      const job = await api.submit(this.scene);
+      note.textContent = `Queued as ${job.id.slice(0, 8)}.`;
+      this.onSubmitted(job);
+    } catch (err) {
+      if (err instanceof ApiError && err.status === 422) {
+        this.showErrors(err.fieldErrors());
+        note.textContent = "The lab rejected the scene (see the marked fields).";
+      } else {
+        this.showErrors([{ field: "(scene)", msg: err.message || String(err) }]);
+        note.textContent = "Could not submit.";
+      }
+    } finally {
+      btn.disabled = false;
+    }
+  }
+}

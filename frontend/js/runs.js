@@ -1,0 +1,203 @@
+// Runs: the jobs list (status, progress, cancel, open), overlays of several runs, downloads.
+
+import { api, downloadText, el, gstarCsv, TERMINAL } from "./api.js";
+
+const FP = () => window.FoamPlots;
+
+/** Flatten a scene to "path" -> value (arrays of numbers kept whole, initial skipped). */
+function flatten(obj, prefix, out) {
+  for (const [k, v] of Object.entries(obj || {})) {
+    const p = prefix ? `${prefix}.${k}` : k;
+    if (k === "initial" && v) { out[p] = "explicit"; continue; }
+    if (Array.isArray(v)) {
+      if (v.every((x) => typeof x !== "object" || x === null)) out[p] = JSON.stringify(v);
+      else v.forEach((x, i) => flatten(x, `${p}[${i}]`, out));
+    } else if (v && typeof v === "object") flatten(v, p, out);
+    else out[p] = v;
+  }
+  return out;
+}
+
+const SHORT = { phi: "φ", "physics.epsilon": "ε", "radius.cv": "cv", "integrator.tol": "tol",
+                "integrator.method": "method", "probes.gstar.damping": "damping" };
+
+/** Legend labels: the parameters that differ between the scenes (name only if nothing does). */
+export function differingLabels(scenes) {
+  const flats = scenes.map((s) => flatten(s, "", {}));
+  const keys = [...new Set(flats.flatMap((f) => Object.keys(f)))]
+    .filter((k) => k !== "name" && new Set(flats.map((f) => JSON.stringify(f[k]))).size > 1);
+  return scenes.map((s, i) => {
+    if (!keys.length) return `${s.name || "run"} #${i + 1}`;
+    return keys.slice(0, 4).map((k) => {
+      const v = flats[i][k];
+      const short = SHORT[k] || k.replace(/^stages\[(\d+)\]\./, "s$1.");
+      return `${short}=${typeof v === "number" ? FP().fmt(v, 4) : v ?? "–"}`;
+    }).join(", ") + (keys.length > 4 ? " …" : "");
+  });
+}
+
+export class Runs {
+  constructor({ onOpen, isActive }) {
+    this.onOpen = onOpen;
+    this.isActive = isActive;
+    this.jobs = [];
+    this.selected = new Set();
+    this.cache = new Map(); // id -> {scene, series, gstar, status}
+    this.current = null;
+    this.$ = (id) => document.getElementById(id);
+    this.$("jobs-refresh").addEventListener("click", () => this.refresh());
+    for (const id of ["ov-qty", "ov-x", "ov-age"]) {
+      this.$(id).addEventListener("change", () => this.drawOverlay());
+    }
+    this.$("ov-csv").addEventListener("click", () => this.overlayCsv());
+    this.$("import-file").addEventListener("change", (e) => this.importFile(e.target.files[0]));
+    this.timer = setInterval(() => { if (this.isActive() || this.hasLive()) this.refresh(); }, 2000);
+  }
+
+  hasLive() { return this.jobs.some((j) => !TERMINAL.has(j.status)); }
+
+  setCurrent(id) { this.current = id; this.renderTable(); }
+
+  async refresh() {
+    try {
+      const data = await api.jobs();
+      this.jobs = data.jobs || [];
+      this.renderTable();
+    } catch {
+      /* the health indicator shows a dead lab */
+    }
+  }
+
+  renderTable() {
+    const tbody = this.$("jobs-table").querySelector("tbody");
+    if (!this.jobs.length) {
+      tbody.replaceChildren(el("tr", {}, el("td", { colspan: "8", class: "help",
+        text: "No runs yet: build a scene and press Run." })));
+      return;
+    }
+    const focusedId = document.activeElement?.dataset?.jobAction;
+    tbody.replaceChildren(...this.jobs.map((j) => this.row(j)));
+    if (focusedId) tbody.querySelector(`[data-job-action="${focusedId}"]`)?.focus();
+  }
+
+  row(j) {
+    const base = `/api/jobs/${j.id}`, name = `foamlab-${j.id.slice(0, 8)}`;
+    const cb = el("input", { type: "checkbox", "aria-label": `overlay ${j.name} (${j.id.slice(0, 8)})`,
+                             checked: this.selected.has(j.id), "data-job-action": `ov:${j.id}` });
+    cb.addEventListener("change", () => {
+      if (cb.checked) this.selected.add(j.id); else this.selected.delete(j.id);
+      this.drawOverlay();
+    });
+    const created = new Date(j.created_at * 1000);
+    const live = !TERMINAL.has(j.status);
+    const actions = el("td", {},
+      el("button", { type: "button", class: "small", "data-job-action": `open:${j.id}`,
+                     onclick: () => this.onOpen(j.id) }, live ? "Follow" : "Open"),
+      live ? el("button", { type: "button", class: "small danger", "data-job-action": `cancel:${j.id}`,
+                            disabled: j.cancel_requested,
+                            onclick: async () => { try { await api.cancel(j.id); } catch { /* 409 */ }
+                                                   this.refresh(); } }, "Cancel") : null);
+    const dl = el("td", {},
+      el("a", { href: `${base}/series?format=csv`, download: `${name}-series.csv` }, "CSV"),
+      el("a", { href: `${base}/series`, download: `${name}-series.json` }, "JSON"),
+      el("a", { href: `${base}/gstar`, download: `${name}-gstar.json` }, "G*"),
+      el("a", { href: `${base}/archive`, download: `${name}.zip` }, "zip"));
+    const tr = el("tr", { "data-job-id": j.id, "data-status": j.status, class: j.id === this.current ? "current" : "" },
+      el("td", {}, cb),
+      el("td", { title: j.id }, j.name, j.origin === "imported" ? el("span", { class: "help", text: " (imported)" }) : null),
+      el("td", {}, el("span", { class: `badge ${j.status}`, text: j.status }),
+         j.error ? el("span", { class: "help", title: j.error, text: " ⚠" }) : null),
+      el("td", {}, el("span", { class: "bar", role: "progressbar", "aria-valuemin": "0", "aria-valuemax": "100",
+                                "aria-valuenow": String(Math.round(100 * j.progress)) },
+                      el("span", { style: `width:${(100 * j.progress).toFixed(1)}%` })),
+         ` ${(100 * j.progress).toFixed(0)} %`),
+      el("td", {}, `${j.n} (${j.dim}D)`),
+      el("td", { title: created.toISOString() }, created.toLocaleString()),
+      actions, dl);
+    return tr;
+  }
+
+  async dataOf(id) {
+    const job = this.jobs.find((j) => j.id === id);
+    const hit = this.cache.get(id);
+    if (hit && hit.status === job?.status && TERMINAL.has(hit.status)) return hit;
+    const [scene, series, gstar] = await Promise.all([api.scene(id), api.series(id), api.gstar(id)]);
+    const d = { scene, series: series.series, gstar, status: job?.status };
+    this.cache.set(id, d);
+    return d;
+  }
+
+  async drawOverlay() {
+    const ids = this.jobs.map((j) => j.id).filter((id) => this.selected.has(id)).reverse();
+    const note = this.$("ov-note");
+    if (!window.Plotly) return;
+    if (!ids.length) {
+      note.textContent = "Tick runs in the table (⊕) to overlay them; the legend shows the parameters that differ.";
+      FP().series("plot-overlay", "R", [], {});
+      this.overlay = [];
+      return;
+    }
+    const data = await Promise.all(ids.map((id) => this.dataOf(id).catch(() => null)));
+    const ok = data.map((d, i) => (d ? { ...d, id: ids[i] } : null)).filter(Boolean);
+    const labels = differingLabels(ok.map((d) => d.scene));
+    ok.forEach((d, i) => { d.label = labels[i]; });
+    this.overlay = ok;
+    const qty = this.$("ov-qty").value;
+    const ageSel = this.$("ov-age");
+    const ages = [...new Set(ok.flatMap((d) => d.gstar.map((s) => s.t_star_target ?? s.t_star)))].sort((a, b) => a - b);
+    const prev = ageSel.value;
+    ageSel.replaceChildren(...ages.map((a) => el("option", { value: String(a), text: `t* ≈ ${FP().fmt(a)}` })));
+    if (ages.map(String).includes(prev)) ageSel.value = prev;
+    ageSel.disabled = qty !== "gstar";
+    note.textContent = `${ok.length} run${ok.length > 1 ? "s" : ""}; legend: ${labels.join(" | ")}`;
+    if (qty === "gstar") {
+      const age = Number(ageSel.value);
+      const spectra = [];
+      ok.forEach((d) => {
+        if (!d.gstar.length) return;
+        const best = d.gstar.reduce((a, b) => (Math.abs((b.t_star_target ?? b.t_star) - age)
+          < Math.abs((a.t_star_target ?? a.t_star) - age) ? b : a));
+        spectra.push({ ...best, label: `${d.label} (t* ${FP().fmt(best.t_star)})` });
+      });
+      FP().gstar("plot-overlay", spectra, { uirevision: "ov" });
+    } else {
+      FP().series("plot-overlay", qty, ok.map((d) => ({ label: d.label, series: d.series, dim: d.scene.dim })),
+                  { xmode: this.$("ov-x").value, uirevision: "ov" });
+    }
+    document.getElementById("plot-overlay").dataset.traces = String(ok.length);
+  }
+
+  overlayCsv() {
+    const ov = this.overlay || [];
+    if (!ov.length) return;
+    if (this.$("ov-qty").value === "gstar") {
+      downloadText("foamlab-overlay-gstar.csv",
+        ov.map((d) => `# ${d.id} ${d.label}\n${gstarCsv(d.gstar)}`).join(""), "text/csv");
+      return;
+    }
+    const cols = Object.keys(ov[0].series);
+    const lines = [["job", "label", ...cols].join(",")];
+    for (const d of ov) {
+      const n = d.series[cols[0]].length;
+      for (let i = 0; i < n; i++) {
+        lines.push([d.id, `"${d.label.replace(/"/g, "'")}"`, ...cols.map((c) => d.series[c][i] ?? "")].join(","));
+      }
+    }
+    downloadText("foamlab-overlay-series.csv", lines.join("\n") + "\n", "text/csv");
+  }
+
+  async importFile(file) {
+    const note = this.$("import-note");
+    if (!file) return;
+    note.textContent = `Importing ${file.name}…`;
+    try {
+      const job = await api.importArchive(file);
+      note.textContent = `Imported as ${job.id.slice(0, 8)}.`;
+      await this.refresh();
+    } catch (err) {
+      const msg = err.fieldErrors ? err.fieldErrors().map((e) => e.msg).join("; ") : err.message;
+      note.textContent = `Import failed: ${msg}`;
+    }
+    this.$("import-file").value = "";
+  }
+}

@@ -110,10 +110,11 @@ def main(argv=None) -> list[dict]:
         return args.only in (None, name)
 
     if want("throughput"):
-        sizes = [(1000, 2000), (10000, 1000)] if args.quick else \
-            [(1000, 5000), (10000, 2000), (100000, 200)]
-        for n, steps in sizes:
-            rows.append({"bench": "euler elastic 2D", **throughput(n, steps)})
+        # the same steps at every size (after the same warm-up): the random initial packing
+        # relaxes fast at first (many pair-list builds), so the phase must match
+        sizes = [1000, 10000] if args.quick else [1000, 10000, 100000]
+        for n in sizes:
+            rows.append({"bench": "euler elastic 2D", **throughput(n, 500, warm=100)})
         for n, steps in ([(1000, 500)] if args.quick else [(1000, 2000), (10000, 500)]):
             rows.append({"bench": "pc2 elastic+gas_film 2D",
                          **throughput(n, steps, effects=("elastic", "gas_film"),

@@ -180,6 +180,11 @@ class GStarProbe(Strict):
     at_t_star: list[Annotated[float, Field(ge=0)]] = Field(min_length=1)
     damping: Literal["contact", "mean_field"] = "contact"
     omega: OmegaGrid = OmegaGrid()
+    relax: bool = Field(
+        True, description="relax a copy of the sampled state at frozen radii (elastic only) "
+        "to force balance before linearising; the run continues from the unrelaxed state")
+    relax_rtol: PosFloat = Field(1e-9, description="relaxation: relative energy change per "
+                                 "step, 100 steps in a row")
 
 
 class Probes(Strict):

@@ -129,16 +129,43 @@ class Simulation:
 
         probe = self.scene.probes.gstar
         st = self.state
+        relax_info = None
+        if probe.relax:
+            st, relax_info = self._relaxed_copy(probe.relax_rtol)
         omega = np.logspace(math.log10(probe.omega.min), math.log10(probe.omega.max),
                             probe.omega.points)
         spec = gstar_spectrum(st.x, st.rad, st.box, f0=self.consts.f0, omega=omega,
                               damping=probe.damping, tilt=st.tilt, mu0=self.consts.mu0)
         eps = self.consts.epsilon if self.consts.epsilon > 0 else None
-        d = spec.to_dict(t=float(st.t), t_star=self.t_star(), epsilon=eps)
+        d = spec.to_dict(t=float(self.state.t), t_star=self.t_star(), epsilon=eps)
         d["t_star_target"] = float(target)
+        d["relaxed"] = relax_info
         d["index"] = self.spectra_emitted
         self.spectra_emitted += 1
         return Frame("gstar", d)
+
+    def _relaxed_copy(self, rtol: float):
+        """A copy of the state relaxed mechanically at frozen radii (elastic only), for a
+        linear-response measurement about force balance; the run's own state is untouched."""
+        from .integrators import PC2
+
+        st = self.state.copy()
+        pairs = PairList(self.pairs.skin)
+        dyn = StageDynamics(build_effects(["elastic"], self.consts), pairs)
+        integ = PC2(self.r_in, tol=min(self.scene.integrator.tol, 1e-7))
+        e_prev, quiet, steps = None, 0, 0
+        floor = 1e-16 * max(st.n, 1) * self.consts.f0 * self.r_in
+        while steps < 200_000:
+            integ.step(dyn, st)
+            steps += 1
+            e = integ.energy
+            if e < floor:
+                break
+            quiet = quiet + 1 if e_prev is not None and abs(e - e_prev) <= rtol * e_prev else 0
+            e_prev = e
+            if quiet >= 100:
+                break
+        return st, {"steps": steps, "energy": float(integ.energy), "t": float(st.t - self.state.t)}
 
     def _progress(self, t_wall0: float) -> Frame:
         return Frame("progress", {

@@ -84,39 +84,45 @@ _DEBUG = False
 
 
 @contextlib.contextmanager
-def _serial_sparse_blas():
-    """Run SuperLU's dense kernels on one BLAS thread.
+def _serial_blas():
+    """Run the solver's BLAS/LAPACK calls (SuperLU's and numpy's OpenBLAS) on one thread.
 
-    SuperLU calls BLAS on many small supernodes; a threaded OpenBLAS then spends its time
-    spinning, which we measured as up to 100x slower complex factorisations on a loaded 2-core
-    machine (50 ms serial vs 5 s threaded for 6000 dofs). No-op where scipy's OpenBLAS is not
-    found.
+    The work is many small supernodes (SuperLU) and tall-skinny products/QR (the Krylov basis);
+    a threaded OpenBLAS spends its time spinning on them. Measured on a loaded 2-core machine:
+    a 6000-dof complex LU took 5 s threaded vs 50 ms serial, a 6000 x 32 QR 0.4 s vs 2 ms.
+    No-op where the bundled OpenBLAS libraries are not found (other BLAS builds).
     """
-    lib = _scipy_openblas()
-    if lib is None:
-        yield
-        return
-    old = int(lib.scipy_openblas_get_num_threads())
-    lib.scipy_openblas_set_num_threads(1)
+    libs = _openblas_thread_controls()
+    old = [get() for get, _ in libs]
+    for _, set_threads in libs:
+        set_threads(1)
     try:
         yield
     finally:
-        lib.scipy_openblas_set_num_threads(old)
+        for (_, set_threads), n in zip(libs, old, strict=True):
+            set_threads(n)
 
 
 @functools.lru_cache(maxsize=1)
-def _scipy_openblas():
-    try:
-        libdir = Path(scipy.__file__).resolve().parent.parent / "scipy.libs"
+def _openblas_thread_controls():
+    """``[(get_num_threads, set_num_threads)]`` of scipy's and numpy's bundled OpenBLAS."""
+    found = []
+    for pkg, suffixes in ((scipy, ("", "64_")), (np, ("64_", ""))):
+        libdir = Path(pkg.__file__).resolve().parent.parent / f"{pkg.__name__}.libs"
         for path in sorted(libdir.glob("libscipy_openblas*.so*")):
-            lib = ctypes.CDLL(str(path))
-            if hasattr(lib, "scipy_openblas_set_num_threads") and hasattr(
-                lib, "scipy_openblas_get_num_threads"
-            ):
-                return lib
-    except OSError:
-        return None
-    return None
+            try:
+                lib = ctypes.CDLL(str(path))
+            except OSError:
+                continue
+            for suf in suffixes:
+                get = getattr(lib, f"scipy_openblas_get_num_threads{suf}", None)
+                put = getattr(lib, f"scipy_openblas_set_num_threads{suf}", None)
+                if get is not None and put is not None:
+                    get.restype = ctypes.c_int
+                    put.argtypes = [ctypes.c_int]
+                    found.append((get, put))
+                    break
+    return found
 
 
 # --------------------------------------------------------------------------------------------
@@ -385,45 +391,53 @@ def _singular_solve(kpp, kpg):
 class _PencilLU:
     """Sparse LU factorisations of ``A(omega) = K + i omega B`` on one fixed pattern.
 
-    A fill-reducing symmetric ordering (SuperLU's minimum degree on ``A^T + A``) is computed
-    once; every frequency then reuses it (``permc_spec="NATURAL"``) with diagonal pivots, which
-    is stable here: ``A`` is complex symmetric and ``v^H A v`` has a positive imaginary part
-    (``B`` positive definite on the reduced dofs), so every leading minor is non-zero. A solve
-    whose residual is not tiny is redone with threshold pivoting.
+    The first factorisation chooses a fill-reducing symmetric ordering (SuperLU's minimum
+    degree on ``A^T + A``); every later frequency reuses it (``permc_spec="NATURAL"`` on the
+    permuted matrix) with diagonal pivots, which is safe here: ``A`` is complex symmetric and
+    ``v^H A v`` has a positive imaginary part (``B`` positive definite on the reduced dofs), so
+    every leading minor is non-zero. A factorisation whose residual is not tiny is redone with
+    threshold pivoting. Vectors (``kg``, ``bg``, ``k``, ``b``, solves) are in permuted order.
     """
 
     def __init__(self, kpp, kpg, bpp, bpg):
-        m = kpp.shape[0]
+        self.m = kpp.shape[0]
         both = (kpp + 1j * bpp).tocsc()
         both.sort_indices()
-        pattern = sp.csc_matrix((np.abs(both.data) + 1.0, both.indices, both.indptr), (m, m))
-        lu = spla.splu(
-            pattern + sp.identity(m, format="csc") * float(m),
-            permc_spec="MMD_AT_PLUS_A",
-            diag_pivot_thresh=0.0,
-            options={"SymmetricMode": True},
-        )
-        order = np.argsort(lu.perm_c)
-        c = both[order][:, order].tocsc()
+        self._orig = both
+        self._kpg, self._bpg = kpg, bpg
+        self.order = None
+
+    def _set_order(self, perm_c):
+        order = np.argsort(perm_c)
+        c = self._orig[order][:, order].tocsc()
         c.sort_indices()
         self.order = order
         self.indices, self.indptr, self.shape = c.indices, c.indptr, c.shape
         self.kdata, self.bdata = c.data.real.copy(), c.data.imag.copy()
         self.k = sp.csc_matrix((self.kdata, self.indices, self.indptr), self.shape)
         self.b = sp.csc_matrix((self.bdata, self.indices, self.indptr), self.shape)
-        self.kg = kpg[order]
-        self.bg = bpg[order]
+        self.kg = self._kpg[order]
+        self.bg = self._bpg[order]
 
     def matrix(self, w):
-        return sp.csc_matrix((self.kdata + 1j * w * self.bdata, self.indices, self.indptr),
-                             self.shape)
+        return sp.csc_matrix(
+            (self.kdata + 1j * w * self.bdata, self.indices, self.indptr), self.shape
+        )
 
     def factor(self, w):
-        """``splu`` of ``A(w)`` in the stored ordering (vectors in permuted order)."""
+        """A solver for ``A(w)`` (object with ``.solve(v)``), vectors in permuted order."""
+        opts = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.0,
+                "options": {"SymmetricMode": True}}
+        if self.order is None:
+            a = sp.csc_matrix((self._orig.data.real + 1j * w * self._orig.data.imag,
+                               self._orig.indices, self._orig.indptr), self._orig.shape)
+            lu0 = spla.splu(a, **{**opts, "permc_spec": "MMD_AT_PLUS_A"})
+            self._set_order(lu0.perm_c)
+            lu = _PermutedLU(lu0, self.order)
+        else:
+            a = self.matrix(w)
+            lu = spla.splu(a, **opts)
         a = self.matrix(w)
-        lu = spla.splu(
-            a, permc_spec="NATURAL", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
-        )
         probe = self.kg + 1j * w * self.bg
         if np.any(probe):
             x = lu.solve(probe)
@@ -431,6 +445,16 @@ class _PencilLU:
             if not np.isfinite(res) or res > 1e-10:
                 lu = spla.splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=1.0)
         return lu
+
+
+class _PermutedLU:
+    """A factorisation of the unpermuted matrix, used with permuted vectors."""
+
+    def __init__(self, lu, order):
+        self.lu, self.order, self.inverse = lu, order, np.argsort(order)
+
+    def solve(self, v):
+        return self.lu.solve(np.ascontiguousarray(v[self.inverse]))[self.order]
 
 
 def _schur_lu(mats: ResponseMatrices, omega: np.ndarray) -> np.ndarray:
@@ -444,8 +468,9 @@ def _schur_lu(mats: ResponseMatrices, omega: np.ndarray) -> np.ndarray:
         if w == 0.0:
             out[w_idx] = _static_schur(mats)
             continue
+        lu = pencil.factor(w)
         rhs = pencil.kg + 1j * w * pencil.bg
-        x = pencil.factor(w).solve(rhs)
+        x = lu.solve(rhs)
         out[w_idx] = mats.kgg + 1j * w * mats.bgg - rhs @ x
     return out
 
@@ -453,7 +478,7 @@ def _schur_lu(mats: ResponseMatrices, omega: np.ndarray) -> np.ndarray:
 def _schur_rational_krylov(
     mats: ResponseMatrices,
     omega: np.ndarray,
-    tol: float = 1e-12,
+    tol: float = 1e-11,
     eta_tol: float = 1e-6,
     max_poles: int = 40,
 ) -> np.ndarray:
@@ -482,7 +507,17 @@ def _schur_rational_krylov(
         out[~pos] = _static_schur(mats)
     if len(w) == 0:
         return out
+    lw = np.log(w)
+    # First poles log-spaced over the grid (about one per two decades), then greedy.
+    n_first = int(min(len(w), max(1, np.ceil((lw.max() - lw.min()) / np.log(100.0)))))
+    if n_first > 1:
+        queue = list(np.exp(np.linspace(lw.min(), lw.max(), n_first + 2)[1:-1]))
+    else:
+        queue = [float(np.exp(0.5 * (lw.min() + lw.max())))]
     pencil = _PencilLU(kpp, kpg, bpp, bpg)
+    t0 = time.perf_counter()
+    first_lu = pencil.factor(queue[0])  # also fixes the ordering for all later poles
+    t_first = time.perf_counter() - t0
     kg, bg, kmat, bmat = pencil.kg, pencil.bg, pencil.k, pencil.b
     starts = [kg, bg] if np.any(bg) else [kg]
     a_norm = np.sqrt(np.dot(kg, kg) + (w * np.linalg.norm(bg)) ** 2)
@@ -492,19 +527,16 @@ def _schur_rational_krylov(
     basis = np.zeros((m, 0))
     kw = np.zeros((m, 0))
     bw = np.zeros((m, 0))
-    lw = np.log(w)
-    # First poles log-spaced over the grid (about one per two decades), then greedy.
-    n_first = int(min(len(w), max(1, np.ceil((lw.max() - lw.min()) / np.log(100.0)))))
-    queue = list(np.exp(np.linspace(lw.min(), lw.max(), n_first + 2)[1:-1])) if n_first > 1 \
-        else [float(np.exp(0.5 * (lw.min() + lw.max())))]
     depth = 6
     used = []
     s = np.zeros(len(w), dtype=np.complex128)
     while queue:
         pole = queue.pop(0)
         used.append(pole)
-        t0 = time.perf_counter()
-        lu = pencil.factor(pole)
+        if first_lu is not None:
+            lu, first_lu = first_lu, None
+        else:
+            lu = pencil.factor(pole)
         t1 = time.perf_counter()
         vecs = []
         block = [lu.solve(v + 0j) for v in starts]
@@ -515,7 +547,7 @@ def _schur_rational_krylov(
             block = [lu.solve(bmat @ v) for v in block]
         if len(used) == 1:  # balance Krylov depth against the cost of a factorisation
             t_solve = (time.perf_counter() - t1) / (depth * len(starts))
-            depth = int(np.clip(0.5 * (t1 - t0) / max(t_solve, 1e-9), 4, 24))
+            depth = int(np.clip(0.5 * t_first / max(t_solve, 1e-9), 4, 24))
         new = np.array(vecs).T
         for _ in range(2):  # classical Gram–Schmidt, twice
             new -= basis @ (basis.T @ new)
@@ -613,13 +645,13 @@ def complex_modulus(mats: ResponseMatrices, omega, method="auto") -> np.ndarray:
             method = "lu"
         else:
             method = "krylov"
-    if method == "modal":
+    if method == "modal":  # dense O(m^3) eigen-decomposition: threads help here
         vg = _schur_modal(mats, omega)
     elif method == "lu":
-        with _serial_sparse_blas():
+        with _serial_blas():
             vg = _schur_lu(mats, omega)
     elif method == "krylov":
-        with _serial_sparse_blas():
+        with _serial_blas():
             vg = _schur_rational_krylov(mats, omega)
     else:
         raise ValueError(f"method must be 'auto', 'lu', 'krylov' or 'modal', got {method!r}")
@@ -741,7 +773,7 @@ def gstar_spectrum(
     )
     omega = np.atleast_1d(np.asarray(omega, dtype=np.float64)).copy()
     gstar = complex_modulus(mats, omega, method=method)
-    with _serial_sparse_blas():
+    with _serial_blas():
         g0 = _static_schur(mats) / mats.volume
     g1 = gstar.real.copy()
     g2 = gstar.imag.copy()

@@ -33,9 +33,10 @@ def _sim(n, dim=2, phi=0.9, effects=("elastic",), integrator=None, seed=1, epsil
     return sim, dyn
 
 
-def throughput(n, steps, dim=2, effects=("elastic",), integrator=None, warm=20, phi=0.9):
+def throughput(n, steps, dim=2, effects=("elastic",), integrator=None, warm=20, phi=0.9,
+               epsilon=1e-3):
     """Particle-steps/s of the step loop (after ``warm`` steps)."""
-    sim, dyn = _sim(n, dim, phi, effects, integrator)
+    sim, dyn = _sim(n, dim, phi, effects, integrator, epsilon=epsilon)
     for _ in range(warm):
         sim.integrator.step(dyn, sim.state)
     b0 = sim.pairs.n_builds
@@ -48,6 +49,37 @@ def throughput(n, steps, dim=2, effects=("elastic",), integrator=None, warm=20, 
             "wall_s": round(wall, 3), "particle_steps_per_s": n * steps / wall,
             "us_per_step": 1e6 * wall / steps, "pair_builds": sim.pairs.n_builds - b0,
             "pairs_per_bubble": sim.pairs.n_pairs / n}
+
+
+def bare_elastic_loop(n, steps, warm=100, dt=0.1):
+    """Euler with the elastic kernel called directly: no stage, no effect registry, no gas
+    code anywhere. The reference that an elastic-only stage must match."""
+    from foamlab.engine.effects.elastic import elastic_rates
+    from foamlab.engine.integrators import axpy
+
+    sim, _ = _sim(n)
+    st, pl = sim.state, sim.pairs
+    f0, mu0 = sim.consts.f0, sim.consts.mu0
+    v = np.zeros_like(st.x)
+    pl.build(st.x, st.rad, st.box, 0.0, wrap=True)
+    order = pl.cell_order  # the same memory order the engine uses
+    st.x, st.rad = np.ascontiguousarray(st.x[order]), st.rad[order]
+
+    def step():
+        pl.ensure(st.x, st.rad, st.box, 0.0, wrap=True)
+        r, d, s = pl.geometry(st.x, st.rad, st.box, 0.0)
+        v[:] = 0.0
+        elastic_rates(r, d, s, pl.pi, pl.pj, f0, mu0, v)
+        axpy(dt, v, st.x)
+
+    for _ in range(warm):
+        step()
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    wall = time.perf_counter() - t
+    return {"n": n, "effects": "bare elastic kernel loop", "steps": steps,
+            "particle_steps_per_s": n * steps / wall, "us_per_step": 1e6 * wall / steps}
 
 
 def memory_1e6() -> dict:
@@ -124,9 +156,22 @@ def main(argv=None) -> list[dict]:
                          **throughput(n, steps, dim=3, phi=0.7)})
     if want("effects"):
         n, steps = (3000, 300) if args.quick else (10000, 1000)
+        # interleaved, best of three each: the machine is shared
+        bares, stages = [], []
+        for _ in range(3):
+            bares.append(bare_elastic_loop(n, steps))
+            stages.append(throughput(n, steps, warm=100, epsilon=1e-9))
+        bare = max(bares, key=lambda r: r["particle_steps_per_s"])
+        stage = max(stages, key=lambda r: r["particle_steps_per_s"])
+        rows.append({"bench": "elastic-only stage vs bare kernel loop", **bare,
+                     "stage_particle_steps_per_s": stage["particle_steps_per_s"],
+                     "stage_over_bare": stage["particle_steps_per_s"]
+                     / bare["particle_steps_per_s"]})
         for eff in (("elastic",), ("gas_film",), ("elastic", "gas_film"),
                     ("elastic", "gas_film", "gas_bulk")):
-            rows.append({"bench": "per-effect cost", **throughput(n, steps, effects=eff)})
+            # epsilon tiny: the same work per step, and no bubble vanishes under fixed-step euler
+            rows.append({"bench": "per-effect cost",
+                         **throughput(n, steps, effects=eff, warm=100, epsilon=1e-9)})
     if want("memory") and not args.quick:
         rows.append({"bench": "memory 2D", **memory_1e6()})
     if want("jit"):

@@ -9,8 +9,6 @@ Lees–Edwards strain of a jammed packing).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -20,36 +18,26 @@ from .geometry import volume_of
 
 
 @njit(cache=True)
-def contact_geometry(x, rad, pi, pj, m, box, tilt, f0):
-    """For listed pairs in contact: (mask [p] bool, area [p], energy, virial_trace, virial_xy)."""
-    dim = x.shape[1]
+def contact_statistics(r, d, s, pi, pj, rad, f0):
+    """From the pair geometry: (mask [p] of pairs in contact, area [p], energy,
+    virial trace sum f d, virial xy -sum f r_x r_y / d)."""
+    dim = r.shape[1]
     p = pi.shape[0]
     mask = np.zeros(p, np.bool_)
     area = np.zeros(p)
     energy = 0.0
     vtr = 0.0
     vxy = 0.0
-    sh = tilt * box[1]
     for q in range(p):
-        i = pi[q]
-        j = pj[q]
-        rx = x[j, 0] - x[i, 0] + m[q, 0] * box[0] + m[q, 1] * sh
-        ry = x[j, 1] - x[i, 1] + m[q, 1] * box[1]
-        d2 = rx * rx + ry * ry
-        if dim == 3:
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
-            d2 += rz * rz
-        s = rad[i] + rad[j]
-        if d2 >= s * s:
+        if d[q] >= s[q]:
             continue
-        d = math.sqrt(d2)
-        f, u = harmonic_overlap(d, s, f0)
+        f, u = harmonic_overlap(d[q], s[q], f0)
         mask[q] = True
-        area[q] = contact_area(d, rad[i], rad[j], dim)
+        area[q] = contact_area(d[q], rad[pi[q]], rad[pj[q]], dim)
         energy += u
-        vtr += f * d
-        if d > 0.0:
-            vxy -= f * rx * ry / d
+        vtr += f * d[q]
+        if d[q] > 0.0:
+            vxy -= f * r[q, 0] * r[q, 1] / d[q]
     return mask, area, energy, vtr, vxy
 
 
@@ -116,9 +104,9 @@ def observe(state, pairs, consts, t_star: float) -> dict:
     vbox = float(np.prod(state.box))
     if n >= 2:
         pairs.ensure(state.x, state.rad, state.box, state.tilt)
-        mask, area, energy, vtr, vxy = contact_geometry(
-            state.x, state.rad, pairs.pi, pairs.pj, pairs.m, state.box, state.tilt, consts.f0
-        )
+        r, d, s = pairs.geometry(state.x, state.rad, state.box, state.tilt)
+        mask, area, energy, vtr, vxy = contact_statistics(r, d, s, pairs.pi, pairs.pj,
+                                                          state.rad, consts.f0)
         ci, cj = pairs.pi[mask], pairs.pj[mask]
         _, z, rf = rattler_analysis(n, ci, cj, dim)
         mean_a = float(area[mask].mean()) if mask.any() else 0.0

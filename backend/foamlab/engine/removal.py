@@ -7,8 +7,6 @@ touches none, so ``sum V`` is unchanged up to round-off.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -16,10 +14,8 @@ from .effects.gas_film import contact_area
 
 
 @njit(cache=True)
-def contact_areas_of(k, x, rad, pi, pj, m, box, tilt):
-    """(partners, areas) of bubble k's contacts among the listed pairs."""
-    dim = x.shape[1]
-    sh = tilt * box[1]
+def contact_areas_of(k, d, pi, pj, rad, dim):
+    """(partners, areas) of bubble k's contacts among the listed pairs (d: pair distances)."""
     partners = np.empty(pi.shape[0], np.int64)
     areas = np.empty(pi.shape[0])
     c = 0
@@ -28,13 +24,7 @@ def contact_areas_of(k, x, rad, pi, pj, m, box, tilt):
         j = pj[q]
         if i != k and j != k:
             continue
-        rx = x[j, 0] - x[i, 0] + m[q, 0] * box[0] + m[q, 1] * sh
-        ry = x[j, 1] - x[i, 1] + m[q, 1] * box[1]
-        d2 = rx * rx + ry * ry
-        if dim == 3:
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
-            d2 += rz * rz
-        a = contact_area(math.sqrt(d2), rad[i], rad[j], dim)
+        a = contact_area(d[q], rad[i], rad[j], dim)
         if a > 0.0:
             partners[c] = j if i == k else i
             areas[c] = a
@@ -52,8 +42,8 @@ def remove_vanished(state, pairs, threshold: float) -> int:
         k = int(np.argmin(state.rad))
         gas = float(state.vol[k])
         if state.n > 1:
-            partners, areas = contact_areas_of(k, state.x, state.rad, pairs.pi, pairs.pj,
-                                               pairs.m, state.box, state.tilt)
+            _, d, _ = pairs.geometry(state.x, state.rad, state.box, state.tilt)
+            partners, areas = contact_areas_of(k, d, pairs.pi, pairs.pj, state.rad, state.dim)
             if areas.size:
                 state.vol[partners] += gas * (areas / areas.sum())
             else:

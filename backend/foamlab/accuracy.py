@@ -57,6 +57,28 @@ COLUMNS = ("method", "tol", "dt", "epsilon", "role", "wall_s", "steps", "rejecte
            *ERROR_COLUMNS, *EXTRA_ERROR_COLUMNS, "note")
 
 
+class StudyCancelled(Exception):
+    """Raised out of :func:`accuracy_study` when its ``should_stop`` says so."""
+
+
+def _stopper(should_stop: Callable[[], bool] | None, every: float = 0.05):
+    """A poll that raises :class:`StudyCancelled` once ``should_stop()`` is true; it calls
+    ``should_stop`` at most every ``every`` seconds (the runs poll after every step)."""
+    if should_stop is None:
+        return None
+    last = [0.0]
+
+    def poll() -> bool:
+        now = time.perf_counter()
+        if now - last[0] >= every:
+            last[0] = now
+            if should_stop():
+                raise StudyCancelled("cancelled by request")
+        return False
+
+    return poll
+
+
 # -- preparation ---------------------------------------------------------------------------
 def _gas_stage_index(scene) -> int | None:
     from .engine.effects import REGISTRY
@@ -67,13 +89,25 @@ def _gas_stage_index(scene) -> int | None:
     return None
 
 
-def prepare_study_scene(scene) -> tuple[dict, dict]:
+def study_scene_errors(scene) -> list[tuple[str, str]]:
+    """Why a (valid) scene cannot be studied, as ``(field, reason)`` pairs; empty if it can."""
+    errs = []
+    if _gas_stage_index(scene) is None:
+        errs.append(("stages", "the scene has no gas-exchanging stage to study"))
+    if not scene.output.series_dt_star:
+        errs.append(("output.series_dt_star", "the study compares series on a t* grid"))
+    return errs
+
+
+def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
+                        ) -> tuple[dict, dict]:
     """The scene the study's runs start from, and a description of the preparation.
 
     The stages before the first gas-exchanging stage run once (scene's own integrator); the
     returned scene has the prepared state as its explicit ``initial`` and only the remaining
     stages. ``<R_in>`` is unchanged (preparation moves no gas). Scenes without a preparation
-    (or whose preparation leaves a sheared box) are returned as they are.
+    (or whose preparation leaves a sheared box) are returned as they are. ``should_stop``
+    is polled between chunks of the preparation run (:class:`StudyCancelled` when true).
     """
     from .engine.geometry import wrap_positions
     from .engine.simulation import Simulation
@@ -90,7 +124,8 @@ def prepare_study_scene(scene) -> tuple[dict, dict]:
     prep["output"] = {**data["output"], "snapshots": 0}
     sim = Simulation(load_scene(prep))
     t0 = time.perf_counter()
-    for fr in sim.frames():
+    poll = _stopper(should_stop)
+    for fr in sim.frames(should_stop=poll):
         if fr.kind == "done" and not fr.data["ok"]:
             raise RuntimeError(f"preparation failed: {fr.data['message']}")
     wall = time.perf_counter() - t0
@@ -121,20 +156,23 @@ def _variant(base: dict, integrator: dict, epsilon: float | None = None) -> dict
     return sc
 
 
-def _run(scene: dict, record_states: bool = False) -> dict:
+def _run(scene: dict, record_states: bool = False, poll: Callable[[], bool] | None = None,
+         run_progress: Callable[[dict], None] | None = None) -> dict:
     """Run a scene; returns its series rows, removal events, summary and wall time, or the
     failure (``ok`` false, ``note`` says why).
 
     ``events`` lists ``(t*, N before, N after)`` for every step that removed bubbles.
     With ``record_states`` (a run that others are compared with), ``dense`` also holds
-    ``t_star``, ``N``, ``mean_R``, ``z`` after every accepted step.
+    ``t_star``, ``N``, ``mean_R``, ``z`` after every accepted step. ``poll`` (from
+    :func:`_stopper`) runs after every step and raises :class:`StudyCancelled` to stop;
+    ``run_progress`` gets the engine's progress frame data at most every 0.25 s.
     """
     from .engine.observables import observe
     from .engine.simulation import Simulation
     from .scene import load_scene
 
     rows, dense, events, summary = [], [], [], {}
-    t0 = time.perf_counter()
+    t0 = last_tick = time.perf_counter()
     try:
         sim = Simulation(load_scene(scene))
         n_last = sim.state.n
@@ -145,6 +183,13 @@ def _run(scene: dict, record_states: bool = False) -> dict:
                 if record_states:
                     dense.append((r["t_star"], r["N"], r["mean_R"], r["z"]))
             elif fr.kind == "progress":
+                if poll is not None:
+                    poll()
+                if run_progress is not None:
+                    now = time.perf_counter()
+                    if now - last_tick >= 0.25:
+                        last_tick = now
+                        run_progress(fr.data)
                 n = sim.state.n
                 if n != n_last:
                     events.append((sim.t_star(), n_last, n))
@@ -154,6 +199,8 @@ def _run(scene: dict, record_states: bool = False) -> dict:
                     dense.append((r["t_star"], r["N"], r["mean_R"], r["z"]))
             elif fr.kind == "done":
                 summary = fr.data
+    except StudyCancelled:
+        raise
     except Exception as exc:  # noqa: BLE001 - any failure becomes a recorded row
         return {"ok": False, "wall_s": time.perf_counter() - t0, "series": None,
                 "dense": None, "events": None, "summary": {},
@@ -273,7 +320,10 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
                    dts: Sequence[float] = DEFAULT_DTS, ref_tol: float = DEFAULT_REF_TOL,
                    epsilons: Sequence[float] | None = None,
                    progress: Callable[[dict], None] | None = None, *,
-                   prepare: str = "shared", eps_tol: float | None = None) -> list[dict]:
+                   prepare: str = "shared", eps_tol: float | None = None,
+                   should_stop: Callable[[], bool] | None = None,
+                   on_row: Callable[[int, dict], None] | None = None,
+                   run_progress: Callable[[dict], None] | None = None) -> list[dict]:
     """Work–precision study of ``scene`` (dict, JSON text or Scene); returns one dict per run.
 
     Runs: the reference (``pc2`` at ``ref_tol``, ``role = "reference"``, zero error by
@@ -285,6 +335,15 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
     largest relative deviations over the common t* grid (module docstring); failed runs have
     NaN errors and a ``note``. ``wall_s`` is the run's wall time (the shared preparation
     excluded). ``progress`` receives ``{"done", "total", "label"}`` before each run.
+
+    For a service (all optional; without them the study runs as before):
+    ``should_stop`` is polled during the preparation and after every step of every run
+    (at most every 0.05 s); once it returns true the study raises :class:`StudyCancelled`
+    (the rows finished so far have gone to ``on_row``). ``on_row(index, row)`` receives each
+    row as soon as it is known: the reference and tol/dt rows after their run, the epsilon
+    rows together at the end (they are compared with the smallest-epsilon run).
+    ``run_progress`` receives the running run's engine progress data (``progress`` 0..1 of
+    that run, ``t_star``, ``N``, ...) at most every 0.25 s.
     """
     from .scene import load_scene
 
@@ -298,13 +357,12 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
     if prepare not in ("shared", "each"):
         raise ValueError("prepare: 'shared' or 'each'")
     sc = load_scene(scene)
-    if _gas_stage_index(sc) is None:
-        raise ValueError("stages: the scene has no gas-exchanging stage to study")
+    for field, msg in study_scene_errors(sc):
+        raise ValueError(f"{field}: {msg}")
     dt_star = sc.output.series_dt_star
-    if not dt_star:
-        raise ValueError("output.series_dt_star: the study compares series on a t* grid")
+    poll = _stopper(should_stop)
     if prepare == "shared":
-        base, _info = prepare_study_scene(sc)
+        base, _info = prepare_study_scene(sc, should_stop)
     else:
         base = sc.model_dump(mode="json")
     epsilon0 = float(sc.physics.epsilon)
@@ -320,9 +378,15 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
     warm = _variant(base, {"method": "pc2", "tol": sc.integrator.tol})
     for st in warm["stages"]:
         st["until"] = {"steps": 5}
-    _run(warm)
+    _run(warm, poll=poll)
 
     rows: list[dict] = []
+
+    def add(row: dict) -> None:
+        rows.append(row)
+        if on_row is not None:
+            on_row(len(rows) - 1, row)
+
     ref = None
     eps_runs: list[tuple[float, dict]] = []
     for k, (method, tol, dt, eps, role) in enumerate(plan):
@@ -334,7 +398,8 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
         integ = {"method": method, "tol": tol} if method == "pc2" else \
             {"method": "euler", "dt": dt}
         dense = role == "reference" or (role == "epsilon" and not eps_runs)
-        r = _run(_variant(base, integ, eps), record_states=dense)
+        r = _run(_variant(base, integ, eps), record_states=dense, poll=poll,
+                 run_progress=run_progress)
         if role == "reference":
             if not r["ok"]:
                 raise RuntimeError(f"the reference run (pc2 tol={ref_tol:g}) failed: {r['note']}")
@@ -343,7 +408,7 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
             eps_runs.append((eps, r))
             continue
         errs = relative_errors(ref, r, dt_star) if r["ok"] else {}
-        rows.append(_row(method, tol, dt, epsilon0, role, r, errs))
+        add(_row(method, tol, dt, epsilon0, role, r, errs))
     if eps_runs:
         eref = eps_runs[0][1]
         for j, (eps, r) in enumerate(eps_runs):
@@ -354,7 +419,7 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
             if not eref["ok"] and j:
                 r = {**r, "note": (r["note"] + "; " if r["note"] else "") +
                      "the smallest-epsilon run failed"}
-            rows.append(_row("pc2", eps_tol, None, eps, role, r, errs))
+            add(_row("pc2", eps_tol, None, eps, role, r, errs))
     if progress is not None:
         progress({"done": total, "total": total, "label": "done"})
     return rows

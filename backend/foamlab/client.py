@@ -130,6 +130,28 @@ class Client:
     def cancel(self, job_id: str) -> dict:
         return self._json("POST", f"/api/jobs/{job_id}/cancel")
 
+    def delete(self, job_id: str) -> None:
+        """Remove a finished job (its events and files); 409 while it is queued or running."""
+        self._call("DELETE", f"/api/jobs/{job_id}")
+
+    def submit_accuracy(self, scene: dict, *, tols=None, dts=None, ref_tol: float | None = None,
+                        epsilons=None) -> dict:
+        """Queue an accuracy study of ``scene`` (a job of kind 'accuracy'); unset options take
+        the lab's defaults (those of ``foamlab accuracy``)."""
+        body = {"scene": scene}
+        for key, v in (("tols", tols), ("dts", dts), ("ref_tol", ref_tol),
+                       ("epsilons", epsilons)):
+            if v is not None:
+                body[key] = [float(x) for x in v] if key != "ref_tol" else float(v)
+        return self._json("POST", "/api/accuracy", content=json.dumps(body, allow_nan=False),
+                          headers={"Content-Type": "application/json"})
+
+    def accuracy(self, job_id: str) -> list[dict]:
+        """An accuracy study's rows (the columns of accuracy.csv; NaN errors as NaN)."""
+        rows = self._json("GET", f"/api/jobs/{job_id}/accuracy")["rows"]
+        return [{k: (np.nan if v is None and (k.startswith("err") or k == "dt_star_removal")
+                     else v) for k, v in r.items()} for r in rows]
+
     def events(self, job_id: str, *, last_event_id: int | None = None,
                reconnect: bool = True, retry_for: float = 60.0) -> Iterator[Event]:
         """Follow the job's events to its end (``done``). After a dropped connection it

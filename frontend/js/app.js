@@ -52,10 +52,16 @@ for (const t of TABS) {
 // ---- parts ----------------------------------------------------------------------------
 const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); } });
 const runs = new Runs({ onOpen: (id) => { live.open(id); selectTab("live"); },
+                        onOpenStudy: (id) => { accuracy.open(id); selectTab("accuracy"); },
+                        onDeleted: (id) => { live.deleted(id); accuracy.deleted(id); },
                         isActive: () => active === "runs" });
-const accuracy = new Accuracy();
 const builder = new Builder($("scene-form"), {
   onSubmitted: (job) => { live.open(job.id); selectTab("live"); runs.refresh(); },
+});
+const accuracy = new Accuracy({
+  getScene: () => (builder.scene && Object.keys(builder.scene).length ? structuredClone(builder.scene) : null),
+  onSubmitted: () => runs.refresh(),
+  onSceneErrors: (errs) => builder.showErrors(errs),
 });
 
 if (window.__plotlyMissing || !window.Plotly) {
@@ -77,8 +83,19 @@ async function health() {
 health();
 setInterval(health, 5000);
 
-builder.init().catch((err) => banner(`Could not load presets or the scene schema: ${err.message}`));
-live.restore();
+// after a reload the live view reopens its run; the builder then shows that run's scene
+// (not the default preset), so what is on screen belongs together
+const restored = live.restore() ? live.run.id : null;
+builder.init()
+  .then(async () => {
+    if (!restored) return;
+    const scene = await api.scene(restored);
+    if (live.run && live.run.id === restored) builder.loadFromRun(scene, restored);
+  })
+  .catch((err) => {
+    if (!restored) banner(`Could not load presets or the scene schema: ${err.message}`);
+  });
+accuracy.restore();
 runs.refresh();
 const hash = location.hash.replace("#", "");
 selectTab(TABS.includes(hash) ? hash : "live");

@@ -129,7 +129,8 @@ export class Builder {
     sel.replaceChildren(...Object.entries(this.presets).map(([k, s]) =>
       el("option", { value: k, text: `${k} — ${s.name}` })));
     sel.value = "quick" in this.presets ? "quick" : Object.keys(this.presets)[0];
-    sel.addEventListener("change", () => this.load(structuredClone(this.presets[sel.value])));
+    sel.addEventListener("change", () => this.load(structuredClone(
+      sel.value === "" && this.runScene ? this.runScene : this.presets[sel.value])));
     this.applySchemaHints();
     this.form.addEventListener("input", (e) => this.onInput(e));
     this.form.addEventListener("change", (e) => this.onInput(e));
@@ -164,6 +165,22 @@ export class Builder {
       const node = schemaAt(inp.dataset.path);
       if (node && node.description && !inp.title) inp.title = node.description;
     }
+  }
+
+  /** Show the scene of a job (the open run after a page reload), marked in the preset list. */
+  loadFromRun(scene, jobId) {
+    const sel = this.form.querySelector("#preset");
+    let opt = sel.querySelector('option[data-from-run]');
+    if (!opt) {
+      opt = el("option", { value: "", "data-from-run": "1" });
+      sel.prepend(opt);
+    }
+    opt.textContent = `— scene of run ${jobId.slice(0, 8)} —`;
+    sel.value = "";
+    this.runScene = structuredClone(scene);
+    this.load(scene);
+    this.form.querySelector("#submit-note").textContent =
+      `Showing the scene of the open run ${jobId.slice(0, 8)}.`;
   }
 
   load(scene) {

@@ -83,6 +83,17 @@ export class Live {
     this.onChange(this.run);
   }
 
+  /** A job was deleted from the lab: if it is the open run, close it and forget it. */
+  deleted(id) {
+    if (!this.run || this.run.id !== id) return;
+    this.close();
+    this.run = null;
+    this.root.dataset.jobId = "";
+    try { sessionStorage.removeItem(STORE_KEY); } catch { /* storage unavailable */ }
+    this.snap = null;
+    this.render(true);
+  }
+
   close() {
     if (this.es) this.es.close();
     this.es = null;
@@ -308,7 +319,7 @@ export class Live {
     const r = this.run;
     if (!r) return "Pick a preset or build a scene, then press Run; or open a run from the Runs tab.";
     if (r.status === "failed") return `Failed: ${r.error || r.summary?.message || "see the lab log"}`;
-    if (r.status === "cancelled") return `Cancelled${r.error ? `: ${r.error}` : ""}.`;
+    if (r.status === "cancelled") return `Cancelled${r.message ? ` (${r.message})` : ""}.`;
     if (r.status === "completed" && r.summary) {
       const s = r.summary;
       return `Done: ${s.stop_reason} after ${fmtDuration(s.wall_s)}, N ${s.n_initial} → ${s.n_final}, ` +

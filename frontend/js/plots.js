@@ -333,7 +333,8 @@
                line: { color: PALETTE[k % PALETTE.length] }, marker: { size: 7 } };
     });
     const names = { err_mean_R: "error of ⟨R⟩(t*) (relative)", err_N: "error of N(t*) (relative)",
-                    err_z: "error of z(t*)" };
+                    err_z: "error of z(t*)", err_mean_R_same_N: "error of ⟨R⟩ at equal N (relative)",
+                    dt_star_removal: "removal times: max shift in t*" };
     const lay = baseLayout("wall time (s)", names[err] || err, {
       xaxis: { type: "log" }, yaxis: { type: "log" },
       annotations: traces.some((t) => t.x.length) ? [] : emptyNote("no positive values to show"),

@@ -1,4 +1,5 @@
-// Runs: the jobs list (status, progress, cancel, open), overlays of several runs, downloads.
+// Runs: the jobs list (runs and accuracy studies: status, progress, cancel, open, delete),
+// overlays of several runs, downloads.
 
 import { api, downloadText, el, gstarCsv, TERMINAL } from "./api.js";
 
@@ -37,8 +38,10 @@ export function differingLabels(scenes) {
 }
 
 export class Runs {
-  constructor({ onOpen, isActive }) {
+  constructor({ onOpen, onOpenStudy, onDeleted, isActive }) {
     this.onOpen = onOpen;
+    this.onOpenStudy = onOpenStudy || (() => {});
+    this.onDeleted = onDeleted || (() => {});
     this.isActive = isActive;
     this.jobs = [];
     this.selected = new Set();
@@ -71,7 +74,7 @@ export class Runs {
   renderTable() {
     const tbody = this.$("jobs-table").querySelector("tbody");
     if (!this.jobs.length) {
-      tbody.replaceChildren(el("tr", {}, el("td", { colspan: "8", class: "help",
+      tbody.replaceChildren(el("tr", {}, el("td", { colspan: "9", class: "help",
         text: "No runs yet: build a scene and press Run." })));
       return;
     }
@@ -82,31 +85,45 @@ export class Runs {
 
   row(j) {
     const base = `/api/jobs/${j.id}`, name = `foamlab-${j.id.slice(0, 8)}`;
+    const study = j.kind === "accuracy";
     const cb = el("input", { type: "checkbox", "aria-label": `overlay ${j.name} (${j.id.slice(0, 8)})`,
-                             checked: this.selected.has(j.id), "data-job-action": `ov:${j.id}` });
+                             checked: this.selected.has(j.id), "data-job-action": `ov:${j.id}`,
+                             disabled: study, title: study ? "an accuracy study has no series to overlay" : null });
     cb.addEventListener("change", () => {
       if (cb.checked) this.selected.add(j.id); else this.selected.delete(j.id);
       this.drawOverlay();
     });
     const created = new Date(j.created_at * 1000);
     const live = !TERMINAL.has(j.status);
+    const open = () => (study ? this.onOpenStudy(j.id) : this.onOpen(j.id));
     const actions = el("td", {},
       el("button", { type: "button", class: "small", "data-job-action": `open:${j.id}`,
-                     onclick: () => this.onOpen(j.id) }, live ? "Follow" : "Open"),
+                     onclick: open }, live ? "Follow" : "Open"),
       live ? el("button", { type: "button", class: "small danger", "data-job-action": `cancel:${j.id}`,
                             disabled: j.cancel_requested,
                             onclick: async () => { try { await api.cancel(j.id); } catch { /* 409 */ }
-                                                   this.refresh(); } }, "Cancel") : null);
-    const dl = el("td", {},
-      el("a", { href: `${base}/series?format=csv`, download: `${name}-series.csv` }, "CSV"),
-      el("a", { href: `${base}/series`, download: `${name}-series.json` }, "JSON"),
-      el("a", { href: `${base}/gstar`, download: `${name}-gstar.json` }, "G*"),
-      el("a", { href: `${base}/archive`, download: `${name}.zip` }, "zip"));
-    const tr = el("tr", { "data-job-id": j.id, "data-status": j.status, class: j.id === this.current ? "current" : "" },
+                                                   this.refresh(); } }, "Cancel")
+        : el("button", { type: "button", class: "small danger", "data-job-action": `delete:${j.id}`,
+                         "aria-label": `delete ${j.name} (${j.id.slice(0, 8)})`,
+                         onclick: () => this.remove(j) }, "Delete"));
+    const dl = study
+      ? el("td", {},
+        el("a", { href: `${base}/accuracy?format=csv`, download: `${name}-accuracy.csv` }, "CSV"),
+        el("a", { href: `${base}/accuracy`, download: `${name}-accuracy.json` }, "JSON"))
+      : el("td", {},
+        el("a", { href: `${base}/series?format=csv`, download: `${name}-series.csv` }, "CSV"),
+        el("a", { href: `${base}/series`, download: `${name}-series.json` }, "JSON"),
+        el("a", { href: `${base}/gstar`, download: `${name}-gstar.json` }, "G*"),
+        el("a", { href: `${base}/archive`, download: `${name}.zip` }, "zip"));
+    // a cancelled job is not an error: only failures get the warning sign
+    const note = j.status === "failed" && j.error ? el("span", { class: "help", title: j.error, text: " ⚠" })
+      : j.message ? el("span", { class: "help", title: j.message, text: " ⓘ" }) : null;
+    const tr = el("tr", { "data-job-id": j.id, "data-status": j.status, "data-kind": j.kind || "run",
+                          class: j.id === this.current ? "current" : "" },
       el("td", {}, cb),
       el("td", { title: j.id }, j.name, j.origin === "imported" ? el("span", { class: "help", text: " (imported)" }) : null),
-      el("td", {}, el("span", { class: `badge ${j.status}`, text: j.status }),
-         j.error ? el("span", { class: "help", title: j.error, text: " ⚠" }) : null),
+      el("td", {}, study ? "accuracy study" : "run"),
+      el("td", {}, el("span", { class: `badge ${j.status}`, text: j.status }), note),
       el("td", {}, el("span", { class: "bar", role: "progressbar", "aria-valuemin": "0", "aria-valuemax": "100",
                                 "aria-valuenow": String(Math.round(100 * j.progress)) },
                       el("span", { style: `width:${(100 * j.progress).toFixed(1)}%` })),
@@ -115,6 +132,22 @@ export class Runs {
       el("td", { title: created.toISOString() }, created.toLocaleString()),
       actions, dl);
     return tr;
+  }
+
+  /** Delete a finished job from the lab (its events and files), after asking. */
+  async remove(j) {
+    const what = j.kind === "accuracy" ? "accuracy study" : "run";
+    if (!window.confirm(`Delete the ${what} "${j.name}" (${j.id.slice(0, 8)}) and all its data from the lab?`)) return;
+    try {
+      await api.remove(j.id);
+    } catch (err) {
+      this.$("import-note").textContent = `Delete failed: ${err.message}`;
+    }
+    this.selected.delete(j.id);
+    this.cache.delete(j.id);
+    this.onDeleted(j.id);
+    await this.refresh();
+    this.drawOverlay();
   }
 
   async dataOf(id) {

@@ -122,6 +122,15 @@ def test_cancel_running_job(page, lab):
     assert lab.api("GET", f"/api/jobs/{jid}").json()["status"] == "cancelled"
     assert page.is_disabled("#live-cancel")
     assert "Cancelled" in page.inner_text("#live-message")
+    assert "Failed" not in page.inner_text("#live-message")
+    job = lab.api("GET", f"/api/jobs/{jid}").json()
+    assert job["error"] is None and job["message"] == "cancelled by request"
+    # in the jobs list a cancel does not look like an error (no warning sign)
+    page.click("#tab-runs")
+    row = f'tr[data-job-id="{jid}"][data-status="cancelled"]'
+    page.wait_for_selector(row)
+    assert "⚠" not in page.inner_text(row)
+    page.click("#tab-live")
     shot(page, "cancelled")
     assert page.console.errors == []
 
@@ -163,6 +172,10 @@ def test_reload_mid_run_resumes_the_stream(page, lab):
     before = int(page.evaluate(f"{LIVE}.lastEventId"))
     page.reload()
     page.wait_for_function(f"{LIVE}.jobId === '{jid}'")
+    # the builder shows the running job's scene, not the default preset
+    page.wait_for_function("document.getElementById('f-name').value === 'resume me'")
+    assert page.input_value("#f-n") == "700"
+    assert "open run" in page.inner_text("#submit-note")
     resumed = page.evaluate(f"{LIVE}.resumedFrom")
     # reconnected after the last id kept with the data (not from 0, not past what was seen)
     assert resumed and 0 < int(resumed) <= before

@@ -43,3 +43,18 @@ def test_client_submit_follow_resume_and_fetch(lab, tmp_path):
         assert err.value.status == 422 and err.value.detail[0]["field"] == "n"
         with pytest.raises(LabError):
             c.job("0" * 32)
+
+
+def test_client_accuracy_study_and_delete(lab):
+    from .test_accuracy_jobs import TINY
+
+    with Client(lab.url) as c:
+        job = c.submit_accuracy(TINY, tols=[1e-3], dts=[], ref_tol=1e-6)
+        assert job["kind"] == "accuracy"
+        assert c.wait(job["id"], timeout=60)["status"] == "completed"
+        rows = c.accuracy(job["id"])
+        assert [r["role"] for r in rows] == ["reference", "tol"] and rows[0]["err_N"] == 0.0
+        c.delete(job["id"])
+        with pytest.raises(LabError) as err:
+            c.job(job["id"])
+        assert err.value.status == 404

@@ -34,7 +34,12 @@ def test_state_changes_need_the_token(guarded):
         jid = r.json()["id"]
         with httpx.Client(base_url=guarded.url, timeout=30) as anon:
             assert anon.post(f"/api/jobs/{jid}/cancel").status_code == 401
+            assert anon.post("/api/accuracy", json={"scene": small_scene()}).status_code == 401
         assert wait_done(http, jid)["status"] == "completed"
+        with httpx.Client(base_url=guarded.url, timeout=30) as anon:
+            assert anon.delete(f"/api/jobs/{jid}").status_code == 401
+            assert anon.get(f"/api/jobs/{jid}").status_code == 200  # still there
+        assert http.delete(f"/api/jobs/{jid}").status_code == 204
 
 
 def test_full_queue_answers_429_with_a_message(guarded):

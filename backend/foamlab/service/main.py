@@ -16,7 +16,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from foamlab import __version__
 
-from .api.routes import events, health, jobs, presets
+from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
 from .frontend import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
 from .manager import JobManager
@@ -125,7 +125,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         openapi_url="/api/openapi.json", docs_url="/docs", redoc_url=None,
     )
     app.state.settings = settings
-    for r in (health.router, jobs.router, events.router, presets.router):
+    for r in (health.router, jobs.router, accuracy.router, events.router, presets.router):
         app.include_router(r, prefix="/api")
 
     hosts = effective_allowed_hosts(settings)

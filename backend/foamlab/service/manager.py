@@ -20,6 +20,7 @@ import asyncio
 import io
 import json
 import logging
+import shutil
 import threading
 import time
 import uuid
@@ -48,6 +49,10 @@ class QueueFull(Exception):
 
 
 class NotCancellable(Exception):
+    pass
+
+
+class NotDeletable(Exception):
     pass
 
 
@@ -108,15 +113,18 @@ class JobManager:
     def recover(self) -> None:
         """Jobs left 'running' by a dead server go back to the queue (to resume from their
         last checkpoint, or from the start) — or fail with the reason."""
-        for job in self.store.read("SELECT id, attempts, checkpoint_file, checkpoint_t FROM jobs "
-                                   "WHERE status='running' ORDER BY seq"):
+        for job in self.store.read("SELECT id, attempts, checkpoint_file, checkpoint_t, kind "
+                                   "FROM jobs WHERE status='running' ORDER BY seq"):
             jid, attempts = job["id"], job["attempts"]
             if attempts >= self.settings.max_attempts:
                 reason = (f"interrupted {attempts} times (server stopped while it ran); "
                           "giving up")
                 self.store.call(lambda con, j=jid, r=reason: self._finish_failed(con, j, r))
                 continue
-            if job["checkpoint_file"]:
+            if job["kind"] == "accuracy":
+                msg = ("server restarted: the accuracy study runs again from the start (rows "
+                       "already stored are kept; the rerun's are not added twice)")
+            elif job["checkpoint_file"]:
                 msg = f"server restarted: resuming from checkpoint at t = {job['checkpoint_t']:g}"
             else:
                 msg = "server restarted before a checkpoint: running again from the start"
@@ -145,8 +153,12 @@ class JobManager:
         return ev
 
     # -- submit / cancel ----------------------------------------------------------------------
-    def submit(self, scene: Scene, origin: str = "submitted") -> dict:
+    def submit(self, scene: Scene, origin: str = "submitted", *, kind: str = "run",
+               params: dict | None = None) -> dict:
+        """Queue a job: a scene run (``kind="run"``) or an accuracy study of the scene
+        (``kind="accuracy"``, ``params``: tols, dts, ref_tol, epsilons, prepare)."""
         scene_json = json.dumps(scene.model_dump(mode="json"))
+        params_json = None if params is None else json.dumps(params)
         with self._lock:
             if self.store.count("queued") >= self.settings.max_queued:
                 raise QueueFull(f"{self.settings.max_queued} jobs are already queued; "
@@ -156,9 +168,9 @@ class JobManager:
 
             def op(con):
                 con.execute("INSERT INTO jobs (id, seq, status, name, seed, n, dim, scene, "
-                            "created_at, origin) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                            "created_at, origin, kind, params) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
                             (jid, seq, "queued", scene.name, scene.seed, scene.n, scene.dim,
-                             scene_json, now, origin))
+                             scene_json, now, origin, kind, params_json))
                 insert_event(con, jid, "status", json.dumps({"status": "queued"}))
 
             self.store.call(op, jobs=[jid])
@@ -183,13 +195,28 @@ class JobManager:
                     jobs=[job_id])
         return self.store.job(job_id)
 
+    def delete(self, job_id: str) -> None:
+        """Remove a finished job: its row, events, snapshots and files. Queued or running
+        jobs raise :class:`NotDeletable` (cancel them first)."""
+        with self._lock:
+            job = self.store.job(job_id)
+            if job is None:
+                raise KeyError(job_id)
+            if job["status"] not in TERMINAL or job_id in self._runs:
+                raise NotDeletable(f"job {job_id} is {job['status']}: cancel it first")
+            self.store.delete_job(job_id)
+        shutil.rmtree(self.store.job_dir(job_id), ignore_errors=True)
+        # wake streams that follow it: they see the job gone and end
+        self._committed({job_id})
+
     # -- dispatch -------------------------------------------------------------------------------
     def dispatch(self) -> None:
         """Give queued jobs (oldest first) to idle workers."""
         with self._lock:
             while self.executor.idle() > 0:
-                rows = self.store.read("SELECT id, scene, n, dim, attempts, checkpoint_file "
-                                       "FROM jobs WHERE status='queued' ORDER BY seq LIMIT ?",
+                rows = self.store.read("SELECT id, scene, n, dim, attempts, checkpoint_file, "
+                                       "kind, params FROM jobs WHERE status='queued' "
+                                       "ORDER BY seq LIMIT ?",
                                        (len(self._runs) + 8,))
                 rows = [r for r in rows if r["id"] not in self._runs]
                 if not rows:
@@ -211,7 +238,9 @@ class JobManager:
         keys = self.store.keys(jid) if job["attempts"] else set()
         attempt = job["attempts"] + 1
         task = Task(job_id=jid, scene=json.loads(job["scene"]), resume=resume,
-                    checkpoint_every=self.settings.checkpoint_every, attempt=attempt)
+                    checkpoint_every=self.settings.checkpoint_every, attempt=attempt,
+                    kind=job["kind"] or "run",
+                    params=json.loads(job["params"]) if job["params"] else None)
         run = RunState(jid, job["n"], job["dim"], keys, attempt,
                        checkpoint_file=job["checkpoint_file"])
         self._runs[jid] = run
@@ -274,13 +303,18 @@ class JobManager:
             if key not in run.keys:
                 run.keys.add(key)
                 self._event(run, "gstar", dumps(d), key)
+        elif kind == "accuracy":
+            key = f"accuracy:{d['index']}"
+            if key not in run.keys:
+                run.keys.add(key)
+                self._event(run, "accuracy", dumps(d), key)
         elif kind == "stage":
             key = f"stage:{d['index']}"
             if key not in run.keys:
                 run.keys.add(key)
                 self._event(run, "status", dumps({"status": "running", "stage": d}), key)
         elif kind == "progress":
-            run.last_t = float(d["t"])
+            run.last_t = float(d.get("t", 0.0))
             now = time.monotonic()
             p = float(d["progress"])
             if now - run.last_progress_event >= self.settings.progress_interval:
@@ -392,9 +426,11 @@ class JobManager:
             fields["provenance"] = dumps(prov)
         if status == "completed":
             fields["progress"] = 1.0
-            fields["message"] = msg
-        else:
+        # a cancel is not an error: its note ("cancelled by request") is the message
+        if status == "failed":
             fields["error"] = msg
+        else:
+            fields["message"] = msg
         update_job(con, jid, **fields)
         status_event(con, jid, status, **({"message": msg} if msg else {}))
         insert_event(con, jid, "done", dumps({"status": status, **summary}), "done")

@@ -8,10 +8,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 
 JobStatus = Literal["queued", "running", "completed", "failed", "cancelled"]
+JobKind = Literal["run", "accuracy"]
 
 
 class JobPublic(BaseModel):
     id: str = Field(description="server-made job id (32 hex digits)")
+    kind: JobKind = Field("run", description="'run' (a scene) or 'accuracy' (a work-precision "
+                                             "study of the scene; rows at links.accuracy)")
     status: JobStatus
     name: str
     seed: int
@@ -21,14 +24,17 @@ class JobPublic(BaseModel):
     created_at: float = Field(description="Unix time")
     started_at: float | None = None
     finished_at: float | None = None
-    error: str | None = Field(None, description="why it failed (or was cancelled)")
-    message: str | None = Field(None, description="the engine's note on a completed run")
+    error: str | None = Field(None, description="why it failed (only for status 'failed')")
+    message: str | None = Field(None, description="the engine's note on a completed run, or "
+                                                  "how a cancelled one was stopped")
     cancel_requested: bool = False
     attempts: int = Field(0, description="runs started (more than 1 after a server restart)")
     checkpoint_at: float | None = Field(None, description="Unix time of the last checkpoint")
     checkpoint_t: float | None = Field(None, description="mechanical time t at that checkpoint")
     origin: str = Field("submitted", description="'submitted' or 'imported' (from an archive)")
     summary: dict[str, Any] | None = Field(None, description="summary.json once finished")
+    params: dict[str, Any] | None = Field(None, description="an accuracy study's tols, dts, "
+                                                            "ref_tol, epsilons, prepare")
     links: dict[str, str] = Field(default_factory=dict)
 
     @classmethod
@@ -38,17 +44,33 @@ class JobPublic(BaseModel):
         summary = json.loads(row["summary"]) if full and row.get("summary") else None
         if summary is not None:
             summary.pop("provenance", None)
+        kind = row.get("kind") or "run"
+        error, message = row["error"], row["message"]
+        if row["status"] == "cancelled" and error and not message:
+            error, message = None, error  # stored by a lab before cancels stopped being errors
+        links = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel"}
+        if kind == "accuracy":
+            links["accuracy"] = f"{base}/accuracy"
+        else:
+            links.update(series=f"{base}/series", snapshots=f"{base}/snapshots",
+                         gstar=f"{base}/gstar", archive=f"{base}/archive")
         return cls(
-            id=jid, status=row["status"], name=row["name"], seed=row["seed"], n=row["n"],
+            id=jid, kind=kind, status=row["status"], name=row["name"], seed=row["seed"], n=row["n"],
             dim=row["dim"], progress=row["progress"], created_at=row["created_at"],
-            started_at=row["started_at"], finished_at=row["finished_at"], error=row["error"],
-            message=row["message"], cancel_requested=bool(row["cancel_requested"]),
+            started_at=row["started_at"], finished_at=row["finished_at"], error=error,
+            message=message, cancel_requested=bool(row["cancel_requested"]),
             attempts=row["attempts"], checkpoint_at=row["checkpoint_at"],
             checkpoint_t=row["checkpoint_t"], origin=row["origin"], summary=summary,
-            links={"self": base, "events": f"{base}/events", "series": f"{base}/series",
-                   "snapshots": f"{base}/snapshots", "gstar": f"{base}/gstar",
-                   "archive": f"{base}/archive", "cancel": f"{base}/cancel"},
+            params=json.loads(row["params"]) if row.get("params") else None, links=links,
         )
+
+
+class AccuracyPublic(BaseModel):
+    columns: list[str] = Field(description="the columns of accuracy.csv")
+    count: int
+    rows: list[dict[str, Any]] = Field(description="one per finished run (so far), in the "
+                                                   "order they finished; NaN as null")
+    params: dict[str, Any] | None = None
 
 
 class JobList(BaseModel):

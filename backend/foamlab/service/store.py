@@ -28,7 +28,9 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from pathlib import Path
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+# columns added after schema 1 (ALTER TABLE ... ADD COLUMN on an older database)
+MIGRATIONS = {2: [("jobs", "kind", "TEXT NOT NULL DEFAULT 'run'"), ("jobs", "params", "TEXT")]}
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -54,7 +56,9 @@ CREATE TABLE IF NOT EXISTS jobs (
     checkpoint_file TEXT,
     checkpoint_at REAL,
     checkpoint_t REAL,
-    origin TEXT NOT NULL DEFAULT 'submitted'
+    origin TEXT NOT NULL DEFAULT 'submitted',
+    kind TEXT NOT NULL DEFAULT 'run',
+    params TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
 CREATE TABLE IF NOT EXISTS events (
@@ -83,7 +87,7 @@ TERMINAL = ("completed", "failed", "cancelled")
 JOB_COLUMNS = ("id", "seq", "status", "name", "seed", "n", "dim", "scene", "created_at",
                "started_at", "finished_at", "progress", "error", "message", "cancel_requested",
                "attempts", "summary", "provenance", "checkpoint_file", "checkpoint_at",
-               "checkpoint_t", "origin")
+               "checkpoint_t", "origin", "kind", "params")
 
 
 def _connect(path: Path) -> sqlite3.Connection:
@@ -122,11 +126,26 @@ class Store:
         row = con.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
         if row is None:
             con.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
-        elif int(row[0]) != SCHEMA_VERSION:
+        elif int(row[0]) > SCHEMA_VERSION:
             raise RuntimeError(f"{self.path}: schema {row[0]}, this foamlab reads "
-                               f"{SCHEMA_VERSION}")
+                               f"{SCHEMA_VERSION} and older")
+        elif int(row[0]) < SCHEMA_VERSION:
+            self._migrate(con, int(row[0]))
         con.execute("PRAGMA synchronous=NORMAL")
         self._wcon = con
+
+    @staticmethod
+    def _migrate(con: sqlite3.Connection, version: int) -> None:
+        """Bring an older database up to :data:`SCHEMA_VERSION` (columns only; old rows
+        get the defaults: jobs of schema 1 are all of kind 'run')."""
+        con.execute("BEGIN IMMEDIATE")
+        for v in range(version + 1, SCHEMA_VERSION + 1):
+            for table, column, decl in MIGRATIONS.get(v, []):
+                have = {r[1] for r in con.execute(f"PRAGMA table_info({table})")}
+                if column not in have:
+                    con.execute(f"ALTER TABLE {table} ADD COLUMN {column} {decl}")
+        con.execute("UPDATE meta SET value=? WHERE key='schema'", (str(SCHEMA_VERSION),))
+        con.execute("COMMIT")
 
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> None:
@@ -232,14 +251,19 @@ class Store:
         rows = self.read("SELECT * FROM jobs WHERE id=?", (job_id,))
         return dict(rows[0]) if rows else None
 
-    def jobs(self, *, status: str | None = None, limit: int = 100, offset: int = 0) -> list[dict]:
+    def jobs(self, *, status: str | None = None, kind: str | None = None, limit: int = 100,
+             offset: int = 0) -> list[dict]:
         cols = ", ".join(c for c in JOB_COLUMNS if c != "scene")
+        where, params = [], []
         if status:
-            rows = self.read(f"SELECT {cols} FROM jobs WHERE status=? ORDER BY seq DESC "
-                             "LIMIT ? OFFSET ?", (status, limit, offset))
-        else:
-            rows = self.read(f"SELECT {cols} FROM jobs ORDER BY seq DESC LIMIT ? OFFSET ?",
-                             (limit, offset))
+            where.append("status=?")
+            params.append(status)
+        if kind:
+            where.append("kind=?")
+            params.append(kind)
+        cond = f"WHERE {' AND '.join(where)} " if where else ""
+        rows = self.read(f"SELECT {cols} FROM jobs {cond}ORDER BY seq DESC LIMIT ? OFFSET ?",
+                         (*params, limit, offset))
         return [dict(r) for r in rows]
 
     def count(self, status: str) -> int:
@@ -268,6 +292,16 @@ class Store:
         rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
                          "AND k=?", (job_id, k))
         return dict(rows[0]) if rows else None
+
+    def delete_job(self, job_id: str) -> None:
+        """Remove a job's rows (events, snapshots, the job) in one transaction; the caller
+        removes its files (:meth:`job_dir`) after this has committed."""
+        def op(con):
+            con.execute("DELETE FROM events WHERE job_id=?", (job_id,))
+            con.execute("DELETE FROM snapshots WHERE job_id=?", (job_id,))
+            con.execute("DELETE FROM jobs WHERE id=?", (job_id,))
+
+        self.call(op, jobs=[job_id])
 
     def job_dir(self, job_id: str) -> Path:
         """The folder of a job's files; ``job_id`` is server-made (hex), never client text."""

@@ -45,8 +45,9 @@ async def job_events(job: JobDep, manager: ManagerDep, settings: SettingsDep,
                      after: Annotated[int | None, Query(ge=0, description=(
                          "resume after this event id (for clients that cannot set the "
                          "Last-Event-ID header)"))] = None):
-    """Events ``status``, ``progress``, ``series``, ``snapshot``, ``gstar``, ``done``; the
-    ``data`` of each is JSON; ids increase; the stream ends after ``done``."""
+    """Events ``status``, ``progress``, ``series``, ``snapshot``, ``gstar`` (``accuracy`` for
+    a study), ``done``; the ``data`` of each is JSON; ids increase; the stream ends after
+    ``done``."""
     jid = job["id"]
     start = _parse_id(last_event_id) if last_event_id is not None else (after or 0)
     store = manager.store

@@ -17,7 +17,7 @@ from foamlab.presets import PRESETS, get_preset
 from foamlab.scene import SceneError, load_scene
 
 from ... import archive as archive_mod
-from ...manager import NotCancellable, QueueFull
+from ...manager import NotCancellable, NotDeletable, QueueFull
 from ...payloads import compact_snapshot
 from ...schemas import JobList, JobPublic, SeriesPublic, SnapshotInfo
 from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep
@@ -118,10 +118,11 @@ async def create_job(request: Request, manager: ManagerDep, settings: SettingsDe
 def list_jobs(manager: ManagerDep,
               status: Annotated[Literal["queued", "running", "completed", "failed",
                                         "cancelled"] | None, Query()] = None,
+              kind: Annotated[Literal["run", "accuracy"] | None, Query()] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
               offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
-    """Jobs, newest first."""
-    rows = manager.store.jobs(status=status, limit=limit, offset=offset)
+    """Jobs (runs and accuracy studies, each with its ``kind``), newest first."""
+    rows = manager.store.jobs(status=status, kind=kind, limit=limit, offset=offset)
     return JobList(jobs=[JobPublic.from_row(r, full=False) for r in rows], count=len(rows))
 
 
@@ -139,6 +140,19 @@ def cancel_job(job: JobDep, manager: ManagerDep) -> JobPublic:
     except NotCancellable as exc:
         raise HTTPException(409, str(exc)) from None
     return JobPublic.from_row(row)
+
+
+@router.delete("/{job_id}", status_code=204, dependencies=[TokenDep])
+def delete_job(job: JobDep, manager: ManagerDep) -> Response:
+    """Remove a finished, failed or cancelled job with its events and files; 409 for a
+    queued or running job (cancel it first)."""
+    try:
+        manager.delete(job["id"])
+    except NotDeletable as exc:
+        raise HTTPException(409, str(exc)) from None
+    except KeyError:  # pragma: no cover - deleted by a concurrent request
+        raise HTTPException(404, f"no job {job['id']!r}") from None
+    return Response(status_code=204)
 
 
 @router.get("/{job_id}/scene")
@@ -217,6 +231,9 @@ def job_gstar(job: JobDep, manager: ManagerDep) -> list[dict]:
 def job_archive(job: JobDep, manager: ManagerDep) -> FileResponse:
     """One zip file holding the CLI's run folder (scene.json, series.csv, summary.json,
     gstar.json, snapshots/*.npz, radius_pdf.json) plus provenance.json and job.json."""
+    if (job.get("kind") or "run") != "run":
+        raise HTTPException(404, "an accuracy study has no run archive: "
+                                 f"GET /api/jobs/{job['id']}/accuracy?format=csv")
     path, tmp = archive_mod.build_archive(manager, job)
     return FileResponse(path, media_type="application/zip",
                         filename=f"foamlab-job-{job['id']}.zip",

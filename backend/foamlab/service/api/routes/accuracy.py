@@ -1,0 +1,159 @@
+"""Accuracy studies as jobs: ``POST /api/accuracy`` queues a work–precision study of a scene
+(:func:`foamlab.accuracy.accuracy_study`, run in a worker process like any job);
+``GET /api/jobs/{id}/accuracy`` returns its rows (the columns of ``accuracy.csv``)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query, Request, Response
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import PlainTextResponse
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from foamlab import accuracy as study
+from foamlab.scene import format_loc
+
+from ...manager import QueueFull
+from ...schemas import AccuracyPublic, JobPublic
+from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep
+from .jobs import BadBody, _scene_from, parse_json_body
+
+router = APIRouter(tags=["accuracy"])
+
+MAX_TOLS = 12
+MAX_DTS = 12
+MAX_EPSILONS = 8
+
+
+class AccuracyRequest(BaseModel):
+    """The body of ``POST /api/accuracy`` (unknown keys are rejected)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    scene: dict[str, Any] = Field(description="the scene to study (SPEC §5); it needs a "
+                                              "gas-exchanging stage and output.series_dt_star")
+    tols: list[float] = Field(list(study.DEFAULT_TOLS), min_length=1, max_length=MAX_TOLS,
+                              description="pc2 tolerances (units of <R_in>), each in (0, 1)")
+    dts: list[float] = Field(list(study.DEFAULT_DTS), max_length=MAX_DTS,
+                             description="euler step sizes (mechanical time mu0/sigma0), "
+                                         "each in (0, 1000]; may be empty")
+    ref_tol: float = Field(study.DEFAULT_REF_TOL, description="reference pc2 tolerance, tighter "
+                                                        "than every value of tols")
+    epsilons: list[float] | None = Field(None, max_length=MAX_EPSILONS,
+                                         description="coarsening rates compared with the "
+                                                     "smallest (quasistatic error); optional")
+    prepare: Literal["shared", "each"] = "shared"
+
+
+def _check(req: AccuracyRequest) -> list[dict]:
+    errs = []
+
+    def bad(field: str, msg: str) -> None:
+        errs.append({"field": field, "msg": msg})
+
+    ranges = (("tols", req.tols, 1.0, "(0, 1)"), ("dts", req.dts, 1000.0, "(0, 1000]"),
+              ("epsilons", req.epsilons or [], 1.0, "(0, 1]"))
+    for name, vals, hi, text in ranges:
+        for k, v in enumerate(vals):
+            if not (math.isfinite(v) and 0.0 < v <= hi) or (name == "tols" and v >= hi):
+                bad(f"{name}[{k}]", f"must be a number in {text}")
+        if len(set(vals)) != len(vals):
+            bad(name, "values must be distinct")
+    if not (math.isfinite(req.ref_tol) and 0.0 < req.ref_tol < 1.0):
+        bad("ref_tol", "must be a number in (0, 1)")
+    elif req.tols and req.ref_tol >= min(req.tols):
+        bad("ref_tol", "must be tighter (smaller) than every value of tols")
+    if req.epsilons is not None and len(req.epsilons) == 1:
+        bad("epsilons", "give at least two values (each is compared with the smallest), "
+                        "or leave it out")
+    return errs
+
+
+def parse_study(data, max_n: int):
+    """Validate a study body; returns (Scene, params) or raises :class:`BadBody` (422 with
+    every bad field, scene fields as ``scene.<path>``)."""
+    if not isinstance(data, dict):
+        raise BadBody(422, [{"field": "(body)", "msg": "send an object: {\"scene\": {...}, "
+                                                      "\"tols\": [...], \"dts\": [...], ...}"}])
+    try:
+        req = AccuracyRequest.model_validate(data)
+    except ValidationError as exc:
+        raise BadBody(422, [{"field": format_loc(e["loc"]) if e["loc"] else "(body)",
+                             "msg": e["msg"]} for e in exc.errors()]) from None
+    errs = _check(req)
+    try:
+        scene = _scene_from(req.scene, max_n)
+    except BadBody as exc:
+        errs += [{"field": f"scene.{e['field']}" if e["field"] != "(scene)" else "scene",
+                  "msg": e["msg"]} for e in exc.detail]
+        scene = None
+    if scene is not None:
+        errs += [{"field": f"scene.{f}", "msg": m} for f, m in study.study_scene_errors(scene)]
+    if errs:
+        raise BadBody(422, errs)
+    params = {"tols": req.tols, "dts": req.dts, "ref_tol": req.ref_tol,
+              "epsilons": req.epsilons, "prepare": req.prepare}
+    return scene, params
+
+
+@router.post("/accuracy", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
+             openapi_extra={"requestBody": {"required": True, "content": {
+                 "application/json": {"schema": AccuracyRequest.model_json_schema()}}}})
+async def create_study(request: Request, manager: ManagerDep, settings: SettingsDep,
+                       response: Response) -> JobPublic:
+    """Queue an accuracy study of a scene (a job of kind 'accuracy'): the reference (pc2 at
+    ``ref_tol``), pc2 at each of ``tols``, euler at each of ``dts`` (and each epsilon). 422
+    names the bad field (``tols[1]``, ``scene.n``, ...); 429 when the queue is full. Follow
+    it at ``/api/jobs/{id}/events`` (an ``accuracy`` event per finished run)."""
+    body = await request.body()
+    try:
+        data = parse_json_body(body, request.headers.get("content-type"),
+                               settings.max_json_depth)
+        scene, params = await run_in_threadpool(parse_study, data, settings.max_n)
+    except BadBody as exc:
+        raise HTTPException(exc.status, exc.detail) from None
+    try:
+        row = await run_in_threadpool(manager.submit, scene, kind="accuracy", params=params)
+    except QueueFull as exc:
+        raise HTTPException(429, str(exc), headers={"Retry-After": "10"}) from None
+    response.headers["Location"] = f"/api/jobs/{row['id']}"
+    return JobPublic.from_row(row)
+
+
+def study_rows(manager, job_id: str) -> list[dict]:
+    rows = [json.loads(r["data"]) for r in manager.store.events_of_kind(job_id, "accuracy")]
+    rows.sort(key=lambda d: d["index"])
+    return [d["row"] for d in rows]
+
+
+def rows_csv(rows: list[dict]) -> str:
+    """The CSV that ``foamlab accuracy`` writes (same columns; missing values empty, NaN
+    errors as ``nan``)."""
+    out = io.StringIO()
+    w = csv.DictWriter(out, fieldnames=list(study.COLUMNS), lineterminator="\r\n")
+    w.writeheader()
+    nan_cols = set(study.ERROR_COLUMNS + study.EXTRA_ERROR_COLUMNS)
+    for r in rows:
+        w.writerow({c: ("nan" if c in nan_cols else "") if r.get(c) is None else r.get(c)
+                    for c in study.COLUMNS})
+    return out.getvalue()
+
+
+@router.get("/jobs/{job_id}/accuracy", response_model=AccuracyPublic,
+            responses={200: {"content": {"text/csv": {}}}})
+def job_accuracy(job: JobDep, manager: ManagerDep,
+                 format: Annotated[Literal["json", "csv"], Query()] = "json"):
+    """An accuracy study's rows so far (the columns of accuracy.csv); ``?format=csv``."""
+    if (job.get("kind") or "run") != "accuracy":
+        raise HTTPException(404, f"job {job['id']} is a run, not an accuracy study")
+    rows = study_rows(manager, job["id"])
+    if format == "csv":
+        return PlainTextResponse(rows_csv(rows), media_type="text/csv")
+    rows = [{c: r.get(c) for c in study.COLUMNS} for r in rows]
+    return AccuracyPublic(columns=list(study.COLUMNS), count=len(rows), rows=rows,
+                          params=json.loads(job["params"]) if job["params"] else None)

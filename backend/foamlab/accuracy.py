@@ -489,8 +489,7 @@ def _float_list(text: str, option: str) -> list[float]:
 
 
 def cmd_accuracy(args) -> int:
-    from .cli import _fail, read_scene_arg
-    from .scene import SceneError, load_scene
+    from .cli import _fail, scene_and_out
 
     try:
         tols = _float_list(args.tols, "--tols")
@@ -501,17 +500,11 @@ def cmd_accuracy(args) -> int:
         eps = _float_list(args.epsilons, "--epsilons") if args.epsilons else None
         if ref_tol[0] >= min(tols):
             raise ValueError("--ref-tol: must be tighter than every value of --tols")
-        data = read_scene_arg(args.scene, args.preset)
-        scene = load_scene(data)
-    except SceneError as exc:
-        for loc, msg in exc.errors:
-            print(f"foamlab: invalid scene: {loc}: {msg}", file=sys.stderr)
-        return 2
     except ValueError as exc:
         return _fail(str(exc))
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        return _fail(f"--out {args.out!r} exists and is not a folder")
+    scene, out = scene_and_out(args)
+    if scene is None:
+        return 2
 
     def report(d):
         if not args.quiet:

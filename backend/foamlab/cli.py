@@ -64,23 +64,34 @@ class ProgressBar:
             sys.stderr.write("\n")
 
 
-def cmd_run(args) -> int:
-    from .api import stream
-    from .output import RunWriter
+def scene_and_out(args):
+    """The validated scene (file or --preset) and the --out folder of a command; on bad input
+    prints why (naming the field) and returns ``(None, None)``."""
     from .scene import SceneError, load_scene
 
     try:
-        data = read_scene_arg(args.scene, args.preset)
-        scene = load_scene(data)
+        scene = load_scene(read_scene_arg(args.scene, args.preset))
     except SceneError as exc:
         for loc, msg in exc.errors:
             print(f"foamlab: invalid scene: {loc}: {msg}", file=sys.stderr)
-        return 2
+        return None, None
     except ValueError as exc:
-        return _fail(str(exc))
+        _fail(str(exc))
+        return None, None
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        return _fail(f"--out {args.out!r} exists and is not a folder")
+        _fail(f"--out {args.out!r} exists and is not a folder")
+        return None, None
+    return scene, out
+
+
+def cmd_run(args) -> int:
+    from .api import stream
+    from .output import RunWriter
+
+    scene, out = scene_and_out(args)
+    if scene is None:
+        return 2
     writer = RunWriter(out, scene.model_dump(mode="json"))
     bar = ProgressBar(sys.stderr.isatty() and not args.quiet)
     summary = {}

@@ -4,38 +4,21 @@ module, knows both). None when neither has an ``index.html``."""
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
+
+from foamlab.frontend import add_vendor_routes
+from foamlab.frontend import frontend_dir as _dashboard_dir
 
 
 def frontend_dir() -> Path | None:
     try:
-        from foamlab.frontend import frontend_dir as _dashboard_dir
-    except ImportError:  # pragma: no cover - the dashboard module is not there
-        _dashboard_dir = None
-    if _dashboard_dir is not None:
-        try:
-            return _dashboard_dir()
-        except FileNotFoundError:
-            return None
-    here = Path(__file__).resolve().parent  # backend/foamlab/service
-    candidates = [here.parents[2] / "frontend"]
-    try:
-        candidates.append(Path(str(resources.files("foamlab") / "_frontend")))
-    except (ModuleNotFoundError, TypeError):  # pragma: no cover
-        pass
-    for c in candidates:
-        if (c / "index.html").is_file():
-            return c
-    return None
+        return _dashboard_dir()
+    except FileNotFoundError:
+        return None
 
 
 def add_dashboard_routes(app) -> None:
     """The dashboard's extra routes (plotly.js from the installed plotly package)."""
-    try:
-        from foamlab.frontend import add_vendor_routes
-    except ImportError:  # pragma: no cover
-        return
     try:
         add_vendor_routes(app)
     except FileNotFoundError:  # pragma: no cover - plotly missing: the page still loads

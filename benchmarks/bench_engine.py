@@ -86,12 +86,15 @@ def memory_1e6() -> dict:
     """Peak RSS of a subprocess that builds and steps a 10^6-bubble 2D foam."""
     code = ("import resource,sys; sys.path.insert(0,'benchmarks');"
             "from bench_engine import throughput;"
-            "r=throughput(1_000_000, 3, warm=1);"
+            "r=throughput(1_000_000, 100, warm=100);"
+            "print(r['particle_steps_per_s']);"
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=os.path.dirname(os.path.dirname(__file__)) or ".")
-    kb = int(out.stdout.strip().splitlines()[-1])
-    return {"n": 1_000_000, "peak_rss_MB": kb / 1024, "bytes_per_bubble": kb * 1024 / 1e6}
+    lines = out.stdout.strip().splitlines()
+    kb = int(lines[-1])
+    return {"n": 1_000_000, "peak_rss_MB": kb / 1024, "bytes_per_bubble": kb * 1024 / 1e6,
+            "particle_steps_per_s": float(lines[-2])}
 
 
 def jit_start() -> dict:

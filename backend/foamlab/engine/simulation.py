@@ -170,7 +170,8 @@ class Simulation:
     def _progress(self, t_wall0: float) -> Frame:
         return Frame("progress", {
             "progress": self.overall_progress(), "t": float(self.state.t),
-            "t_star": self.t_star(), "N": self.state.n, "stage": self.stage_index,
+            "t_star": self.t_star(), "N": self.state.n,
+            "stage": min(self.stage_index, max(self.n_stages - 1, 0)),  # the last when done
             "steps": self.integrator.stats.accepted,
             "wall_s": self.wall_before + time.perf_counter() - t_wall0,
         })

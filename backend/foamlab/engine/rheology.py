@@ -480,7 +480,7 @@ def _schur_rational_krylov(
     omega: np.ndarray,
     tol: float = 1e-11,
     eta_tol: float = 1e-6,
-    max_poles: int = 40,
+    max_poles: int | None = None,
 ) -> np.ndarray:
     """``V G*(omega)`` by Galerkin projection on an adaptive rational Krylov space.
 
@@ -493,8 +493,10 @@ def _schur_rational_krylov(
     true residual ``r(omega) = a - A W y`` at every grid frequency and its normwise backward
     error ``eta = |r| / (|A| |x| + |a|)``; the next pole goes to the worst frequency, until
     ``eta < eta_tol`` everywhere (so the quadratic error is ~eta^2) *and* ``V G*`` changed by
-    less than ``tol`` (relative) at every frequency in the last pass. Measured against one LU per
-    frequency: 1e-13 relative or better on 2D/3D packings of 10^3..10^4 bubbles.
+    less than ``tol`` (relative) at every frequency in the last pass. After ``max_poles``
+    (default: a fifth of the grid) the frequencies still uncertified are solved by direct LU.
+    Relaxed packings converge in 4-6 poles; measured against one LU per frequency: 1e-12
+    relative or better on 2D/3D packings of 10^3..10^4 bubbles.
     """
     kpp, kpg, bpp, bpg = _reduce(mats, remove_translation=mats.damping == "contact")
     m = kpp.shape[0]
@@ -527,6 +529,8 @@ def _schur_rational_krylov(
     basis = np.zeros((m, 0))
     kw = np.zeros((m, 0))
     bw = np.zeros((m, 0))
+    # Past this many poles one LU per remaining frequency is cheaper than more projection.
+    pole_budget = max_poles if max_poles is not None else max(4, len(w) // 5)
     depth = 6
     used = []
     s = np.zeros(len(w), dtype=np.complex128)
@@ -591,11 +595,19 @@ def _schur_rational_krylov(
                   f"ds {change.max():.2e} depth {depth}")
         if not queue:
             converged = eta.max() < eta_tol and change.max() < tol
-            if converged or len(used) >= max_poles or basis.shape[1] >= m:
+            if converged or len(used) >= pole_budget or basis.shape[1] >= m:
                 break
             worst = eta / eta_tol + change / tol
             worst[np.isin(w, used)] = 0.0
             queue.append(float(w[np.argmax(worst)]))
+    # Frequencies the projection did not certify (stagnation, e.g. an unrelaxed packing whose
+    # K_pp is indefinite) are solved directly: the result stays exact, at bounded cost.
+    uncertified = (eta >= eta_tol) | (change >= tol)
+    if basis.shape[1] < m:
+        for idx in np.flatnonzero(uncertified):
+            lu = pencil.factor(w[idx])
+            rhs = kg + 1j * w[idx] * bg
+            s[idx] = rhs @ lu.solve(rhs)
     out[pos] = mats.kgg + 1j * w * mats.bgg - s
     return out
 

@@ -54,9 +54,27 @@ def lattice_packing(n, dim, seed=0, cv=0.05, overlap=0.05, jitter=0.02):
     return np.mod(x, box), radii, box
 
 
-def bench_one(n, dim, damping, omega=OMEGA, check=False, seed=0):
+def relaxed_packing(n, dim, seed=0, steps=4000):
+    """A foam packing made by the engine: random placement at phi (0.9 in 2D, 0.72 in 3D),
+    relaxed with the elastic effect (euler, dt 0.1, ``steps`` steps). Lengths in box units
+    of the engine (radii ~0.006); returns ``(positions, radii, box)``."""
+    import foamlab
+
+    res = foamlab.run(foamlab.load_scene(
+        {"n": n, "dim": dim, "phi": 0.9 if dim == 2 else 0.72, "seed": seed,
+         "integrator": {"method": "euler", "dt": 0.1},
+         "stages": [{"effects": ["elastic"], "until": {"steps": steps}}],
+         "output": {"snapshots": 1}}, max_n=10**7))
+    snap = res.snapshots[-1]
+    return snap["positions"], snap["radii"], snap["box"]
+
+
+def bench_one(n, dim, damping, omega=OMEGA, check=False, seed=0, packing="lattice"):
     """Time one spectrum; returns a dict row."""
-    x, radii, box = lattice_packing(n, dim, seed=seed)
+    if packing == "relaxed":
+        x, radii, box = relaxed_packing(n, dim, seed=seed)
+    else:
+        x, radii, box = lattice_packing(n, dim, seed=seed)
     t0 = time.perf_counter()
     pairs, rij = rheology.find_contacts(x, radii, box)
     t1 = time.perf_counter()
@@ -81,7 +99,8 @@ def bench_one(n, dim, damping, omega=OMEGA, check=False, seed=0):
         "t_total_s": t3 - t0,
         "g0": spec.g0,
         "g_prime_max_omega": float(gstar[-1].real),
-        "packing": PACKING_NOTE,
+        "packing": PACKING_NOTE if packing == "lattice" else
+        "engine packing: random placement, 4000 euler steps of elastic relaxation",
     }
     if check:  # exactness against one LU per frequency, on every tenth frequency
         ref = rheology.complex_modulus(mats, omega[::10], method="lu")
@@ -94,7 +113,18 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="only the N = 3000 rows")
     parser.add_argument("--check", action="store_true", help="compare with one LU per omega")
+    parser.add_argument("--relaxed", action="store_true",
+                        help="engine-made relaxed packings (N = 10^3, 10^4, 10^5 in 2D)")
     args = parser.parse_args(argv)
+    if args.relaxed:
+        rows = []
+        for n in (1000, 10000, 100000):
+            row = bench_one(n, 2, "contact", check=args.check and n <= 10000,
+                            packing="relaxed")
+            print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()},
+                  flush=True)
+            rows.append(row)
+        return rows
     cases = [(3000, 2, "contact"), (3000, 2, "mean_field"), (3000, 3, "contact"),
              (3000, 3, "mean_field")]
     if not args.quick:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import statistics
 import time
 
@@ -56,7 +57,10 @@ def test_twenty_followers_while_jobs_run_and_api_stays_fast(lab, http):
                     assert len(latencies) < 20000
             return await asyncio.gather(*followers), latencies
 
-    results, latencies = asyncio.run(asyncio.wait_for(main(), 180))
+    # a fresh thread owns its event loop: a sync Playwright left running by the browser tests
+    # keeps a loop on the main thread, where asyncio.run() would refuse to start
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        results, latencies = pool.submit(asyncio.run, asyncio.wait_for(main(), 180)).result()
     for k, events in enumerate(results):
         assert events[-1][1] == "done"
         assert events == follow(http, jids[k % 2])  # every follower saw the whole log

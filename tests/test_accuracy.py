@@ -8,17 +8,9 @@ import pytest
 
 from foamlab.accuracy import COLUMNS, accuracy_study, write_csv
 from foamlab.cli import main
+from tests.scenes import tiny_coarsening
 
-TINY = {
-    "name": "tiny accuracy scene", "seed": 3, "dim": 2, "n": 60, "phi": 0.9,
-    "physics": {"epsilon": 0.05},
-    "stages": [
-        {"effects": ["elastic", "compress"], "compress": {"phi_start": 0.45, "rate": 1.0}},
-        {"effects": ["elastic"], "until": {"relaxed": {"rtol": 1e-6, "window": 100}}},
-        {"effects": ["elastic", "gas_film"], "until": {"n_below": 40, "t_star": 100}},
-    ],
-    "output": {"series_dt_star": 0.1, "snapshots": 0},
-}
+TINY = tiny_coarsening("tiny accuracy scene", n=60)
 
 
 @pytest.fixture(scope="module")

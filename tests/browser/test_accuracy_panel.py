@@ -5,22 +5,15 @@ from __future__ import annotations
 
 import pytest
 
+from tests.scenes import tiny_coarsening
+
 from .conftest import shot
 from .test_dashboard import open_dashboard, plot_points, set_scene_json
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
 ACC = "document.getElementById('panel-accuracy').dataset"
-TINY = {
-    "name": "tiny study (browser)", "seed": 3, "dim": 2, "n": 50, "phi": 0.9,
-    "physics": {"epsilon": 0.05},
-    "stages": [
-        {"effects": ["elastic", "compress"], "compress": {"phi_start": 0.45, "rate": 1.0}},
-        {"effects": ["elastic"], "until": {"relaxed": {"rtol": 1e-6, "window": 100}}},
-        {"effects": ["elastic", "gas_film"], "until": {"n_below": 40, "t_star": 100}},
-    ],
-    "output": {"series_dt_star": 0.1, "snapshots": 0},
-}
+TINY = tiny_coarsening("tiny study (browser)", n=50)
 
 
 def test_study_from_the_accuracy_panel(page, lab):

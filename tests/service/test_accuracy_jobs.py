@@ -12,6 +12,7 @@ import time
 import pytest
 
 from foamlab.accuracy import COLUMNS
+from tests.scenes import tiny_coarsening
 
 from .labserver import (
     LabServer,
@@ -24,16 +25,7 @@ from .labserver import (
     wait_for,
 )
 
-TINY = {
-    "name": "tiny study", "seed": 3, "dim": 2, "n": 50, "phi": 0.9,
-    "physics": {"epsilon": 0.05},
-    "stages": [
-        {"effects": ["elastic", "compress"], "compress": {"phi_start": 0.45, "rate": 1.0}},
-        {"effects": ["elastic"], "until": {"relaxed": {"rtol": 1e-6, "window": 100}}},
-        {"effects": ["elastic", "gas_film"], "until": {"n_below": 40, "t_star": 100}},
-    ],
-    "output": {"series_dt_star": 0.1, "snapshots": 0},
-}
+TINY = tiny_coarsening("tiny study", n=50)
 STUDY = {"scene": TINY, "tols": [1e-3, 1e-4], "dts": [0.1], "ref_tol": 1e-7}
 
 

@@ -54,28 +54,16 @@ def lattice_packing(n, dim, seed=0, cv=0.05, overlap=0.05, jitter=0.02):
     return np.mod(x, box), radii, box
 
 
-def relaxed_packing(n, dim, seed=0, steps=4000):
+def relaxed_packing(n, dim, seed=0):
     """A foam packing made by the engine: random placement at phi (0.9 in 2D, 0.72 in 3D),
-    relaxed with the elastic effect (euler, dt 0.1, ``steps`` steps, then pc2 until the energy
-    changes by less than 1e-9 per step for 100 steps, as G* probes do). Lengths in box units
-    of the engine (radii ~0.006); returns ``(positions, radii, box)``."""
-    import foamlab
+    relaxed to force balance by FIRE (largest net force < 1e-10 F0), as the G* probes do.
+    Lengths in the engine's box units (radii ~0.006); returns ``(positions, radii, box)``."""
+    from foamlab.engine.minimize import fire_relax
+    from foamlab.engine.prepare import generated_state
 
-    res = foamlab.run(foamlab.load_scene(
-        {"n": n, "dim": dim, "phi": 0.9 if dim == 2 else 0.72, "seed": seed,
-         "integrator": {"method": "euler", "dt": 0.1},
-         "stages": [{"effects": ["elastic"], "until": {"steps": steps}}],
-         "output": {"snapshots": 1}}, max_n=10**7))
-    snap = res.snapshots[-1]
-    res = foamlab.run(foamlab.load_scene(
-        {"initial": {"box": snap["box"].tolist(), "positions": snap["positions"].tolist(),
-                     "radii": snap["radii"].tolist()},
-         "integrator": {"method": "pc2", "tol": 1e-7},
-         "stages": [{"effects": ["elastic"],
-                     "until": {"relaxed": {"rtol": 1e-9, "window": 100}, "t": 1e5}}],
-         "output": {"snapshots": 1}}, max_n=10**7))
-    snap = res.snapshots[-1]
-    return snap["positions"], snap["radii"], snap["box"]
+    st = generated_state(seed, dim, n, 0.006, 0.21, 0.1, 0.9 if dim == 2 else 0.72)
+    fire_relax(st.x, st.rad, st.box, float(st.rad.mean()), ftol=1e-10)
+    return st.x, st.rad, st.box
 
 
 def bench_one(n, dim, damping, omega=OMEGA, check=False, seed=0, packing="lattice"):
@@ -109,8 +97,7 @@ def bench_one(n, dim, damping, omega=OMEGA, check=False, seed=0, packing="lattic
         "g0": spec.g0,
         "g_prime_max_omega": float(gstar[-1].real),
         "packing": PACKING_NOTE if packing == "lattice" else
-        "engine packing: random placement, elastic relaxation (euler 4000 steps, then pc2 "
-        "to a relative energy change < 1e-9 per step for 100 steps)",
+        "engine packing: random placement, FIRE to a largest force < 1e-10 F0",
     }
     if check:  # exactness against one LU per frequency, on every tenth frequency
         ref = rheology.complex_modulus(mats, omega[::10], method="lu")

@@ -181,10 +181,10 @@ class GStarProbe(Strict):
     damping: Literal["contact", "mean_field"] = "contact"
     omega: OmegaGrid = OmegaGrid()
     relax: bool = Field(
-        True, description="relax a copy of the sampled state at frozen radii (elastic only) "
-        "to force balance before linearising; the run continues from the unrelaxed state")
-    relax_rtol: PosFloat = Field(1e-9, description="relaxation: relative energy change per "
-                                 "step, 100 steps in a row")
+        True, description="relax a copy of the sampled state at frozen radii (FIRE on the "
+        "elastic energy) to force balance before linearising; the run continues unchanged")
+    relax_ftol: PosFloat = Field(1e-10, description="relaxation ends when the largest net "
+                                 "force is below relax_ftol * F0")
 
 
 class Probes(Strict):

@@ -131,7 +131,7 @@ class Simulation:
         st = self.state
         relax_info = None
         if probe.relax:
-            st, relax_info = self._relaxed_copy(probe.relax_rtol)
+            st, relax_info = self._relaxed_copy(probe.relax_ftol)
         omega = np.logspace(math.log10(probe.omega.min), math.log10(probe.omega.max),
                             probe.omega.points)
         spec = gstar_spectrum(st.x, st.rad, st.box, f0=self.consts.f0, omega=omega,
@@ -144,28 +144,16 @@ class Simulation:
         self.spectra_emitted += 1
         return Frame("gstar", d)
 
-    def _relaxed_copy(self, rtol: float):
-        """A copy of the state relaxed mechanically at frozen radii (elastic only), for a
-        linear-response measurement about force balance; the run's own state is untouched."""
-        from .integrators import PC2
+    def _relaxed_copy(self, ftol: float):
+        """A copy of the state relaxed to force balance at frozen radii (FIRE on the elastic
+        energy, largest net force below ``ftol * F0``): linear response is taken about a
+        minimum. The run's own state is untouched."""
+        from .minimize import fire_relax
 
         st = self.state.copy()
-        pairs = PairList(self.pairs.skin)
-        dyn = StageDynamics(build_effects(["elastic"], self.consts), pairs)
-        integ = PC2(self.r_in, tol=min(self.scene.integrator.tol, 1e-7))
-        e_prev, quiet, steps = None, 0, 0
-        floor = 1e-16 * max(st.n, 1) * self.consts.f0 * self.r_in
-        while steps < 200_000:
-            integ.step(dyn, st)
-            steps += 1
-            e = integ.energy
-            if e < floor:
-                break
-            quiet = quiet + 1 if e_prev is not None and abs(e - e_prev) <= rtol * e_prev else 0
-            e_prev = e
-            if quiet >= 100:
-                break
-        return st, {"steps": steps, "energy": float(integ.energy), "t": float(st.t - self.state.t)}
+        steps, fmax, energy = fire_relax(st.x, st.rad, st.box, self.consts.f0, ftol=ftol,
+                                         tilt=st.tilt)
+        return st, {"steps": steps, "max_force_over_f0": float(fmax), "energy": float(energy)}
 
     def _progress(self, t_wall0: float) -> Frame:
         return Frame("progress", {

@@ -291,28 +291,18 @@ class JobManager:
 
     def _frame(self, run: RunState, kind: str, d: dict) -> None:
         jid = run.job_id
-        if kind == "series":
-            key = f"series:{d['index']}"
+        if kind in ("series", "gstar", "accuracy", "stage"):
+            # indexed frames are stored once: a resumed run regenerates those after its
+            # checkpoint with the same indices
+            key = f"{kind}:{d['index']}"
             if key not in run.keys:
                 run.keys.add(key)
-                self._event(run, "series", dumps(d), key)
+                if kind == "stage":
+                    self._event(run, "status", dumps({"status": "running", "stage": d}), key)
+                else:
+                    self._event(run, kind, dumps(d), key)
         elif kind == "snapshot":
             self._snapshot(run, d)
-        elif kind == "gstar":
-            key = f"gstar:{d['index']}"
-            if key not in run.keys:
-                run.keys.add(key)
-                self._event(run, "gstar", dumps(d), key)
-        elif kind == "accuracy":
-            key = f"accuracy:{d['index']}"
-            if key not in run.keys:
-                run.keys.add(key)
-                self._event(run, "accuracy", dumps(d), key)
-        elif kind == "stage":
-            key = f"stage:{d['index']}"
-            if key not in run.keys:
-                run.keys.add(key)
-                self._event(run, "status", dumps({"status": "running", "stage": d}), key)
         elif kind == "progress":
             run.last_t = float(d.get("t", 0.0))
             now = time.monotonic()

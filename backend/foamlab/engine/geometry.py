@@ -64,22 +64,6 @@ def gas_fraction(radii: np.ndarray, box: np.ndarray) -> float:
     return float(volume_of(radii, dim).sum() / box_volume(box))
 
 
-@njit(cache=True)
-def minimum_image(dr, box, tilt):
-    """Map one separation vector ``dr`` (shape [dim]) to its minimum image, in place.
-
-    Under Lees–Edwards shear, crossing the y boundary shifts x by ``tilt*Ly``.
-    Exact for |dr| below half the smallest box width.
-    """
-    dim = dr.shape[0]
-    if dim == 3:
-        dr[2] -= box[2] * np.rint(dr[2] / box[2])
-    ky = np.rint(dr[1] / box[1])
-    dr[1] -= ky * box[1]
-    dr[0] -= ky * tilt * box[1]
-    dr[0] -= box[0] * np.rint(dr[0] / box[0])
-
-
 def minimum_image_array(dr: np.ndarray, box: np.ndarray, tilt: float = 0.0) -> np.ndarray:
     """Vectorised minimum image of separations ``dr`` [m, dim]; returns a new array."""
     dr = np.array(dr, dtype=np.float64, copy=True)

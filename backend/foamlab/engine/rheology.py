@@ -71,7 +71,8 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csgraph
 import scipy.sparse.linalg as spla
 
-from foamlab.engine.geometry import box_volume, brute_force_contacts
+from foamlab.engine.geometry import box_volume
+from foamlab.engine.neighbors import contact_pairs
 
 DAMPING_MODELS = ("contact", "mean_field")
 
@@ -133,17 +134,9 @@ def _openblas_thread_controls():
 def find_contacts(positions, radii, box, tilt=0.0):
     """Touching pairs ``(pairs [m, 2] int64 i<j, rij [m, dim] float64)`` with ``d < R_i + R_j``.
 
-    Uses ``foamlab.engine.neighbors.contact_pairs`` (cell lists) when it is available and falls
-    back to the O(N^2) ``geometry.brute_force_contacts`` only if that module cannot be imported.
+    Found with the engine's cell lists (``foamlab.engine.neighbors.contact_pairs``).
     """
-    try:
-        from foamlab.engine.neighbors import contact_pairs
-    except ImportError:
-        contact_pairs = None
-    if contact_pairs is None:
-        pairs, rij = brute_force_contacts(positions, radii, box, tilt)
-    else:
-        pairs, rij = contact_pairs(positions, radii, box, tilt=tilt)
+    pairs, rij = contact_pairs(positions, radii, box, tilt=tilt)
     return np.asarray(pairs, dtype=np.int64).reshape(-1, 2), np.asarray(rij, dtype=np.float64)
 
 

@@ -145,6 +145,18 @@ def wait_done(http: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
     return http.get(f"/api/jobs/{job_id}").json()
 
 
+def cancel_within_two_seconds(http: httpx.Client, job_id: str) -> dict:
+    """Cancel a running job and check it ends 'cancelled' within 2 s; returns the job."""
+    t0 = time.monotonic()
+    r = http.post(f"/api/jobs/{job_id}/cancel")
+    assert r.status_code == 200 and r.json()["cancel_requested"] is True
+    job = wait_done(http, job_id, timeout=10)
+    elapsed = time.monotonic() - t0
+    assert job["status"] == "cancelled", job
+    assert elapsed < 2.0, elapsed
+    return job
+
+
 def first_event(http: httpx.Client, job_id: str, kind: str, timeout: float = 60.0) -> tuple:
     """Wait (on the stream) for the job's first event of ``kind``."""
     headers = {}

@@ -16,6 +16,7 @@ from tests.scenes import tiny_coarsening
 
 from .labserver import (
     LabServer,
+    cancel_within_two_seconds,
     first_event,
     follow,
     long_scene,
@@ -141,13 +142,7 @@ def test_cancel_a_study_inside_a_run_within_two_seconds(http):
             if ev[1] == "progress" and ev[2].get("run_progress", 0) > 0:
                 break
             assert ev[1] != "done" and time.monotonic() - t0 < 60
-    t0 = time.monotonic()
-    r = http.post(f"/api/jobs/{jid}/cancel")
-    assert r.status_code == 200 and r.json()["cancel_requested"] is True
-    job = wait_done(http, jid, timeout=10)
-    elapsed = time.monotonic() - t0
-    assert job["status"] == "cancelled", job
-    assert elapsed < 2.0, elapsed
+    job = cancel_within_two_seconds(http, jid)
     # a cancel is not an error
     assert job["error"] is None and "cancel" in (job["message"] or "")
     done = follow(http, jid)[-1]

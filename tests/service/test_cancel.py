@@ -2,22 +2,14 @@
 
 from __future__ import annotations
 
-import time
-
-from .labserver import first_event, follow, long_scene, wait_done
+from .labserver import cancel_within_two_seconds, first_event, follow, long_scene, wait_done
 
 
 def test_cancel_running_job_within_two_seconds(http):
     jid = http.post("/api/jobs", json=long_scene()).json()["id"]
     first_event(http, jid, "progress")  # it is running in a worker
     assert http.get(f"/api/jobs/{jid}").json()["status"] == "running"
-    t0 = time.monotonic()
-    r = http.post(f"/api/jobs/{jid}/cancel")
-    assert r.status_code == 200 and r.json()["cancel_requested"] is True
-    job = wait_done(http, jid, timeout=10)
-    elapsed = time.monotonic() - t0
-    assert job["status"] == "cancelled", job
-    assert elapsed < 2.0, elapsed
+    cancel_within_two_seconds(http, jid)
     events = follow(http, jid)
     assert events[-1][1] == "done" and events[-1][2]["stop_reason"] == "cancelled"
     assert http.post(f"/api/jobs/{jid}/cancel").status_code == 409

@@ -124,7 +124,9 @@ def test_cancel_running_job(page, lab):
     assert "Cancelled" in page.inner_text("#live-message")
     assert "Failed" not in page.inner_text("#live-message")
     job = lab.api("GET", f"/api/jobs/{jid}").json()
-    assert job["error"] is None and job["message"] == "cancelled by request"
+    # cooperative ("cancelled by request") or, when the worker is inside a long G* probe, the
+    # lab's forced stop ("cancelled: worker stopped by force"): a cancel either way, no error
+    assert job["error"] is None and job["message"].startswith("cancelled")
     # in the jobs list a cancel does not look like an error (no warning sign)
     page.click("#tab-runs")
     row = f'tr[data-job-id="{jid}"][data-status="cancelled"]'

@@ -119,7 +119,7 @@ def jit_start() -> dict:
 def paper_preset(phi=0.90) -> dict:
     """Wall time of the paper preset (N = 3000, eps = 1e-3, tol 1e-6) to N < 300, no probes."""
     import foamlab
-    from foamlab.presets import get_preset
+    from foamlab.scene.presets import get_preset
 
     sc = get_preset(f"paper-phi-{phi:.2f}")
     sc["probes"] = {}

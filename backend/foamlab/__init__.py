@@ -7,8 +7,12 @@ try:
 except _md.PackageNotFoundError:  # pragma: no cover - running from a bare source tree
     __version__ = "0.0.0"
 
-from . import presets  # noqa: E402
-from .api import Result, run, stream  # noqa: E402
-from .scene import Scene, SceneError, load_scene  # noqa: E402
+from .runner import Result, run, stream  # noqa: E402
+from .scene import (  # noqa: E402
+    Scene,
+    SceneError,
+    load_scene,
+    presets,  # noqa: E402
+)
 
 __all__ = ["presets", "Result", "Scene", "SceneError", "__version__", "load_scene", "run", "stream"]

@@ -1,7 +1,7 @@
 """A Python client for the lab (``foamlab serve``), over httpx.
 
     from foamlab.client import Client
-    from foamlab.presets import get_preset
+    from foamlab.scene.presets import get_preset
 
     with Client("http://127.0.0.1:8000") as lab:
         job = lab.submit(get_preset("quick"))            # or lab.submit(preset="quick")

@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from foamlab.presets import get_preset
+from foamlab.scene.presets import get_preset
 
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "test-artifacts" / "browser"

@@ -41,7 +41,7 @@ def test_page_loads_without_console_errors(page, lab):
     open_dashboard(page, lab)
     assert page.evaluate("typeof window.Plotly") == "object", \
         "plotly.js did not load: the lab must serve /vendor/plotly.min.js " \
-        "(foamlab.frontend.add_vendor_routes)"
+        "(foamlab.io.assets.add_vendor_routes)"
     assert page.evaluate("typeof window.FoamPlots") == "object"
     names = page.eval_on_selector_all("#preset option", "os => os.map(o => o.value)")
     assert "quick" in names and any(n.startswith("paper-phi-") for n in names)

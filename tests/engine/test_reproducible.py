@@ -4,7 +4,7 @@ checkpoint (sweeps on other executors rely on this)."""
 import numpy as np
 
 import foamlab
-from foamlab.api import stream
+from foamlab.runner import stream
 
 
 def scene(**output):

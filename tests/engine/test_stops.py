@@ -69,7 +69,7 @@ def test_step_size_floor_stops_with_a_clear_error():
 def test_streaming_run_can_be_cancelled_between_chunks():
     import time
 
-    from foamlab.api import stream
+    from foamlab.runner import stream
 
     t0 = time.perf_counter()
     kinds = []

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import httpx
 
-from foamlab.presets import get_preset
+from foamlab.scene.presets import get_preset
 
 FOAMLAB = str(Path(sys.executable).with_name("foamlab"))
 

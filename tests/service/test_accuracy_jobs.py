@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from foamlab.accuracy import COLUMNS
+from foamlab.studies.accuracy import COLUMNS
 from tests.scenes import tiny_coarsening
 
 from .labserver import (

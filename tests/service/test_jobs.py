@@ -95,7 +95,7 @@ def test_gstar_stored_equals_streamed(finished, http):
 
 
 def test_archive_holds_the_cli_run_folder(finished, http, tmp_path):
-    from foamlab.output import read_series_csv
+    from foamlab.io.rundir import read_series_csv
 
     jid, _ = finished
     r = http.get(f"/api/jobs/{jid}/archive")

@@ -12,9 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .effects.elastic import harmonic_overlap
-from .effects.gas_film import contact_area
 from .geometry import volume_of
+from .laws import contact_area, harmonic_overlap
 
 
 @njit(cache=True)

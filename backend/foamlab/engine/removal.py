@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .effects.gas_film import contact_area
+from .laws import contact_area
 
 
 @njit(cache=True)

@@ -1,5 +1,5 @@
 """Archives: one zip holding a job's run folder in the CLI's format (written by the same
-:class:`foamlab.output.RunWriter`, so the two never drift apart), plus ``provenance.json``
+:class:`foamlab.io.rundir.RunWriter`, so the two never drift apart), plus ``provenance.json``
 and ``job.json``. :func:`import_archive` reads such a zip — or a zipped ``foamlab run``
 folder — back into a finished job.
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from foamlab.engine.observables import SERIES_COLUMNS
 from foamlab.engine.simulation import Frame
-from foamlab.output import RunWriter, dumps
+from foamlab.io.rundir import RunWriter, dumps
 from foamlab.scene import SceneError, load_scene
 
 from .manager import new_job_id

@@ -18,7 +18,7 @@ from foamlab import __version__
 
 from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
-from .frontend import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
+from .dashboard import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
 from .manager import JobManager
 
 log = logging.getLogger("foamlab.service")

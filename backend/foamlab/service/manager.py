@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from foamlab.output import dumps
+from foamlab.io.rundir import dumps
 from foamlab.scene import Scene
 
 from .core.config import Settings

@@ -15,7 +15,7 @@ from threading import Lock
 
 import numpy as np
 
-from foamlab.output import dumps
+from foamlab.io.rundir import dumps
 
 _cache: OrderedDict[tuple, str] = OrderedDict()
 _cache_lock = Lock()

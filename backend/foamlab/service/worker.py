@@ -1,10 +1,10 @@
 """What a worker runs, whatever executes it (a local process now, a Dask worker later).
 
-:func:`run_task` runs one :class:`Task` through :func:`foamlab.api.stream` and hands each
+:func:`run_task` runs one :class:`Task` through :func:`foamlab.runner.stream` and hands each
 frame, as a plain message, to ``emit``; it never touches the database or the web process.
 Messages: ``("frame", kind, data)`` for engine frames (numpy arrays in snapshot data,
 ``bytes`` in checkpoint data), then exactly one ``("end", error_text_or_None)``.
-An accuracy-study task (``kind="accuracy"``) runs :func:`foamlab.accuracy.accuracy_study`
+An accuracy-study task (``kind="accuracy"``) runs :func:`foamlab.studies.accuracy.accuracy_study`
 instead and sends ``progress`` frames, one ``accuracy`` frame per finished run
 (``{"index", "row"}``) and a ``done`` frame (the study's summary).
 :func:`process_main` is the loop of a local worker process: it warms numba up once, then
@@ -38,8 +38,8 @@ class Task:
 def warm_up() -> float:
     """Run a tiny scene touching every kernel (pair list, effects, removal, G*), so the
     numba cache is loaded (or compiled and stored) before real jobs come. Returns seconds."""
-    from foamlab.api import run
-    from foamlab.presets import get_preset
+    from foamlab.runner import run
+    from foamlab.scene.presets import get_preset
 
     t0 = time.perf_counter()
     s = get_preset("quick")
@@ -57,7 +57,7 @@ def run_task(task: Task, emit: Callable[[tuple], None],
     """Run ``task``, emitting its frames then one ``("end", error)`` message."""
     if task.kind == "accuracy":
         return run_accuracy_task(task, emit, should_stop)
-    from foamlab.api import stream
+    from foamlab.runner import stream
 
     frames = 0
     try:
@@ -80,8 +80,8 @@ def run_accuracy_task(task: Task, emit: Callable[[tuple], None],
     ``done``/``total`` runs, ``label`` of the running one, its ``run_progress``, ``t_star``,
     ``N``, ``wall_s``), ``accuracy`` per finished run and ``done``; cancellation reaches
     every step of every run through ``should_stop``."""
-    from foamlab.accuracy import StudyCancelled, accuracy_study
     from foamlab.provenance import provenance
+    from foamlab.studies.accuracy import StudyCancelled, accuracy_study
 
     p = dict(task.params or {})
     t0 = time.perf_counter()

@@ -12,15 +12,6 @@ from numba import njit
 from .base import Effect, Evaluation
 
 
-@njit(cache=True, inline="always")
-def harmonic_overlap(d, s, f0):
-    """(force magnitude f, energy U) of one pair at distance d, contact distance s."""
-    if d >= s:
-        return 0.0, 0.0
-    xi = 1.0 - d / s
-    return f0 * xi, 0.5 * f0 * s * xi * xi
-
-
 @njit(cache=True)
 def elastic_rates(r, d, s, pi, pj, f0, mu0, dx):
     """Add ``F_i / mu0`` to dx [n, dim] for every listed pair (r_ij [p, dim], d [p],

@@ -14,8 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
+from ..laws import contact_area
 from .base import Effect, Evaluation
-from .gas_film import contact_area
 
 
 @njit(cache=True)

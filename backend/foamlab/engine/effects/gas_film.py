@@ -9,28 +9,10 @@ Each pair's flux is added to one bubble and subtracted from the other, so sum V 
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
+from ..laws import contact_area
 from .base import Effect, Evaluation
-
-
-@njit(cache=True, inline="always")
-def contact_area(d, ri, rj, dim):
-    """A_ij of two bubbles at centre distance d (0 if they do not touch), SPEC §1."""
-    if d >= ri + rj:
-        return 0.0
-    if d < max(ri, rj):
-        h2 = min(ri, rj) ** 2  # one centre lies inside the other bubble
-    else:
-        a = (d * d + ri * ri - rj * rj) / (2.0 * d)
-        h2 = ri * ri - a * a
-        if h2 < 0.0:
-            h2 = 0.0
-    if dim == 2:
-        return 2.0 * math.sqrt(h2)
-    return math.pi * h2
 
 
 @njit(cache=True)

@@ -1,5 +1,5 @@
 """Accuracy studies as jobs: ``POST /api/accuracy`` queues a work–precision study of a scene
-(:func:`foamlab.accuracy.accuracy_study`, run in a worker process like any job);
+(:func:`foamlab.studies.accuracy.accuracy_study`, run in a worker process like any job);
 ``GET /api/jobs/{id}/accuracy`` returns its rows (the columns of ``accuracy.csv``)."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import PlainTextResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from foamlab import accuracy as study
 from foamlab.scene import format_loc
+from foamlab.studies import accuracy as study
 
 from ...manager import QueueFull
 from ...schemas import AccuracyPublic, JobPublic

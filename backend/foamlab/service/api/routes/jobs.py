@@ -12,9 +12,9 @@ from fastapi.responses import FileResponse, PlainTextResponse
 from starlette.background import BackgroundTask
 
 from foamlab.engine.observables import SERIES_COLUMNS
-from foamlab.output import format_value
-from foamlab.presets import PRESETS, get_preset
+from foamlab.io.rundir import format_value
 from foamlab.scene import SceneError, load_scene
+from foamlab.scene.presets import PRESETS, get_preset
 
 from ... import archive as archive_mod
 from ...manager import NotCancellable, NotDeletable, QueueFull

@@ -2,8 +2,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
 
-from foamlab.presets import PRESETS, get_preset
 from foamlab.scene import scene_schema
+from foamlab.scene.presets import PRESETS, get_preset
 
 router = APIRouter(tags=["scenes"])
 

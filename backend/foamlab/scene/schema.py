@@ -25,7 +25,7 @@ from pydantic import (
     model_validator,
 )
 
-from .engine.effects import REGISTRY
+from ..engine.effects import REGISTRY
 
 DEFAULT_MAX_N = 2_000_000
 

@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 import foamlab
-from foamlab.api import stream
 from foamlab.engine.dynamics import StageDynamics
 from foamlab.engine.effects import Constants, build_effects
 from foamlab.engine.effects.shear import Shear, ShearParams, fit_oscillatory_moduli, wrap_tilt
@@ -27,6 +26,7 @@ from foamlab.engine.neighbors import PairList
 from foamlab.engine.rheology import gstar_spectrum
 from foamlab.engine.simulation import Simulation
 from foamlab.engine.state import State
+from foamlab.runner import stream
 from foamlab.scene import SceneError, load_scene
 
 NO_SERIES = {"series_dt_star": None, "series_dt": None, "snapshots": 1}

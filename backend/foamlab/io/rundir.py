@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine.observables import SERIES_COLUMNS
+from ..engine.observables import SERIES_COLUMNS
 
 
 def _jsonable(v):

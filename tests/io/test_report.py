@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from foamlab.cli import main
-from foamlab.presets import get_preset
+from foamlab.scene.presets import get_preset
 from tests.browser.conftest import ARTIFACTS, IGNORED_CONSOLE, shared_browser
 
 FOAMLAB = str(Path(sys.executable).with_name("foamlab"))

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from foamlab.frontend import PLOTLY_URL, frontend_dir, plotly_js_path
+from foamlab.io.assets import PLOTLY_URL, frontend_dir, plotly_js_path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_source_tree_paths():
@@ -38,7 +38,7 @@ def test_wheel_carries_the_dashboard(tmp_path):
     # a plain (non-editable) install finds it: unpack into a folder that shadows the checkout
     target = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(target)
-    code = ("import json, foamlab, foamlab.frontend as f, foamlab.service.frontend as s;"
+    code = ("import json, foamlab, foamlab.io.assets as f, foamlab.service.dashboard as s;"
             "print(json.dumps([foamlab.__file__, str(f.frontend_dir()), str(s.frontend_dir()),"
             " str(f.plotly_js_path())]))")
     env = {**os.environ, "PYTHONPATH": str(target)}

@@ -3,7 +3,7 @@
 The page holds the dashboard's plots (bubbles coloured by R/<R>, <R>/R_in, N, <A>, z with
 z_c = 2D, the radius PDF, G'(omega) and G''(omega)) with plotly.js and the dashboard's plot code
 (``frontend/js/plots.js``) inlined, so it opens offline, can be mailed, and needs no server.
-Input: what ``foamlab run SCENE --out DIR`` writes (see :mod:`foamlab.output`).
+Input: what ``foamlab run SCENE --out DIR`` writes (see :mod:`foamlab.io.rundir`).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .frontend import frontend_dir, plotly_js_text
-from .output import dumps
+from .assets import frontend_dir, plotly_js_text
+from .rundir import dumps
 
 MAX_SNAPSHOTS = 12          # snapshots embedded (evenly spaced, the last always)
 MAX_SNAPSHOT_VALUES = 2_000_000  # numbers embedded over all snapshots

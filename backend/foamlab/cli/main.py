@@ -20,7 +20,7 @@ def _fail(msg: str, code: int = 2) -> int:
 
 def read_scene_arg(path: str, preset: str | None):
     """The scene dict from a file or a preset name; raises ValueError with a message."""
-    from .presets import get_preset
+    from ..scene.presets import get_preset
 
     if preset:
         try:
@@ -67,7 +67,7 @@ class ProgressBar:
 def scene_and_out(args):
     """The validated scene (file or --preset) and the --out folder of a command; on bad input
     prints why (naming the field) and returns ``(None, None)``."""
-    from .scene import SceneError, load_scene
+    from ..scene import SceneError, load_scene
 
     try:
         scene = load_scene(read_scene_arg(args.scene, args.preset))
@@ -86,8 +86,8 @@ def scene_and_out(args):
 
 
 def cmd_run(args) -> int:
-    from .api import stream
-    from .output import RunWriter
+    from ..io.rundir import RunWriter
+    from ..runner import stream
 
     scene, out = scene_and_out(args)
     if scene is None:
@@ -118,7 +118,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_presets(args) -> int:
-    from .presets import PRESETS
+    from ..scene.presets import PRESETS
 
     if args.name:
         if args.name not in PRESETS:
@@ -131,14 +131,14 @@ def cmd_presets(args) -> int:
 
 
 def cmd_schema(args) -> int:
-    from .scene import scene_schema
+    from ..scene import scene_schema
 
     print(json.dumps(scene_schema(), indent=2))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from .. import __version__
 
     ap = argparse.ArgumentParser(prog="foamlab", description="A simulation lab for wet foams.")
     ap.add_argument("--version", action="version", version=f"foamlab {__version__}")
@@ -166,15 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 _EXTRA_COMMANDS: list = []
 
-from .service.serve import register as _register_serve  # noqa: E402  (foamlab serve)
+from ..service.serve import register as _register_serve  # noqa: E402  (foamlab serve)
 
 _EXTRA_COMMANDS.append(_register_serve)
 
-from .accuracy import register as _register_accuracy  # noqa: E402  (foamlab accuracy)
+from ..studies.accuracy import register as _register_accuracy  # noqa: E402  (foamlab accuracy)
 
 _EXTRA_COMMANDS.append(_register_accuracy)
 
-from .report import register as _register_report  # noqa: E402  (foamlab report)
+from ..io.report import register as _register_report  # noqa: E402  (foamlab report)
 
 _EXTRA_COMMANDS.append(_register_report)
 

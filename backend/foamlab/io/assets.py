@@ -20,7 +20,7 @@ PLOTLY_URL = "/vendor/plotly.min.js"
 
 def frontend_dir() -> Path:
     """The folder holding ``index.html``, ``js/``, ``css/``; FileNotFoundError if absent."""
-    here = Path(__file__).resolve().parent  # .../foamlab
+    here = Path(__file__).resolve().parents[1]  # .../foamlab
     candidates = [here.parents[1] / "frontend", here / "_frontend"]
     try:
         candidates.append(Path(str(resources.files("foamlab") / "_frontend")))

@@ -81,7 +81,7 @@ def _stopper(should_stop: Callable[[], bool] | None, every: float = 0.05):
 
 # -- preparation ---------------------------------------------------------------------------
 def _gas_stage_index(scene) -> int | None:
-    from .engine.effects import REGISTRY
+    from ..engine.effects import REGISTRY
 
     for k, st in enumerate(scene.stages):
         if any(getattr(REGISTRY[e], "exchanges_gas", False) for e in st.effects):
@@ -109,9 +109,9 @@ def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
     (or whose preparation leaves a sheared box) are returned as they are. ``should_stop``
     is polled between chunks of the preparation run (:class:`StudyCancelled` when true).
     """
-    from .engine.geometry import wrap_positions
-    from .engine.simulation import Simulation
-    from .scene import load_scene
+    from ..engine.geometry import wrap_positions
+    from ..engine.simulation import Simulation
+    from ..scene import load_scene
 
     sc = load_scene(scene)
     data = sc.model_dump(mode="json")
@@ -167,9 +167,9 @@ def _run(scene: dict, record_states: bool = False, poll: Callable[[], bool] | No
     :func:`_stopper`) runs after every step and raises :class:`StudyCancelled` to stop;
     ``run_progress`` gets the engine's progress frame data at most every 0.25 s.
     """
-    from .engine.observables import observe
-    from .engine.simulation import Simulation
-    from .scene import load_scene
+    from ..engine.observables import observe
+    from ..engine.simulation import Simulation
+    from ..scene import load_scene
 
     rows, dense, events, summary = [], [], [], {}
     t0 = last_tick = time.perf_counter()
@@ -345,7 +345,7 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
     ``run_progress`` receives the running run's engine progress data (``progress`` 0..1 of
     that run, ``t_star``, ``N``, ...) at most every 0.25 s.
     """
-    from .scene import load_scene
+    from ..scene import load_scene
 
     tols = [float(t) for t in tols]
     dts = [float(d) for d in dts]
@@ -489,7 +489,7 @@ def _float_list(text: str, option: str) -> list[float]:
 
 
 def cmd_accuracy(args) -> int:
-    from .cli import _fail, scene_and_out
+    from ..cli.main import _fail, scene_and_out
 
     try:
         tols = _float_list(args.tols, "--tols")

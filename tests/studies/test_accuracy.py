@@ -1,13 +1,13 @@
-"""The work–precision study (foamlab.accuracy): errors shrink with the tolerance, the reference
-has zero error against itself, the CSV has its columns, the CLI rejects bad options."""
+"""The work–precision study (foamlab.studies.accuracy): errors shrink with the tolerance, the
+reference has zero error against itself, the CSV has its columns, the CLI rejects bad options."""
 
 import csv
 
 import numpy as np
 import pytest
 
-from foamlab.accuracy import COLUMNS, accuracy_study, write_csv
 from foamlab.cli import main
+from foamlab.studies.accuracy import COLUMNS, accuracy_study, write_csv
 from tests.scenes import tiny_coarsening
 
 TINY = tiny_coarsening("tiny accuracy scene", n=60)

@@ -1,13 +1,13 @@
 """Where the static dashboard lives: ``frontend/`` beside the source tree, or the package data
-``foamlab/_frontend`` of an installed wheel (:mod:`foamlab.frontend`, the dashboard's own
+``foamlab/_frontend`` of an installed wheel (:mod:`foamlab.io.assets`, the dashboard's own
 module, knows both). None when neither has an ``index.html``."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from foamlab.frontend import add_vendor_routes
-from foamlab.frontend import frontend_dir as _dashboard_dir
+from foamlab.io.assets import add_vendor_routes
+from foamlab.io.assets import frontend_dir as _dashboard_dir
 
 
 def frontend_dir() -> Path | None:

@@ -1,0 +1,43 @@
+"""Pair laws of the bubble model: small scalar functions of one pair, kept apart from the loops
+that map them over the pair list (the effects, observables, removal, minimiser, rheology).
+
+- Harmonic overlap repulsion (Durian, PRL 75, 4780 (1995), doi:10.1103/PhysRevLett.75.4780):
+  ``U_ij = (F0/2) s (1 - d/s)^2`` for ``d < s = R_i + R_j``, force magnitude ``F0 (1 - d/s)``
+  along the centre line.
+- Contact "area" of two touching bubbles (Gardiner, Dlugogorski & Jameson, J. Rheol. 44, 1057
+  (2000), doi:10.1122/1.551130): ``A_ij = 2h`` (2D chord) or ``pi h^2`` (3D disk),
+  ``h^2 = R_i^2 - ((d^2 + R_i^2 - R_j^2)/(2d))^2``, and ``h^2 = min(R_i, R_j)^2`` when one
+  centre lies inside the other bubble.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True, inline="always")
+def harmonic_overlap(d, s, f0):
+    """(force magnitude f, energy U) of one pair at distance d, contact distance s."""
+    if d >= s:
+        return 0.0, 0.0
+    xi = 1.0 - d / s
+    return f0 * xi, 0.5 * f0 * s * xi * xi
+
+
+@njit(cache=True, inline="always")
+def contact_area(d, ri, rj, dim):
+    """A_ij of two bubbles at centre distance d (0 if they do not touch), SPEC §1."""
+    if d >= ri + rj:
+        return 0.0
+    if d < max(ri, rj):
+        h2 = min(ri, rj) ** 2  # one centre lies inside the other bubble
+    else:
+        a = (d * d + ri * ri - rj * rj) / (2.0 * d)
+        h2 = ri * ri - a * a
+        if h2 < 0.0:
+            h2 = 0.0
+    if dim == 2:
+        return 2.0 * math.sqrt(h2)
+    return math.pi * h2

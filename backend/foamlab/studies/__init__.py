@@ -1,0 +1,1 @@
+"""Studies built on many runs of the engine: the work–precision study (:mod:`.accuracy`)."""

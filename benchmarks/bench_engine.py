@@ -54,7 +54,7 @@ def throughput(n, steps, dim=2, effects=("elastic",), integrator=None, warm=20, 
 def bare_elastic_loop(n, steps, warm=100, dt=0.1):
     """Euler with the elastic kernel called directly: no stage, no effect registry, no gas
     code anywhere. The reference that an elastic-only stage must match."""
-    from foamlab.engine.effects.elastic import elastic_rates
+    from foamlab.engine.effects.elastic import scaled_elastic_forces
     from foamlab.engine.integrators import axpy
 
     sim, _ = _sim(n)
@@ -69,7 +69,7 @@ def bare_elastic_loop(n, steps, warm=100, dt=0.1):
         pl.ensure(st.x, st.rad, st.box, 0.0, wrap=True)
         r, d, s = pl.geometry(st.x, st.rad, st.box, 0.0)
         v[:] = 0.0
-        elastic_rates(r, d, s, pl.pi, pl.pj, f0, mu0, v)
+        scaled_elastic_forces(r, d, s, pl.pi, pl.pj, f0, mu0, v)
         axpy(dt, v, st.x)
 
     for _ in range(warm):

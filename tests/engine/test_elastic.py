@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import foamlab
-from foamlab.engine.effects.elastic import elastic_rates
+from foamlab.engine.effects.elastic import elastic_forces
 from foamlab.engine.neighbors import PairList
 
 from .helpers import explicit_scene, pair_energy
@@ -45,7 +45,7 @@ def test_forces_are_minus_energy_gradient(dim, rng):
     pl.build(x, rad, box, 0.0)
     v = np.zeros_like(x)
     r, d, s = pl.geometry(x, rad, box, 0.0)
-    e = elastic_rates(r, d, s, pl.pi, pl.pj, f0, 1.0, v)
+    e = elastic_forces(r, d, s, pl.pi, pl.pj, f0, v)
     assert e == pytest.approx(pair_energy(x, rad, box, f0), rel=1e-12)
     h = 1e-7
     for i in rng.choice(n, 8, replace=False):

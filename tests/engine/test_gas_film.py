@@ -95,7 +95,8 @@ def test_gas_only_stage_leaves_positions_unchanged_and_never_calls_the_force_ker
     def forbidden(*a, **k):
         raise AssertionError("the elastic kernel ran in a gas-only stage")
 
-    monkeypatch.setattr(elastic_module, "elastic_rates", forbidden)
+    for kernel in ("scaled_elastic_forces", "elastic_forces"):
+        monkeypatch.setattr(elastic_module, kernel, forbidden)
     sc = {"n": 60, "phi": 0.92, "seed": 5, "physics": {"epsilon": 0.05},
           "stages": [{"effects": ["gas_film"], "until": {"t_star": 2}}],
           "output": {"series_dt_star": 0.5, "snapshots": 2}}

@@ -124,7 +124,7 @@ def _dynamics(x, rad, box, rate, effects=("elastic", "shear")):
                        gas_bulk_ratio=0.0)
     pairs = PairList(0.5 * f0)
     effs = build_effects(list(effects), consts, {"shear": ShearParams(rate=rate)})
-    dyn = StageDynamics(effs, pairs)
+    dyn = StageDynamics(effs, pairs, consts.mu0)
     dyn.start(0.0, State(x=x.copy(), vol=volume_of(rad, 2), rad=rad, box=box))  # t0=0, tilt 0
     return dyn, f0
 
@@ -231,7 +231,7 @@ def test_a_stage_without_shear_never_calls_it_and_keeps_tilt_zero(monkeypatch, j
     def boom(*args, **kwargs):
         raise AssertionError("the shear effect ran in a stage that does not list it")
 
-    for name in ("__init__", "start", "box_at", "add_rates", "strain", "strain_rate"):
+    for name in ("__init__", "start", "box_at", "add_flow", "strain", "strain_rate"):
         monkeypatch.setattr(Shear, name, boom)
     res = foamlab.run({
         "initial": initial(box, x, rad),

@@ -10,7 +10,10 @@
 
 Both keep ``f_n = f(t_n, y_n)`` of the current state, so each accepted step costs two
 right-hand-side evaluations (PC2) or one (Euler). :meth:`reset` forgets the history (after a
-bubble removal or at a stage change).
+bubble removal or at a stage change). The stage's dynamics owns the housekeeping (box
+schedule, pair list, memory order: :meth:`StageDynamics.upkeep`); an integrator only re-indexes
+the rates it stores when told to. Every way a step cannot be taken raises a subclass of
+:class:`IntegrationStopped`, whose ``stop_reason`` the run reports.
 """
 
 from __future__ import annotations
@@ -79,13 +82,19 @@ def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
     return vmin, err
 
 
-class StepSizeFloor(RuntimeError):
+class IntegrationStopped(RuntimeError):
+    """No further step can be taken; ``stop_reason`` names why (the run's stop reason)."""
+
+    stop_reason = "integration_stopped"
+
+
+class StepSizeFloor(IntegrationStopped):
     """The adaptive step fell below its floor: the run cannot proceed at this tolerance."""
 
     stop_reason = "step_floor"
 
 
-class UnstableStep(StepSizeFloor):
+class UnstableStep(IntegrationStopped):
     """A fixed step would drive a gas volume negative (a bubble vanishing within one step)."""
 
     stop_reason = "unstable"
@@ -123,7 +132,7 @@ class StepStats:
         self.dt_smallest, self.dt_largest = float(a[2]), float(a[3])
 
 
-class _Base:
+class Integrator:
     """Shared bookkeeping: f_n of the current state, work arrays, statistics."""
 
     method = ""
@@ -140,8 +149,7 @@ class _Base:
         self.fv = None
 
     def _ensure_current(self, dyn: StageDynamics, state: State) -> None:
-        """Evaluate f at the (accepted) current state if not known; wraps positions when the
-        pair list is rebuilt here."""
+        """Evaluate f at the (accepted) current state if not known."""
         if self.fx is not None and self.fx.shape == state.x.shape:
             return
         self.reset()
@@ -151,18 +159,15 @@ class _Base:
         self._refresh(dyn, state)
 
     def _refresh(self, dyn: StageDynamics, state: State) -> None:
-        if dyn.deformers:
-            box, tilt = dyn.box_at(state.t, state.box, state.tilt)
-            state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
-        if dyn.needs_pairs:
-            if dyn.pairs.ensure(state.x, state.rad, state.box, state.tilt, wrap=True):
-                if dyn.deformers and dyn.pairs.wrapped_any:
-                    # an affine background velocity depends on position: a bubble moved to
-                    # another image makes the stored f_{n-1} inconsistent
-                    self._reorder_history(None)
-                if dyn.pairs.wants_sort(state.n):
-                    self._reorder(dyn.pairs.cell_order, state)
-                    dyn.pairs.build(state.x, state.rad, state.box, state.tilt, wrap=True)
+        """f_n of a newly accepted state, after the dynamics' housekeeping."""
+        change = dyn.upkeep(state)
+        if change is not None:
+            if change.stale_history:
+                self._reorder_history(None)
+            if change.perm is not None:
+                self.fx = np.ascontiguousarray(self.fx[change.perm])
+                self.fv = self.fv[change.perm]
+                self._reorder_history(change.perm)
         ev = dyn.evaluate(state.t, state.x, state.rad, state.box, state.tilt, self.fx, self.fv,
                           check_pairs=False)
         self.energy = ev.energy
@@ -170,18 +175,8 @@ class _Base:
     def _prepare(self, state: State) -> None:
         pass
 
-    def _reorder(self, perm: np.ndarray, state: State) -> None:
-        """Permute the bubbles (memory order only; ``ids`` keep their identity)."""
-        state.x = np.ascontiguousarray(state.x[perm])
-        state.vol = state.vol[perm]
-        state.rad = state.rad[perm]
-        state.ids = state.ids[perm]
-        self.fx = np.ascontiguousarray(self.fx[perm])
-        self.fv = self.fv[perm]
-        self._reorder_history(perm)
-
     def _reorder_history(self, perm: np.ndarray | None) -> None:
-        pass
+        """Permute the rates of earlier states (or, with ``perm=None``, forget them)."""
 
     def state_dict(self) -> dict:
         d = {"int_stats": self.stats.to_array(), "int_energy": np.array([self.energy])}
@@ -197,7 +192,7 @@ class _Base:
             self._prepare(state)
 
 
-class Euler(_Base):
+class Euler(Integrator):
     """Fixed-step forward Euler: y_{n+1} = y_n + dt f(t_n, y_n)."""
 
     method = "euler"
@@ -227,13 +222,13 @@ class Euler(_Base):
         return h
 
 
-class PC2(_Base):
+class PC2(Integrator):
     """Adaptive AB2 predictor / trapezoidal corrector (PECE), error in units of <R_in>."""
 
     method = "pc2"
 
-    def __init__(self, r_in: float, tol: float = 1e-6, dt_initial: float = 1e-2,
-                 dt_min: float = 1e-10, dt_max: float = 1e6):
+    def __init__(self, r_in: float, *, tol: float, dt_initial: float, dt_min: float,
+                 dt_max: float):
         super().__init__(r_in)
         self.tol = float(tol)
         self.h = float(dt_initial)
@@ -368,9 +363,9 @@ class PC2(_Base):
             self.fv_prev = np.array(d["pc2_fv_prev"])
 
 
-def make_integrator(cfg: dict, r_in: float):
-    """From the scene's ``integrator`` block (validated)."""
-    if cfg["method"] == "euler":
-        return Euler(r_in, cfg["dt"])
-    return PC2(r_in, tol=cfg["tol"], dt_initial=cfg.get("dt_initial", 1e-2),
-               dt_min=cfg.get("dt_min", 1e-10), dt_max=cfg.get("dt_max", 1e6))
+def make_integrator(cfg, r_in: float) -> Integrator:
+    """From the scene's validated ``integrator`` model (its fields, its defaults)."""
+    if cfg.method == "euler":
+        return Euler(r_in, cfg.dt)
+    return PC2(r_in, tol=cfg.tol, dt_initial=cfg.dt_initial, dt_min=cfg.dt_min,
+               dt_max=cfg.dt_max)

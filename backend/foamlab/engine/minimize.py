@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .effects.elastic import elastic_rates
+from .effects.elastic import elastic_forces
 from .neighbors import PairList
 
 
@@ -66,7 +66,7 @@ def fire_relax(x, rad, box, f0, *, ftol=1e-10, dt=0.1, dt_max=1.0, max_steps=200
         pl.ensure(x, rad, box, tilt, wrap=True)
         r, d, s = pl.geometry(x, rad, box, tilt)
         f[:] = 0.0
-        energy = elastic_rates(r, d, s, pl.pi, pl.pj, f0, 1.0, f)
+        energy = elastic_forces(r, d, s, pl.pi, pl.pj, f0, f)
         fmax = _max_norm(f) / f0
         if fmax < ftol:
             return step, fmax, energy

@@ -26,7 +26,7 @@ import numpy as np
 from .dynamics import StageDynamics
 from .effects import Constants, build_effects
 from .geometry import wrap_positions
-from .integrators import StepSizeFloor, make_integrator
+from .integrators import IntegrationStopped, make_integrator
 from .neighbors import PairList, perpendicular_widths
 from .observables import observe, radius_pdf
 from .prepare import initial_state
@@ -83,7 +83,7 @@ class Simulation:
         self.r_in = float(self.state.rad.mean())
         self.consts = constants_for(scene, self.r_in)
         self.pairs = PairList(scene.integrator.skin * self.r_in)
-        self.integrator = make_integrator(scene.integrator.model_dump(), self.r_in)
+        self.integrator = make_integrator(scene.integrator, self.r_in)
         self.t_gas0: float | None = None
         self.stage_index = 0
         self.stage_ctx: dict | None = None  # per-stage counters, set when a stage starts
@@ -260,7 +260,8 @@ class Simulation:
                     "phi_target": block.phi_target if block.phi_target is not None
                     else self.scene.phi})
             params[name] = block
-        return StageDynamics(build_effects(stage.effects, self.consts, params), self.pairs)
+        return StageDynamics(build_effects(stage.effects, self.consts, params), self.pairs,
+                             self.consts.mu0)
 
     def _begin_stage(self, k: int, dyn: StageDynamics) -> list[Frame]:
         """Anchor the stage (schedules, clocks); returns frames due at its start."""
@@ -272,8 +273,8 @@ class Simulation:
             self.t_gas0 = st.t
         until = self.scene.stages[k].until
         t_end, reason = math.inf, None
-        if dyn.end_time() is not None:
-            t_end, reason = dyn.end_time(), "compressed"
+        if dyn.stage_end() is not None:
+            t_end, reason = dyn.stage_end()
         if until is not None and until.t is not None and st.t + until.t < t_end:
             t_end, reason = st.t + until.t, "t"
         if until is not None and until.t_star is not None and dyn.exchanges_gas:
@@ -358,7 +359,7 @@ class Simulation:
             while reason is None:
                 try:
                     self.integrator.step(dyn, self.state, self.stage_ctx["t_end"])
-                except StepSizeFloor as exc:  # also UnstableStep (stop_reason "unstable")
+                except IntegrationStopped as exc:  # step_floor, unstable
                     self.ok, self.stop_reason, self.message = False, exc.stop_reason, str(exc)
                     reason = exc.stop_reason
                     break

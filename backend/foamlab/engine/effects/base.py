@@ -1,9 +1,11 @@
 """What an effect is, and the evaluation context handed to it.
 
-An effect contributes to the right-hand side of the equations of motion of a stage:
-position rates ``dx/dt`` [n, dim], volume rates ``dV/dt`` [n], and/or a schedule for the box
-(side lengths and Lees–Edwards tilt as functions of time). A stage builds its right-hand side
-from the effects it lists and nothing else (SPEC §5), like HOOMD's ``forces=[...]``.
+An effect contributes to the equations of motion of a stage: forces ``F`` [n, dim], a
+background velocity ``v_bg`` [n, dim], gas-volume rates ``dV/dt`` [n], and/or a schedule for
+the box (side lengths and Lees–Edwards tilt as functions of time). The stage's dynamics
+(:mod:`foamlab.engine.dynamics`) applies the mobility once, ``dx/dt = F/mu0 + v_bg``. A stage
+builds its equations from the effects it lists and nothing else (SPEC §5), like HOOMD's
+``forces=[...]``.
 """
 
 from __future__ import annotations
@@ -64,23 +66,45 @@ class Evaluation:
 class Effect:
     """Base class: subclasses set the class flags and implement what they declare.
 
-    Flags: ``moves_positions`` (adds to dx/dt), ``moves_volumes`` (adds to dV/dt),
-    ``deforms_box`` (implements :meth:`box_at`), ``needs_pairs`` (reads the pair list),
-    ``exchanges_gas`` (counts for the coarsening clock t*).
+    Flags: ``adds_forces`` (implements :meth:`add_forces`), ``adds_flow`` (implements
+    :meth:`add_flow`, a background velocity), ``moves_volumes`` (implements
+    :meth:`add_volume_rates`), ``deforms_box`` (implements :meth:`box_at`), ``needs_pairs``
+    (reads the pair list), ``exchanges_gas`` (counts for the coarsening clock t*),
+    ``ends_stage`` (the stop reason when the effect ends its stage itself at
+    :meth:`end_time`; such a stage needs no ``until``).
     """
 
     name: ClassVar[str] = ""
-    moves_positions: ClassVar[bool] = False
+    #: one line for the scene schema and the dashboard's builder
+    description: ClassVar[str] = ""
+    adds_forces: ClassVar[bool] = False
+    adds_flow: ClassVar[bool] = False
     moves_volumes: ClassVar[bool] = False
     deforms_box: ClassVar[bool] = False
     needs_pairs: ClassVar[bool] = False
     exchanges_gas: ClassVar[bool] = False
+    ends_stage: ClassVar[str | None] = None
     #: a pydantic model for the effect's scene block, or None when it takes no parameters
     Params: ClassVar[Any] = None
+    #: the field of ``Params`` that, in a scene's first stage, sets the gas fraction at which
+    #: generated bubbles are placed (None: the effect does not place bubbles)
+    placement_field: ClassVar[str | None] = None
 
     def __init__(self, consts: Constants, params: Any = None):
         self.consts = consts
         self.params = params
+
+    @classmethod
+    def resolve_params(cls, params: Any, scene: Any) -> Any:
+        """The parameters to run with, given the scene (defaults that depend on it)."""
+        return params
+
+    @classmethod
+    def placement_phi(cls, params: Any) -> float | None:
+        """The placement gas fraction this effect's block asks for, or None."""
+        if cls.placement_field is None or params is None:
+            return None
+        return getattr(params, cls.placement_field)
 
     def start(self, t0: float, box: np.ndarray, tilt: float, state: Any) -> None:
         """Called once when the stage begins (box schedules anchor here)."""
@@ -96,10 +120,20 @@ class Effect:
     def load_state_dict(self, d: dict) -> None:
         pass
 
-    def end_time(self) -> float | None:
-        """A time at which the effect ends the stage (compression reaching its target)."""
-        return None
+    def end_time(self) -> float:
+        """The time at which the effect ends the stage (effects with ``ends_stage``)."""
+        raise NotImplementedError
 
-    def add_rates(self, ev: Evaluation, dx: np.ndarray, dv: np.ndarray) -> None:
-        """Accumulate this effect's contribution into dx [n, dim] and/or dv [n]."""
+    def add_forces(self, ev: Evaluation, out: np.ndarray, drag: float) -> None:
+        """Accumulate this effect's forces divided by ``drag`` into out [n, dim]: the stage's
+        dynamics passes the drag coefficient ``mu0`` (overdamped velocities F/mu0); 1 gives the
+        forces."""
+        raise NotImplementedError
+
+    def add_flow(self, ev: Evaluation, v: np.ndarray) -> None:
+        """Accumulate this effect's background velocity into v [n, dim]."""
+        raise NotImplementedError
+
+    def add_volume_rates(self, ev: Evaluation, dv: np.ndarray) -> None:
+        """Accumulate this effect's gas-volume rates into dv [n]."""
         raise NotImplementedError

@@ -30,9 +30,20 @@ class Compress(Effect):
     """Params: ``phi_target`` (float) and ``rate`` (box-side speed in <R_in> per time unit)."""
 
     name = "compress"
+    description = ("affine rescaling of the box at constant side speed to a target phi; the "
+                   "stage ends when it is reached")
     Params = CompressParams
-    moves_positions = True
+    adds_flow = True
     deforms_box = True
+    ends_stage = "compressed"
+    placement_field = "phi_start"
+
+    @classmethod
+    def resolve_params(cls, params, scene):
+        """``phi_target`` defaults to the scene's ``phi``."""
+        if params.phi_target is not None:
+            return params
+        return params.model_copy(update={"phi_target": scene.phi})
 
     def start(self, t0, box, tilt, state) -> None:
         dim = self.consts.dim
@@ -68,8 +79,8 @@ class Compress(Effect):
     def end_time(self) -> float:
         return self.t0 + self.duration
 
-    def add_rates(self, ev: Evaluation, dx, dv) -> None:
+    def add_flow(self, ev: Evaluation, v) -> None:
         if ev.t - self.t0 >= self.duration:
             return
         rate = self.sign * self.speed / (self.box0[0] * self._scale(ev.t))
-        dx += rate * ev.x
+        v += rate * ev.x

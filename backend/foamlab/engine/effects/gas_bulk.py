@@ -56,11 +56,13 @@ class GasBulk(Effect):
     """Mean-field exchange through the liquid, strength ``gas_bulk_ratio * K``."""
 
     name = "gas_bulk"
+    description = ("mean-field gas exchange through the liquid with every bubble's free "
+                   "surface, strength physics.gas_bulk_ratio * K (wetter foams)")
     moves_volumes = True
     needs_pairs = True
     exchanges_gas = True
 
-    def add_rates(self, ev: Evaluation, dx, dv) -> None:
+    def add_volume_rates(self, ev: Evaluation, dv) -> None:
         a = np.empty(ev.rad.shape[0])
         _, d, _ = ev.geometry()
         free_surface(d, ev.pi, ev.pj, ev.rad, ev.x.shape[1], a)

@@ -37,10 +37,12 @@ class GasFilm(Effect):
     """Pairwise gas exchange through contact films (the paper's coarsening)."""
 
     name = "gas_film"
+    description = ("coarsening: gas diffuses through the films between touching bubbles "
+                   "(permeability K = epsilon <R_in>^2; t* runs)")
     moves_volumes = True
     needs_pairs = True
     exchanges_gas = True
 
-    def add_rates(self, ev: Evaluation, dx, dv) -> None:
+    def add_volume_rates(self, ev: Evaluation, dv) -> None:
         _, d, s = ev.geometry()
         film_rates(d, s, ev.pi, ev.pj, ev.rad, self.consts.k_film, ev.x.shape[1], dv)

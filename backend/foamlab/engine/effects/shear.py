@@ -116,8 +116,10 @@ class Shear(Effect):
     """
 
     name = "shear"
+    description = ("Lees-Edwards shear, steady (rate) or oscillatory (gamma0, omega); bubbles "
+                   "are dragged relative to the affine flow")
     Params = ShearParams
-    moves_positions = True
+    adds_flow = True
     deforms_box = True
 
     def __init__(self, consts, params=None):
@@ -157,8 +159,8 @@ class Shear(Effect):
     def box_at(self, t, box, tilt):
         return box, wrap_tilt(self.strain(t), box)
 
-    def add_rates(self, ev: Evaluation, dx, dv) -> None:
-        dx[:, 0] += self.strain_rate(ev.t) * ev.x[:, 1]
+    def add_flow(self, ev: Evaluation, v) -> None:
+        v[:, 0] += self.strain_rate(ev.t) * ev.x[:, 1]
 
 
 def fit_oscillatory_moduli(t, stress, *, gamma0: float, omega: float, t0: float = 0.0,

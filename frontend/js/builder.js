@@ -103,13 +103,14 @@ const LABELS = {
   phi_start: "φ start (placement)", phi_target: "φ target (default φ)",
   rate: "rate", gamma0: "γ₀ (amplitude)", omega: "ω (1/time)",
 };
-const EFFECT_HELP = {
-  elastic: "harmonic overlap forces + drag",
-  gas_film: "coarsening through films (t* runs)",
-  gas_bulk: "mean-field exchange through the liquid",
-  compress: "affine box rescaling to a target φ",
-  shear: "Lees–Edwards shear",
-};
+/** The effects the scene schema publishes: names in registry order, each with its
+ *  description, parameter block, the stop reason when it ends its stage, and a starting block. */
+function effectDocs() {
+  const node = resolve(schemaAt("stages[0]")?.properties?.effects);
+  const names = node.items ? resolve(node.items).enum || [] : [];
+  const docs = node["x-effects"] || {};
+  return names.map((name) => ({ name, ...(docs[name] || {}) }));
+}
 
 export class Builder {
   constructor(form, { onSubmitted }) {
@@ -229,9 +230,7 @@ export class Builder {
   renderStages() {
     const box = this.form.querySelector("#stages");
     const focusPath = document.activeElement?.dataset?.path || document.activeElement?.dataset?.effect;
-    const stageNode = schemaAt("stages[0]");
-    const effects = stageNode?.properties?.effects ? resolve(stageNode.properties.effects.items).enum
-      : ["elastic", "gas_film", "gas_bulk", "compress", "shear"];
+    const effects = effectDocs();
     const stages = this.scene.stages || [];
     box.replaceChildren(...stages.map((st, k) => this.stageEl(st, k, effects, stages.length)));
     if (!stages.length) {
@@ -262,14 +261,14 @@ export class Builder {
                      onclick: () => { this.scene.stages.splice(k, 1); this.render(); } }, "✕"));
     const effBox = el("div", { class: "effects", role: "group", "aria-label": `effects of stage ${k + 1}`,
                                "data-path": `${base}.effects` });
-    for (const name of effects) {
+    for (const { name, description } of effects) {
       const id = idp();
       const cb = el("input", { type: "checkbox", id, "data-effect": `${base}:${name}`, checked: on.has(name) });
       cb.addEventListener("change", () => this.toggleEffect(k, name, cb.checked));
       effBox.append(el("label", { class: `effect${on.has(name) ? " on" : ""}`, for: id,
-                                  title: EFFECT_HELP[name] || name }, cb, name));
+                                  title: description || name }, cb, name));
     }
-    const offList = effects.filter((e) => !on.has(e));
+    const offList = effects.map((e) => e.name).filter((e) => !on.has(e));
     const summary = el("div", { class: "effect-summary" },
       `Runs ${[...on].join(" + ") || "nothing"}; off (cost nothing): ${offList.join(", ") || "none"}.`);
     const div = el("div", { class: "stage", "data-path": base }, head, effBox, summary);
@@ -288,9 +287,10 @@ export class Builder {
       }
       div.append(grid);
     }
-    // stop conditions
+    // stop conditions (optional where a listed effect ends the stage itself)
+    const enders = effects.filter((e) => e.ends_stage && on.has(e.name)).map((e) => e.name);
     const until = el("div", { class: "subgrid", "data-path": `${base}.until` },
-      el("div", { class: "subhead", text: on.has("compress") ? "until (optional: compress ends at the target φ)" : "until (first condition met ends the stage)" }),
+      el("div", { class: "subhead", text: enders.length ? `until (optional: ${enders.join(", ")} ends the stage)` : "until (first condition met ends the stage)" }),
       el("span", { class: "field-error", "data-err-slot": `${base}.until` }));
     const untilNode = schemaAt(`${base}.until`) || resolve({ $ref: "#/$defs/Until" });
     for (const [key, sub] of Object.entries(untilNode.properties || {})) {
@@ -323,9 +323,7 @@ export class Builder {
     if (nullParent) input.dataset.nullParent = nullParent;
     if (node.description) input.title = node.description;
     input.value = fmt(getIn(this.scene, path));
-    let label = LABELS[key] || key;
-    if (group === "compress" && key === "rate") label = "rate (⟨R_in⟩ per μ₀/σ₀)";
-    if (group === "shear" && key === "rate") label = "γ̇ (1/time)";
+    const label = node["x-label"] || LABELS[key] || key;
     return el("div", { class: "field" }, el("label", { for: id, text: label }), input);
   }
 
@@ -333,11 +331,13 @@ export class Builder {
     const st = this.scene.stages[k];
     const set = new Set(st.effects || []);
     if (checked) set.add(name); else set.delete(name);
-    const order = ["elastic", "gas_film", "gas_bulk", "compress", "shear"];
+    const docs = effectDocs();
+    const order = docs.map((e) => e.name);
     st.effects = [...set].sort((a, b) => order.indexOf(a) - order.indexOf(b));
     const stageNode = schemaAt(`stages[${k}]`);
     if (stageNode?.properties?.[name]) {
-      if (checked && !st[name]) st[name] = name === "compress" ? { rate: 0.01 } : name === "shear" ? { rate: 1e-4 } : {};
+      const example = docs.find((e) => e.name === name)?.example;
+      if (checked && !st[name]) st[name] = { ...(example || {}) };
       if (!checked) delete st[name];
     }
     this.render();

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .dynamics import StageDynamics
-from .effects import Constants, build_effects
+from .effects import REGISTRY, Constants, build_effects
 from .geometry import wrap_positions
 from .integrators import IntegrationStopped, make_integrator
 from .neighbors import PairList, perpendicular_widths
@@ -252,14 +252,8 @@ class Simulation:
     # -- stages ---------------------------------------------------------------------------
     def _make_dynamics(self, k: int) -> StageDynamics:
         stage = self.scene.stages[k]
-        params = {}
-        for name in stage.effects:
-            block = getattr(stage, name, None)
-            if name == "compress":
-                block = block.model_copy(update={
-                    "phi_target": block.phi_target if block.phi_target is not None
-                    else self.scene.phi})
-            params[name] = block
+        params = {name: REGISTRY[name].resolve_params(getattr(stage, name, None), self.scene)
+                  for name in stage.effects}
         return StageDynamics(build_effects(stage.effects, self.consts, params), self.pairs,
                              self.consts.mu0)
 

@@ -131,6 +131,17 @@ class Until(Strict):
 
 EffectName = Literal[tuple(REGISTRY)]  # type: ignore[valid-type]
 
+#: what the scene schema publishes about each effect (the dashboard's builder reads it): its
+#: one-line description, whether it has a parameter block (a stage field of its name, the
+#: block's fields documented in its Params model), the stop reason when it ends its stage
+#: itself, and the block the builder starts from when the effect is switched on
+EFFECT_DOCS: dict[str, dict] = {
+    name: {"description": cls.description, "params": cls.Params is not None,
+           "ends_stage": cls.ends_stage, "example": cls.example}
+    for name, cls in REGISTRY.items()
+}
+_STAGE_ENDERS = [name for name, cls in REGISTRY.items() if cls.ends_stage]
+
 _effect_param_fields: dict[str, Any] = {
     name: (cls.Params | None, None)
     for name, cls in REGISTRY.items()
@@ -139,7 +150,9 @@ _effect_param_fields: dict[str, Any] = {
 
 
 class _StageBase(Strict):
-    effects: list[EffectName] = Field(min_length=1, description="effects this stage runs")  # type: ignore[valid-type]
+    effects: list[EffectName] = Field(  # type: ignore[valid-type]
+        min_length=1, description="effects this stage runs",
+        json_schema_extra={"x-effects": EFFECT_DOCS})
     until: Until | None = None
 
     @model_validator(mode="after")
@@ -155,8 +168,10 @@ class _StageBase(Strict):
                     setattr(self, name, REGISTRY[name].Params())
                 except ValidationError:
                     raise ValueError(f"{name}: parameters missing for '{name}'") from None
-        if "compress" not in self.effects and self.until is None:
-            raise ValueError("until: a stage without compress needs a stop condition")
+        if self.until is None and not any(REGISTRY[e].ends_stage for e in self.effects):
+            raise ValueError(
+                f"until: a stage without {' or '.join(_STAGE_ENDERS) or 'an effect that ends it'}"
+                " needs a stop condition")
         return self
 
 
@@ -260,22 +275,27 @@ class Scene(Strict):
             gas = any(getattr(REGISTRY[e], "exchanges_gas", False) for e in st.effects)
             if gas and self.physics.epsilon <= 0:
                 raise ValueError(f"stages[{k}]: gas exchange needs physics.epsilon > 0")
-            comp = getattr(st, "compress", None)
-            if comp is not None:
-                if comp.phi_start is not None and (self.initial is not None or k > 0):
+            for name in st.effects:
+                cls = REGISTRY[name]
+                if cls.placement_phi(getattr(st, name, None)) is not None and (
+                        self.initial is not None or k > 0):
                     raise ValueError(
-                        f"stages[{k}].compress.phi_start: only the first stage of a generated "
-                        "state can place bubbles"
+                        f"stages[{k}].{name}.{cls.placement_field}: only the first stage of a "
+                        "generated state can place bubbles"
                     )
         return self
 
     # -- helpers ----------------------------------------------------------------------------
     def placement_phi(self) -> float:
-        """Gas fraction at which generated bubbles are placed (SPEC §5)."""
+        """Gas fraction at which generated bubbles are placed (SPEC §5): the first stage's
+        effect that places bubbles (``Effect.placement_field``, e.g. ``compress.phi_start``),
+        else ``phi``."""
         if self.stages:
-            comp = getattr(self.stages[0], "compress", None)
-            if comp is not None and comp.phi_start is not None:
-                return comp.phi_start
+            first = self.stages[0]
+            for name in first.effects:
+                phi = REGISTRY[name].placement_phi(getattr(first, name, None))
+                if phi is not None:
+                    return phi
         return self.phi
 
 

@@ -89,6 +89,8 @@ class Effect:
     #: the field of ``Params`` that, in a scene's first stage, sets the gas fraction at which
     #: generated bubbles are placed (None: the effect does not place bubbles)
     placement_field: ClassVar[str | None] = None
+    #: the parameter block a scene editor starts from when the effect is switched on
+    example: ClassVar[dict | None] = None
 
     def __init__(self, consts: Constants, params: Any = None):
         self.consts = consts

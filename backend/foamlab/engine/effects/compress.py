@@ -23,7 +23,8 @@ class CompressParams(BaseModel):
         None, gt=0, lt=1, description="place generated bubbles at this phi first (first stage)"
     )
     phi_target: float | None = Field(None, gt=0, lt=1, description="target phi (default: phi)")
-    rate: float = Field(0.01, gt=0, description="box-side speed |dL/dt| in <R_in> per time")
+    rate: float = Field(0.01, gt=0, description="box-side speed |dL/dt| in <R_in> per time",
+                        json_schema_extra={"x-label": "rate (⟨R_in⟩ per μ₀/σ₀)"})
 
 
 class Compress(Effect):
@@ -37,6 +38,7 @@ class Compress(Effect):
     deforms_box = True
     ends_stage = "compressed"
     placement_field = "phi_start"
+    example = {"rate": 0.01}
 
     @classmethod
     def resolve_params(cls, params, scene):

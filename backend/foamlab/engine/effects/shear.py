@@ -58,7 +58,8 @@ class ShearParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     rate: float | None = Field(
-        None, description="steady shear: strain rate gamma_dot (1/time), non-zero"
+        None, description="steady shear: strain rate gamma_dot (1/time), non-zero",
+        json_schema_extra={"x-label": "γ̇ (1/time)"},
     )
     omega: float | None = Field(
         None, gt=0, description="oscillatory shear: angular frequency in 1/time (needs gamma0)"
@@ -119,6 +120,7 @@ class Shear(Effect):
     description = ("Lees-Edwards shear, steady (rate) or oscillatory (gamma0, omega); bubbles "
                    "are dragged relative to the affine flow")
     Params = ShearParams
+    example = {"rate": 1e-4}
     adds_flow = True
     deforms_box = True
 

@@ -1,28 +1,29 @@
-"""Running a scene: stages, stop conditions, outputs, probes, checkpoints.
+"""Running a scene: the loop over stages and steps, and the frame stream it yields.
 
 :class:`Simulation` owns the state, the shared pair list and the integrator; each stage gets a
-:class:`StageDynamics` built from its listed effects only. ``Simulation.frames()`` is a
-generator of :class:`Frame` objects (series rows, snapshots, G* spectra, progress,
-checkpoints, done); it checks ``should_stop`` between chunks of steps, so a caller can cancel.
+:class:`StageDynamics` built from its listed effects only, and a :class:`StageClock` with its
+stop conditions (:mod:`foamlab.engine.stages`). ``Simulation.frames()`` is a generator of
+:class:`Frame` objects (series rows, snapshots, G* spectra, progress, checkpoints, done); it
+checks ``should_stop`` between chunks of steps, so a caller can cancel, and calls ``on_step``
+after every accepted step. What is written when is :mod:`foamlab.engine.schedule`; the
+checkpoint format is :mod:`foamlab.engine.checkpoint`; G* probes are
+:mod:`foamlab.engine.probes`.
 
 Loop order per accepted step (documented like HOOMD's ``Simulation.run``):
-integrator step -> removal of vanished bubbles (gas stages) -> ``on_step`` hook -> size check
--> series row / probes / snapshot when due -> stop conditions.
+integrator step -> removal of vanished bubbles (gas stages) -> stage counters -> ``on_step``
+hook -> size check -> series row / probes / snapshot when due -> stop conditions -> (every
+``chunk_seconds``) progress frame, ``should_stop``, checkpoint.
 Output times never shorten a step: a row is the first state at or after its nominal time, so
 the trajectory does not depend on the output cadence, the chunking or the probes.
 """
 
 from __future__ import annotations
 
-import io
-import json
-import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
-import numpy as np
-
+from . import checkpoint
 from .dynamics import StageDynamics
 from .effects import REGISTRY, Constants, build_effects
 from .geometry import wrap_positions
@@ -30,9 +31,10 @@ from .integrators import IntegrationStopped, make_integrator
 from .neighbors import PairList, perpendicular_widths
 from .observables import observe, radius_pdf
 from .prepare import initial_state
+from .probes import gstar_probe
 from .removal import remove_vanished
-
-CHECKPOINT_VERSION = 1
+from .schedule import OutputSchedule, ProbeSchedule
+from .stages import StageClock
 
 
 @dataclass(frozen=True)
@@ -75,40 +77,47 @@ def constants_for(scene, r_in: float) -> Constants:
 
 
 class Simulation:
-    """A scene in progress. ``resume`` takes a checkpoint blob produced by this class."""
+    """A scene in progress. ``resume`` takes a checkpoint blob produced by :meth:`checkpoint`.
+
+    Owns the state, the shared pair list, the integrator, the running stage's
+    :class:`StageClock` (``clock``), the output and probe schedules and the counters of what
+    was written; :mod:`foamlab.engine.checkpoint` saves and restores all of it.
+    """
 
     def __init__(self, scene, *, resume: bytes | None = None):
         self.scene = scene
         self.state = initial_state(scene)
-        self.r_in = float(self.state.rad.mean())
-        self.consts = constants_for(scene, self.r_in)
+        self.set_r_in(float(self.state.rad.mean()))
+        if scene.integrator.skin * self.r_in <= 0:
+            raise ValueError("skin must be positive")
         self.pairs = PairList(scene.integrator.skin * self.r_in)
         self.integrator = make_integrator(scene.integrator, self.r_in)
-        self.t_gas0: float | None = None
+        self.t_gas0: float | None = None  # when the first gas-exchanging stage began
         self.stage_index = 0
-        self.stage_ctx: dict | None = None  # per-stage counters, set when a stage starts
+        self.clock: StageClock | None = None  # set when a stage starts
+        self.dyn: StageDynamics | None = None
         self.stage_reports: list[dict] = []
+        self.outputs = OutputSchedule.of(scene.output)
+        self.probes = ProbeSchedule(sorted(scene.probes.gstar.at_t_star)
+                                    if scene.probes.gstar else [])
         self.rows_emitted = 0
         self.snapshots_emitted = 0
         self.spectra_emitted = 0
-        self.next_row_t = math.inf
-        self.next_row_ts = math.inf
-        self.probe_targets = sorted(scene.probes.gstar.at_t_star) if scene.probes.gstar else []
-        self.probe_index = 0
+        self.row_step = -1  # accepted-step count at the last series row
         self.removed = 0
         self.wall_before = 0.0  # wall time spent before a resume
         self.stop_reason = None
         self.message = ""
         self.ok = True
         self.resumed = resume is not None
-        self.snap_next = 1
-        self.row_step = -1  # accepted-step count at the last series row
-        self.dyn: StageDynamics | None = None
         self._effect_states: list[dict] | None = None
         if resume is not None:
-            self._load_checkpoint(resume)
-        if scene.integrator.skin * self.r_in <= 0:
-            raise ValueError("skin must be positive")
+            self._effect_states = checkpoint.restore(self, resume)
+
+    def set_r_in(self, r_in: float) -> None:
+        """``<R_in>`` and the constants derived from it."""
+        self.r_in = r_in
+        self.consts = constants_for(self.scene, r_in)
 
     # -- clocks ---------------------------------------------------------------------------
     def t_star(self, t: float | None = None) -> float:
@@ -147,35 +156,14 @@ class Simulation:
         return Frame("snapshot", data)
 
     def _gstar(self, target: float) -> Frame:
-        from .rheology import gstar_spectrum
-
-        probe = self.scene.probes.gstar
-        st = self.state
-        relax_info = None
-        if probe.relax:
-            st, relax_info = self._relaxed_copy(probe.relax_ftol)
-        omega = np.logspace(math.log10(probe.omega.min), math.log10(probe.omega.max),
-                            probe.omega.points)
-        spec = gstar_spectrum(st.x, st.rad, st.box, f0=self.consts.f0, omega=omega,
-                              damping=probe.damping, tilt=st.tilt, mu0=self.consts.mu0)
-        eps = self.consts.epsilon if self.consts.epsilon > 0 else None
-        d = spec.to_dict(t=float(self.state.t), t_star=self.t_star(), epsilon=eps)
-        d["t_star_target"] = float(target)
-        d["relaxed"] = relax_info
+        d = gstar_probe(self.state, self.scene.probes.gstar, self.consts, self.t_star(), target)
         d["index"] = self.spectra_emitted
         self.spectra_emitted += 1
         return Frame("gstar", d)
 
-    def _relaxed_copy(self, ftol: float):
-        """A copy of the state relaxed to force balance at frozen radii (FIRE on the elastic
-        energy, largest net force below ``ftol * F0``): linear response is taken about a
-        minimum. The run's own state is untouched."""
-        from .minimize import fire_relax
-
-        st = self.state.copy()
-        steps, fmax, energy = fire_relax(st.x, st.rad, st.box, self.consts.f0, ftol=ftol,
-                                         tilt=st.tilt)
-        return st, {"steps": steps, "max_force_over_f0": float(fmax), "energy": float(energy)}
+    def _due_probes(self) -> list[Frame]:
+        t_star = self.t_star() if self.t_gas0 is not None else None
+        return [self._gstar(target) for target in self.probes.due(t_star)]
 
     def _progress(self, t_wall0: float) -> Frame:
         return Frame("progress", {
@@ -186,70 +174,22 @@ class Simulation:
             "wall_s": self.wall_before + time.perf_counter() - t_wall0,
         })
 
-    # -- progress & stop conditions -------------------------------------------------------
-    def stage_progress(self) -> float:
-        ctx = self.stage_ctx
-        if ctx is None:
-            return 0.0
-        until = self.scene.stages[self.stage_index].until
-        st = self.state
-        p = 0.0
-        if ctx["t_end"] < math.inf and ctx["t_end"] > ctx["t0"]:
-            p = max(p, (st.t - ctx["t0"]) / (ctx["t_end"] - ctx["t0"]))
-        if until is not None:
-            if until.n_below is not None and ctx["n0"] > until.n_below:
-                p = max(p, (ctx["n0"] - st.n) / (ctx["n0"] - until.n_below))
-            if until.steps is not None:
-                p = max(p, ctx["steps"] / until.steps)
-            if until.relaxed is not None:
-                p = max(p, ctx["relax_count"] / until.relaxed.window)
-        return min(max(p, 0.0), 1.0)
-
+    # -- stages ---------------------------------------------------------------------------
     def overall_progress(self) -> float:
-        if self.n_stages == 0:
+        """Mean over stages of each stage's fraction done (1 when the run is over)."""
+        if self.n_stages == 0 or self.stage_index >= self.n_stages:
             return 1.0
-        if self.stage_index >= self.n_stages:
-            return 1.0
-        return (self.stage_index + self.stage_progress()) / self.n_stages
+        p = 0.0
+        if self.clock is not None:
+            p = self.clock.progress(self.state, self.scene.stages[self.stage_index].until)
+        return (self.stage_index + p) / self.n_stages
 
     def _stage_done(self) -> str | None:
         """Name of the stop condition met, or None."""
-        ctx = self.stage_ctx
-        st = self.state
-        until = self.scene.stages[self.stage_index].until
-        if st.t >= ctx["t_end"]:
-            return ctx["t_end_reason"]
-        if until is None:
-            return None
-        if until.n_below is not None and st.n < until.n_below:
-            return "n_below"
-        if until.steps is not None and ctx["steps"] >= until.steps:
-            return "steps"
-        # the integrator's energy is that of the current state only once the stage has taken
-        # a step (before, it is 0 or left from another stage: a first-stage relax would end
-        # at once)
-        if until.relaxed is not None and ctx["steps"] > 0:
-            e = self.integrator.energy
-            if e < 1e-16 * st.n * self.consts.f0 * self.r_in:
-                return "relaxed"
-            if ctx["relax_count"] >= until.relaxed.window:
-                return "relaxed"
-        return None
+        floor = 1e-16 * self.state.n * self.consts.f0 * self.r_in
+        return self.clock.stop_reason(self.state, self.scene.stages[self.stage_index].until,
+                                      self.integrator.energy, floor)
 
-    def _update_relaxation(self) -> None:
-        ctx = self.stage_ctx
-        until = self.scene.stages[self.stage_index].until
-        if until is None or until.relaxed is None:
-            return
-        e = self.integrator.energy
-        prev = ctx["e_prev"]
-        if prev is not None and abs(e - prev) <= until.relaxed.rtol * max(abs(prev), 1e-300):
-            ctx["relax_count"] += 1
-        else:
-            ctx["relax_count"] = 0
-        ctx["e_prev"] = e
-
-    # -- stages ---------------------------------------------------------------------------
     def _make_dynamics(self, k: int) -> StageDynamics:
         stage = self.scene.stages[k]
         params = {name: REGISTRY[name].resolve_params(getattr(stage, name, None), self.scene)
@@ -258,61 +198,28 @@ class Simulation:
                              self.consts.mu0)
 
     def _begin_stage(self, k: int, dyn: StageDynamics) -> list[Frame]:
-        """Anchor the stage (schedules, clocks); returns frames due at its start."""
-        frames = []
+        """Anchor the stage (effects, clock, output schedule); returns frames due at its
+        start."""
         st = self.state
         dyn.start(st.t, st)
         self.integrator.reset()
         if dyn.exchanges_gas and self.t_gas0 is None:
             self.t_gas0 = st.t
-        until = self.scene.stages[k].until
-        t_end, reason = math.inf, None
-        if dyn.stage_end() is not None:
-            t_end, reason = dyn.stage_end()
-        if until is not None and until.t is not None and st.t + until.t < t_end:
-            t_end, reason = st.t + until.t, "t"
-        if until is not None and until.t_star is not None and dyn.exchanges_gas:
-            te = self.t_gas0 + until.t_star / self.consts.epsilon
-            if te < t_end:
-                t_end, reason = max(te, st.t), "t_star"
-        self.stage_ctx = {"t0": float(st.t), "n0": st.n, "t_end": t_end, "t_end_reason": reason,
-                          "steps": 0, "relax_count": 0, "e_prev": None,
-                          "builds0": self.pairs.n_builds,
-                          "acc0": self.integrator.stats.accepted,
-                          "rej0": self.integrator.stats.rejected}
-        out = self.scene.output
-        self.next_row_t = math.inf
-        self.next_row_ts = math.inf
-        if dyn.exchanges_gas and out.series_dt_star:
-            self.next_row_ts = (math.floor(self.t_star() / out.series_dt_star) + 1) * \
-                out.series_dt_star
-        elif not dyn.exchanges_gas and out.series_dt:
-            self.next_row_t = (math.floor(st.t / out.series_dt) + 1) * out.series_dt
-        frames.append(Frame("stage", {"index": k, "effects": list(self.scene.stages[k].effects),
-                                      "t": float(st.t)}))
+        self.clock = StageClock.begin(st, dyn, self.scene.stages[k].until, self.t_gas0,
+                                      self.consts.epsilon, builds=self.pairs.n_builds,
+                                      stats=self.integrator.stats)
+        self.outputs.start_stage(dyn.exchanges_gas, st.t, self.t_star())
+        frames = [Frame("stage", {"index": k, "effects": list(self.scene.stages[k].effects),
+                                  "t": float(st.t)})]
         if dyn.exchanges_gas:
             frames.extend(self._due_probes())
         return frames
 
-    def _due_probes(self) -> list[Frame]:
-        frames = []
-        while (self.probe_index < len(self.probe_targets) and self.t_gas0 is not None
-               and self.t_star() >= self.probe_targets[self.probe_index]):
-            frames.append(self._gstar(self.probe_targets[self.probe_index]))
-            self.probe_index += 1
-        return frames
-
-    def _end_stage(self, k: int, dyn: StageDynamics, reason: str) -> None:
-        ctx = self.stage_ctx
-        stats = self.integrator.stats
-        self.stage_reports.append({
-            "index": k, "effects": list(self.scene.stages[k].effects), "stop": reason,
-            "t_start": float(ctx["t0"]), "t_end": float(self.state.t),
-            "steps_accepted": stats.accepted - ctx["acc0"],
-            "steps_rejected": stats.rejected - ctx["rej0"],
-            "evaluations": dyn.n_evaluations, "pair_builds": self.pairs.n_builds - ctx["builds0"],
-            "n_start": ctx["n0"], "n_end": self.state.n,
-        })
+    def _resume_stage(self, dyn: StageDynamics) -> None:
+        """Give a resumed stage's effects their anchors from the checkpoint."""
+        for e, d in zip(dyn.effects, self._effect_states, strict=True):
+            e.load_state_dict(d)
+        self._effect_states = None
 
     def _size_ok(self) -> bool:
         st = self.state
@@ -341,23 +248,22 @@ class Simulation:
                 yield self._snapshot()
         while self.stage_index < self.n_stages:
             k = self.stage_index
+            until = self.scene.stages[k].until
             dyn = self.dyn = self._make_dynamics(k)
-            if self.stage_ctx is None:
+            if self.clock is None:
                 yield from self._begin_stage(k, dyn)
             else:
-                for e, d in zip(dyn.effects, self._effect_states, strict=True):
-                    e.load_state_dict(d)
-                self._effect_states = None
+                self._resume_stage(dyn)
+            clock = self.clock
             reason = self._stage_done()
             chunk_t0 = time.perf_counter()
             while reason is None:
                 try:
-                    self.integrator.step(dyn, self.state, self.stage_ctx["t_end"])
+                    self.integrator.step(dyn, self.state, clock.t_end)
                 except IntegrationStopped as exc:  # step_floor, unstable
                     self.ok, self.stop_reason, self.message = False, exc.stop_reason, str(exc)
                     reason = exc.stop_reason
                     break
-                self.stage_ctx["steps"] += 1
                 n_before = self.state.n
                 if dyn.moves_volumes:
                     nrem = remove_vanished(self.state, self.pairs,
@@ -365,7 +271,7 @@ class Simulation:
                     if nrem:
                         self.removed += nrem
                         self.integrator.reset()
-                self._update_relaxation()
+                clock.step_taken(until, self.integrator.energy)
                 if on_step is not None and on_step(self._step_info(n_before)):
                     reason = self._cancel()
                     break
@@ -375,20 +281,13 @@ class Simulation:
                                     "box is too small for the coarsened foam; stopped here")
                     reason = "bubble_too_large"
                     break
-                if self.t_star() >= self.next_row_ts or self.state.t >= self.next_row_t:
+                if self.outputs.row_due(self.state.t, self.t_star()):
                     yield self._row()
-                    out = self.scene.output
-                    if self.next_row_ts < math.inf:
-                        self.next_row_ts = (math.floor(self.t_star() / out.series_dt_star)
-                                            + 1) * out.series_dt_star
-                    if self.next_row_t < math.inf:
-                        self.next_row_t = (math.floor(self.state.t / out.series_dt) + 1) * \
-                            out.series_dt
+                    self.outputs.row_written(self.state.t, self.t_star())
                 yield from self._due_probes()
-                if snaps >= 3 and self.snap_next < snaps - 1 and \
-                        self.overall_progress() >= self.snap_next / (snaps - 1):
+                if self.outputs.snapshot_due(self.overall_progress()):
                     yield self._snapshot()
-                    self.snap_next += 1
+                    self.outputs.snapshot_written()
                 reason = self._stage_done()
                 now = time.perf_counter()
                 if now - chunk_t0 >= chunk_seconds:
@@ -400,21 +299,21 @@ class Simulation:
                     if checkpoint_every is not None and now - last_ckpt >= checkpoint_every:
                         last_ckpt = now
                         yield Frame("checkpoint", {"blob": self.checkpoint(t_wall0)})
-            self._end_stage(k, dyn, reason)
+            self.stage_reports.append(clock.report(
+                k, self.scene.stages[k].effects, reason, self.state, self.integrator.stats,
+                dyn.n_evaluations, self.pairs.n_builds))
             if self.row_step != self.integrator.stats.accepted:
                 yield self._row()  # the stage's last state, unless just written
-            if reason in ("step_floor", "unstable", "bubble_too_large", "cancelled"):
+            if self.stop_reason is not None:  # the run ends, not only the stage
                 break
             self.stage_index += 1
-            self.stage_ctx = None
+            self.clock = None
         if self.stop_reason is None:
             self.stop_reason = "completed"
         # probes at t* = 0 in a scene without gas exchange measure the final state
-        if self.stop_reason == "completed":
-            while self.probe_index < len(self.probe_targets) and \
-                    self.probe_targets[self.probe_index] == 0.0 and self.t_gas0 is None:
-                yield self._gstar(0.0)
-                self.probe_index += 1
+        if self.stop_reason == "completed" and self.t_gas0 is None:
+            for target in self.probes.at_zero():
+                yield self._gstar(target)
         if snaps >= 1:
             yield self._snapshot()
         yield self._progress(t_wall0)
@@ -446,72 +345,15 @@ class Simulation:
             "r_in": self.r_in,
             "integrator": {"method": self.integrator.method, **stats},
             "stages": self.stage_reports,
-            "probes": {"requested": self.probe_targets,
-                       "taken": self.probe_targets[: self.probe_index]},
+            "probes": {"requested": self.probes.targets,
+                       "taken": self.probes.targets[: self.probes.taken]},
             "rows": self.rows_emitted,
             "snapshots": self.snapshots_emitted,
             "pair_builds": self.pairs.n_builds,
             "resumed": self.resumed,
         }
 
-    # -- checkpoints ----------------------------------------------------------------------
     def checkpoint(self, t_wall0: float) -> bytes:
-        """Everything needed to continue bit-identically, as npz bytes."""
-        st = self.state
-        arrays = {"x": st.x, "vol": st.vol, "rad": st.rad, "box": st.box, "ids": st.ids}
-        arrays.update(self.pairs.state_dict())
-        arrays.update(self.integrator.state_dict())
-        effect_states = []
-        if self.stage_ctx is not None:
-            effect_states = [e.state_dict() for e in self.dyn.effects]
-        meta = {
-            "version": CHECKPOINT_VERSION, "tilt": st.tilt, "t": st.t, "t_gas0": self.t_gas0,
-            "stage_index": self.stage_index, "stage_ctx": self.stage_ctx,
-            "stage_reports": self.stage_reports, "rows": self.rows_emitted,
-            "snapshots": self.snapshots_emitted, "spectra": self.spectra_emitted,
-            "next_row_t": self.next_row_t, "next_row_ts": self.next_row_ts,
-            "probe_index": self.probe_index, "removed": self.removed,
-            "snap_next": self.snap_next, "r_in": self.r_in, "row_step": self.row_step,
-            "wall": self.wall_before + time.perf_counter() - t_wall0,
-            "n_effects": len(effect_states),
-        }
-        for k, d in enumerate(effect_states):
-            for key, val in d.items():
-                arrays[f"effect{k}__{key}"] = np.asarray(val)
-        buf = io.BytesIO()
-        np.savez(buf, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
-        return buf.getvalue()
-
-    def _load_checkpoint(self, blob: bytes) -> None:
-        with np.load(io.BytesIO(blob)) as z:
-            d = {k: z[k] for k in z.files}
-        meta = json.loads(bytes(d.pop("meta")).decode())
-        if meta.get("version") != CHECKPOINT_VERSION:
-            raise ValueError("checkpoint: unsupported version")
-        st = self.state
-        st.x, st.vol, st.rad, st.box = d["x"], d["vol"], d["rad"], d["box"]
-        st.ids, st.tilt, st.t = d["ids"], float(meta["tilt"]), float(meta["t"])
-        self.r_in = float(meta["r_in"])
-        self.consts = constants_for(self.scene, self.r_in)
-        self.pairs.load_state_dict(d)
-        self.integrator.load_state_dict(d, st)
-        self.t_gas0 = meta["t_gas0"]
-        self.stage_index = meta["stage_index"]
-        self.stage_ctx = meta["stage_ctx"]
-        self.stage_reports = meta["stage_reports"]
-        self.rows_emitted, self.snapshots_emitted = meta["rows"], meta["snapshots"]
-        self.spectra_emitted = meta["spectra"]
-        self.next_row_t = _inf(meta["next_row_t"])
-        self.next_row_ts = _inf(meta["next_row_ts"])
-        self.probe_index, self.removed = meta["probe_index"], meta["removed"]
-        self.snap_next, self.wall_before = meta["snap_next"], meta["wall"]
-        self.row_step = meta["row_step"]
-        states = []
-        for k in range(meta["n_effects"]):
-            prefix = f"effect{k}__"
-            states.append({key[len(prefix):]: v for key, v in d.items() if key.startswith(prefix)})
-        self._effect_states = states
-
-
-def _inf(v):
-    return math.inf if v is None or (isinstance(v, float) and math.isinf(v)) else float(v)
+        """Everything needed to continue bit-identically, as npz bytes
+        (:mod:`foamlab.engine.checkpoint`)."""
+        return checkpoint.save(self, self.wall_before + time.perf_counter() - t_wall0)

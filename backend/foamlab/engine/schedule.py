@@ -1,0 +1,105 @@
+"""When a run writes: series rows, snapshots and G* probes (SPEC §2, §4).
+
+Output times never shorten a step: an output is due at the first accepted state at or after
+its nominal time, so the trajectory does not depend on the cadence. Series rows fall on
+multiples of ``output.series_dt_star`` in t* in gas-exchanging stages and of
+``output.series_dt`` in t in the others (:func:`next_multiple`); snapshots are spread evenly
+over the run's progress (first and last included); probes at the requested t*.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+
+def next_multiple(value: float, spacing: float) -> float:
+    """The first multiple of ``spacing`` strictly after ``value``."""
+    return (math.floor(value / spacing) + 1) * spacing
+
+
+@dataclass
+class OutputSchedule:
+    """Next nominal output times; ``series_dt``, ``series_dt_star`` and ``snapshots`` from the
+    scene's ``output`` block, the rest is state (``snap_next``: index of the next snapshot
+    spread over progress)."""
+
+    series_dt: float | None
+    series_dt_star: float | None
+    snapshots: int
+    next_row_t: float = math.inf
+    next_row_ts: float = math.inf
+    snap_next: int = 1
+
+    @classmethod
+    def of(cls, output) -> OutputSchedule:
+        return cls(output.series_dt, output.series_dt_star, output.snapshots)
+
+    def start_stage(self, exchanges_gas: bool, t: float, t_star: float) -> None:
+        """Rows of a new stage: by t* where gas is exchanged, else by t (if asked for)."""
+        self.next_row_t = math.inf
+        self.next_row_ts = math.inf
+        if exchanges_gas and self.series_dt_star:
+            self.next_row_ts = next_multiple(t_star, self.series_dt_star)
+        elif not exchanges_gas and self.series_dt:
+            self.next_row_t = next_multiple(t, self.series_dt)
+
+    def row_due(self, t: float, t_star: float) -> bool:
+        return t_star >= self.next_row_ts or t >= self.next_row_t
+
+    def row_written(self, t: float, t_star: float) -> None:
+        if self.next_row_ts < math.inf:
+            self.next_row_ts = next_multiple(t_star, self.series_dt_star)
+        if self.next_row_t < math.inf:
+            self.next_row_t = next_multiple(t, self.series_dt)
+
+    def snapshot_due(self, progress: float) -> bool:
+        """An intermediate snapshot (the first and last are written at the ends)?"""
+        n = self.snapshots
+        return n >= 3 and self.snap_next < n - 1 and progress >= self.snap_next / (n - 1)
+
+    def snapshot_written(self) -> None:
+        self.snap_next += 1
+
+    def state_dict(self) -> dict:
+        return {"next_row_t": self.next_row_t, "next_row_ts": self.next_row_ts,
+                "snap_next": self.snap_next}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.next_row_t = _float(d["next_row_t"])
+        self.next_row_ts = _float(d["next_row_ts"])
+        self.snap_next = int(d["snap_next"])
+
+
+@dataclass
+class ProbeSchedule:
+    """Requested G* probe times (t*, sorted) and how many were taken."""
+
+    targets: list[float] = field(default_factory=list)
+    taken: int = 0
+
+    def due(self, t_star: float | None) -> list[float]:
+        """Targets reached at coarsening age ``t_star`` (None before gas exchange began),
+        marked taken."""
+        out = []
+        while self.taken < len(self.targets) and t_star is not None and \
+                t_star >= self.targets[self.taken]:
+            out.append(self.targets[self.taken])
+            self.taken += 1
+        return out
+
+    def at_zero(self) -> list[float]:
+        """Targets t* = 0 left untaken (a scene without gas exchange measures its final
+        state), marked taken."""
+        out = []
+        while self.taken < len(self.targets) and self.targets[self.taken] == 0.0:
+            out.append(0.0)
+            self.taken += 1
+        return out
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _float(v) -> float:
+    return math.inf if v is None else float(v)

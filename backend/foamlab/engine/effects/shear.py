@@ -58,7 +58,8 @@ class ShearParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
     rate: float | None = Field(
-        None, description="steady shear: strain rate gamma_dot (1/time), non-zero"
+        None, description="steady shear: strain rate gamma_dot (1/time), non-zero",
+        json_schema_extra={"x-label": "γ̇ (1/time)"},
     )
     omega: float | None = Field(
         None, gt=0, description="oscillatory shear: angular frequency in 1/time (needs gamma0)"
@@ -116,8 +117,11 @@ class Shear(Effect):
     """
 
     name = "shear"
+    description = ("Lees-Edwards shear, steady (rate) or oscillatory (gamma0, omega); bubbles "
+                   "are dragged relative to the affine flow")
     Params = ShearParams
-    moves_positions = True
+    example = {"rate": 1e-4}
+    adds_flow = True
     deforms_box = True
 
     def __init__(self, consts, params=None):
@@ -157,8 +161,8 @@ class Shear(Effect):
     def box_at(self, t, box, tilt):
         return box, wrap_tilt(self.strain(t), box)
 
-    def add_rates(self, ev: Evaluation, dx, dv) -> None:
-        dx[:, 0] += self.strain_rate(ev.t) * ev.x[:, 1]
+    def add_flow(self, ev: Evaluation, v) -> None:
+        v[:, 0] += self.strain_rate(ev.t) * ev.x[:, 1]
 
 
 def fit_oscillatory_moduli(t, stress, *, gamma0: float, omega: float, t0: float = 0.0,

@@ -1,0 +1,142 @@
+"""G*(omega) of a frozen packing on a frequency grid, and its result object (SPEC §4, §6).
+
+Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .blas import serial_blas
+from .matrices import response_matrices
+from .solvers import complex_modulus, static_schur
+
+
+def _float_list(a):
+    return [float(v) for v in np.asarray(a, dtype=np.float64)]
+
+
+@dataclass(frozen=True)
+class GStarSpectrum:
+    """Storage and loss moduli on a frequency grid (Tighe 2011).
+
+    ``omega [k]`` in 1/(mechanical time); ``g_prime``, ``g_double_prime`` [k]; ``g0`` static
+    modulus ``G'(omega -> 0)``; ``g_aff = K_gg/V`` affine modulus; ``tau_r`` = 1/omega_x at the
+    lowest-frequency crossing ``G' = G''`` (``None`` if the grid has none); ``n_rattlers``,
+    ``n_contacts`` (among non-rattlers); ``damping``. Moduli in f0/length^(dim-1).
+    """
+
+    omega: np.ndarray
+    g_prime: np.ndarray
+    g_double_prime: np.ndarray
+    g0: float
+    g_aff: float
+    tau_r: float | None
+    n_rattlers: int
+    n_contacts: int
+    damping: str
+
+    def to_dict(self, t=None, t_star=None, epsilon=None) -> dict:
+        """The SPEC §6 ``gstar.json`` record (plain floats and lists).
+
+        ``omega_t_star = omega / epsilon``: frequency in units of 1/t* (``t* = epsilon t``);
+        ``None`` when ``epsilon`` is not given.
+        """
+        omega_t_star = None if epsilon is None else _float_list(self.omega / float(epsilon))
+        return {
+            "t": None if t is None else float(t),
+            "t_star": None if t_star is None else float(t_star),
+            "omega": _float_list(self.omega),
+            "omega_t_star": omega_t_star,
+            "g_prime": _float_list(self.g_prime),
+            "g_double_prime": _float_list(self.g_double_prime),
+            "g0": float(self.g0),
+            "g_aff": float(self.g_aff),
+            "tau_r": None if self.tau_r is None else float(self.tau_r),
+            "n_rattlers": int(self.n_rattlers),
+            "damping": self.damping,
+        }
+
+
+def crossing_time(omega, g_prime, g_double_prime):
+    """``tau_r = 1/omega_x`` at the lowest-frequency sign change of ``G' - G''``, or ``None``.
+
+    Interpolates ``log(G'/G'')`` linearly in ``log omega`` between the bracketing grid points
+    (linear interpolation of ``G' - G''`` where a modulus is not positive). Only ``omega > 0``.
+    """
+    omega = np.asarray(omega, dtype=np.float64)
+    order = np.argsort(omega)
+    w, g1, g2 = omega[order], np.asarray(g_prime)[order], np.asarray(g_double_prime)[order]
+    pos = w > 0
+    w, g1, g2 = w[pos], g1[pos], g2[pos]
+    diff = g1 - g2
+    nz = np.flatnonzero(diff != 0.0)  # exact ties are not crossings by themselves
+    for a, b in zip(nz[:-1], nz[1:], strict=True):
+        if diff[a] * diff[b] < 0.0:
+            la, lb = math.log(w[a]), math.log(w[b])
+            if min(g1[a], g1[b], g2[a], g2[b]) > 0.0:
+                ya = math.log(g1[a] / g2[a])
+                yb = math.log(g1[b] / g2[b])
+            else:
+                ya, yb = diff[a], diff[b]
+            lx = la + (lb - la) * ya / (ya - yb)
+            return 1.0 / math.exp(lx)
+    return None
+
+
+def gstar_spectrum(
+    positions,
+    radii,
+    box,
+    *,
+    f0,
+    omega,
+    damping="contact",
+    tilt=0.0,
+    mu0=1.0,
+    pairs=None,
+    rij=None,
+    method="auto",
+) -> GStarSpectrum:
+    """Complex shear modulus ``G*(omega) = G' + i G''`` of a frozen packing (SPEC §4).
+
+    Parameters
+    ----------
+    positions : [n, dim] bubble centres (dim 2 or 3), box units.
+    radii : [n] radii.
+    box : [dim] side lengths; ``tilt`` the Lees–Edwards strain (x offset ``tilt*Ly``).
+    f0 : force scale F0 (contact stiffness ``k = f0/s``).
+    omega : [k] angular frequencies >= 0 in 1/(mechanical time); ``omega = 0`` gives ``G0``.
+    damping : ``"contact"`` or ``"mean_field"`` (module doc); ``mu0`` the drag coefficient ``b``.
+    pairs, rij : optional contacts ``[m, 2]`` (i<j) and ``r_ij = x_j - x_i`` ``[m, dim]``;
+        found with the neighbour module otherwise.
+    method : ``"auto"``, ``"lu"``, ``"krylov"`` or ``"modal"`` (see ``complex_modulus``); all exact.
+
+    Returns a ``GStarSpectrum``. Solves ``(K + i omega B) q = sigma V e_gamma`` via the Schur
+    complement ``G* = (A_gg - A_gp A_pp^-1 A_pg)/V``, after removing rattlers and projecting
+    out rigid translations; see Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303.
+    An unjammed packing (no non-rattlers) gives ``G* = 0`` exactly.
+    """
+    mats = response_matrices(
+        positions, radii, box, f0=f0, damping=damping, tilt=tilt, mu0=mu0, pairs=pairs, rij=rij
+    )
+    omega = np.atleast_1d(np.asarray(omega, dtype=np.float64)).copy()
+    gstar = complex_modulus(mats, omega, method=method)
+    with serial_blas():
+        g0 = static_schur(mats) / mats.volume
+    g1 = gstar.real.copy()
+    g2 = gstar.imag.copy()
+    return GStarSpectrum(
+        omega=omega,
+        g_prime=g1,
+        g_double_prime=g2,
+        g0=float(g0),
+        g_aff=float(mats.kgg / mats.volume),
+        tau_r=crossing_time(omega, g1, g2),
+        n_rattlers=mats.n_rattlers,
+        n_contacts=mats.n_contacts,
+        damping=damping,
+    )

@@ -7,7 +7,7 @@ Drag is relative to the affine flow, which is the ``damping="mean_field"`` model
 :func:`foamlab.engine.rheology.gstar_spectrum` (SPEC §4). After the transients (ten times the
 slowest relaxation time ``mu0/lambda_min`` of the non-affine modes, and at least two periods),
 the ``shear_stress`` series is fitted to ``a + gamma0 (G' sin(omega t) + G'' cos(omega t))``
-(:func:`foamlab.engine.effects.shear.fit_oscillatory_moduli`) over two whole periods, and
+(:func:`foamlab.engine.rheology.fit_oscillatory_moduli`) over two whole periods, and
 compared with the linear-response values at the same state.
 
 Usage::
@@ -30,8 +30,7 @@ import time
 import numpy as np
 
 import foamlab
-from foamlab.engine.effects.shear import fit_oscillatory_moduli
-from foamlab.engine.rheology import gstar_spectrum, response_matrices
+from foamlab.engine.rheology import fit_oscillatory_moduli, gstar_spectrum, response_matrices
 
 
 def relaxed_packing(n: int, phi: float, seed: int, t_relax: float):

@@ -20,10 +20,10 @@ import pytest
 import foamlab
 from foamlab.engine.dynamics import StageDynamics
 from foamlab.engine.effects import Constants, build_effects
-from foamlab.engine.effects.shear import Shear, ShearParams, fit_oscillatory_moduli, wrap_tilt
+from foamlab.engine.effects.shear import Shear, ShearParams, wrap_tilt
 from foamlab.engine.geometry import brute_force_contacts, minimum_image_array, volume_of
 from foamlab.engine.neighbors import PairList
-from foamlab.engine.rheology import gstar_spectrum
+from foamlab.engine.rheology import fit_oscillatory_moduli, gstar_spectrum
 from foamlab.engine.simulation import Simulation
 from foamlab.engine.state import State
 from foamlab.runner import stream

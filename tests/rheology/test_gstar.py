@@ -14,11 +14,11 @@ import pytest
 from packings import Packing, energy_and_gradient, random_packing, relax
 
 from foamlab.engine.geometry import brute_force_contacts
+from foamlab.engine.observables import rattler_analysis
 from foamlab.engine.rheology import (
     complex_modulus,
     crossing_time,
     gstar_spectrum,
-    remove_rattlers,
     response_matrices,
 )
 
@@ -102,7 +102,7 @@ def test_affine_modulus_is_curvature_of_affine_energy(packing):
     # G_aff is defined on the rattler-free packing (SPEC §4: remove rattlers first); in 3D a
     # rattler with 3 contacts can carry force, so drop the rattlers before straining.
     pairs, _ = brute_force_contacts(packing.positions, packing.radii, packing.box)
-    keep, _ = remove_rattlers(pairs, len(packing.radii), packing.dim)
+    keep, _, _ = rattler_analysis(len(packing.radii), pairs[:, 0], pairs[:, 1], packing.dim)
     assert np.sum(~keep) == spec.n_rattlers
     core = Packing(packing.positions[keep], packing.radii[keep], packing.box)
     h = 1e-4

@@ -41,3 +41,21 @@ def contact_area(d, ri, rj, dim):
     if dim == 2:
         return 2.0 * math.sqrt(h2)
     return math.pi * h2
+
+
+def harmonic_force_and_stiffness(d, s, f0):
+    """Harmonic overlap law on arrays: ``(f, k)`` with ``f = f0 (1 - d/s)`` the repulsive force
+    magnitude and ``k = -df/dd = f0/s`` the normal stiffness, both 0 where ``d >= s``.
+
+    ``d``, ``s`` [c] centre distances and contact distances ``R_i + R_j`` (box units), ``f0`` the
+    force scale; returns two float64 arrays [c]. The same law as :func:`harmonic_overlap`
+    (Durian 1995), vectorised for the linear-response assembly (rheology).
+    """
+    import numpy as np  # needed by this array form only
+
+    d = np.asarray(d, dtype=np.float64)
+    s = np.asarray(s, dtype=np.float64)
+    touching = d < s
+    f = np.where(touching, f0 * (1.0 - d / s), 0.0)
+    k = np.where(touching, f0 / s, 0.0)
+    return f, k

@@ -18,8 +18,6 @@ import scipy.sparse.linalg as spla
 from .matrices import ResponseMatrices
 from .pencil import PencilLU, reduced_blocks, static_schur
 
-_DEBUG = False
-
 
 def schur_rational_krylov(
     mats: ResponseMatrices,
@@ -43,6 +41,11 @@ def schur_rational_krylov(
     (default: a fifth of the grid) the frequencies still uncertified are solved by direct LU.
     Relaxed packings converge in 4-6 poles; measured against one LU per frequency: 1e-12
     relative or better on 2D/3D packings of 10^3..10^4 bubbles.
+
+    The Krylov depth per pole is set from the measured time of the first factorisation against
+    one solve, so the basis, and G* at round-off level, can differ between runs (measured up to
+    4e-11 relative on a 300-bubble 2D mean-field packing; the fingerprint rounds G* to 10
+    digits). ``omega [k] >= 0``; returns ``V G*`` ``[k]`` complex.
     """
     kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=mats.damping == "contact")
     m = kpp.shape[0]
@@ -136,9 +139,6 @@ def schur_rational_krylov(
         res = np.sqrt((res_re**2).sum(axis=1) + (res_im**2).sum(axis=1))
         x_norm = np.sqrt((yr**2).sum(axis=1) + (yi**2).sum(axis=1))
         eta = res / ((k_norm + w * b_norm) * x_norm + a_norm)
-        if _DEBUG:
-            print(f"pole {pole:.3g} basis {basis.shape[1]} eta {eta.max():.2e} "
-                  f"ds {change.max():.2e} depth {depth}")
         if not queue:
             converged = eta.max() < eta_tol and change.max() < tol
             if converged or len(used) >= pole_budget or basis.shape[1] >= m:

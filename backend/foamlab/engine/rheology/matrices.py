@@ -33,8 +33,9 @@ Damping ``B`` from a Rayleigh dissipation function with ``b = mu0``:
   from the affine flow itself. Then ``G'' = omega b K_gp (K_pp^2 + omega^2 b^2)^-1 K_pg / V -> 0``
   and ``G' -> K_gg/V = G_aff`` as ``omega -> infinity``.
 
-Rattlers are removed before assembly (:mod:`.contacts`). Units: lengths in box units, ``f0`` a
-force, ``mu0`` a drag coefficient (force per velocity).
+Rattlers are removed before assembly (:mod:`.contacts`); ``f`` and ``k`` come from the shared
+pair law :func:`foamlab.engine.laws.harmonic_force_and_stiffness`. Units: lengths in box units,
+``f0`` a force, ``mu0`` a drag coefficient (force per velocity).
 """
 
 from __future__ import annotations
@@ -43,11 +44,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.csgraph as csgraph
 
 from foamlab.engine.geometry import box_volume
+from foamlab.engine.laws import harmonic_force_and_stiffness
 
-from .contacts import find_contacts, remove_rattlers
+from .contacts import find_contacts, load_bearing_contacts
 
 DAMPING_MODELS = ("contact", "mean_field")
 
@@ -146,25 +147,14 @@ def response_matrices(
     rij = np.asarray(rij, dtype=np.float64).reshape(-1, dim)
     volume = box_volume(box)
 
-    # Keep only touching pairs (a precomputed list may include a skin), then remove rattlers.
-    d = np.sqrt((rij**2).sum(axis=1))
-    s = radii[pairs[:, 0]] + radii[pairs[:, 1]]
-    touching = d < s
-    pairs, rij, d, s = pairs[touching], rij[touching], d[touching], s[touching]
-    keep, ckeep = remove_rattlers(pairs, n, dim)
-    pairs, rij, d, s = pairs[ckeep], rij[ckeep], d[ckeep], s[ckeep]
-    active = np.flatnonzero(keep)
-    n_act = len(active)
+    contacts = load_bearing_contacts(pairs, rij, radii)
+    i, j, rij, d = contacts.i, contacts.j, contacts.rij, contacts.d
+    n_act = len(contacts.active)
     m = dim * n_act
-    new_index = np.full(n, -1, dtype=np.int64)
-    new_index[active] = np.arange(n_act)
-    i = new_index[pairs[:, 0]]
-    j = new_index[pairs[:, 1]]
 
     # Pair Hessians H_c = k n n^T - (f/d)(I - n n^T); strain lever a_c = y_c e_x.
+    f, k = harmonic_force_and_stiffness(d, contacts.s, f0)
     nvec = rij / d[:, None]
-    k = f0 / s
-    f = f0 * (1.0 - d / s)
     t = f / d
     eye = np.eye(dim)
     nn = nvec[:, :, None] * nvec[:, None, :]
@@ -191,12 +181,6 @@ def response_matrices(
         bpg = np.zeros(m)
         bgg = 0.0
 
-    if n_act:
-        graph = sp.csr_matrix((np.ones(len(i)), (i, j)), shape=(n_act, n_act))
-        _, component = csgraph.connected_components(graph, directed=False)
-    else:
-        component = np.zeros(0, dtype=np.int64)
-
     return ResponseMatrices(
         kpp=kpp,
         kpg=kpg,
@@ -204,12 +188,12 @@ def response_matrices(
         bpp=bpp,
         bpg=bpg,
         bgg=bgg,
-        active=active,
-        component=np.asarray(component, dtype=np.int64),
+        active=contacts.active,
+        component=contacts.cluster_labels(),
         dim=dim,
         volume=volume,
         stress=stress,
-        n_contacts=len(pairs),
+        n_contacts=len(i),
         n_rattlers=n - n_act,
         damping=damping,
     )

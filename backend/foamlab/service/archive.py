@@ -26,8 +26,8 @@ from foamlab.engine.simulation import Frame
 from foamlab.io.rundir import RunWriter, dumps
 from foamlab.scene import SceneError, load_scene
 
-from .manager import new_job_id
-from .store import insert_event, write_file_atomic
+from .jobs.manager import new_job_id
+from .store.db import insert_event, write_file_atomic
 
 MAX_MEMBERS = 200_000
 MAX_UNPACKED = 4 * 2**30

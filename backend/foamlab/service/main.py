@@ -19,7 +19,7 @@ from foamlab import __version__
 from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
 from .dashboard import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
-from .manager import JobManager
+from .jobs.manager import JobManager
 
 log = logging.getLogger("foamlab.service")
 

@@ -9,7 +9,7 @@ from fastapi import Depends, Header, HTTPException, Path, Request
 
 from ..core.config import Settings
 from ..core.security import token_ok
-from ..manager import JobManager
+from ..jobs.manager import JobManager
 
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
 

@@ -18,7 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from foamlab.scene import format_loc
 from foamlab.studies import accuracy as study
 
-from ...manager import QueueFull
+from ...jobs.manager import QueueFull
 from ...schemas import AccuracyPublic, JobPublic
 from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep
 from .jobs import BadBody, _scene_from, parse_json_body

@@ -17,7 +17,7 @@ from foamlab.scene import SceneError, load_scene
 from foamlab.scene.presets import PRESETS, get_preset
 
 from ... import archive as archive_mod
-from ...manager import NotCancellable, NotDeletable, QueueFull
+from ...jobs.manager import NotCancellable, NotDeletable, QueueFull
 from ...payloads import compact_snapshot
 from ...schemas import JobList, JobPublic, SeriesPublic, SnapshotInfo
 from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep

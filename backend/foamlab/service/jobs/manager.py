@@ -33,9 +33,9 @@ import numpy as np
 from foamlab.io.rundir import dumps
 from foamlab.scene import Scene
 
-from .core.config import Settings
+from ..core.config import Settings
+from ..store.db import TERMINAL, Store, insert_event, status_event, update_job, write_file_atomic
 from .executor import Executor, make_executor
-from .store import TERMINAL, Store, insert_event, status_event, update_job, write_file_atomic
 from .worker import Task
 
 log = logging.getLogger("foamlab.service")

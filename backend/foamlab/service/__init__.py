@@ -2,11 +2,13 @@
 everything in a data folder (SQLite + files) and streams results (SPEC §6, docs/service.md).
 
 Layout (after the FastAPI full-stack template): :func:`main.create_app` builds the app;
-``api/routes/<resource>.py`` one router per resource; ``api/deps.py`` typed dependencies;
-``core/config.py`` the settings; :mod:`.manager` the job manager held by the app's lifespan,
-:mod:`.store` the persistence (one writer thread), :mod:`.executor` the worker processes behind
-a small interface (a Dask executor can be added there), :mod:`.worker` the code a worker runs.
-The service imports the engine; the engine never imports the service.
+``api/routes/<resource>.py`` one router per resource, ``api/deps.py`` typed dependencies,
+``api/body.py`` request bodies; ``core/`` settings and the token; ``jobs/`` the job kinds
+table, the manager held by the app's lifespan, the recorder of worker frames, the executors
+(worker processes behind a small interface; a Dask executor goes there) and what a worker
+runs; ``store/`` the persistence (the database with its one writer thread, and the repository
+holding every SQL statement and the data folder's layout). The service imports the engine;
+the engine never imports the service.
 """
 
 from .core.config import Settings
@@ -14,7 +16,7 @@ from .core.config import Settings
 __all__ = ["Settings", "create_app"]
 
 
-def create_app(settings: Settings | None = None):
+def create_app(settings: Settings | None = None, **kw):
     from .main import create_app as _create
 
-    return _create(settings)
+    return _create(settings, **kw)

@@ -26,8 +26,8 @@ from foamlab.engine.simulation import Frame
 from foamlab.io.rundir import RunWriter, dumps
 from foamlab.scene import SceneError, load_scene
 
-from .jobs.manager import new_job_id
-from .store.db import insert_event, write_file_atomic
+from .store import Store
+from .store.repo import insert_event, insert_job, insert_snapshot, new_job_id, snapshot_meta
 
 MAX_MEMBERS = 200_000
 MAX_UNPACKED = 4 * 2**30
@@ -37,25 +37,20 @@ class ArchiveError(ValueError):
     pass
 
 
-def write_run_folder(manager, job: dict, out: Path) -> None:
+def write_run_folder(store: Store, job: dict, out: Path) -> None:
     """Replay a stored job into ``out`` through the CLI's RunWriter."""
     jid = job["id"]
-    store = manager.store
     w = RunWriter(out, json.loads(job["scene"]))
-    series = sorted((json.loads(r["data"]) for r in store.events_of_kind(jid, "series")),
-                    key=lambda d: d["index"])
-    for d in series:
+    for d in store.indexed(jid, "series"):
         row = {c: (math.nan if v is None else v) for c, v in d["row"].items()}
         w.add(Frame("series", {"index": d["index"], "row": row}))
     for s in store.snapshots(jid):
-        meta, arrays = manager.snapshot_arrays(jid, s["k"])
+        meta, arrays = store.snapshot_arrays(jid, s["k"])
         data = dict(arrays)
         if "radius_pdf" in meta:
             data["radius_pdf"] = meta["radius_pdf"]
         w.add(Frame("snapshot", data))
-    spectra = sorted((json.loads(r["data"]) for r in store.events_of_kind(jid, "gstar")),
-                     key=lambda d: d["index"])
-    for d in spectra:
+    for d in store.indexed(jid, "gstar"):
         w.add(Frame("gstar", d))
     if job["summary"]:
         summary = json.loads(job["summary"])
@@ -67,14 +62,14 @@ def write_run_folder(manager, job: dict, out: Path) -> None:
     w.finish(summary)
 
 
-def build_archive(manager, job: dict) -> tuple[Path, tempfile.TemporaryDirectory]:
+def build_archive(store: Store, job: dict) -> tuple[Path, tempfile.TemporaryDirectory]:
     """The zip of ``job`` in a temporary folder (the caller removes it)."""
     from .schemas import JobPublic
 
     tmp = tempfile.TemporaryDirectory(prefix="foamlab-archive-")
     root = Path(tmp.name)
     run = root / "run"
-    write_run_folder(manager, job, run)
+    write_run_folder(store, job, run)
     (run / "provenance.json").write_text(job["provenance"] or "{}")
     (run / "job.json").write_text(JobPublic.from_row(job).model_dump_json(indent=2))
     path = root / f"{job['id']}.zip"
@@ -125,7 +120,9 @@ def _number(text: str):
     return v
 
 
-def import_archive(manager, body: bytes) -> dict:
+def import_archive(store: Store, body: bytes, max_n: int) -> dict:
+    """Store the archive (or zipped run folder) ``body`` as a finished job; returns its row.
+    Raises :class:`ArchiveError` saying what is wrong with it."""
     try:
         z = zipfile.ZipFile(io.BytesIO(body))
     except (zipfile.BadZipFile, ValueError):
@@ -133,7 +130,7 @@ def import_archive(manager, body: bytes) -> dict:
     with z:
         names = _members(z)
         try:
-            scene = load_scene(_json(z, names, "scene.json"), max_n=manager.settings.max_n)
+            scene = load_scene(_json(z, names, "scene.json"), max_n=max_n)
         except SceneError as exc:
             raise ArchiveError(f"scene.json: {exc}") from None
         summary = _json(z, names, "summary.json")
@@ -162,10 +159,10 @@ def import_archive(manager, body: bytes) -> dict:
     for k, a in enumerate(snaps):
         if not {"positions", "radii", "ids", "box", "tilt", "t", "t_star"} <= set(a):
             raise ArchiveError(f"snapshot {k}: arrays missing")
-    return _store_import(manager, scene, summary, prov, spectra, pdfs, rows, snaps)
+    return _store_import(store, scene, summary, prov, spectra, pdfs, rows, snaps)
 
 
-def _store_import(manager, scene, summary, prov, spectra, pdfs, rows, snaps) -> dict:
+def _store_import(store: Store, scene, summary, prov, spectra, pdfs, rows, snaps) -> dict:
     jid = new_job_id()
     now = time.time()
     status = "completed" if summary.get("ok", False) else (
@@ -173,42 +170,27 @@ def _store_import(manager, scene, summary, prov, spectra, pdfs, rows, snaps) -> 
     snap_rows = []
     pdf_by_t = {(p.get("t"), p.get("t_star")): p for p in pdfs if isinstance(p, dict)}
     for k, a in enumerate(snaps):
-        rel = f"jobs/{jid}/snapshots/{k:04d}.npz"
-        a = dict(a)
-        a["index"] = np.asarray(k)
-        buf = io.BytesIO()
-        np.savez(buf, **a)
-        write_file_atomic(manager.settings.data_dir / rel, buf.getvalue())
-        t, ts = float(a["t"]), float(a["t_star"])
-        pos = np.asarray(a["positions"])
-        meta = {"index": k, "t": t, "t_star": ts, "n": int(len(a["radii"])),
-                "dim": int(pos.shape[1]) if pos.ndim == 2 else scene.dim,
-                "box": [float(b) for b in np.ravel(a["box"])], "tilt": float(a["tilt"])}
-        pdf = pdf_by_t.get((t, ts))
+        rel = store.save_snapshot_arrays(jid, k, {**a, "index": np.asarray(k)})
+        pdf = pdf_by_t.get((float(a["t"]), float(a["t_star"])))
         if pdf is not None:
-            meta["radius_pdf"] = {k2: v for k2, v in pdf.items() if k2 not in ("t", "t_star")}
-        snap_rows.append((k, t, ts, meta["n"], rel, dumps(meta)))
-    with manager._lock:
-        manager._seq += 1
-        seq = manager._seq
+            pdf = {k2: v for k2, v in pdf.items() if k2 not in ("t", "t_star")}
+        snap_rows.append((snapshot_meta(k, a, scene.dim, pdf), rel))
+    message = summary.get("message")
 
     def op(con):
-        con.execute("INSERT INTO jobs (id, seq, status, name, seed, n, dim, scene, created_at, "
-                    "started_at, finished_at, progress, summary, provenance, origin, message, "
-                    "error) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                    (jid, seq, status, scene.name, scene.seed, scene.n, scene.dim,
-                     json.dumps(scene.model_dump(mode="json")), now, now, now,
-                     1.0 if status == "completed" else 0.0, dumps(summary), dumps(prov),
-                     "imported", summary.get("message") if status == "completed" else None,
-                     None if status == "completed" else summary.get("message")))
+        insert_job(con, jid, scene, status=status, origin="imported", created_at=now,
+                   started_at=now, finished_at=now, progress=1.0 if status == "completed" else 0.0,
+                   summary=dumps(summary), provenance=dumps(prov),
+                   message=message if status == "completed" else None,
+                   error=None if status == "completed" else message)
         insert_event(con, jid, "status", json.dumps({"status": "imported"}))
         for i, r in enumerate(rows):
             insert_event(con, jid, "series", dumps({"index": i, "row": r}), f"series:{i}")
-        for k, t, ts, n, rel, meta in snap_rows:
-            con.execute("INSERT INTO snapshots VALUES (?,?,?,?,?,?,?)",
-                        (jid, k, t, ts, n, rel, meta))
-        if snap_rows:
-            insert_event(con, jid, "snapshot", snap_rows[-1][5], f"snapshot:{snap_rows[-1][0]}")
+        last = None
+        for meta, rel in snap_rows:
+            last = insert_snapshot(con, jid, meta, rel), meta["index"]
+        if last is not None:
+            insert_event(con, jid, "snapshot", last[0], f"snapshot:{last[1]}")
         for i, s in enumerate(spectra if isinstance(spectra, list) else []):
             s = dict(s)
             s.setdefault("index", i)
@@ -216,5 +198,5 @@ def _store_import(manager, scene, summary, prov, spectra, pdfs, rows, snaps) -> 
         insert_event(con, jid, "status", json.dumps({"status": status}))
         insert_event(con, jid, "done", dumps({"status": status, **summary}), "done")
 
-    manager.store.call(op, jobs=[jid])
-    return manager.store.job(jid)
+    store.call(op, jobs=[jid])
+    return store.job(jid)

@@ -7,14 +7,16 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from .jobs.kinds import KINDS, kind_of
+
 JobStatus = Literal["queued", "running", "completed", "failed", "cancelled"]
-JobKind = Literal["run", "accuracy"]
+JobKindName = Literal[tuple(KINDS)]
 
 
 class JobPublic(BaseModel):
     id: str = Field(description="server-made job id (32 hex digits)")
-    kind: JobKind = Field("run", description="'run' (a scene) or 'accuracy' (a work-precision "
-                                             "study of the scene; rows at links.accuracy)")
+    kind: JobKindName = Field("run", description=" or ".join(
+        f"'{k.name}' ({k.summary})" for k in KINDS.values()))
     status: JobStatus
     name: str
     seed: int
@@ -44,19 +46,15 @@ class JobPublic(BaseModel):
         summary = json.loads(row["summary"]) if full and row.get("summary") else None
         if summary is not None:
             summary.pop("provenance", None)
-        kind = row.get("kind") or "run"
+        kind = kind_of(row)
         error, message = row["error"], row["message"]
         if row["status"] == "cancelled" and error and not message:
             error, message = None, error  # stored by a lab before cancels stopped being errors
-        links = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel"}
-        if kind == "accuracy":
-            links["accuracy"] = f"{base}/accuracy"
-        else:
-            links.update(series=f"{base}/series", snapshots=f"{base}/snapshots",
-                         gstar=f"{base}/gstar", archive=f"{base}/archive")
+        links = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
+                 **{link: f"{base}/{link}" for link in kind.links}}
         return cls(
-            id=jid, kind=kind, status=row["status"], name=row["name"], seed=row["seed"], n=row["n"],
-            dim=row["dim"], progress=row["progress"], created_at=row["created_at"],
+            id=jid, kind=kind.name, status=row["status"], name=row["name"], seed=row["seed"],
+            n=row["n"], dim=row["dim"], progress=row["progress"], created_at=row["created_at"],
             started_at=row["started_at"], finished_at=row["finished_at"], error=error,
             message=message, cancel_requested=bool(row["cancel_requested"]),
             attempts=row["attempts"], checkpoint_at=row["checkpoint_at"],

@@ -53,10 +53,6 @@ class Settings(BaseSettings):
                                      description="Host headers accepted; empty: automatic")
 
     @property
-    def db_path(self) -> Path:
-        return self.data_dir / "foamlab.sqlite3"
-
-    @property
     def auth_required(self) -> bool:
         """State changes need the bearer token when one is set (always off loopback)."""
         return self.token is not None

@@ -5,12 +5,13 @@ The interface is small on purpose, so a Dask executor (parameter sweeps on a clu
 added without touching the routes or the store::
 
     class Executor(Protocol):
-        def start(self, sink): ...          # sink(job_id, message), called in order per job
-        def submit(self, task) -> bool: ... # False: no free worker now (try later)
-        def cancel(self, job_id): ...       # stop within cancel_grace seconds
-        def capacity(self) -> int: ...      # how many tasks may run at once
-        def idle(self) -> int: ...          # ready workers without a task
-        def info(self) -> dict: ...         # for /api/health
+        name: str                            # shown in /api/health and in provenance
+        def start(self, sink, on_idle): ...  # sink(job_id, message), in order per job;
+                                             # on_idle() whenever a worker becomes free
+        def submit(self, task) -> bool: ...  # False: no free worker now (try later)
+        def cancel(self, job_id): ...        # stop within cancel_grace seconds
+        def idle(self) -> int: ...           # ready workers without a task
+        def info(self) -> dict: ...          # executor, workers, ready, busy, pids (health)
         def shutdown(self): ...
 
 Messages are those of :func:`~foamlab.service.worker.run_task`, and every submitted task ends
@@ -45,10 +46,13 @@ Sink = Callable[[str, tuple], None]
 
 
 class Executor(Protocol):
+    """Runs tasks elsewhere and hands back their messages (see the module docstring)."""
+
+    name: str
+
     def start(self, sink: Sink, on_idle: Callable[[], None]) -> None: ...
     def submit(self, task: Task) -> bool: ...
     def cancel(self, job_id: str) -> None: ...
-    def capacity(self) -> int: ...
     def idle(self) -> int: ...
     def info(self) -> dict: ...
     def shutdown(self) -> None: ...
@@ -205,12 +209,6 @@ class LocalProcessExecutor:
                     except (OSError, AttributeError):
                         pass
 
-    def running(self) -> list[str]:
-        return [s.job_id for s in self.slots if s.job_id is not None]
-
-    def capacity(self) -> int:
-        return self.workers
-
     def idle(self) -> int:
         return sum(1 for s in self.slots if s.ready and s.job_id is None)
 
@@ -233,8 +231,16 @@ class LocalProcessExecutor:
             s._kill()
 
 
+EXECUTORS: dict[str, Callable[..., Executor]] = {
+    "local": lambda settings: LocalProcessExecutor(
+        settings.workers, cancel_grace=settings.cancel_grace, warm=settings.warm_up),
+}
+
+
 def make_executor(settings) -> Executor:
-    if settings.executor == "local":
-        return LocalProcessExecutor(settings.workers, cancel_grace=settings.cancel_grace,
-                                    warm=settings.warm_up)
-    raise ValueError(f"unknown executor {settings.executor!r} (known: local)")
+    """The executor ``settings.executor`` names (a key of :data:`EXECUTORS`)."""
+    factory = EXECUTORS.get(settings.executor)
+    if factory is None:
+        raise ValueError(f"unknown executor {settings.executor!r} (known: "
+                         f"{', '.join(EXECUTORS)})")
+    return factory(settings)

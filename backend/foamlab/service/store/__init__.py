@@ -1,5 +1,7 @@
-"""Persistence of the lab: the data folder's SQLite database and files (see :mod:`.db`)."""
+"""Persistence of the lab: the data folder's database (:mod:`.db`: schema, the one writer
+thread) and the repository over it (:mod:`.repo`: every SQL statement, the file layout)."""
 
-from .db import SCHEMA, SCHEMA_VERSION, TERMINAL, Store
+from .db import SCHEMA, SCHEMA_VERSION, TERMINAL, DataDirLock
+from .repo import Store
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "TERMINAL", "Store"]
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "TERMINAL", "DataDirLock", "Store"]

@@ -1,4 +1,4 @@
-"""Persistence: SQLite in WAL mode in the data folder, one writer thread, files beside it.
+"""The database of a data folder: SQLite in WAL mode, one writer thread, per-thread readers.
 
 Tables
 - ``jobs``: one row per job (scene, status, timestamps, error text, summary, provenance,
@@ -7,23 +7,23 @@ Tables
   ``key`` names an event that a resumed run regenerates (``series:12``, ``gstar:0``,
   ``snapshot:3``, ``stage:2``, ``done``); ``UNIQUE(job_id, key)`` keeps each once.
 - ``snapshots``: every snapshot the engine produced (the log streams a throttled subset);
-  the arrays live in ``jobs/<id>/snapshots/<k>.npz`` (float64, as produced).
+  the arrays live in files beside the database (:mod:`.repo` names them).
 
-All writes go through :meth:`Store.write` to one thread that batches them into transactions;
-after a commit it calls ``on_commit(job_ids)`` so live streams wake up. Reads use per-thread
-connections (WAL lets them run beside the writer). A committed transaction survives the
-process being killed (WAL pages are in the OS before ``commit`` returns); ``synchronous=NORMAL``
-trades only power-loss durability of the last commits for speed.
+All writes go through :meth:`Database.write` to one thread that batches them into
+transactions; after a commit it calls ``on_commit(job_ids)`` so live streams wake up. Reads use
+per-thread connections (WAL lets them run beside the writer). A committed transaction survives
+the process being killed (WAL pages are in the OS before ``commit`` returns);
+``synchronous=NORMAL`` trades only power-loss durability of the last commits for speed.
+What the rows mean, and every SQL statement on them, is :mod:`.repo`'s.
 """
 
 from __future__ import annotations
 
-import json
+import fcntl
 import os
 import queue
 import sqlite3
 import threading
-import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future
 from pathlib import Path
@@ -108,8 +108,8 @@ class Op:
         self.future: Future = Future()
 
 
-class Store:
-    """The data folder's database. ``write(fn)`` queues a write; ``read(fn)`` runs a read."""
+class Database:
+    """The data folder's database. ``write(fn)`` queues a write; ``read(sql)`` runs a read."""
 
     def __init__(self, data_dir: Path, on_commit: Callable[[set[str]], None] | None = None):
         self.data_dir = Path(data_dir)
@@ -247,96 +247,34 @@ class Store:
     def read(self, sql: str, params=()) -> list[sqlite3.Row]:
         return self._rcon().execute(sql, params).fetchall()
 
-    def job(self, job_id: str) -> dict | None:
-        rows = self.read("SELECT * FROM jobs WHERE id=?", (job_id,))
-        return dict(rows[0]) if rows else None
-
-    def jobs(self, *, status: str | None = None, kind: str | None = None, limit: int = 100,
-             offset: int = 0) -> list[dict]:
-        cols = ", ".join(c for c in JOB_COLUMNS if c != "scene")
-        where, params = [], []
-        if status:
-            where.append("status=?")
-            params.append(status)
-        if kind:
-            where.append("kind=?")
-            params.append(kind)
-        cond = f"WHERE {' AND '.join(where)} " if where else ""
-        rows = self.read(f"SELECT {cols} FROM jobs {cond}ORDER BY seq DESC LIMIT ? OFFSET ?",
-                         (*params, limit, offset))
-        return [dict(r) for r in rows]
-
-    def count(self, status: str) -> int:
-        return self.read("SELECT COUNT(*) FROM jobs WHERE status=?", (status,))[0][0]
-
-    def events(self, job_id: str, after: int = 0, limit: int = 1000) -> list[sqlite3.Row]:
-        return self.read("SELECT id, kind, key, data FROM events WHERE job_id=? AND id>? "
-                         "ORDER BY id LIMIT ?", (job_id, after, limit))
-
-    def events_of_kind(self, job_id: str, kind: str) -> list[sqlite3.Row]:
-        return self.read("SELECT id, key, data FROM events WHERE job_id=? AND kind=? "
-                         "ORDER BY id", (job_id, kind))
-
-    def keys(self, job_id: str) -> set[str]:
-        rows = self.read("SELECT key FROM events WHERE job_id=? AND key IS NOT NULL "
-                         "UNION SELECT 'snapfile:' || k FROM snapshots WHERE job_id=?",
-                         (job_id, job_id))
-        return {r[0] for r in rows}
-
-    def snapshots(self, job_id: str) -> list[dict]:
-        rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
-                         "ORDER BY k", (job_id,))
-        return [dict(r) for r in rows]
-
-    def snapshot(self, job_id: str, k: int) -> dict | None:
-        rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
-                         "AND k=?", (job_id, k))
-        return dict(rows[0]) if rows else None
-
-    def delete_job(self, job_id: str) -> None:
-        """Remove a job's rows (events, snapshots, the job) in one transaction; the caller
-        removes its files (:meth:`job_dir`) after this has committed."""
-        def op(con):
-            con.execute("DELETE FROM events WHERE job_id=?", (job_id,))
-            con.execute("DELETE FROM snapshots WHERE job_id=?", (job_id,))
-            con.execute("DELETE FROM jobs WHERE id=?", (job_id,))
-
-        self.call(op, jobs=[job_id])
-
-    def job_dir(self, job_id: str) -> Path:
-        """The folder of a job's files; ``job_id`` is server-made (hex), never client text."""
-        if not job_id.isalnum():
-            raise ValueError("bad job id")
-        return self.data_dir / "jobs" / job_id
-
-
-# -- write helpers (run on the writer thread) -------------------------------------------------
-def insert_event(con: sqlite3.Connection, job_id: str, kind: str, data: str,
-                 key: str | None = None) -> int | None:
-    """Append an event; a keyed event that is already stored is skipped (returns None)."""
-    cur = con.execute("INSERT OR IGNORE INTO events (job_id, kind, key, created_at, data) "
-                      "VALUES (?, ?, ?, ?, ?)", (job_id, kind, key, time.time(), data))
-    return cur.lastrowid if cur.rowcount else None
-
-
-def update_job(con: sqlite3.Connection, job_id: str, **fields) -> None:
-    if not fields:
-        return
-    bad = set(fields) - set(JOB_COLUMNS)
-    if bad:
-        raise KeyError(f"unknown job columns {bad}")
-    sets = ", ".join(f"{k}=?" for k in fields)
-    con.execute(f"UPDATE jobs SET {sets} WHERE id=?", (*fields.values(), job_id))
-
-
-def status_event(con: sqlite3.Connection, job_id: str, status: str, **extra) -> None:
-    update_job(con, job_id, status=status)
-    insert_event(con, job_id, "status", json.dumps({"status": status, **extra}))
-
-
 def write_file_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
         f.write(data)
     os.replace(tmp, path)
+
+
+class DataDirLock:
+    """One server per data folder (an flock, released by the OS even after SIGKILL)."""
+
+    def __init__(self, data_dir: Path):
+        self.path = Path(data_dir) / "server.lock"
+        self.fd: int | None = None
+
+    def acquire(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise RuntimeError(f"another foamlab server uses {self.path.parent}") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self.fd = fd
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None

@@ -20,8 +20,8 @@ from foamlab.studies import accuracy as study
 
 from ...jobs.manager import QueueFull
 from ...schemas import AccuracyPublic, JobPublic
-from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep
-from .jobs import BadBody, _scene_from, parse_json_body
+from ..body import BadBody, parse_json_body, scene_from
+from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with_link
 
 router = APIRouter(tags=["accuracy"])
 
@@ -87,7 +87,7 @@ def parse_study(data, max_n: int):
                              "msg": e["msg"]} for e in exc.errors()]) from None
     errs = _check(req)
     try:
-        scene = _scene_from(req.scene, max_n)
+        scene = scene_from(req.scene, max_n)
     except BadBody as exc:
         errs += [{"field": f"scene.{e['field']}" if e["field"] != "(scene)" else "scene",
                   "msg": e["msg"]} for e in exc.detail]
@@ -125,12 +125,6 @@ async def create_study(request: Request, manager: ManagerDep, settings: Settings
     return JobPublic.from_row(row)
 
 
-def study_rows(manager, job_id: str) -> list[dict]:
-    rows = [json.loads(r["data"]) for r in manager.store.events_of_kind(job_id, "accuracy")]
-    rows.sort(key=lambda d: d["index"])
-    return [d["row"] for d in rows]
-
-
 def rows_csv(rows: list[dict]) -> str:
     """The CSV that ``foamlab accuracy`` writes (same columns; missing values empty, NaN
     errors as ``nan``)."""
@@ -146,12 +140,11 @@ def rows_csv(rows: list[dict]) -> str:
 
 @router.get("/jobs/{job_id}/accuracy", response_model=AccuracyPublic,
             responses={200: {"content": {"text/csv": {}}}})
-def job_accuracy(job: JobDep, manager: ManagerDep,
+def job_accuracy(job: JobDep, store: StoreDep,
                  format: Annotated[Literal["json", "csv"], Query()] = "json"):
     """An accuracy study's rows so far (the columns of accuracy.csv); ``?format=csv``."""
-    if (job.get("kind") or "run") != "accuracy":
-        raise HTTPException(404, f"job {job['id']} is a run, not an accuracy study")
-    rows = study_rows(manager, job["id"])
+    job_with_link(job, "accuracy", f"job {job['id']} is a {job['kind']}, not an accuracy study")
+    rows = [d["row"] for d in store.indexed(job["id"], "accuracy")]
     if format == "csv":
         return PlainTextResponse(rows_csv(rows), media_type="text/csv")
     rows = [{c: r.get(c) for c in study.COLUMNS} for r in rows]

@@ -58,7 +58,7 @@ async def job_events(job: JobDep, manager: ManagerDep, settings: SettingsDep,
         inline = meta.get("n", 0) <= inline_max
         arrays = None
         if inline:
-            got = manager.snapshot_arrays(jid, meta["index"])
+            got = store.snapshot_arrays(jid, meta["index"])
             arrays = got[1] if got else None
         return compact_snapshot(jid, meta, arrays, inline=inline)
 

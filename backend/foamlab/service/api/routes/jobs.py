@@ -13,72 +13,17 @@ from starlette.background import BackgroundTask
 
 from foamlab.engine.observables import SERIES_COLUMNS
 from foamlab.io.rundir import format_value
-from foamlab.scene import SceneError, load_scene
 from foamlab.scene.presets import PRESETS, get_preset
 
 from ... import archive as archive_mod
+from ...jobs.kinds import kind_of
 from ...jobs.manager import NotCancellable, NotDeletable, QueueFull
 from ...payloads import compact_snapshot
-from ...schemas import JobList, JobPublic, SeriesPublic, SnapshotInfo
-from ..deps import JobDep, ManagerDep, SettingsDep, TokenDep
+from ...schemas import JobKindName, JobList, JobPublic, JobStatus, SeriesPublic, SnapshotInfo
+from ..body import BadBody, parse_json_body, scene_from
+from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with_link
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
-
-
-class BadBody(Exception):
-    def __init__(self, status: int, detail):
-        self.status, self.detail = status, detail
-
-
-def _reject_constant(name: str):
-    raise ValueError(f"{name} is not allowed in a scene (JSON has no NaN or infinity)")
-
-
-def _depth_ok(obj, limit: int) -> bool:
-    stack = [(obj, 1)]
-    while stack:
-        o, d = stack.pop()
-        if d > limit:
-            return False
-        if isinstance(o, dict):
-            stack.extend((v, d + 1) for v in o.values())
-        elif isinstance(o, list):
-            # long flat arrays (positions) are common: only nested containers go on the stack
-            stack.extend((v, d + 1) for v in o if isinstance(v, dict | list))
-    return True
-
-
-def parse_json_body(body: bytes, content_type: str | None, max_depth: int):
-    """Strict JSON: no NaN/Infinity, bounded nesting; raises :class:`BadBody` (4xx)."""
-    ctype = (content_type or "").split(";")[0].strip().lower()
-    if ctype and ctype != "application/json" and not ctype.endswith("+json"):
-        raise BadBody(415, f"send the scene as application/json, not {ctype[:60]!r}")
-    if not body.strip():
-        raise BadBody(422, [{"field": "(body)", "msg": "the body is empty; send a scene"}])
-    try:
-        data = json.loads(body, parse_constant=_reject_constant)
-    except RecursionError:
-        raise BadBody(422, [{"field": "(body)", "msg": "JSON nested too deeply"}]) from None
-    except UnicodeDecodeError:
-        raise BadBody(400, "the body is not UTF-8 text") from None
-    except json.JSONDecodeError as exc:
-        raise BadBody(400, f"malformed JSON: {exc.msg} at line {exc.lineno} column "
-                           f"{exc.colno}") from None
-    except ValueError as exc:  # NaN/Infinity, huge integers
-        raise BadBody(422, [{"field": "(body)", "msg": str(exc)[:200]}]) from None
-    if not _depth_ok(data, max_depth):
-        raise BadBody(422, [{"field": "(body)",
-                             "msg": f"JSON nested deeper than {max_depth} levels"}])
-    return data
-
-
-def _scene_from(data, max_n: int):
-    try:
-        return load_scene(data, max_n=max_n)
-    except SceneError as exc:
-        raise BadBody(422, [{"field": loc, "msg": msg} for loc, msg in exc.errors]) from None
-    except (TypeError, ValueError, OverflowError) as exc:  # pragma: no cover - defensive
-        raise BadBody(422, [{"field": "(scene)", "msg": str(exc)[:200]}]) from None
 
 
 @router.post("", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
@@ -103,7 +48,7 @@ async def create_job(request: Request, manager: ManagerDep, settings: SettingsDe
         else:
             data = parse_json_body(body, request.headers.get("content-type"),
                                    settings.max_json_depth)
-        scene = await run_in_threadpool(_scene_from, data, settings.max_n)
+        scene = await run_in_threadpool(scene_from, data, settings.max_n)
     except BadBody as exc:
         raise HTTPException(exc.status, exc.detail) from None
     try:
@@ -115,14 +60,13 @@ async def create_job(request: Request, manager: ManagerDep, settings: SettingsDe
 
 
 @router.get("", response_model=JobList)
-def list_jobs(manager: ManagerDep,
-              status: Annotated[Literal["queued", "running", "completed", "failed",
-                                        "cancelled"] | None, Query()] = None,
-              kind: Annotated[Literal["run", "accuracy"] | None, Query()] = None,
+def list_jobs(store: StoreDep,
+              status: Annotated[JobStatus | None, Query()] = None,
+              kind: Annotated[JobKindName | None, Query()] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
               offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
     """Jobs (runs and accuracy studies, each with its ``kind``), newest first."""
-    rows = manager.store.jobs(status=status, kind=kind, limit=limit, offset=offset)
+    rows = store.jobs(status=status, kind=kind, limit=limit, offset=offset)
     return JobList(jobs=[JobPublic.from_row(r, full=False) for r in rows], count=len(rows))
 
 
@@ -167,18 +111,12 @@ def job_provenance(job: JobDep) -> dict:
     return json.loads(job["provenance"]) if job["provenance"] else {}
 
 
-def series_rows(manager, job_id: str) -> list[dict]:
-    rows = [json.loads(r["data"]) for r in manager.store.events_of_kind(job_id, "series")]
-    rows.sort(key=lambda d: d["index"])
-    return [d["row"] for d in rows]
-
-
 @router.get("/{job_id}/series", response_model=SeriesPublic,
             responses={200: {"content": {"text/csv": {}}}})
-def job_series(job: JobDep, manager: ManagerDep,
+def job_series(job: JobDep, store: StoreDep,
                format: Annotated[Literal["json", "csv"], Query()] = "json"):
     """R(t), N(t), z(t), ...: SPEC §2 columns, one row per output time (so far)."""
-    rows = series_rows(manager, job["id"])
+    rows = [d["row"] for d in store.indexed(job["id"], "series")]
     if format == "csv":
         out = io.StringIO()
         out.write(",".join(SERIES_COLUMNS) + "\r\n")
@@ -191,27 +129,27 @@ def job_series(job: JobDep, manager: ManagerDep,
 
 
 @router.get("/{job_id}/snapshots", response_model=list[SnapshotInfo])
-def job_snapshots(job: JobDep, manager: ManagerDep) -> list[SnapshotInfo]:
+def job_snapshots(job: JobDep, store: StoreDep) -> list[SnapshotInfo]:
     """Every stored snapshot (the event stream carries a throttled subset)."""
     base = f"/api/jobs/{job['id']}/snapshots"
     return [SnapshotInfo(index=s["k"], t=s["t"], t_star=s["t_star"], n=s["n"],
-                         url=f"{base}/{s['k']}") for s in manager.store.snapshots(job["id"])]
+                         url=f"{base}/{s['k']}") for s in store.snapshots(job["id"])]
 
 
 @router.get("/{job_id}/snapshots/{k}", responses={200: {"content": {
     "application/json": {}, "application/octet-stream": {}}}})
-def job_snapshot(job: JobDep, manager: ManagerDep, k: int,
+def job_snapshot(job: JobDep, store: StoreDep, k: int,
                  format: Annotated[Literal["json", "npz", "f32"], Query()] = "json"):
     """Snapshot ``k``: ``json`` (float64 lists), ``npz`` (the stored file: positions [n, dim],
     radii [n], ids [n], box, tilt, t, t_star, index) or ``f32`` (the compact form the event
     stream uses: base64 little-endian float32/int32)."""
-    row = manager.store.snapshot(job["id"], k)
+    row = store.snapshot(job["id"], k)
     if row is None:
         raise HTTPException(404, f"job has no snapshot {k}")
     if format == "npz":
-        return FileResponse(manager.data_path(row["file"]), media_type="application/octet-stream",
+        return FileResponse(store.file(row["file"]), media_type="application/octet-stream",
                             filename=f"snapshot_{k:04d}.npz")
-    meta, arrays = manager.snapshot_arrays(job["id"], k)
+    meta, arrays = store.snapshot_arrays(job["id"], k)
     if format == "f32":
         return Response(compact_snapshot(job["id"], meta, arrays, inline=True),
                         media_type="application/json")
@@ -220,21 +158,19 @@ def job_snapshot(job: JobDep, manager: ManagerDep, k: int,
 
 
 @router.get("/{job_id}/gstar")
-def job_gstar(job: JobDep, manager: ManagerDep) -> list[dict]:
+def job_gstar(job: JobDep, store: StoreDep) -> list[dict]:
     """G*(omega) spectra as in gstar.json (SPEC §6), in the order they were taken."""
-    spectra = [json.loads(r["data"]) for r in manager.store.events_of_kind(job["id"], "gstar")]
-    spectra.sort(key=lambda d: d["index"])
-    return spectra
+    return store.indexed(job["id"], "gstar")
 
 
 @router.get("/{job_id}/archive", responses={200: {"content": {"application/zip": {}}}})
-def job_archive(job: JobDep, manager: ManagerDep) -> FileResponse:
+def job_archive(job: JobDep, store: StoreDep) -> FileResponse:
     """One zip file holding the CLI's run folder (scene.json, series.csv, summary.json,
     gstar.json, snapshots/*.npz, radius_pdf.json) plus provenance.json and job.json."""
-    if (job.get("kind") or "run") != "run":
-        raise HTTPException(404, "an accuracy study has no run archive: "
-                                 f"GET /api/jobs/{job['id']}/accuracy?format=csv")
-    path, tmp = archive_mod.build_archive(manager, job)
+    kind = kind_of(job)
+    job_with_link(job, "archive", f"an {kind.noun} has no run archive: "
+                                  f"GET /api/jobs/{job['id']}/{kind.links[0]}?format=csv")
+    path, tmp = archive_mod.build_archive(store, job)
     return FileResponse(path, media_type="application/zip",
                         filename=f"foamlab-job-{job['id']}.zip",
                         background=BackgroundTask(tmp.cleanup))
@@ -243,13 +179,13 @@ def job_archive(job: JobDep, manager: ManagerDep) -> FileResponse:
 @router.post("/import", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
              openapi_extra={"requestBody": {"required": True, "content": {
                  "application/zip": {"schema": {"type": "string", "format": "binary"}}}}})
-async def import_archive(request: Request, manager: ManagerDep,
+async def import_archive(request: Request, store: StoreDep, settings: SettingsDep,
                          response: Response) -> JobPublic:
     """Reopen a result: an archive from ``/archive`` or a zipped CLI run folder becomes a
     finished job (origin 'imported') that the dashboard and the API read like any other."""
     body = await request.body()
     try:
-        row = await run_in_threadpool(archive_mod.import_archive, manager, body)
+        row = await run_in_threadpool(archive_mod.import_archive, store, body, settings.max_n)
     except archive_mod.ArchiveError as exc:
         raise HTTPException(422, [{"field": "(archive)", "msg": str(exc)}]) from None
     response.headers["Location"] = f"/api/jobs/{row['id']}"

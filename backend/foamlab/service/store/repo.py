@@ -1,0 +1,271 @@
+"""The repository: every SQL statement on jobs, events and snapshots, and the layout of the
+data folder's files. Routes read through :class:`Store`; the manager, the recorder and the
+archive importer write through the functions below (each runs on the writer thread, inside
+the transaction of one :meth:`~.db.Database.write`).
+
+Data folder::
+
+    foamlab.sqlite3                         the database (:mod:`.db`)
+    jobs/<id>/snapshots/<k:04d>.npz         every snapshot's float64 arrays (:func:`snapshot_path`)
+    jobs/<id>/checkpoint-<8 hex>.npz        the latest checkpoint of a running job
+                                            (:func:`checkpoint_path`; a new name each time, so
+                                            a half-written file is never the referenced one)
+
+Paths stored in rows are relative to the data folder; :meth:`Store.file` resolves them.
+Job ids are server-made (:func:`new_job_id`, 32 hex digits) and :func:`is_job_id` is the one
+check of an id that comes from a client, before it is used in a query or a path.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import sqlite3
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from foamlab.io.rundir import dumps
+
+from .db import JOB_COLUMNS, Database, write_file_atomic
+
+JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+
+
+def new_job_id() -> str:
+    return uuid.uuid4().hex
+
+
+def is_job_id(text: str) -> bool:
+    """True for a well-formed job id (32 lower-case hex digits, as :func:`new_job_id` makes)."""
+    return bool(JOB_ID.match(text))
+
+
+def job_dir_path(job_id: str) -> str:
+    """The folder of a job's files, relative to the data folder."""
+    if not is_job_id(job_id):
+        raise ValueError(f"bad job id {job_id[:40]!r}")
+    return f"jobs/{job_id}"
+
+
+def snapshot_path(job_id: str, k: int) -> str:
+    return f"{job_dir_path(job_id)}/snapshots/{int(k):04d}.npz"
+
+
+def checkpoint_path(job_id: str) -> str:
+    return f"{job_dir_path(job_id)}/checkpoint-{uuid.uuid4().hex[:8]}.npz"
+
+
+def snapshot_meta(k: int, arrays: dict, default_dim: int, radius_pdf: dict | None = None) -> dict:
+    """The ``meta`` of a snapshot row (and the data of its ``snapshot`` event): index, t,
+    t_star, n, dim, box, tilt (and radius_pdf when given), from the engine's snapshot arrays."""
+    pos = np.asarray(arrays["positions"])
+    n = int(len(arrays["radii"]))
+    meta = {"index": int(k), "t": float(arrays["t"]), "t_star": float(arrays["t_star"]), "n": n,
+            "dim": int(pos.shape[1]) if n and pos.ndim == 2 else default_dim,
+            "box": [float(b) for b in np.ravel(arrays["box"])], "tilt": float(arrays["tilt"])}
+    if radius_pdf is not None:
+        meta["radius_pdf"] = radius_pdf
+    return meta
+
+
+# -- writes (run on the writer thread) -----------------------------------------------------------
+def _checked(fields: dict) -> dict:
+    bad = set(fields) - set(JOB_COLUMNS)
+    if bad:
+        raise KeyError(f"unknown job columns {bad}")
+    return fields
+
+
+def insert_job(con: sqlite3.Connection, job_id: str, scene, *, status: str = "queued",
+               origin: str = "submitted", kind: str = "run", params: dict | None = None,
+               **fields) -> None:
+    """Add a job row for ``scene`` (a validated :class:`foamlab.scene.Scene`). Its ``seq``
+    (the queue order) is the next one, taken inside this transaction: the single writer makes
+    that race-free. ``fields``: further columns (an imported job's summary, timestamps)."""
+    row = _checked({
+        "id": job_id, "status": status, "name": scene.name, "seed": scene.seed, "n": scene.n,
+        "dim": scene.dim, "scene": json.dumps(scene.model_dump(mode="json")),
+        "created_at": time.time(), "origin": origin, "kind": kind,
+        "params": None if params is None else json.dumps(params), **fields})
+    cols = ", ".join(row)
+    marks = ", ".join("?" * len(row))
+    con.execute(f"INSERT INTO jobs (seq, {cols}) SELECT COALESCE(MAX(seq), 0) + 1, {marks} "
+                "FROM jobs", tuple(row.values()))
+
+
+def update_job(con: sqlite3.Connection, job_id: str, **fields) -> None:
+    if not fields:
+        return
+    _checked(fields)
+    sets = ", ".join(f"{k}=?" for k in fields)
+    con.execute(f"UPDATE jobs SET {sets} WHERE id=?", (*fields.values(), job_id))
+
+
+def insert_event(con: sqlite3.Connection, job_id: str, kind: str, data: str,
+                 key: str | None = None) -> int | None:
+    """Append an event; a keyed event that is already stored is skipped (returns None)."""
+    cur = con.execute("INSERT OR IGNORE INTO events (job_id, kind, key, created_at, data) "
+                      "VALUES (?, ?, ?, ?, ?)", (job_id, kind, key, time.time(), data))
+    return cur.lastrowid if cur.rowcount else None
+
+
+def status_event(con: sqlite3.Connection, job_id: str, status: str, **extra) -> None:
+    update_job(con, job_id, status=status)
+    insert_event(con, job_id, "status", json.dumps({"status": status, **extra}))
+
+
+def start_attempt(con: sqlite3.Connection, job_id: str, attempt: int, resumed: bool) -> None:
+    """A worker takes the job: ``attempts``, ``started_at`` (the first time) and a
+    ``running`` status event (with ``resumed_from_checkpoint`` when it resumes one)."""
+    con.execute("UPDATE jobs SET started_at=COALESCE(started_at, ?), attempts=? WHERE id=?",
+                (time.time(), attempt, job_id))
+    extra = {"attempt": attempt}
+    if resumed:
+        extra["resumed_from_checkpoint"] = True
+    status_event(con, job_id, "running", **extra)
+
+
+def insert_snapshot(con: sqlite3.Connection, job_id: str, meta: dict, file: str) -> str:
+    """Add a snapshot row (kept once per index); returns its meta as JSON text."""
+    text = dumps(meta)
+    con.execute("INSERT OR IGNORE INTO snapshots (job_id, k, t, t_star, n, file, meta) VALUES "
+                "(?,?,?,?,?,?,?)", (job_id, meta["index"], meta["t"], meta["t_star"], meta["n"],
+                                    file, text))
+    return text
+
+
+def finish_job(con: sqlite3.Connection, job_id: str, status: str, summary: dict,
+               provenance: dict | None = None) -> None:
+    """End a job: its row (finished_at, summary, provenance, error or message), a ``status``
+    event and the ``done`` event. A cancel is not an error: its note is the message."""
+    msg = summary.get("message") or None
+    fields = {"finished_at": time.time(), "summary": dumps(summary)}
+    if provenance is not None:
+        fields["provenance"] = dumps(provenance)
+    if status == "completed":
+        fields["progress"] = 1.0
+    if status == "failed":
+        fields["error"] = msg
+    else:
+        fields["message"] = msg
+    update_job(con, job_id, **fields)
+    status_event(con, job_id, status, **({"message": msg} if msg else {}))
+    insert_event(con, job_id, "done", dumps({"status": status, **summary}), "done")
+
+
+def fail_job(con: sqlite3.Connection, job_id: str, reason: str) -> None:
+    finish_job(con, job_id, "failed", {"ok": False, "stop_reason": "error", "message": reason})
+
+
+def delete_job_rows(con: sqlite3.Connection, job_id: str) -> None:
+    con.execute("DELETE FROM events WHERE job_id=?", (job_id,))
+    con.execute("DELETE FROM snapshots WHERE job_id=?", (job_id,))
+    con.execute("DELETE FROM jobs WHERE id=?", (job_id,))
+
+
+class Store(Database):
+    """The data folder: its database (writes: :meth:`write` with the functions above) and
+    files, and every read the routes, the manager and the archive make."""
+
+    def __init__(self, data_dir: Path, on_commit: Callable[[set[str]], None] | None = None):
+        super().__init__(data_dir, on_commit)
+        (self.data_dir / "jobs").mkdir(exist_ok=True)
+
+    # -- files ----------------------------------------------------------------------------------
+    def file(self, rel: str) -> Path:
+        """The absolute path of a data-folder-relative path stored in a row."""
+        return self.data_dir / rel
+
+    def job_dir(self, job_id: str) -> Path:
+        return self.file(job_dir_path(job_id))
+
+    def save_snapshot_arrays(self, job_id: str, k: int, arrays: dict) -> str:
+        """Write snapshot ``k``'s arrays (``np.savez``, float64 as produced) atomically;
+        returns the relative path for its row."""
+        rel = snapshot_path(job_id, k)
+        buf = io.BytesIO()
+        np.savez(buf, **{key: np.asarray(v) for key, v in arrays.items()})
+        write_file_atomic(self.file(rel), buf.getvalue())
+        return rel
+
+    def snapshot_arrays(self, job_id: str, k: int) -> tuple[dict, dict] | None:
+        """Snapshot ``k``: (meta, arrays from its npz); None when there is none."""
+        row = self.snapshot(job_id, k)
+        if row is None:
+            return None
+        with np.load(self.file(row["file"]), allow_pickle=False) as z:
+            arrays = {key: z[key] for key in z.files}
+        return json.loads(row["meta"]), arrays
+
+    # -- reads ----------------------------------------------------------------------------------
+    def job(self, job_id: str) -> dict | None:
+        rows = self.read("SELECT * FROM jobs WHERE id=?", (job_id,))
+        return dict(rows[0]) if rows else None
+
+    def jobs(self, *, status: str | None = None, kind: str | None = None, limit: int = 100,
+             offset: int = 0) -> list[dict]:
+        cols = ", ".join(c for c in JOB_COLUMNS if c != "scene")
+        where, params = [], []
+        if status:
+            where.append("status=?")
+            params.append(status)
+        if kind:
+            where.append("kind=?")
+            params.append(kind)
+        cond = f"WHERE {' AND '.join(where)} " if where else ""
+        rows = self.read(f"SELECT {cols} FROM jobs {cond}ORDER BY seq DESC LIMIT ? OFFSET ?",
+                         (*params, limit, offset))
+        return [dict(r) for r in rows]
+
+    def queued(self, limit: int) -> list[dict]:
+        """The oldest ``limit`` queued jobs, with what a run of them needs."""
+        rows = self.read("SELECT id, scene, n, dim, attempts, checkpoint_file, kind, params "
+                         "FROM jobs WHERE status='queued' ORDER BY seq LIMIT ?", (limit,))
+        return [dict(r) for r in rows]
+
+    def interrupted(self) -> list[dict]:
+        """Jobs left 'running' (by a server that died), oldest first."""
+        rows = self.read("SELECT id, attempts, checkpoint_file, checkpoint_t, kind FROM jobs "
+                         "WHERE status='running' ORDER BY seq")
+        return [dict(r) for r in rows]
+
+    def count(self, status: str) -> int:
+        return self.read("SELECT COUNT(*) FROM jobs WHERE status=?", (status,))[0][0]
+
+    def events(self, job_id: str, after: int = 0, limit: int = 1000) -> list[sqlite3.Row]:
+        return self.read("SELECT id, kind, key, data FROM events WHERE job_id=? AND id>? "
+                         "ORDER BY id LIMIT ?", (job_id, after, limit))
+
+    def indexed(self, job_id: str, kind: str) -> list[dict]:
+        """The data of the job's ``kind`` events (series, gstar, accuracy), parsed, in the
+        order of their ``index`` (a resumed run may have stored them out of order)."""
+        rows = self.read("SELECT data FROM events WHERE job_id=? AND kind=? ORDER BY id",
+                         (job_id, kind))
+        return sorted((json.loads(r["data"]) for r in rows), key=lambda d: d["index"])
+
+    def keys(self, job_id: str) -> set[str]:
+        """The keys of the job's stored events, and ``snapfile:K`` for each stored snapshot."""
+        rows = self.read("SELECT key FROM events WHERE job_id=? AND key IS NOT NULL "
+                         "UNION SELECT 'snapfile:' || k FROM snapshots WHERE job_id=?",
+                         (job_id, job_id))
+        return {r[0] for r in rows}
+
+    def snapshots(self, job_id: str) -> list[dict]:
+        rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
+                         "ORDER BY k", (job_id,))
+        return [dict(r) for r in rows]
+
+    def snapshot(self, job_id: str, k: int) -> dict | None:
+        rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
+                         "AND k=?", (job_id, k))
+        return dict(rows[0]) if rows else None
+
+    def delete_job(self, job_id: str) -> None:
+        """Remove a job's rows (events, snapshots, the job) in one transaction; the caller
+        removes its files (:meth:`job_dir`) after this has committed."""
+        self.call(lambda con: delete_job_rows(con, job_id), jobs=[job_id])

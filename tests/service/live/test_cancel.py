@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from .labserver import cancel_within_two_seconds, first_event, follow, long_scene, wait_done
+from tests.support.lab import cancel_within_two_seconds, first_event, follow, long_scene, wait_done
 
 
 def test_cancel_running_job_within_two_seconds(http):

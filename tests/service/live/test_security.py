@@ -8,8 +8,7 @@ import pytest
 
 from foamlab.service.core.config import Settings, effective_allowed_hosts, is_loopback
 from foamlab.service.core.security import ensure_token, token_ok
-
-from .labserver import LabServer, first_event, long_scene, small_scene, wait_done
+from tests.support.lab import LabServer, first_event, long_scene, small_scene, wait_done
 
 
 @pytest.fixture(scope="module")

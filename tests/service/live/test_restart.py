@@ -8,8 +8,7 @@ import os
 
 import foamlab
 from foamlab.engine.observables import SERIES_COLUMNS
-
-from .labserver import (
+from tests.support.lab import (
     LabServer,
     first_event,
     follow,

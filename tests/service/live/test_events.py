@@ -9,7 +9,7 @@ import time
 
 import httpx
 
-from .labserver import follow, parse_sse, small_scene
+from tests.support.lab import follow, parse_sse, small_scene
 
 
 def test_resume_with_last_event_id_equals_full_replay(http):

@@ -7,8 +7,7 @@ import pytest
 
 from foamlab.client import Client, LabError
 from foamlab.engine.observables import SERIES_COLUMNS
-
-from .labserver import small_scene
+from tests.support.lab import small_scene
 
 
 def test_client_submit_follow_resume_and_fetch(lab, tmp_path):

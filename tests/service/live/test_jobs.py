@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from foamlab.engine.observables import SERIES_COLUMNS
-
-from .labserver import follow, small_scene, wait_done
+from tests.support.lab import follow, small_scene, wait_done
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from .labserver import small_scene, wait_done
+from tests.support.lab import small_scene, wait_done
 
 BIG = 2 * 2**20  # the shared lab's FOAMLAB_MAX_BODY_BYTES
 JSON = {"Content-Type": "application/json"}

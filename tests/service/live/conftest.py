@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from .labserver import LabServer
+from tests.support.lab import LabServer
 
 LIMITS = {"FOAMLAB_MAX_N": "20000", "FOAMLAB_MAX_BODY_BYTES": str(2 * 2**20)}
 

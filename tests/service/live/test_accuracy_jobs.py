@@ -13,8 +13,7 @@ import pytest
 
 from foamlab.studies.accuracy import COLUMNS
 from tests.scenes import tiny_coarsening
-
-from .labserver import (
+from tests.support.lab import (
     LabServer,
     cancel_within_two_seconds,
     first_event,

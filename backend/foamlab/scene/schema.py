@@ -27,11 +27,11 @@ from pydantic import (
 
 from ..engine.effects import REGISTRY
 
-DEFAULT_MAX_N = 2_000_000
+DEFAULT_MAX_N = 1_000_000
 
 
 def max_n_limit() -> int:
-    """The configured upper bound on n (``FOAMLAB_MAX_N``; default 2,000,000)."""
+    """The configured upper bound on n (``FOAMLAB_MAX_N``; default :data:`DEFAULT_MAX_N`)."""
     try:
         return int(os.environ.get("FOAMLAB_MAX_N", DEFAULT_MAX_N))
     except ValueError:

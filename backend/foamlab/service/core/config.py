@@ -9,6 +9,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from foamlab.scene import max_n_limit
+
 LOOPBACK_NAMES = {"localhost", "ip6-localhost"}
 
 
@@ -33,7 +35,6 @@ class Settings(BaseSettings):
     workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=1024,
                          description="worker processes (jobs running at once)")
     token: str | None = Field(None, description="bearer token required for state changes")
-    max_n: int = Field(1_000_000, ge=1, description="largest n a scene may ask for")
     max_queued: int = Field(100, ge=1, description="jobs waiting at once before 429")
     max_body_bytes: int = Field(64 * 2**20, ge=1024, description="largest request body")
     max_json_depth: int = Field(64, ge=4, description="deepest JSON nesting accepted")
@@ -51,6 +52,12 @@ class Settings(BaseSettings):
     executor: str = Field("local", description="job executor: 'local' (processes)")
     allowed_hosts: list[str] = Field(default_factory=list,
                                      description="Host headers accepted; empty: automatic")
+
+    @property
+    def max_n(self) -> int:
+        """The largest n a scene may ask for: ``FOAMLAB_MAX_N``, read (with its default) by
+        the scene's :func:`foamlab.scene.max_n_limit`, the one reader the CLI uses too."""
+        return max_n_limit()
 
     @property
     def auth_required(self) -> bool:

@@ -20,11 +20,8 @@ import asyncio
 import json
 import multiprocessing as mp
 import os
-import signal
-import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,8 +29,7 @@ from pathlib import Path
 import httpx
 
 from foamlab.scene.presets import get_preset
-
-FOAMLAB = str(Path(sys.executable).with_name("foamlab"))
+from foamlab.service.launcher import FOAMLAB, LabProcess
 
 
 def bench_scene(n: int, seed: int = 1) -> dict:
@@ -49,38 +45,6 @@ def long_scene(seed: int) -> dict:
     s.update(n=3000, seed=seed, name="busy")
     s["stages"][2]["until"] = {"n_below": 5, "t_star": 10_000}
     return s
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Lab:
-    def __init__(self, workers: int, data: Path):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.proc = subprocess.Popen(
-            [FOAMLAB, "serve", "--port", str(self.port), "--data", str(data), "--workers",
-             str(workers), "--log-level", "warning"], stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 120:
-            try:
-                if httpx.get(self.url + "/api/health", timeout=2).json()["ready"] == workers:
-                    return
-            except (httpx.HTTPError, ValueError, KeyError):
-                pass
-            time.sleep(0.2)
-        raise TimeoutError("lab did not start")
-
-    def stop(self) -> None:
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
 
 
 def run_cli(scenes: list[dict], tmp: Path) -> tuple[float, list[float]]:
@@ -102,7 +66,7 @@ def run_cli(scenes: list[dict], tmp: Path) -> tuple[float, list[float]]:
     return wall, engine
 
 
-def run_service(lab: Lab, scenes: list[dict]) -> tuple[float, list[float]]:
+def run_service(lab: LabProcess, scenes: list[dict]) -> tuple[float, list[float]]:
     with httpx.Client(base_url=lab.url, timeout=60) as http:
         t0 = time.perf_counter()
         ids = [http.post("/api/jobs", json=s).json()["id"] for s in scenes]
@@ -148,7 +112,7 @@ def _followers(url: str, jids: list[str], n: int, ready, stop) -> None:
     asyncio.run(main())
 
 
-def latency(lab: Lab, workers: int, samples: int, streams: int = 20) -> dict:
+def latency(lab: LabProcess, workers: int, samples: int, streams: int = 20) -> dict:
     with httpx.Client(base_url=lab.url, timeout=60) as http:
         jids = [http.post("/api/jobs", json=long_scene(100 + k)).json()["id"]
                 for k in range(workers)]
@@ -192,7 +156,7 @@ def main(argv=None) -> list[dict]:
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        lab = Lab(args.workers, tmp / "data")
+        lab = LabProcess(tmp / "data", workers=args.workers, log_path=None).start(timeout=120)
         try:
             if not args.skip_overhead:
                 for c in sorted({1, args.workers}):
@@ -222,7 +186,7 @@ def main(argv=None) -> list[dict]:
                   f"workers busy: p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms, "
                   f"max {lat['max_ms']:.1f} ms ({lat['samples']} samples)", flush=True)
         finally:
-            lab.stop()
+            lab.stop(timeout=30)
     return rows
 
 

@@ -24,9 +24,9 @@ import base64
 import io
 import json
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 import httpx
 import numpy as np
@@ -43,10 +43,10 @@ class LabError(RuntimeError):
         super().__init__(f"HTTP {status}: {detail}")
 
 
-@dataclass
-class Event:
+class Event(NamedTuple):
     """One Server-Sent Event: ``id`` (increasing), ``event`` (status, progress, series,
-    snapshot, gstar, done) and ``data`` (parsed JSON)."""
+    snapshot, gstar, accuracy, done) and ``data`` (parsed JSON); also the tuple
+    ``(id, event, data)``."""
 
     id: int
     event: str
@@ -169,7 +169,7 @@ class Client:
                         r.read()
                         raise LabError(r.status_code, r.text)
                     failing_since = None
-                    for ev in _parse_sse(r.iter_lines()):
+                    for ev in parse_sse(r.iter_lines()):
                         last = ev.id
                         yield ev
                         if ev.event == "done":
@@ -254,7 +254,9 @@ class Client:
                           headers={"Content-Type": "application/zip"})
 
 
-def _parse_sse(lines) -> Iterator[Event]:
+def parse_sse(lines: Iterable[str]) -> Iterator[Event]:
+    """The events in the lines of a ``text/event-stream`` (the lab's: every event has an id
+    and JSON data; comments such as the keep-alive pings are skipped)."""
     ev_id, ev_name, data = None, "message", []
     for line in lines:
         if line == "":

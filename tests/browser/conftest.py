@@ -10,23 +10,17 @@ from __future__ import annotations
 import atexit
 import os
 import shutil
-import signal
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
-import httpx
 import pytest
 
 from foamlab.scene.presets import get_preset
+from foamlab.service.launcher import LabProcess
 
 ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = ROOT / "test-artifacts" / "browser"
 CHROMIUM = os.environ.get("FOAMLAB_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-FOAMLAB = str(Path(sys.executable).with_name("foamlab"))
 # Chromium's own chatter (software GL on a headless machine), not the page's
 IGNORED_CONSOLE = ("GPU stall due to ReadPixels", "GL Driver Message", "WebGL")
 
@@ -55,54 +49,11 @@ def chromium_path() -> str:
     return path
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Lab:
-    def __init__(self, data: Path):
-        self.port = _free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log_path = data.parent / "server.log"
-        env = {**os.environ, "FOAMLAB_MAX_N": "20000"}
-        env.pop("FOAMLAB_TOKEN", None)
-        self.log = open(self.log_path, "ab")  # noqa: SIM115 - open while the server runs
-        cmd = [FOAMLAB, "serve", "--port", str(self.port), "--data", str(data), "--workers", "2",
-               "--log-level", "warning"]
-        self.proc = subprocess.Popen(cmd, env=env, stdout=self.log, stderr=subprocess.STDOUT)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 90:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"foamlab serve exited: {self.log_path.read_text()[-3000:]}")
-            try:
-                h = httpx.get(self.url + "/api/health", timeout=2).json()
-                if h.get("ready", 0) >= 2:
-                    return
-            except (httpx.HTTPError, ValueError):
-                pass
-            time.sleep(0.2)
-        self.stop()
-        raise TimeoutError("foamlab serve did not become ready in 90 s")
-
-    def api(self, method: str, path: str, **kw):
-        return httpx.request(method, self.url + path, timeout=30, **kw)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.log.close()
-
-
 @pytest.fixture(scope="session")
 def lab(tmp_path_factory):
-    server = Lab(tmp_path_factory.mktemp("browserlab") / "data")
+    data = tmp_path_factory.mktemp("browserlab") / "data"
+    server = LabProcess(data, workers=2, env={"FOAMLAB_MAX_N": "20000"},
+                        log_path=data.parent / "server.log").start()
     yield server
     server.stop()
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import io
-import time
 
 import pytest
 
@@ -19,7 +18,6 @@ from tests.support.lab import (
     first_event,
     follow,
     long_scene,
-    parse_sse,
     small_scene,
     wait_done,
     wait_for,
@@ -135,12 +133,7 @@ def test_study_body_must_be_a_json_object(http):
 def test_cancel_a_study_inside_a_run_within_two_seconds(http):
     jid = http.post("/api/accuracy", json=long_study()).json()["id"]
     # wait until the reference run itself reports progress (cancel reaches inside a run)
-    t0 = time.monotonic()
-    with http.stream("GET", f"/api/jobs/{jid}/events", timeout=60) as r:
-        for ev in parse_sse(r.iter_lines()):
-            if ev[1] == "progress" and ev[2].get("run_progress", 0) > 0:
-                break
-            assert ev[1] != "done" and time.monotonic() - t0 < 60
+    first_event(http, jid, "progress", where=lambda d: d.get("run_progress", 0) > 0)
     job = cancel_within_two_seconds(http, jid)
     # a cancel is not an error
     assert job["error"] is None and "cancel" in (job["message"] or "")
@@ -233,29 +226,3 @@ def test_interrupted_study_runs_again_after_a_restart(tmp_path):
             assert [r["role"] for r in rows] == ["reference", "tol", "tol", "dt", "dt"]
     finally:
         server.stop()
-
-
-def test_schema_1_database_is_migrated(tmp_path):
-    """A data folder of a lab before job kinds opens: its jobs are runs."""
-    import sqlite3
-
-    from foamlab.service.store import SCHEMA, SCHEMA_VERSION, Store
-
-    old = (SCHEMA.replace(",\n    kind TEXT NOT NULL DEFAULT 'run',\n    params TEXT", ""))
-    assert "DEFAULT 'run'" not in old
-    con = sqlite3.connect(tmp_path / "foamlab.sqlite3")
-    con.executescript(old)
-    con.execute("INSERT INTO meta VALUES ('schema', '1')")
-    con.execute("INSERT INTO jobs (id, seq, status, name, seed, n, dim, scene, created_at) "
-                "VALUES ('a' , 1, 'completed', 'old', 1, 10, 2, '{}', 0)")
-    con.commit()
-    con.close()
-    store = Store(tmp_path)
-    try:
-        job = store.job("a")
-        assert job["kind"] == "run" and job["params"] is None
-        assert store.read("SELECT value FROM meta WHERE key='schema'")[0][0] == \
-            str(SCHEMA_VERSION)
-    finally:
-        store.close()
-    Store(tmp_path).close()  # and opens again

@@ -1,0 +1,250 @@
+"""The job manager: the queue (submit, cancel, delete), dispatch to the executor, recovery
+after a crash, and the wake-ups of live streams. What a running job's worker sends is written
+by the :class:`~.recorder.Recorder`; every row and file goes through the store (:mod:`..store`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import shutil
+import threading
+import time
+from importlib import metadata
+
+from foamlab.scene import Scene
+
+from ..core.config import Settings
+from ..store import TERMINAL, Store
+from ..store.repo import (
+    fail_job,
+    finish_job,
+    insert_event,
+    insert_job,
+    new_job_id,
+    start_attempt,
+    status_event,
+    update_job,
+)
+from .executor import Executor, make_executor
+from .kinds import KINDS, kind_of
+from .recorder import Recorder, RunState
+from .worker import Task
+
+log = logging.getLogger("foamlab.service")
+
+SERVICE_PACKAGES = ("fastapi", "starlette", "uvicorn", "sse-starlette", "pydantic",
+                    "pydantic-settings", "httpx")
+
+
+class QueueFull(Exception):
+    pass
+
+
+class NotCancellable(Exception):
+    pass
+
+
+class NotDeletable(Exception):
+    pass
+
+
+def _version(pkg: str) -> str | None:
+    try:
+        return metadata.version(pkg)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+class Wakeups:
+    """Wakes the event streams of jobs whose rows a commit touched (the store's ``on_commit``
+    runs on the writer thread; the streams wait on the app's event loop)."""
+
+    def __init__(self):
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._waiters: dict[str, asyncio.Event] = {}
+
+    def committed(self, job_ids: set[str]) -> None:
+        if self.loop is not None and not self.loop.is_closed():
+            try:
+                self.loop.call_soon_threadsafe(self._wake, job_ids)
+            except RuntimeError:
+                pass
+
+    def _wake(self, job_ids: set[str]) -> None:
+        for j in job_ids:
+            ev = self._waiters.pop(j, None)
+            if ev is not None:
+                ev.set()
+
+    def waiter(self, job_id: str) -> asyncio.Event:
+        """An event set at the next commit touching ``job_id`` (take it before reading)."""
+        ev = self._waiters.get(job_id)
+        if ev is None:
+            ev = self._waiters[job_id] = asyncio.Event()
+        return ev
+
+
+class JobManager:
+    def __init__(self, settings: Settings, executor: Executor | None = None):
+        self.settings = settings
+        self.wakeups = Wakeups()
+        self.store = Store(settings.data_dir, on_commit=self.wakeups.committed)
+        self.executor = executor or make_executor(settings)
+        self.recorder = Recorder(self.store, settings, service={
+            **{p: _version(p) for p in SERVICE_PACKAGES},
+            "executor": getattr(self.executor, "name", "?")})
+        self._lock = threading.RLock()
+        self._runs: dict[str, RunState] = {}
+        self.started_at = time.time()
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
+        self.wakeups.loop = loop
+        self.recover()
+        self.store.start()
+        self.executor.start(self._sink, self.dispatch)
+
+    def stop(self) -> None:
+        self.executor.shutdown()
+        self.store.close()
+
+    def recover(self) -> None:
+        """Jobs left 'running' by a dead server go back to the queue (to resume from their
+        last checkpoint, or from the start, as their kind's ``restart`` says) — or fail with
+        the reason."""
+        for job in self.store.interrupted():
+            jid, attempts = job["id"], job["attempts"]
+            if attempts >= self.settings.max_attempts:
+                reason = (f"interrupted {attempts} times (server stopped while it ran); "
+                          "giving up")
+                self.store.call(lambda con, j=jid, r=reason: fail_job(con, j, r))
+                continue
+            kind = kind_of(job)
+            if kind.restart == "start":
+                msg = (f"server restarted: the {kind.noun} runs again from the start (rows "
+                       "already stored are kept; the rerun's are not added twice)")
+            elif job["checkpoint_file"]:
+                msg = f"server restarted: resuming from checkpoint at t = {job['checkpoint_t']:g}"
+            else:
+                msg = "server restarted before a checkpoint: running again from the start"
+            self.store.call(lambda con, j=jid, m=msg: status_event(con, j, "queued", message=m),
+                            jobs=[jid])
+
+    def waiter(self, job_id: str) -> asyncio.Event:
+        return self.wakeups.waiter(job_id)
+
+    # -- submit / cancel ----------------------------------------------------------------------
+    def submit(self, scene: Scene, *, kind: str = "run", params: dict | None = None) -> dict:
+        """Queue a job of ``kind`` (a key of :data:`.kinds.KINDS`: a scene run, or an accuracy
+        study of the scene with ``params`` tols, dts, ref_tol, epsilons, prepare)."""
+        if kind not in KINDS:
+            raise ValueError(f"unknown job kind {kind!r}")
+        with self._lock:
+            if self.store.count("queued") >= self.settings.max_queued:
+                raise QueueFull(f"{self.settings.max_queued} jobs are already queued; "
+                                "try again when some have run")
+            jid = new_job_id()
+
+            def op(con):
+                insert_job(con, jid, scene, kind=kind, params=params)
+                insert_event(con, jid, "status", json.dumps({"status": "queued"}))
+
+            self.store.call(op, jobs=[jid])
+        self.dispatch()
+        return self.store.job(jid)
+
+    def cancel(self, job_id: str) -> dict:
+        with self._lock:
+            job = self.store.job(job_id)
+            if job is None:
+                raise KeyError(job_id)
+            if job["status"] in TERMINAL:
+                raise NotCancellable(f"job {job_id} is already {job['status']}")
+            if job_id in self._runs:
+                self.store.call(lambda con: update_job(con, job_id, cancel_requested=1),
+                                jobs=[job_id])
+                self.executor.cancel(job_id)
+            else:
+                self.store.call(lambda con: finish_job(
+                    con, job_id, "cancelled", {"ok": False, "stop_reason": "cancelled",
+                                               "message": "cancelled while queued"}),
+                    jobs=[job_id])
+        return self.store.job(job_id)
+
+    def delete(self, job_id: str) -> None:
+        """Remove a finished job: its row, events, snapshots and files. Queued or running
+        jobs raise :class:`NotDeletable` (cancel them first)."""
+        with self._lock:
+            job = self.store.job(job_id)
+            if job is None:
+                raise KeyError(job_id)
+            if job["status"] not in TERMINAL or job_id in self._runs:
+                raise NotDeletable(f"job {job_id} is {job['status']}: cancel it first")
+            self.store.delete_job(job_id)
+        shutil.rmtree(self.store.job_dir(job_id), ignore_errors=True)
+        # wake streams that follow it: they see the job gone and end
+        self.wakeups.committed({job_id})
+
+    # -- dispatch -------------------------------------------------------------------------------
+    def dispatch(self) -> None:
+        """Give queued jobs (oldest first) to idle workers."""
+        with self._lock:
+            while self.executor.idle() > 0:
+                rows = self.store.queued(len(self._runs) + 8)
+                rows = [r for r in rows if r["id"] not in self._runs]
+                if not rows:
+                    return
+                job = rows[0]
+                if not self._start(job):
+                    return
+
+    def _start(self, job) -> bool:
+        jid = job["id"]
+        resume = None
+        if job["checkpoint_file"]:
+            try:
+                resume = self.store.file(job["checkpoint_file"]).read_bytes()
+            except OSError as exc:
+                reason = f"cannot resume: checkpoint unreadable ({exc.strerror})"
+                self.store.call(lambda con: fail_job(con, jid, reason), jobs=[jid])
+                return True
+        keys = self.store.keys(jid) if job["attempts"] else set()
+        attempt = job["attempts"] + 1
+        task = Task(job_id=jid, scene=json.loads(job["scene"]), resume=resume,
+                    checkpoint_every=self.settings.checkpoint_every, attempt=attempt,
+                    kind=job["kind"],
+                    params=json.loads(job["params"]) if job["params"] else None)
+        run = RunState(jid, kind_of(job), job["dim"], keys, attempt,
+                       checkpoint_file=job["checkpoint_file"])
+        self._runs[jid] = run
+        # the 'running' event is queued before any frame of the worker can be
+        self.store.call(lambda con: start_attempt(con, jid, attempt, resume is not None),
+                        jobs=[jid])
+        if not self.executor.submit(task):  # pragma: no cover - idle() said a worker was free
+            del self._runs[jid]
+            self.store.call(lambda con: status_event(con, jid, "queued"), jobs=[jid])
+            return False
+        return True
+
+    # -- worker messages -> recorder -------------------------------------------------------------
+    def _sink(self, job_id: str, msg: tuple) -> None:
+        run = self._runs.get(job_id)
+        if run is None:  # pragma: no cover - a message for a job we no longer track
+            return
+        try:
+            if msg[0] == "frame":
+                self.recorder.frame(run, msg[1], msg[2])
+            elif msg[0] == "end":
+                self.recorder.end(run, msg[1])
+                with self._lock:
+                    self._runs.pop(job_id, None)
+        except Exception:  # pragma: no cover - keep the slot alive; record the failure
+            log.exception("job %s: handling %s failed", job_id, msg[0])
+
+    # -- reads -----------------------------------------------------------------------------------
+    def health(self) -> dict:
+        return {"status": "ok", "uptime_s": time.time() - self.started_at,
+                "queued": self.store.count("queued"), "running": len(self._runs),
+                **self.executor.info()}

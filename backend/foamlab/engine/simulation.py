@@ -6,8 +6,8 @@ generator of :class:`Frame` objects (series rows, snapshots, G* spectra, progres
 checkpoints, done); it checks ``should_stop`` between chunks of steps, so a caller can cancel.
 
 Loop order per accepted step (documented like HOOMD's ``Simulation.run``):
-integrator step -> removal of vanished bubbles (gas stages) -> size check ->
-series row / probes / snapshot when due -> stop conditions.
+integrator step -> removal of vanished bubbles (gas stages) -> ``on_step`` hook -> size check
+-> series row / probes / snapshot when due -> stop conditions.
 Output times never shorten a step: a row is the first state at or after its nominal time, so
 the trajectory does not depend on the output cadence, the chunking or the probes.
 """
@@ -33,6 +33,28 @@ from .prepare import initial_state
 from .removal import remove_vanished
 
 CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What a per-step observer (``frames(on_step=...)``) sees after one accepted step.
+
+    ``t`` mechanical time, ``t_star`` coarsening age, ``n`` bubbles now, ``n_before`` bubbles
+    before this step's removals, ``stage`` the stage index. :meth:`observe` computes the series
+    row of the current state on demand (valid during the call only: the run continues after
+    it returns).
+    """
+
+    t: float
+    t_star: float
+    n: int
+    n_before: int
+    stage: int
+    _observe: Callable[[], dict] = field(repr=False, compare=False)
+
+    def observe(self) -> dict:
+        """The series row (the same dict as a series frame's ``row``) of the current state."""
+        return self._observe()
 
 
 @dataclass
@@ -307,8 +329,14 @@ class Simulation:
     # -- the run --------------------------------------------------------------------------
     def frames(self, should_stop: Callable[[], bool] | None = None,
                checkpoint_every: float | None = None,
-               chunk_seconds: float = 0.25) -> Iterator[Frame]:
-        """Run the scene to its end, yielding frames; see the module docstring."""
+               chunk_seconds: float = 0.25,
+               on_step: Callable[[StepInfo], object] | None = None) -> Iterator[Frame]:
+        """Run the scene to its end, yielding frames; see the module docstring.
+
+        ``should_stop()`` is polled between chunks of about ``chunk_seconds`` of work;
+        ``on_step(StepInfo)`` is called after every accepted step (after the removal of
+        vanished bubbles). Either returning true stops the run with stop_reason "cancelled".
+        """
         t_wall0 = time.perf_counter()
         last_ckpt = time.perf_counter()
         snaps = self.scene.output.snapshots
@@ -335,6 +363,7 @@ class Simulation:
                     reason = exc.stop_reason
                     break
                 self.stage_ctx["steps"] += 1
+                n_before = self.state.n
                 if dyn.moves_volumes:
                     nrem = remove_vanished(self.state, self.pairs,
                                            self.consts.r_min * self.r_in)
@@ -342,6 +371,9 @@ class Simulation:
                         self.removed += nrem
                         self.integrator.reset()
                 self._update_relaxation()
+                if on_step is not None and on_step(self._step_info(n_before)):
+                    reason = self._cancel()
+                    break
                 if not self._size_ok():
                     self.stop_reason = "bubble_too_large"
                     self.message = ("a bubble's diameter exceeds half the box: the periodic "
@@ -368,8 +400,7 @@ class Simulation:
                     chunk_t0 = now
                     yield self._progress(t_wall0)
                     if should_stop is not None and should_stop():
-                        self.stop_reason, self.message = "cancelled", "cancelled by request"
-                        reason = "cancelled"
+                        reason = self._cancel()
                         break
                     if checkpoint_every is not None and now - last_ckpt >= checkpoint_every:
                         last_ckpt = now
@@ -393,6 +424,17 @@ class Simulation:
             yield self._snapshot()
         yield self._progress(t_wall0)
         yield Frame("done", self.summary(time.perf_counter() - t_wall0 + self.wall_before))
+
+    def _cancel(self) -> str:
+        self.stop_reason, self.message = "cancelled", "cancelled by request"
+        return "cancelled"
+
+    def _step_info(self, n_before: int) -> StepInfo:
+        def row() -> dict:
+            return observe(self.state, self.pairs, self.consts, self.t_star())
+
+        return StepInfo(t=float(self.state.t), t_star=self.t_star(), n=self.state.n,
+                        n_before=n_before, stage=self.stage_index, _observe=row)
 
     def summary(self, wall_s: float) -> dict:
         stats = self.integrator.stats.as_dict()

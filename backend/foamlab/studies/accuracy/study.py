@@ -31,16 +31,14 @@ Choices (docs/accuracy.md explains them with measurements):
 - A run that fails (an unstable ``euler`` step size, the pc2 step floor, any exception) is
   recorded with NaN errors and a note; the study continues.
 
-The function is free of CLI concerns; :func:`register` adds ``foamlab accuracy``.
+The function is free of CLI concerns (``foamlab accuracy`` is :mod:`foamlab.cli.accuracy`).
 """
 
 from __future__ import annotations
 
 import copy
 import csv
-import json
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -81,7 +79,7 @@ def _stopper(should_stop: Callable[[], bool] | None, every: float = 0.05):
 
 # -- preparation ---------------------------------------------------------------------------
 def _gas_stage_index(scene) -> int | None:
-    from ..engine.effects import REGISTRY
+    from ...engine.effects import REGISTRY
 
     for k, st in enumerate(scene.stages):
         if any(getattr(REGISTRY[e], "exchanges_gas", False) for e in st.effects):
@@ -109,9 +107,9 @@ def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
     (or whose preparation leaves a sheared box) are returned as they are. ``should_stop``
     is polled between chunks of the preparation run (:class:`StudyCancelled` when true).
     """
-    from ..engine.geometry import wrap_positions
-    from ..engine.simulation import Simulation
-    from ..scene import load_scene
+    from ...engine.geometry import wrap_positions
+    from ...engine.simulation import Simulation
+    from ...scene import load_scene
 
     sc = load_scene(scene)
     data = sc.model_dump(mode="json")
@@ -167,9 +165,9 @@ def _run(scene: dict, record_states: bool = False, poll: Callable[[], bool] | No
     :func:`_stopper`) runs after every step and raises :class:`StudyCancelled` to stop;
     ``run_progress`` gets the engine's progress frame data at most every 0.25 s.
     """
-    from ..engine.observables import observe
-    from ..engine.simulation import Simulation
-    from ..scene import load_scene
+    from ...engine.observables import observe
+    from ...engine.simulation import Simulation
+    from ...scene import load_scene
 
     rows, dense, events, summary = [], [], [], {}
     t0 = last_tick = time.perf_counter()
@@ -345,7 +343,7 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
     ``run_progress`` receives the running run's engine progress data (``progress`` 0..1 of
     that run, ``t_star``, ``N``, ...) at most every 0.25 s.
     """
-    from ..scene import load_scene
+    from ...scene import load_scene
 
     tols = [float(t) for t in tols]
     dts = [float(d) for d in dts]
@@ -473,80 +471,3 @@ def figure(rows: list[dict], title: str = "work–precision"):
 
 def write_figure(rows: list[dict], path: Path, title: str) -> None:
     figure(rows, title).write_html(str(path), include_plotlyjs=True, full_html=True)
-
-
-# -- CLI -----------------------------------------------------------------------------------
-def _float_list(text: str, option: str) -> list[float]:
-    try:
-        vals = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise ValueError(f"{option}: expected comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise ValueError(f"{option}: give at least one value")
-    if any(not (math.isfinite(v) and v > 0) for v in vals):
-        raise ValueError(f"{option}: every value must be a positive number, got {text!r}")
-    return vals
-
-
-def cmd_accuracy(args) -> int:
-    from ..cli.main import _fail, scene_and_out
-
-    try:
-        tols = _float_list(args.tols, "--tols")
-        dts = _float_list(args.dts, "--dts") if args.dts.strip() else []
-        ref_tol = _float_list(args.ref_tol, "--ref-tol")
-        if len(ref_tol) != 1:
-            raise ValueError("--ref-tol: give one value")
-        eps = _float_list(args.epsilons, "--epsilons") if args.epsilons else None
-        if ref_tol[0] >= min(tols):
-            raise ValueError("--ref-tol: must be tighter than every value of --tols")
-    except ValueError as exc:
-        return _fail(str(exc))
-    scene, out = scene_and_out(args)
-    if scene is None:
-        return 2
-
-    def report(d):
-        if not args.quiet:
-            print(f"[{d['done']}/{d['total']}] {d['label']}", file=sys.stderr, flush=True)
-
-    try:
-        rows = accuracy_study(scene, tols, dts, ref_tol[0], eps, report, prepare=args.prepare)
-    except ValueError as exc:
-        return _fail(str(exc))
-    except RuntimeError as exc:
-        return _fail(str(exc), 1)
-    out.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, out / "accuracy.csv")
-    write_figure(rows, out / "accuracy.html", f"{scene.name}: error vs wall time")
-    (out / "accuracy.json").write_text(json.dumps(
-        {"scene": scene.model_dump(mode="json"), "ref_tol": ref_tol[0], "rows": rows},
-        indent=1, default=str))
-    if not args.quiet:
-        for r in rows:
-            print(f"{r['method']:5s} tol={r['tol'] or '':<8} dt={r['dt'] or '':<6} "
-                  f"eps={r['epsilon']:<7g} {r['wall_s']:8.2f} s  steps={r['steps']}  "
-                  f"err R={r['err_mean_R']:.2e} N={r['err_N']:.2e} z={r['err_z']:.2e} "
-                  f"{r['note']}")
-        print(f"results in {out}")
-    return 0
-
-
-def register(subparsers) -> None:
-    """Add ``foamlab accuracy`` to the CLI."""
-    a = subparsers.add_parser("accuracy", help="work–precision study of a scene "
-                              "(error vs wall time for pc2 tolerances and euler steps)")
-    a.add_argument("scene", nargs="?", help="scene JSON file")
-    a.add_argument("--preset", help="study a named preset instead of a file")
-    a.add_argument("--out", required=True, help="output folder")
-    a.add_argument("--tols", default=",".join(f"{t:g}" for t in DEFAULT_TOLS),
-                   help="pc2 tolerances, comma-separated")
-    a.add_argument("--dts", default=",".join(f"{d:g}" for d in DEFAULT_DTS),
-                   help="euler step sizes (mechanical time), comma-separated; '' for none")
-    a.add_argument("--ref-tol", default=f"{DEFAULT_REF_TOL:g}", help="reference pc2 tolerance")
-    a.add_argument("--epsilons", default=None,
-                   help="coarsening rates to compare with the smallest (quasistatic error)")
-    a.add_argument("--prepare", choices=("shared", "each"), default="shared",
-                   help="run the preparation stages once (default) or in every run")
-    a.add_argument("--quiet", action="store_true")
-    a.set_defaults(func=cmd_accuracy)

@@ -1,0 +1,48 @@
+"""``foamlab run SCENE.json --out DIR``: run a scene and write its run folder."""
+
+from __future__ import annotations
+
+import sys
+
+from .common import ProgressBar, _fail, scene_and_out
+
+
+def cmd_run(args) -> int:
+    from ..io.rundir import RunWriter
+    from ..runner import stream
+
+    scene, out = scene_and_out(args)
+    if scene is None:
+        return 2
+    writer = RunWriter(out, scene.model_dump(mode="json"))
+    bar = ProgressBar(sys.stderr.isatty() and not args.quiet)
+    summary = {}
+    try:
+        for fr in stream(scene):
+            if fr.kind == "progress":
+                bar.update(fr.data)
+            elif fr.kind == "done":
+                summary = fr.data
+            writer.add(fr)
+    except KeyboardInterrupt:
+        bar.close()
+        writer.finish({"ok": False, "stop_reason": "interrupted"})
+        return _fail("interrupted; partial results are in " + str(out), 130)
+    bar.close()
+    msg = summary.get("message")
+    if not args.quiet:
+        print(f"{scene.name}: {summary['stop_reason']} after {summary['wall_s']:.1f} s, "
+              f"N {summary['n_initial']} -> {summary['n_final']}, t* = "
+              f"{summary['t_star_end']:.4g}; results in {out}")
+    if msg:
+        print(f"foamlab: {msg}", file=sys.stderr)
+    return 0 if summary.get("ok", False) else 1
+
+
+def register(sub) -> None:
+    r = sub.add_parser("run", help="run a scene and write its results to a folder")
+    r.add_argument("scene", nargs="?", help="scene JSON file")
+    r.add_argument("--preset", help="run a named preset instead of a file")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or final line")
+    r.set_defaults(func=cmd_run)

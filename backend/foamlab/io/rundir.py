@@ -1,4 +1,5 @@
-"""The run folder format shared by the CLI and the service's archive (SPEC §6).
+"""The run folder format shared by the CLI and the service's archive (SPEC §6): its writer
+(:class:`RunWriter`) and its reader (:class:`RunFolder`).
 
 ``series.csv`` (SPEC §2 columns, first row t = 0), ``summary.json``, ``gstar.json`` (if
 probed), ``scene.json``, ``snapshots/snapshot_KKKK.npz`` and ``radius_pdf.json`` (if asked).
@@ -15,6 +16,17 @@ from pathlib import Path
 import numpy as np
 
 from ..engine.observables import SERIES_COLUMNS
+
+SERIES_CSV = "series.csv"
+SUMMARY_JSON = "summary.json"
+SCENE_JSON = "scene.json"
+GSTAR_JSON = "gstar.json"
+RADIUS_PDF_JSON = "radius_pdf.json"
+SNAPSHOTS = "snapshots"
+
+
+def snapshot_name(index: int) -> str:
+    return f"snapshot_{index:04d}.npz"
 
 
 def _jsonable(v):
@@ -45,9 +57,9 @@ class RunWriter:
     def __init__(self, out: Path, scene_json: dict):
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "snapshots").mkdir(exist_ok=True)
-        (self.out / "scene.json").write_text(dumps(scene_json, indent=2))
-        self._csv = open(self.out / "series.csv", "w", newline="")  # noqa: SIM115
+        (self.out / SNAPSHOTS).mkdir(exist_ok=True)
+        (self.out / SCENE_JSON).write_text(dumps(scene_json, indent=2))
+        self._csv = open(self.out / SERIES_CSV, "w", newline="")  # noqa: SIM115
         self._w = csv.writer(self._csv)
         self._w.writerow(SERIES_COLUMNS)
         self.spectra: list[dict] = []
@@ -60,24 +72,84 @@ class RunWriter:
             self._csv.flush()
         elif kind == "snapshot":
             arrays = {k: np.asarray(v) for k, v in d.items() if k != "radius_pdf"}
-            np.savez_compressed(self.out / "snapshots" / f"snapshot_{d['index']:04d}.npz",
-                                **arrays)
+            np.savez_compressed(self.out / SNAPSHOTS / snapshot_name(d["index"]), **arrays)
             if "radius_pdf" in d:
                 self.pdfs.append({"t": d["t"], "t_star": d["t_star"], **d["radius_pdf"]})
         elif kind == "gstar":
             self.spectra.append(d)
-            (self.out / "gstar.json").write_text(dumps(self.spectra, indent=1))
+            (self.out / GSTAR_JSON).write_text(dumps(self.spectra, indent=1))
         elif kind == "done":
             self.finish(d)
 
     def finish(self, summary: dict) -> None:
         self._csv.close()
         if self.pdfs:
-            (self.out / "radius_pdf.json").write_text(dumps(self.pdfs))
-        (self.out / "summary.json").write_text(dumps(summary, indent=2))
+            (self.out / RADIUS_PDF_JSON).write_text(dumps(self.pdfs))
+        (self.out / SUMMARY_JSON).write_text(dumps(summary, indent=2))
+
+
+def read_csv_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of a CSV file with a header row, as text cells (the one CSV reader of run
+    folders and of study tables)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _number(text: str | None) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return math.nan
 
 
 def read_series_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return {c: np.array([float(r[c]) for r in rows]) for c in SERIES_COLUMNS}
+    """Every column of a ``series.csv`` as a float array (NaN where a cell is not a number);
+    ``{}`` for a file without rows."""
+    rows = read_csv_rows(path)
+    if not rows:
+        return {}
+    return {c: np.array([_number(r[c]) for r in rows]) for c in rows[0]}
+
+
+class RunFolderError(ValueError):
+    """A folder that is not a readable run folder (the message says why)."""
+
+
+class RunFolder:
+    """Reads a run folder written by :class:`RunWriter` (``foamlab run --out DIR``)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise RunFolderError(f"{self.path} is not a folder")
+        if not (self.path / SERIES_CSV).is_file():
+            raise RunFolderError(f"{self.path} has no {SERIES_CSV}: not a `foamlab run --out` "
+                                 "folder")
+
+    def _json(self, name: str, default):
+        p = self.path / name
+        if not p.is_file():
+            return default
+        try:
+            return json.loads(p.read_text())
+        except json.JSONDecodeError as exc:
+            raise RunFolderError(f"{p}: not valid JSON ({exc.msg})") from None
+
+    def series(self) -> dict[str, np.ndarray]:
+        return read_series_csv(self.path / SERIES_CSV)
+
+    def scene(self) -> dict:
+        return self._json(SCENE_JSON, {})
+
+    def summary(self) -> dict:
+        return self._json(SUMMARY_JSON, {})
+
+    def gstar(self) -> list[dict]:
+        return self._json(GSTAR_JSON, [])
+
+    def radius_pdfs(self) -> list[dict]:
+        return self._json(RADIUS_PDF_JSON, [])
+
+    def snapshot_files(self) -> list[Path]:
+        """The snapshot files, in index order."""
+        return sorted((self.path / SNAPSHOTS).glob("snapshot_*.npz"))

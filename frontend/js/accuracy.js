@@ -5,7 +5,7 @@
 // studies are reopened from /api/jobs/{id}/accuracy), or accuracy.csv from `foamlab accuracy`
 // opened in the browser (File API; nothing is uploaded).
 
-import { api, ApiError, el, fmtDuration, TERMINAL } from "./api.js";
+import { api, ApiError, el, followJob, fmtDuration, TERMINAL } from "./api.js";
 
 const FP = () => window.FoamPlots;
 const NUMERIC = new Set(["tol", "dt", "epsilon", "wall_s", "steps", "rejected", "evaluations",
@@ -240,49 +240,30 @@ export class Accuracy {
   connect() {
     const s = this.study;
     // events are replayed from the start (a study has few); rows are keyed by their index
-    const es = new EventSource(`/api/jobs/${s.id}/events${s.lastId ? `?after=${s.lastId}` : ""}`);
-    this.es = es;
-    const on = (kind, fn) => es.addEventListener(kind, (ev) => {
-      if (this.study !== s) return;
-      const eid = Number(ev.lastEventId);
-      if (Number.isFinite(eid) && eid > 0) {
-        if (eid <= s.lastId) return;
-        s.lastId = eid;
-      }
-      let d;
-      try { d = JSON.parse(ev.data); } catch { return; }
-      fn(d);
-      this.scheduleRender();
+    this.es = followJob(s.id, {
+      after: s.lastId,
+      onEvent: (lastId) => { s.lastId = lastId; this.scheduleRender(); },
+      onEnded: () => this.open(s.id), // ended while we were away: read the stored rows
+      handlers: {
+        status: (d) => { if (d.status) s.status = d.status; },
+        progress: (d) => { s.progress = d; if (!TERMINAL.has(s.status)) s.status = "running"; },
+        accuracy: (d) => { s.rows.set(d.index, fromLab(d.row)); },
+        done: (d) => {
+          s.done = true;
+          s.status = d.status || s.status;
+          s.summary = d;
+          if (s.status === "completed") s.progress = { ...(s.progress || {}), progress: 1 };
+          api.job(s.id).then((job) => {
+            if (this.study !== s) return;
+            s.status = job.status;
+            s.error = job.error;
+            s.message = job.message;
+            this.render();
+          }).catch(() => {});
+          this.onSubmitted(null);
+        },
+      },
     });
-    on("status", (d) => { if (d.status) s.status = d.status; });
-    on("progress", (d) => { s.progress = d; if (!TERMINAL.has(s.status)) s.status = "running"; });
-    on("accuracy", (d) => { s.rows.set(d.index, fromLab(d.row)); });
-    on("done", (d) => {
-      s.done = true;
-      s.status = d.status || s.status;
-      s.summary = d;
-      if (s.status === "completed") s.progress = { ...(s.progress || {}), progress: 1 };
-      es.close();
-      api.job(s.id).then((job) => {
-        if (this.study !== s) return;
-        s.status = job.status;
-        s.error = job.error;
-        s.message = job.message;
-        this.render();
-      }).catch(() => {});
-      this.onSubmitted(null);
-    });
-    es.onerror = () => {
-      if (this.study !== s || s.done) return;
-      api.job(s.id).then((job) => {
-        if (this.study !== s || s.done) return;
-        if (TERMINAL.has(job.status) && es.readyState === EventSource.CLOSED) {
-          this.open(s.id); // ended while we were away: read the stored rows
-        } else if (es.readyState === EventSource.CLOSED) {
-          setTimeout(() => { if (this.study === s && !s.done) this.connect(); }, 2000);
-        }
-      }).catch(() => {});
-    };
   }
 
   scheduleRender() {

@@ -100,3 +100,68 @@ export function fmtDuration(s) {
   if (m < 60) return `${m} min ${r} s`;
   return `${Math.floor(m / 60)} h ${m % 60} min`;
 }
+
+/**
+ * Follow a job's event stream (GET /api/jobs/{id}/events, SSE): the one follower of the
+ * dashboard. Each event id is handled once, in increasing order: ids at or below `after`, or
+ * replayed after a reconnect, are skipped, so nothing is counted twice.
+ *
+ * handlers: {kind: (data, id) => void}; a "done" event closes the stream after its handler.
+ * onEvent(lastId): after every handled event. onConnect(after): each time a stream opens
+ * (after = the id it resumes from). onOpen(): the connection is up. onEnded(job): the stream
+ * broke and the job is over without a "done" having come (the retry first gets 3 s to
+ * deliver what is missing). onJob(job): the job as the lab reports it whenever the stream
+ * broke. onLost(): the lab could not be asked; EventSource keeps retrying.
+ * A closed stream of a job still running is reopened after 2 s. Returns {close(), lastId}.
+ */
+export function followJob(id, { after = 0, handlers = {}, onEvent, onConnect, onOpen, onEnded,
+                                onJob, onLost } = {}) {
+  const f = { lastId: after, done: false, closed: false, es: null };
+  const finish = () => { f.done = true; if (f.es) f.es.close(); };
+  const connect = () => {
+    if (f.closed) return;
+    if (onConnect) onConnect(f.lastId);
+    const es = new EventSource(`/api/jobs/${id}/events${f.lastId > 0 ? `?after=${f.lastId}` : ""}`);
+    f.es = es;
+    for (const [kind, fn] of Object.entries(handlers)) {
+      es.addEventListener(kind, (ev) => {
+        if (f.closed || f.es !== es) return;
+        const eid = Number(ev.lastEventId);
+        if (Number.isFinite(eid) && eid > 0) {
+          if (eid <= f.lastId) return; // already seen (replayed after a reconnect)
+          f.lastId = eid;
+        }
+        let data;
+        try { data = JSON.parse(ev.data); } catch { return; }
+        if (kind === "done") finish();
+        fn(data, f.lastId);
+        if (onEvent) onEvent(f.lastId);
+      });
+    }
+    if (!handlers.done) es.addEventListener("done", () => finish());
+    es.onopen = () => { if (!f.closed && onOpen) onOpen(); };
+    es.onerror = () => {
+      if (f.closed || f.done || f.es !== es) return;
+      api.job(id).then((job) => {
+        if (f.closed || f.done || f.es !== es) return;
+        if (onJob) onJob(job);
+        const ended = () => { finish(); if (onEnded) onEnded(job); };
+        if (TERMINAL.has(job.status)) {
+          if (es.readyState !== EventSource.CLOSED) {
+            setTimeout(() => { if (!f.closed && !f.done && f.es === es) ended(); }, 3000);
+          } else {
+            ended();
+          }
+        } else if (es.readyState === EventSource.CLOSED) {
+          setTimeout(() => { if (!f.closed && !f.done && f.es === es) connect(); }, 2000);
+        }
+      }).catch(() => { if (!f.closed && onLost) onLost(); });
+    };
+  };
+  connect();
+  return {
+    close() { f.closed = true; if (f.es) f.es.close(); },
+    get lastId() { return f.lastId; },
+    get done() { return f.done; },
+  };
+}

@@ -3,9 +3,9 @@
 // Resume: every event has an increasing id. EventSource resends the last id itself
 // (Last-Event-ID) when a connection drops; across a page reload the data so far and the
 // last id are kept in sessionStorage, and the stream is reopened with ?after=<last id>.
-// Events at or below the last id seen are ignored, so nothing is counted twice.
+// The stream is followed by api.js's followJob (each event id handled once).
 
-import { api, downloadText, el, fmtDuration, gstarCsv, TERMINAL } from "./api.js";
+import { api, downloadText, el, followJob, fmtDuration, gstarCsv, TERMINAL } from "./api.js";
 
 const FP = () => window.FoamPlots;
 const STORE_KEY = "foamlab.live";
@@ -103,94 +103,71 @@ export class Live {
 
   connect() {
     const r = this.run;
-    const after = r.lastId;
-    if (after > 0) r.resumedFrom = after;
-    this.root.dataset.resumedFrom = after > 0 ? String(after) : "";
-    const es = new EventSource(`/api/jobs/${r.id}/events${after > 0 ? `?after=${after}` : ""}`);
-    this.es = es;
-    const on = (kind, fn) => es.addEventListener(kind, (ev) => {
-      if (this.run !== r) return;
-      const eid = Number(ev.lastEventId);
-      if (Number.isFinite(eid) && eid > 0) {
-        if (eid <= r.lastId) return; // already seen (replayed after a reconnect)
-        r.lastId = eid;
-      }
-      let data;
-      try {
-        data = JSON.parse(ev.data);
-      } catch {
-        return;
-      }
-      fn(data);
-      this.root.dataset.lastEventId = String(r.lastId);
-      this.scheduleRender();
-      this.save();
-    });
-    on("status", (d) => {
-      if (d.status) r.status = d.status;
-      if (d.stage) r.stage = d.stage;
-      if (d.error) r.error = d.error;
-    });
-    on("progress", (d) => {
-      r.progress = d;
-      r.progressAt = performance.now();
-      if (!TERMINAL.has(r.status)) r.status = "running";
-    });
-    on("series", (d) => {
-      const row = d.row || d;
-      for (const [k, v] of Object.entries(row)) (r.series[k] = r.series[k] || []).push(v);
-      r.rows += 1;
-    });
-    on("snapshot", (d) => {
-      if (d.radius_pdf) {
-        r.pdfs.push({ t: d.t, t_star: d.t_star, ...d.radius_pdf });
-        if (r.pdfs.length > 40) r.pdfs.splice(0, r.pdfs.length - 40);
-      }
-      if (d.encoding === "base64") {
-        if (this.snapChoice === "latest") this.snap = FP().decodeSnapshot(d);
-      } else if (this.snapChoice === "latest") {
-        this.fetchSnapshot(d.index); // too large to ride the stream: fetch it
-      }
-      this.addSnapOption(d.index, d.t_star, d.n);
-    });
-    on("gstar", (d) => { r.gstar.push(d); });
-    on("done", (d) => {
-      r.done = true;
-      r.summary = d;
-      r.status = d.status || (d.ok === false ? "failed" : "completed");
-      // progress events are throttled: the summary has the final numbers
-      const last = r.progress || {};
-      r.progress = { ...last, progress: r.status === "completed" ? 1 : (last.progress ?? 0),
-                     N: d.n_final ?? last.N, t_star: d.t_star_end ?? last.t_star,
-                     wall_s: d.wall_s ?? last.wall_s };
-      es.close();
-      this.afterEnd();
-    });
-    es.onopen = () => { this.$("live-message").textContent = this.messageText(); };
-    es.onerror = () => {
-      if (this.run !== r || r.done) return;
-      // EventSource retries by itself (sending Last-Event-ID); a stream that ended without
-      // 'done' (the job is over) or a closed one is checked against the job.
-      api.job(r.id).then((job) => {
-        if (this.run !== r) return;
+    this.es = followJob(r.id, {
+      after: r.lastId,
+      onConnect: (after) => {
+        if (after > 0) r.resumedFrom = after;
+        this.root.dataset.resumedFrom = after > 0 ? String(after) : "";
+      },
+      onEvent: (lastId) => {
+        r.lastId = lastId;
+        this.root.dataset.lastEventId = String(lastId);
+        this.scheduleRender();
+        this.save();
+      },
+      onOpen: () => { this.$("live-message").textContent = this.messageText(); },
+      // the stream broke: the job as the lab has it; over without a "done": end here
+      onJob: (job) => {
         if (TERMINAL.has(job.status)) {
           r.status = job.status;
           r.error = job.error;
-          if (es.readyState !== EventSource.CLOSED) {
-            // let the retry deliver any events still missing, then stop
-            setTimeout(() => { if (!r.done) { es.close(); r.done = true; this.afterEnd(); } }, 3000);
-          } else {
-            r.done = true;
-            this.afterEnd();
-          }
-        } else if (es.readyState === EventSource.CLOSED) {
-          setTimeout(() => { if (this.run === r && !r.done) this.connect(); }, 2000);
         }
         this.render();
-      }).catch(() => {
-        this.$("live-message").textContent = "Connection to the lab lost; retrying…";
-      });
-    };
+      },
+      onEnded: () => { r.done = true; this.afterEnd(); },
+      onLost: () => { this.$("live-message").textContent = "Connection to the lab lost; retrying…"; },
+      handlers: {
+        status: (d) => {
+          if (d.status) r.status = d.status;
+          if (d.stage) r.stage = d.stage;
+          if (d.error) r.error = d.error;
+        },
+        progress: (d) => {
+          r.progress = d;
+          r.progressAt = performance.now();
+          if (!TERMINAL.has(r.status)) r.status = "running";
+        },
+        series: (d) => {
+          const row = d.row || d;
+          for (const [k, v] of Object.entries(row)) (r.series[k] = r.series[k] || []).push(v);
+          r.rows += 1;
+        },
+        snapshot: (d) => {
+          if (d.radius_pdf) {
+            r.pdfs.push({ t: d.t, t_star: d.t_star, ...d.radius_pdf });
+            if (r.pdfs.length > 40) r.pdfs.splice(0, r.pdfs.length - 40);
+          }
+          if (d.encoding === "base64") {
+            if (this.snapChoice === "latest") this.snap = FP().decodeSnapshot(d);
+          } else if (this.snapChoice === "latest") {
+            this.fetchSnapshot(d.index); // too large to ride the stream: fetch it
+          }
+          this.addSnapOption(d.index, d.t_star, d.n);
+        },
+        gstar: (d) => { r.gstar.push(d); },
+        done: (d) => {
+          r.done = true;
+          r.summary = d;
+          r.status = d.status || (d.ok === false ? "failed" : "completed");
+          // progress events are throttled: the summary has the final numbers
+          const last = r.progress || {};
+          r.progress = { ...last, progress: r.status === "completed" ? 1 : (last.progress ?? 0),
+                         N: d.n_final ?? last.N, t_star: d.t_star_end ?? last.t_star,
+                         wall_s: d.wall_s ?? last.wall_s };
+          this.afterEnd();
+        },
+      },
+    });
     clearInterval(this.tick);
     this.tick = setInterval(() => this.renderProgress(), 1000);
   }

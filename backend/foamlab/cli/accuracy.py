@@ -1,45 +1,68 @@
 """``foamlab accuracy SCENE --out DIR``: a work–precision study of a scene
-(:mod:`foamlab.studies.accuracy`), written as accuracy.csv, accuracy.html and accuracy.json."""
+(:mod:`foamlab.studies.accuracy`), written as accuracy.csv, accuracy.html and accuracy.json.
+
+The options are parsed here (comma-separated numbers); their rules are those of
+:class:`foamlab.studies.accuracy.StudyParams`, reported with the option's name (exit 2)."""
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 
 from ..studies.accuracy import (
     DEFAULT_DTS,
     DEFAULT_REF_TOL,
     DEFAULT_TOLS,
-    accuracy_study,
+    StudyParams,
+    StudyParamsError,
+    run_study,
     write_csv,
-    write_figure,
+    write_page,
 )
 from .common import _fail, scene_and_out
 
+OPTIONS = {"tols": "--tols", "dts": "--dts", "ref_tol": "--ref-tol", "epsilons": "--epsilons",
+           "prepare": "--prepare"}
 
-def _float_list(text: str, option: str) -> list[float]:
+
+def _numbers(text: str | None, option: str) -> list[float] | None:
+    """Comma-separated numbers (None for an absent option); their ranges are
+    :class:`StudyParams`' business."""
+    if text is None:
+        return None
     try:
-        vals = [float(v) for v in text.split(",") if v.strip()]
+        return [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ValueError(f"{option}: expected comma-separated numbers, got {text!r}") from None
-    if not vals:
-        raise ValueError(f"{option}: give at least one value")
-    if any(not (math.isfinite(v) and v > 0) for v in vals):
-        raise ValueError(f"{option}: every value must be a positive number, got {text!r}")
-    return vals
+
+
+def _option_errors(exc: StudyParamsError) -> str:
+    """A parameter error in the words of the command line (``--tols: value 2: ...``)."""
+    out = []
+    for field, msg in exc.errors:
+        name, _, rest = field.partition("[")
+        where = f"value {int(rest.rstrip(']')) + 1}: " if rest else ""
+        out.append(f"{OPTIONS.get(name, name)}: {where}{msg}")
+    return "; ".join(out)
+
+
+def params_from_args(args) -> StudyParams:
+    """The study's parameters from the options; raises ValueError naming the option."""
+    ref = _numbers(args.ref_tol, "--ref-tol")
+    if len(ref) != 1:
+        raise ValueError("--ref-tol: give one value")
+    data = {"tols": _numbers(args.tols, "--tols"), "dts": _numbers(args.dts, "--dts"),
+            "ref_tol": ref[0], "epsilons": _numbers(args.epsilons, "--epsilons") or None,
+            "prepare": args.prepare}
+    try:
+        return StudyParams.parse(data)
+    except StudyParamsError as exc:
+        raise ValueError(_option_errors(exc)) from None
 
 
 def cmd_accuracy(args) -> int:
     try:
-        tols = _float_list(args.tols, "--tols")
-        dts = _float_list(args.dts, "--dts") if args.dts.strip() else []
-        ref_tol = _float_list(args.ref_tol, "--ref-tol")
-        if len(ref_tol) != 1:
-            raise ValueError("--ref-tol: give one value")
-        eps = _float_list(args.epsilons, "--epsilons") if args.epsilons else None
-        if ref_tol[0] >= min(tols):
-            raise ValueError("--ref-tol: must be tighter than every value of --tols")
+        params = params_from_args(args)
     except ValueError as exc:
         return _fail(str(exc))
     scene, out = scene_and_out(args)
@@ -51,17 +74,18 @@ def cmd_accuracy(args) -> int:
             print(f"[{d['done']}/{d['total']}] {d['label']}", file=sys.stderr, flush=True)
 
     try:
-        rows = accuracy_study(scene, tols, dts, ref_tol[0], eps, report, prepare=args.prepare)
+        outcome = run_study(scene, params, progress=report)
     except ValueError as exc:
         return _fail(str(exc))
     except RuntimeError as exc:
         return _fail(str(exc), 1)
+    rows = outcome.rows
     out.mkdir(parents=True, exist_ok=True)
     write_csv(rows, out / "accuracy.csv")
-    write_figure(rows, out / "accuracy.html", f"{scene.name}: error vs wall time")
+    write_page(rows, out / "accuracy.html", f"{scene.name}: error vs wall time")
     (out / "accuracy.json").write_text(json.dumps(
-        {"scene": scene.model_dump(mode="json"), "ref_tol": ref_tol[0], "rows": rows},
-        indent=1, default=str))
+        {"scene": scene.model_dump(mode="json"), "ref_tol": params.ref_tol,
+         "params": params.model_dump(), "rows": rows}, indent=1, default=str))
     if not args.quiet:
         for r in rows:
             print(f"{r['method']:5s} tol={r['tol'] or '':<8} dt={r['dt'] or '':<6} "

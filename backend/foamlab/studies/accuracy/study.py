@@ -30,55 +30,64 @@ Choices (docs/accuracy.md explains them with measurements):
   reached; every run records its removal events, a step at a time).
 - A run that fails (an unstable ``euler`` step size, the pc2 step floor, any exception) is
   recorded with NaN errors and a note; the study continues.
+- The runs are observed through the engine's per-step hook (``Simulation.frames(on_step=...)``)
+  and cancelled through its stop path (the hook returns true: stop_reason "cancelled"); the study
+  never reads engine internals.
 
-The function is free of CLI concerns (``foamlab accuracy`` is :mod:`foamlab.cli.accuracy`).
+Parameters: :mod:`.params` (one model for the function, the CLI and the HTTP route); the
+rows' columns and CSV: :mod:`.table`; the HTML page: :mod:`.page`; ``foamlab accuracy`` is
+:mod:`foamlab.cli.accuracy`.
 """
 
 from __future__ import annotations
 
-import copy
-import csv
 import math
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
+from dataclasses import dataclass, field
 
 import numpy as np
 
-DEFAULT_TOLS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
-DEFAULT_DTS = (0.3, 0.1, 0.03, 0.01)
-DEFAULT_REF_TOL = 1e-10
-ERROR_COLUMNS = ("err_mean_R", "err_N", "err_z")
-EXTRA_ERROR_COLUMNS = ("err_mean_R_same_N", "dt_star_removal")
-COLUMNS = ("method", "tol", "dt", "epsilon", "role", "wall_s", "steps", "rejected",
-           "evaluations", "n_final", "t_star_end", "grid_points", "stop_reason", "ok",
-           *ERROR_COLUMNS, *EXTRA_ERROR_COLUMNS, "note")
+from ...scene import Scene, load_scene
+from ...scene.schema import Probes, Until
+from .params import StudyParams
+from .table import ERROR_COLUMNS, EXTRA_ERROR_COLUMNS
+
+DENSE_KEYS = ("t_star", "N", "mean_R", "z")
 
 
 class StudyCancelled(Exception):
-    """Raised out of :func:`accuracy_study` when its ``should_stop`` says so."""
+    """Raised out of :func:`accuracy_study` once its ``should_stop`` said so (the runs
+    themselves stop through the engine's stop path, stop_reason "cancelled")."""
 
 
-def _stopper(should_stop: Callable[[], bool] | None, every: float = 0.05):
-    """A poll that raises :class:`StudyCancelled` once ``should_stop()`` is true; it calls
-    ``should_stop`` at most every ``every`` seconds (the runs poll after every step)."""
+@dataclass
+class StudyOutcome:
+    """What :func:`run_study` returns: the rows finished, and whether the study was
+    cancelled (then ``rows`` holds those finished before)."""
+
+    rows: list[dict] = field(default_factory=list)
+    cancelled: bool = False
+
+
+def _throttled(should_stop: Callable[[], bool] | None, every: float = 0.05):
+    """``should_stop`` called at most every ``every`` seconds; once true, true for good."""
     if should_stop is None:
         return None
-    last = [0.0]
+    state = {"last": 0.0, "stop": False}
 
     def poll() -> bool:
         now = time.perf_counter()
-        if now - last[0] >= every:
-            last[0] = now
-            if should_stop():
-                raise StudyCancelled("cancelled by request")
-        return False
+        if not state["stop"] and now - state["last"] >= every:
+            state["last"] = now
+            state["stop"] = bool(should_stop())
+        return state["stop"]
 
     return poll
 
 
 # -- preparation ---------------------------------------------------------------------------
-def _gas_stage_index(scene) -> int | None:
+def _gas_stage_index(scene: Scene) -> int | None:
     from ...engine.effects import REGISTRY
 
     for k, st in enumerate(scene.stages):
@@ -87,7 +96,7 @@ def _gas_stage_index(scene) -> int | None:
     return None
 
 
-def study_scene_errors(scene) -> list[tuple[str, str]]:
+def study_scene_errors(scene: Scene) -> list[tuple[str, str]]:
     """Why a (valid) scene cannot be studied, as ``(field, reason)`` pairs; empty if it can."""
     errs = []
     if _gas_stage_index(scene) is None:
@@ -98,120 +107,116 @@ def study_scene_errors(scene) -> list[tuple[str, str]]:
 
 
 def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
-                        ) -> tuple[dict, dict]:
+                        ) -> tuple[Scene, dict]:
     """The scene the study's runs start from, and a description of the preparation.
 
     The stages before the first gas-exchanging stage run once (scene's own integrator); the
-    returned scene has the prepared state as its explicit ``initial`` and only the remaining
-    stages. ``<R_in>`` is unchanged (preparation moves no gas). Scenes without a preparation
-    (or whose preparation leaves a sheared box) are returned as they are. ``should_stop``
-    is polled between chunks of the preparation run (:class:`StudyCancelled` when true).
+    returned scene has the prepared state as its explicit ``initial`` (n, phi, dim and radius
+    then follow from it) and only the remaining stages. ``<R_in>`` is unchanged (preparation
+    moves no gas). Scenes without a preparation (or whose preparation leaves a sheared box)
+    are returned as they are. ``should_stop`` is polled after every step (the engine's
+    per-step hook; a true answer stops it); a cancelled preparation has ``info["cancelled"]``
+    true.
     """
     from ...engine.geometry import wrap_positions
     from ...engine.simulation import Simulation
-    from ...scene import load_scene
 
     sc = load_scene(scene)
-    data = sc.model_dump(mode="json")
     k = _gas_stage_index(sc)
     if not k:  # no gas stage, or it is the first stage: nothing to share
-        return data, {"prepared": False, "wall_s": 0.0}
-    prep = copy.deepcopy(data)
-    prep["stages"] = data["stages"][:k]
-    prep["probes"] = {}
-    prep["output"] = {**data["output"], "snapshots": 0}
-    sim = Simulation(load_scene(prep))
+        return sc, {"prepared": False, "wall_s": 0.0}
+    prep = sc.model_copy(update={"stages": sc.stages[:k], "probes": Probes(),
+                                 "output": sc.output.model_copy(update={"snapshots": 0})})
+    sim = Simulation(prep)
     t0 = time.perf_counter()
-    poll = _stopper(should_stop)
-    for fr in sim.frames(should_stop=poll):
+    stop = (lambda _step: should_stop()) if should_stop is not None else None
+    for fr in sim.frames(on_step=stop):
+        if fr.kind == "done" and fr.data["stop_reason"] == "cancelled":
+            return sc, {"prepared": False, "wall_s": time.perf_counter() - t0,
+                        "cancelled": True}
         if fr.kind == "done" and not fr.data["ok"]:
             raise RuntimeError(f"preparation failed: {fr.data['message']}")
     wall = time.perf_counter() - t0
     st = sim.state
     if st.tilt != 0.0:
-        return data, {"prepared": False, "wall_s": 0.0, "note": "sheared preparation"}
-    out = copy.deepcopy(data)
-    for key in ("n", "phi", "dim", "radius"):
-        out.pop(key, None)
-    out["initial"] = {"box": st.box.tolist(),
-                      "positions": wrap_positions(st.x, st.box, 0.0).tolist(),
-                      "radii": st.rad.tolist()}
-    out["stages"] = data["stages"][k:]
-    out["name"] = f"{data['name']} (prepared)"
+        return sc, {"prepared": False, "wall_s": 0.0, "note": "sheared preparation"}
+    # validated anew: n, phi and dim follow the explicit initial state (Scene._from_initial)
+    rest = sc.model_dump(exclude={"n", "phi", "dim", "radius", "initial", "stages", "name"})
+    out = Scene.model_validate({
+        **rest, "name": f"{sc.name} (prepared)", "stages": sc.stages[k:],
+        "initial": {"box": st.box.tolist(), "positions": wrap_positions(st.x, st.box, 0.0)
+                    .tolist(), "radii": st.rad.tolist()}})
     info = {"prepared": True, "wall_s": wall, "n": st.n,
             "stages": [s["stop"] for s in sim.stage_reports]}
     return out, info
 
 
 # -- runs ----------------------------------------------------------------------------------
-def _variant(base: dict, integrator: dict, epsilon: float | None = None) -> dict:
-    sc = copy.deepcopy(base)
-    sc["integrator"] = {**sc.get("integrator", {}), "dt": None, **integrator}
+def _variant(base: Scene, integrator: dict, epsilon: float | None = None) -> Scene:
+    """``base`` with another integrator (``dt`` cleared unless given), optionally another
+    epsilon, no probes, no snapshots and no radius PDF."""
+    update = {"integrator": base.integrator.model_copy(update={"dt": None, **integrator}),
+              "probes": Probes(),
+              "output": base.output.model_copy(update={"snapshots": 0, "radius_pdf": None})}
     if epsilon is not None:
-        sc.setdefault("physics", {})["epsilon"] = float(epsilon)
-    sc["probes"] = {}
-    sc["output"] = {**sc.get("output", {}), "snapshots": 0, "radius_pdf": None}
-    return sc
+        update["physics"] = base.physics.model_copy(update={"epsilon": float(epsilon)})
+    return base.model_copy(update=update)
 
 
-def _run(scene: dict, record_states: bool = False, poll: Callable[[], bool] | None = None,
+def _run(scene: Scene, record_states: bool = False,
+         should_stop: Callable[[], bool] | None = None,
          run_progress: Callable[[dict], None] | None = None) -> dict:
     """Run a scene; returns its series rows, removal events, summary and wall time, or the
-    failure (``ok`` false, ``note`` says why).
+    failure (``ok`` false, ``note`` says why); ``cancelled`` when ``should_stop`` stopped it.
 
     ``events`` lists ``(t*, N before, N after)`` for every step that removed bubbles.
     With ``record_states`` (a run that others are compared with), ``dense`` also holds
-    ``t_star``, ``N``, ``mean_R``, ``z`` after every accepted step. ``poll`` (from
-    :func:`_stopper`) runs after every step and raises :class:`StudyCancelled` to stop;
-    ``run_progress`` gets the engine's progress frame data at most every 0.25 s.
+    ``t_star``, ``N``, ``mean_R``, ``z`` after every accepted step. Both come from the
+    engine's per-step hook (``frames(on_step=...)``), which also polls ``should_stop`` (a
+    true answer stops the run, stop_reason "cancelled"); ``run_progress`` gets the engine's
+    progress frame data (one per chunk, about every 0.25 s).
     """
-    from ...engine.observables import observe
     from ...engine.simulation import Simulation
-    from ...scene import load_scene
 
     rows, dense, events, summary = [], [], [], {}
-    t0 = last_tick = time.perf_counter()
+    t0 = time.perf_counter()
     try:
-        sim = Simulation(load_scene(scene))
+        sim = Simulation(scene)
         n_last = sim.state.n
-        for fr in sim.frames(chunk_seconds=0.0):  # a progress frame after every step
+
+        def on_step(step) -> bool:
+            nonlocal n_last
+            if step.n != n_last:
+                events.append((step.t_star, n_last, step.n))
+                n_last = step.n
+            if record_states:
+                r = step.observe()
+                dense.append((r["t_star"], r["N"], r["mean_R"], r["z"]))
+            return should_stop is not None and should_stop()
+
+        for fr in sim.frames(on_step=on_step):
             if fr.kind == "series":
                 r = fr.data["row"]
                 rows.append(r)
                 if record_states:
                     dense.append((r["t_star"], r["N"], r["mean_R"], r["z"]))
-            elif fr.kind == "progress":
-                if poll is not None:
-                    poll()
-                if run_progress is not None:
-                    now = time.perf_counter()
-                    if now - last_tick >= 0.25:
-                        last_tick = now
-                        run_progress(fr.data)
-                n = sim.state.n
-                if n != n_last:
-                    events.append((sim.t_star(), n_last, n))
-                    n_last = n
-                if record_states:
-                    r = observe(sim.state, sim.pairs, sim.consts, sim.t_star())
-                    dense.append((r["t_star"], r["N"], r["mean_R"], r["z"]))
+            elif fr.kind == "progress" and run_progress is not None:
+                run_progress(fr.data)
             elif fr.kind == "done":
                 summary = fr.data
-    except StudyCancelled:
-        raise
     except Exception as exc:  # noqa: BLE001 - any failure becomes a recorded row
         return {"ok": False, "wall_s": time.perf_counter() - t0, "series": None,
-                "dense": None, "events": None, "summary": {},
+                "dense": None, "events": None, "summary": {}, "cancelled": False,
                 "note": f"{type(exc).__name__}: {exc}"}
     wall = time.perf_counter() - t0
-    keys = ("t_star", "N", "mean_R", "z")
-    series = {k: np.array([r[k] for r in rows], dtype=float) for k in keys}
+    series = {k: np.array([r[k] for r in rows], dtype=float) for k in DENSE_KEYS}
     finite = all(np.all(np.isfinite(v)) for v in series.values())
     out = {"wall_s": wall, "series": series, "events": events, "summary": summary,
-           "dense": None, "note": summary.get("message") or ""}
+           "dense": None, "note": summary.get("message") or "",
+           "cancelled": summary.get("stop_reason") == "cancelled"}
     if record_states:
         d = np.array(dense, dtype=float).reshape(-1, 4)
-        out["dense"] = {k: d[:, c] for c, k in enumerate(keys)}
+        out["dense"] = {k: d[:, c] for c, k in enumerate(DENSE_KEYS)}
         finite = finite and bool(np.all(np.isfinite(d)))
         out["note"] = (out["note"] + "; " if out["note"] else "") + \
             "state observed after every step (its wall time includes that)"
@@ -314,76 +319,78 @@ def _row(method, tol, dt, epsilon, role, r, errs) -> dict:
     return row
 
 
-def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
-                   dts: Sequence[float] = DEFAULT_DTS, ref_tol: float = DEFAULT_REF_TOL,
-                   epsilons: Sequence[float] | None = None,
-                   progress: Callable[[dict], None] | None = None, *,
-                   prepare: str = "shared", eps_tol: float | None = None,
-                   should_stop: Callable[[], bool] | None = None,
-                   on_row: Callable[[int, dict], None] | None = None,
-                   run_progress: Callable[[dict], None] | None = None) -> list[dict]:
-    """Work–precision study of ``scene`` (dict, JSON text or Scene); returns one dict per run.
+def _plan(params: StudyParams, eps_tol: float) -> list[tuple]:
+    """The runs, in order: ``(method, tol, dt, epsilon, role)``."""
+    plan = [("pc2", params.ref_tol, None, None, "reference")]
+    plan += [("pc2", t, None, None, "tol") for t in params.tols]
+    plan += [("euler", None, d, None, "dt") for d in params.dts]
+    plan += [("pc2", eps_tol, None, e, "epsilon") for e in sorted(params.epsilons or [])]
+    return plan
+
+
+def _warm_up(base: Scene) -> None:
+    """Five steps per stage (loads the compiled kernels), so the first timed run is not
+    penalised."""
+    warm = _variant(base, {"method": "pc2", "tol": base.integrator.tol})
+    stages = [st.model_copy(update={"until": Until(steps=5)}) for st in warm.stages]
+    _run(warm.model_copy(update={"stages": stages}))
+
+
+def run_study(scene, params: StudyParams | None = None, *,
+              progress: Callable[[dict], None] | None = None, eps_tol: float | None = None,
+              should_stop: Callable[[], bool] | None = None,
+              on_row: Callable[[int, dict], None] | None = None,
+              run_progress: Callable[[dict], None] | None = None) -> StudyOutcome:
+    """Work–precision study of ``scene`` (dict, JSON text or Scene) with ``params``
+    (:class:`StudyParams`, default values if None); one row per run (columns of
+    :data:`.table.COLUMNS`).
 
     Runs: the reference (``pc2`` at ``ref_tol``, ``role = "reference"``, zero error by
     construction), ``pc2`` at each of ``tols``, ``euler`` at each of ``dts``, and, if
-    ``epsilons`` is given, ``pc2`` at ``eps_tol`` (default: the smallest of ``tols``) for each
-    epsilon; the epsilon runs are compared with the run at the smallest epsilon (the
-    quasistatic proxy, ``role = "epsilon_reference"``) and show how far the scene's epsilon is
-    from the quasistatic limit. Errors (columns ``err_mean_R``, ``err_N``, ``err_z``) are the
-    largest relative deviations over the common t* grid (module docstring); failed runs have
-    NaN errors and a ``note``. ``wall_s`` is the run's wall time (the shared preparation
-    excluded). ``progress`` receives ``{"done", "total", "label"}`` before each run.
+    ``epsilons`` is given, ``pc2`` at ``eps_tol`` (default: the smallest of ``tols`` and the
+    scene's tol) for each epsilon; the epsilon runs are compared with the run at the smallest
+    epsilon (the quasistatic proxy, ``role = "epsilon_reference"``) and show how far the
+    scene's epsilon is from the quasistatic limit. Errors (columns ``err_mean_R``, ``err_N``,
+    ``err_z``) are the largest relative deviations over the common t* grid (module
+    docstring); failed runs have NaN errors and a ``note``. ``wall_s`` is the run's wall time
+    (the shared preparation excluded). ``progress`` receives ``{"done", "total", "label"}``
+    before each run.
 
-    For a service (all optional; without them the study runs as before):
-    ``should_stop`` is polled during the preparation and after every step of every run
-    (at most every 0.05 s); once it returns true the study raises :class:`StudyCancelled`
-    (the rows finished so far have gone to ``on_row``). ``on_row(index, row)`` receives each
-    row as soon as it is known: the reference and tol/dt rows after their run, the epsilon
-    rows together at the end (they are compared with the smallest-epsilon run).
-    ``run_progress`` receives the running run's engine progress data (``progress`` 0..1 of
-    that run, ``t_star``, ``N``, ...) at most every 0.25 s.
+    For a service (all optional): ``should_stop`` is polled before every run and after every
+    step of the preparation and of every run (through the engine's per-step hook, at most
+    every 0.05 s); once it returns true the running run stops with stop_reason "cancelled"
+    and the study returns with ``cancelled`` set. ``on_row(index, row)`` receives each row
+    as soon as it is known: the reference and tol/dt rows after their run, the epsilon rows
+    together at the end (they are compared with the smallest-epsilon run). ``run_progress``
+    receives the running run's engine progress data (``progress`` 0..1 of that run,
+    ``t_star``, ``N``, ...) about every 0.25 s. Raises ValueError for a scene that cannot be
+    studied, RuntimeError when the preparation or the reference run fails.
     """
-    from ...scene import load_scene
-
-    tols = [float(t) for t in tols]
-    dts = [float(d) for d in dts]
-    eps_list = sorted({float(e) for e in epsilons}) if epsilons else []
-    for name, vals in (("tols", tols), ("dts", dts), ("epsilons", eps_list),
-                       ("ref_tol", [ref_tol])):
-        if any(not (math.isfinite(v) and v > 0) for v in vals):
-            raise ValueError(f"{name}: every value must be a positive number")
-    if prepare not in ("shared", "each"):
-        raise ValueError("prepare: 'shared' or 'each'")
+    params = params if params is not None else StudyParams()
     sc = load_scene(scene)
-    for field, msg in study_scene_errors(sc):
-        raise ValueError(f"{field}: {msg}")
+    for fld, msg in study_scene_errors(sc):
+        raise ValueError(f"{fld}: {msg}")
     dt_star = sc.output.series_dt_star
-    poll = _stopper(should_stop)
-    if prepare == "shared":
-        base, _info = prepare_study_scene(sc, should_stop)
+    poll = _throttled(should_stop)
+    outcome = StudyOutcome()
+    if params.prepare == "shared":
+        base, info = prepare_study_scene(sc, poll)
+        if info.get("cancelled"):
+            outcome.cancelled = True
+            return outcome
     else:
-        base = sc.model_dump(mode="json")
+        base = sc
     epsilon0 = float(sc.physics.epsilon)
-    eps_tol = float(eps_tol) if eps_tol is not None else min(tols + [sc.integrator.tol])
-
-    plan = [("pc2", ref_tol, None, None, "reference")]
-    plan += [("pc2", t, None, None, "tol") for t in tols]
-    plan += [("euler", None, d, None, "dt") for d in dts]
-    plan += [("pc2", eps_tol, None, e, "epsilon") for e in eps_list]
+    eps_tol = float(eps_tol) if eps_tol is not None else \
+        min([*params.tols, sc.integrator.tol])
+    plan = _plan(params, eps_tol)
     total = len(plan)
-
-    # warm-up (loads the compiled kernels), so the first timed run is not penalised
-    warm = _variant(base, {"method": "pc2", "tol": sc.integrator.tol})
-    for st in warm["stages"]:
-        st["until"] = {"steps": 5}
-    _run(warm, poll=poll)
-
-    rows: list[dict] = []
+    _warm_up(base)
 
     def add(row: dict) -> None:
-        rows.append(row)
+        outcome.rows.append(row)
         if on_row is not None:
-            on_row(len(rows) - 1, row)
+            on_row(len(outcome.rows) - 1, row)
 
     ref = None
     eps_runs: list[tuple[float, dict]] = []
@@ -396,11 +403,17 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
         integ = {"method": method, "tol": tol} if method == "pc2" else \
             {"method": "euler", "dt": dt}
         dense = role == "reference" or (role == "epsilon" and not eps_runs)
-        r = _run(_variant(base, integ, eps), record_states=dense, poll=poll,
+        if poll is not None and poll():
+            outcome.cancelled = True
+            return outcome
+        r = _run(_variant(base, integ, eps), record_states=dense, should_stop=poll,
                  run_progress=run_progress)
+        if r["cancelled"]:
+            outcome.cancelled = True
+            return outcome
         if role == "reference":
             if not r["ok"]:
-                raise RuntimeError(f"the reference run (pc2 tol={ref_tol:g}) failed: {r['note']}")
+                raise RuntimeError(f"the reference run (pc2 tol={tol:g}) failed: {r['note']}")
             ref = r
         if role == "epsilon":
             eps_runs.append((eps, r))
@@ -420,54 +433,27 @@ def accuracy_study(scene, tols: Sequence[float] = DEFAULT_TOLS,
             add(_row("pc2", eps_tol, None, eps, role, r, errs))
     if progress is not None:
         progress({"done": total, "total": total, "label": "done"})
-    return rows
+    return outcome
 
 
-# -- outputs -------------------------------------------------------------------------------
-def write_csv(rows: list[dict], path: Path) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(COLUMNS))
-        w.writeheader()
-        for r in rows:
-            w.writerow({c: ("" if r.get(c) is None else r.get(c)) for c in COLUMNS})
-
-
-def figure(rows: list[dict], title: str = "work–precision"):
-    """Plotly figure: error versus wall time (log–log), one panel per measure (the three
-    quantised series errors and the removal-time shift). Zero errors cannot be shown on a
-    log axis and are left out (the CSV has them)."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
-    panels = [("err_mean_R", "⟨R⟩(t*): max relative error"),
-              ("err_N", "N(t*): max relative error"),
-              ("err_z", "z(t*): max relative error"),
-              ("dt_star_removal", "removal times: max shift in t*")]
-    fig = make_subplots(rows=1, cols=len(panels), subplot_titles=[t for _, t in panels],
-                        horizontal_spacing=0.05)
-    groups = [("pc2 (tol)", "tol", "tol", "#1f77b4", "circle"),
-              ("euler (dt)", "dt", "dt", "#d62728", "square"),
-              ("ε (vs smallest ε)", "epsilon", "epsilon", "#2ca02c", "diamond")]
-    for k, (col, _) in enumerate(panels):
-        for name, role, key, color, symbol in groups:
-            sel = [r for r in rows if r["role"] == role and r["ok"]
-                   and r.get(col) is not None and np.isfinite(r[col]) and r[col] > 0]
-            if not sel:
-                continue
-            fig.add_trace(go.Scatter(
-                x=[r["wall_s"] for r in sel], y=[r[col] for r in sel],
-                mode="lines+markers+text", name=name, legendgroup=name, showlegend=(k == 0),
-                line={"color": color}, marker={"symbol": symbol, "size": 8},
-                text=[f"{r[key]:g}" for r in sel], textposition="top center",
-                textfont={"size": 9},
-                hovertemplate=f"{key}=%{{text}}<br>wall %{{x:.3g}} s<br>%{{y:.3g}}"
-                              "<extra></extra>"), row=1, col=k + 1)
-        fig.update_xaxes(type="log", title_text="wall time [s]", row=1, col=k + 1)
-        fig.update_yaxes(type="log", exponentformat="power", row=1, col=k + 1)
-    fig.update_layout(title=title, width=1500, height=480, template="plotly_white",
-                      legend={"orientation": "h", "y": -0.22}, font={"size": 11})
-    return fig
-
-
-def write_figure(rows: list[dict], path: Path, title: str) -> None:
-    figure(rows, title).write_html(str(path), include_plotlyjs=True, full_html=True)
+def accuracy_study(scene, tols: Sequence[float] | None = None,
+                   dts: Sequence[float] | None = None, ref_tol: float | None = None,
+                   epsilons: Sequence[float] | None = None,
+                   progress: Callable[[dict], None] | None = None, *,
+                   prepare: str = "shared", eps_tol: float | None = None,
+                   should_stop: Callable[[], bool] | None = None,
+                   on_row: Callable[[int, dict], None] | None = None,
+                   run_progress: Callable[[dict], None] | None = None) -> list[dict]:
+    """:func:`run_study` with the parameters as arguments (None: the default); returns the
+    rows. Bad parameters raise :class:`.params.StudyParamsError` (a ValueError naming the
+    field); a cancelled study raises :class:`StudyCancelled` (the rows finished so far have
+    gone to ``on_row``)."""
+    given = {"tols": tols, "dts": dts, "ref_tol": ref_tol, "prepare": prepare,
+             "epsilons": list(epsilons) if epsilons else None}
+    params = StudyParams.parse({k: (list(v) if isinstance(v, tuple) else v)
+                                for k, v in given.items() if v is not None})
+    outcome = run_study(scene, params, progress=progress, eps_tol=eps_tol,
+                        should_stop=should_stop, on_row=on_row, run_progress=run_progress)
+    if outcome.cancelled:
+        raise StudyCancelled("cancelled by request")
+    return outcome.rows

@@ -4,19 +4,16 @@
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import math
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import PlainTextResponse
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field
 
-from foamlab.scene import format_loc
 from foamlab.studies import accuracy as study
+from foamlab.studies.accuracy import StudyParams, StudyParamsError
 
 from ...manager import QueueFull
 from ...schemas import AccuracyPublic, JobPublic
@@ -25,80 +22,43 @@ from .jobs import BadBody, _scene_from, parse_json_body
 
 router = APIRouter(tags=["accuracy"])
 
-MAX_TOLS = 12
-MAX_DTS = 12
-MAX_EPSILONS = 8
-
-
-class AccuracyRequest(BaseModel):
-    """The body of ``POST /api/accuracy`` (unknown keys are rejected)."""
-
-    model_config = ConfigDict(extra="forbid", strict=True)
+class AccuracyRequest(StudyParams):
+    """The body of ``POST /api/accuracy``: the scene and the study's parameters
+    (:class:`foamlab.studies.accuracy.StudyParams`; unknown keys are rejected)."""
 
     scene: dict[str, Any] = Field(description="the scene to study (SPEC §5); it needs a "
                                               "gas-exchanging stage and output.series_dt_star")
-    tols: list[float] = Field(list(study.DEFAULT_TOLS), min_length=1, max_length=MAX_TOLS,
-                              description="pc2 tolerances (units of <R_in>), each in (0, 1)")
-    dts: list[float] = Field(list(study.DEFAULT_DTS), max_length=MAX_DTS,
-                             description="euler step sizes (mechanical time mu0/sigma0), "
-                                         "each in (0, 1000]; may be empty")
-    ref_tol: float = Field(study.DEFAULT_REF_TOL, description="reference pc2 tolerance, tighter "
-                                                        "than every value of tols")
-    epsilons: list[float] | None = Field(None, max_length=MAX_EPSILONS,
-                                         description="coarsening rates compared with the "
-                                                     "smallest (quasistatic error); optional")
-    prepare: Literal["shared", "each"] = "shared"
-
-
-def _check(req: AccuracyRequest) -> list[dict]:
-    errs = []
-
-    def bad(field: str, msg: str) -> None:
-        errs.append({"field": field, "msg": msg})
-
-    ranges = (("tols", req.tols, 1.0, "(0, 1)"), ("dts", req.dts, 1000.0, "(0, 1000]"),
-              ("epsilons", req.epsilons or [], 1.0, "(0, 1]"))
-    for name, vals, hi, text in ranges:
-        for k, v in enumerate(vals):
-            if not (math.isfinite(v) and 0.0 < v <= hi) or (name == "tols" and v >= hi):
-                bad(f"{name}[{k}]", f"must be a number in {text}")
-        if len(set(vals)) != len(vals):
-            bad(name, "values must be distinct")
-    if not (math.isfinite(req.ref_tol) and 0.0 < req.ref_tol < 1.0):
-        bad("ref_tol", "must be a number in (0, 1)")
-    elif req.tols and req.ref_tol >= min(req.tols):
-        bad("ref_tol", "must be tighter (smaller) than every value of tols")
-    if req.epsilons is not None and len(req.epsilons) == 1:
-        bad("epsilons", "give at least two values (each is compared with the smallest), "
-                        "or leave it out")
-    return errs
 
 
 def parse_study(data, max_n: int):
     """Validate a study body; returns (Scene, params) or raises :class:`BadBody` (422 with
-    every bad field, scene fields as ``scene.<path>``)."""
+    every bad field, scene fields as ``scene.<path>``). The parameters are validated strictly
+    (JSON: no strings for numbers, no booleans) and independently of the scene, so one answer
+    names every bad field of both."""
     if not isinstance(data, dict):
         raise BadBody(422, [{"field": "(body)", "msg": "send an object: {\"scene\": {...}, "
                                                       "\"tols\": [...], \"dts\": [...], ...}"}])
+    errs, params = [], None
     try:
-        req = AccuracyRequest.model_validate(data)
-    except ValidationError as exc:
-        raise BadBody(422, [{"field": format_loc(e["loc"]) if e["loc"] else "(body)",
-                             "msg": e["msg"]} for e in exc.errors()]) from None
-    errs = _check(req)
-    try:
-        scene = _scene_from(req.scene, max_n)
-    except BadBody as exc:
-        errs += [{"field": f"scene.{e['field']}" if e["field"] != "(scene)" else "scene",
-                  "msg": e["msg"]} for e in exc.detail]
-        scene = None
+        params = StudyParams.parse({k: v for k, v in data.items() if k != "scene"}, strict=True)
+    except StudyParamsError as exc:
+        errs += [{"field": f, "msg": m} for f, m in exc.errors]
+    scene = None
+    if "scene" not in data:
+        errs.append({"field": "scene", "msg": "Field required"})
+    elif not isinstance(data["scene"], dict):
+        errs.append({"field": "scene", "msg": "Input should be a valid dictionary"})
+    else:
+        try:
+            scene = _scene_from(data["scene"], max_n)
+        except BadBody as exc:
+            errs += [{"field": f"scene.{e['field']}" if e["field"] != "(scene)" else "scene",
+                      "msg": e["msg"]} for e in exc.detail]
     if scene is not None:
         errs += [{"field": f"scene.{f}", "msg": m} for f, m in study.study_scene_errors(scene)]
     if errs:
         raise BadBody(422, errs)
-    params = {"tols": req.tols, "dts": req.dts, "ref_tol": req.ref_tol,
-              "epsilons": req.epsilons, "prepare": req.prepare}
-    return scene, params
+    return scene, params.model_dump()
 
 
 @router.post("/accuracy", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
@@ -131,19 +91,6 @@ def study_rows(manager, job_id: str) -> list[dict]:
     return [d["row"] for d in rows]
 
 
-def rows_csv(rows: list[dict]) -> str:
-    """The CSV that ``foamlab accuracy`` writes (same columns; missing values empty, NaN
-    errors as ``nan``)."""
-    out = io.StringIO()
-    w = csv.DictWriter(out, fieldnames=list(study.COLUMNS), lineterminator="\r\n")
-    w.writeheader()
-    nan_cols = set(study.ERROR_COLUMNS + study.EXTRA_ERROR_COLUMNS)
-    for r in rows:
-        w.writerow({c: ("nan" if c in nan_cols else "") if r.get(c) is None else r.get(c)
-                    for c in study.COLUMNS})
-    return out.getvalue()
-
-
 @router.get("/jobs/{job_id}/accuracy", response_model=AccuracyPublic,
             responses={200: {"content": {"text/csv": {}}}})
 def job_accuracy(job: JobDep, manager: ManagerDep,
@@ -153,7 +100,7 @@ def job_accuracy(job: JobDep, manager: ManagerDep,
         raise HTTPException(404, f"job {job['id']} is a run, not an accuracy study")
     rows = study_rows(manager, job["id"])
     if format == "csv":
-        return PlainTextResponse(rows_csv(rows), media_type="text/csv")
+        return PlainTextResponse(study.csv_text(rows), media_type="text/csv")
     rows = [{c: r.get(c) for c in study.COLUMNS} for r in rows]
     return AccuracyPublic(columns=list(study.COLUMNS), count=len(rows), rows=rows,
                           params=json.loads(job["params"]) if job["params"] else None)

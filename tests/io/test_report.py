@@ -12,7 +12,9 @@ import pytest
 
 from foamlab.cli import main
 from foamlab.scene.presets import get_preset
-from tests.browser.conftest import ARTIFACTS, IGNORED_CONSOLE, shared_browser
+from tests.browser.conftest import ARTIFACTS
+
+from .offline import offline_page
 
 FOAMLAB = str(Path(sys.executable).with_name("foamlab"))
 
@@ -92,14 +94,7 @@ def test_report_out_option(run_dir, tmp_path):
 @pytest.mark.timeout(120)
 def test_report_renders_without_console_errors(report):
     errors = []
-    ctx = shared_browser().new_context(viewport={"width": 1280, "height": 800}, offline=True)
-    try:
-        pg = ctx.new_page()
-        pg.on("console", lambda m: m.type == "error" and not any(
-            s in m.text for s in IGNORED_CONSOLE) and errors.append(m.text))
-        pg.on("pageerror", lambda e: errors.append(str(e)))
-        pg.goto(report.as_uri())
-        pg.wait_for_function("document.body.dataset.ready === '1'", timeout=30_000)
+    with offline_page(report, errors) as pg:
         counts = pg.evaluate("""['plot-bubbles','plot-R','plot-N','plot-A','plot-z','plot-pdf',
             'plot-gstar'].map(id => (document.getElementById(id).data || []).length)""")
         assert all(c > 0 for c in counts), counts
@@ -107,6 +102,4 @@ def test_report_renders_without_console_errors(report):
         pg.screenshot(path=str(ARTIFACTS / "report.png"), full_page=True)
         pg.select_option("#snap-pick", index=0)
         pg.wait_for_timeout(200)
-    finally:
-        ctx.close()
     assert errors == []

@@ -1,0 +1,116 @@
+"""``foamlab accuracy SCENE --out DIR``: a work–precision study of a scene
+(:mod:`foamlab.studies.accuracy`), written as accuracy.csv, accuracy.html and accuracy.json.
+
+The options are parsed here (comma-separated numbers); their rules are those of
+:class:`foamlab.studies.accuracy.StudyParams`, reported with the option's name (exit 2)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from ..studies.accuracy import (
+    DEFAULT_DTS,
+    DEFAULT_REF_TOL,
+    DEFAULT_TOLS,
+    StudyParams,
+    StudyParamsError,
+    run_study,
+    write_csv,
+    write_page,
+)
+from .common import _fail, scene_and_out
+
+OPTIONS = {"tols": "--tols", "dts": "--dts", "ref_tol": "--ref-tol", "epsilons": "--epsilons",
+           "prepare": "--prepare"}
+
+
+def _numbers(text: str | None, option: str) -> list[float] | None:
+    """Comma-separated numbers (None for an absent option); their ranges are
+    :class:`StudyParams`' business."""
+    if text is None:
+        return None
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+
+
+def _option_errors(exc: StudyParamsError) -> str:
+    """A parameter error in the words of the command line (``--tols: value 2: ...``)."""
+    out = []
+    for field, msg in exc.errors:
+        name, _, rest = field.partition("[")
+        where = f"value {int(rest.rstrip(']')) + 1}: " if rest else ""
+        out.append(f"{OPTIONS.get(name, name)}: {where}{msg}")
+    return "; ".join(out)
+
+
+def params_from_args(args) -> StudyParams:
+    """The study's parameters from the options; raises ValueError naming the option."""
+    ref = _numbers(args.ref_tol, "--ref-tol")
+    if len(ref) != 1:
+        raise ValueError("--ref-tol: give one value")
+    data = {"tols": _numbers(args.tols, "--tols"), "dts": _numbers(args.dts, "--dts"),
+            "ref_tol": ref[0], "epsilons": _numbers(args.epsilons, "--epsilons") or None,
+            "prepare": args.prepare}
+    try:
+        return StudyParams.parse(data)
+    except StudyParamsError as exc:
+        raise ValueError(_option_errors(exc)) from None
+
+
+def cmd_accuracy(args) -> int:
+    try:
+        params = params_from_args(args)
+    except ValueError as exc:
+        return _fail(str(exc))
+    scene, out = scene_and_out(args)
+    if scene is None:
+        return 2
+
+    def report(d):
+        if not args.quiet:
+            print(f"[{d['done']}/{d['total']}] {d['label']}", file=sys.stderr, flush=True)
+
+    try:
+        outcome = run_study(scene, params, progress=report)
+    except ValueError as exc:
+        return _fail(str(exc))
+    except RuntimeError as exc:
+        return _fail(str(exc), 1)
+    rows = outcome.rows
+    out.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, out / "accuracy.csv")
+    write_page(rows, out / "accuracy.html", f"{scene.name}: error vs wall time")
+    (out / "accuracy.json").write_text(json.dumps(
+        {"scene": scene.model_dump(mode="json"), "ref_tol": params.ref_tol,
+         "params": params.model_dump(), "rows": rows}, indent=1, default=str))
+    if not args.quiet:
+        for r in rows:
+            print(f"{r['method']:5s} tol={r['tol'] or '':<8} dt={r['dt'] or '':<6} "
+                  f"eps={r['epsilon']:<7g} {r['wall_s']:8.2f} s  steps={r['steps']}  "
+                  f"err R={r['err_mean_R']:.2e} N={r['err_N']:.2e} z={r['err_z']:.2e} "
+                  f"{r['note']}")
+        print(f"results in {out}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``foamlab accuracy`` to the CLI."""
+    a = subparsers.add_parser("accuracy", help="work–precision study of a scene "
+                              "(error vs wall time for pc2 tolerances and euler steps)")
+    a.add_argument("scene", nargs="?", help="scene JSON file")
+    a.add_argument("--preset", help="study a named preset instead of a file")
+    a.add_argument("--out", required=True, help="output folder")
+    a.add_argument("--tols", default=",".join(f"{t:g}" for t in DEFAULT_TOLS),
+                   help="pc2 tolerances, comma-separated")
+    a.add_argument("--dts", default=",".join(f"{d:g}" for d in DEFAULT_DTS),
+                   help="euler step sizes (mechanical time), comma-separated; '' for none")
+    a.add_argument("--ref-tol", default=f"{DEFAULT_REF_TOL:g}", help="reference pc2 tolerance")
+    a.add_argument("--epsilons", default=None,
+                   help="coarsening rates to compare with the smallest (quasistatic error)")
+    a.add_argument("--prepare", choices=("shared", "each"), default="shared",
+                   help="run the preparation stages once (default) or in every run")
+    a.add_argument("--quiet", action="store_true")
+    a.set_defaults(func=cmd_accuracy)

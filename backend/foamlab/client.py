@@ -153,38 +153,54 @@ class Client:
                      else v) for k, v in r.items()} for r in rows]
 
     def events(self, job_id: str, *, last_event_id: int | None = None,
-               reconnect: bool = True, retry_for: float = 60.0) -> Iterator[Event]:
+               reconnect: bool = True, retry_for: float = 60.0,
+               max_stalls: int = 5) -> Iterator[Event]:
         """Follow the job's events to its end (``done``). After a dropped connection it
-        reconnects with the last id seen, for up to ``retry_for`` seconds of failures."""
+        reconnects with the last id seen, for up to ``retry_for`` seconds of failures; a
+        stream that breaks ``max_stalls`` times in a row at the same event (no new event in
+        between) raises :class:`LabError` instead of trying forever."""
         last = last_event_id
         failing_since = None
+        stalls = 0
         while True:
             headers = {"Accept": "text/event-stream"}
             if last is not None:
                 headers["Last-Event-ID"] = str(last)
+            connected, got = False, 0
+            why = "the lab ended the stream before the job's 'done' event"
             try:
                 with self.http.stream("GET", f"/api/jobs/{job_id}/events", headers=headers,
                                       timeout=httpx.Timeout(30.0, read=60.0)) as r:
                     if r.status_code >= 400:
                         r.read()
                         raise LabError(r.status_code, r.text)
-                    failing_since = None
+                    connected, failing_since = True, None
                     for ev in parse_sse(r.iter_lines()):
                         last = ev.id
+                        got += 1
                         yield ev
                         if ev.event == "done":
                             return
                 # the server ended the stream without 'done' (it is shutting down): retry
-            except (httpx.TransportError, httpx.RemoteProtocolError):
+            except (httpx.TransportError, httpx.RemoteProtocolError) as exc:
                 if not reconnect:
                     raise
+                why = f"{type(exc).__name__}: {exc}"
             if not reconnect:
                 return
+            if got:
+                stalls = 0
+            elif connected:  # the lab answered but the stream broke before a new event
+                stalls += 1
+                if stalls >= max_stalls:
+                    raise LabError(502, f"the event stream of job {job_id} broke {stalls} "
+                                        f"times in a row after event {last} ({why}); "
+                                        "giving up")
             now = time.monotonic()
             failing_since = failing_since or now
             if now - failing_since > retry_for:
                 raise LabError(503, f"lost the event stream of {job_id} for {retry_for} s")
-            time.sleep(0.5)
+            time.sleep(min(4.0, 0.5 * 2 ** max(0, stalls - 1)))
 
     def wait(self, job_id: str, timeout: float | None = None) -> dict:
         """Block until the job has ended; returns the job. Raises TimeoutError."""

@@ -14,6 +14,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 from foamlab import __version__
 
 from .api.body import BodyLimit
+from .api.failures import add_failure_handlers
 from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
 from .dashboard import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
@@ -51,6 +52,7 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
         openapi_url="/api/openapi.json", docs_url="/docs", redoc_url=None,
     )
     app.state.settings = settings
+    add_failure_handlers(app)
     for r in (health.router, jobs.router, accuracy.router, events.router, presets.router):
         app.include_router(r, prefix="/api")
 

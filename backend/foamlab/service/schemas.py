@@ -30,7 +30,8 @@ class JobPublic(BaseModel):
     message: str | None = Field(None, description="the engine's note on a completed run, or "
                                                   "how a cancelled one was stopped")
     cancel_requested: bool = False
-    attempts: int = Field(0, description="runs started (more than 1 after a server restart)")
+    attempts: int = Field(0, description="runs started (more than 1 after a lab restart, a "
+                                         "killed worker or a pause for a full disk)")
     checkpoint_at: float | None = Field(None, description="Unix time of the last checkpoint")
     checkpoint_t: float | None = Field(None, description="mechanical time t at that checkpoint")
     origin: str = Field("submitted", description="'submitted' or 'imported' (from an archive)")
@@ -76,8 +77,24 @@ class JobList(BaseModel):
     count: int
 
 
+class StoreHealth(BaseModel):
+    state: Literal["ok", "disk_full", "error"] = Field(
+        description="'ok'; 'disk_full' or 'error' while writes fail (they are kept and retried)")
+    message: str | None = Field(None, description="why writes fail")
+    since: float | None = Field(None, description="Unix time the failure began")
+    free_bytes: int | None = Field(None, description="free space of the data folder's disk")
+    min_free_bytes: int = Field(description="below this free space new jobs get 507")
+    pending_writes: int = Field(description="writes queued, not yet committed")
+    retries: int = Field(description="failed write attempts retried since the lab started")
+    recoveries: int = Field(description="times the store wrote again after a failure")
+    writer_alive: bool
+
+
 class Health(BaseModel):
-    status: str
+    status: Literal["ok", "degraded"] = Field(
+        description="'degraded' while the store cannot write or the disk is nearly full "
+                    "(see store)")
+    store: StoreHealth
     version: str | None
     uptime_s: float
     queued: int

@@ -14,7 +14,10 @@ def register(sub) -> None:
     p.add_argument("--data", help="data folder (default ./foamlab-data)")
     p.add_argument("--workers", type=int, help="worker processes (default: number of cores)")
     p.add_argument("--token", help="bearer token for state-changing requests "
-                                   "(or FOAMLAB_TOKEN)")
+                                   "(or FOAMLAB_TOKEN); note that ps shows it to every "
+                                   "user of the machine: prefer --token-file")
+    p.add_argument("--token-file", help="file whose first line is the bearer token "
+                                        "(or FOAMLAB_TOKEN_FILE)")
     p.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=cmd_serve)
@@ -29,16 +32,29 @@ def cmd_serve(args) -> int:
     from .core.config import Settings
     from .core.security import ensure_token
     from .main import create_app
+    from .store import StoreDamaged, check_database
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "data_dir": args.data,
-                                   "workers": args.workers, "token": args.token}.items()
+                                   "workers": args.workers, "token": args.token,
+                                   "token_file": args.token_file}.items()
                  if v is not None}
+    if args.token is not None or args.token_file is not None:
+        # a flag wins over the environment, whichever of the two it is
+        overrides.setdefault("token", None)
+        overrides.setdefault("token_file", None)
     try:
         settings = Settings(**overrides)
     except ValidationError as exc:
         for e in exc.errors():
-            print(f"foamlab: error: {'.'.join(map(str, e['loc']))}: {e['msg']}", file=sys.stderr)
+            loc = ".".join(map(str, e["loc"]))
+            msg = e["msg"].removeprefix("Value error, ")
+            print(f"foamlab: error: {loc + ': ' if loc else ''}{msg}", file=sys.stderr)
         return 2
+    try:
+        check_database(settings.data_dir / "foamlab.sqlite3")
+    except StoreDamaged as exc:
+        print(f"foamlab: error: {exc}", file=sys.stderr)
+        return 1
     settings, note = ensure_token(settings)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s: %(message)s")
     if note:

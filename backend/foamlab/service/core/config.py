@@ -6,7 +6,7 @@ import ipaddress
 import os
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from foamlab.scene import max_n_limit
@@ -35,6 +35,9 @@ class Settings(BaseSettings):
     workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, le=1024,
                          description="worker processes (jobs running at once)")
     token: str | None = Field(None, description="bearer token required for state changes")
+    token_file: Path | None = Field(None, description="file whose first line is the token "
+                                                      "(keeps it out of ps and the shell "
+                                                      "history; instead of token)")
     max_queued: int = Field(100, ge=1, description="jobs waiting at once before 429")
     max_body_bytes: int = Field(64 * 2**20, ge=1024, description="largest request body")
     max_json_depth: int = Field(64, ge=4, description="deepest JSON nesting accepted")
@@ -47,11 +50,36 @@ class Settings(BaseSettings):
                                      description="largest n whose snapshot arrays ride inline")
     cancel_grace: float = Field(1.2, gt=0, le=1.8,
                                 description="seconds a worker gets to stop before it is killed")
-    max_attempts: int = Field(3, ge=1, description="runs of one job across crashes before it fails")
+    max_attempts: int = Field(3, ge=1, description="runs of one job across crashes (of the "
+                                                   "lab or of its worker) before it fails")
+    disk_full_grace: float = Field(30.0, ge=0, description=(
+        "seconds running jobs go on while the store cannot write (their output is kept in "
+        "memory and retried) before they are paused, to resume when it writes again"))
+    min_free_bytes: int = Field(16 * 2**20, ge=0, description=(
+        "free space the data folder's filesystem must have for a new job to be accepted "
+        "(507 below it)"))
     warm_up: bool = Field(True, description="run a tiny scene in each worker at start")
     executor: str = Field("local", description="job executor: 'local' (processes)")
     allowed_hosts: list[str] = Field(default_factory=list,
                                      description="Host headers accepted; empty: automatic")
+
+    @model_validator(mode="after")
+    def _read_token_file(self) -> Settings:
+        if self.token_file is None:
+            return self
+        if self.token is not None:
+            raise ValueError("give token or token_file, not both")
+        try:
+            text = Path(self.token_file).read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"token_file {self.token_file}: cannot read it "
+                             f"({getattr(exc, 'strerror', None) or exc})") from None
+        lines = text.strip().splitlines()
+        token = lines[0].strip() if lines else ""
+        if not token:
+            raise ValueError(f"token_file {self.token_file} is empty")
+        self.token = token
+        return self
 
     @property
     def max_n(self) -> int:

@@ -15,7 +15,10 @@ added without touching the routes or the store::
         def shutdown(self): ...
 
 Messages are those of :func:`~foamlab.service.worker.run_task`, and every submitted task ends
-with one ``("end", error)`` message, also when its worker died or was killed on cancel.
+with one ``("end", error)`` message, also when its worker died or was killed on cancel; when
+the worker process died on its own (killed by the OS, a crash) it is
+``("end", error, "crashed")``, and the manager queues the job again (a bounded retry from its
+last checkpoint).
 A Dask executor would run ``run_task`` in ``client.submit`` with ``emit`` publishing to a
 ``distributed.Queue`` per job and ``should_stop`` reading a ``distributed.Variable``; the
 checkpoint frames come back the same way, so the server keeps them and can resume anywhere.
@@ -136,7 +139,7 @@ class _Slot:
             self.conn.send(task)
         except OSError as exc:
             self._kill()
-            sink(task.job_id, ("end", f"worker lost before start: {exc}"))
+            sink(task.job_id, ("end", f"worker lost before start: {exc}", "crashed"))
             return
         while True:
             try:
@@ -168,7 +171,7 @@ class _Slot:
                 self._kill()
                 if self.ex.stopping:
                     return
-                sink(task.job_id, ("end", f"worker process died (exit code {code})"))
+                sink(task.job_id, ("end", f"worker process died (exit code {code})", "crashed"))
                 return
 
 

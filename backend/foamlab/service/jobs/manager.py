@@ -1,6 +1,13 @@
 """The job manager: the queue (submit, cancel, delete), dispatch to the executor, recovery
-after a crash, and the wake-ups of live streams. What a running job's worker sends is written
-by the :class:`~.recorder.Recorder`; every row and file goes through the store (:mod:`..store`).
+after a crash, and the wake-ups of live streams.
+
+While the store cannot write (a full disk, :meth:`~..store.db.Database.state`), new work is
+refused (:class:`~..store.StoreUnavailable`: HTTP 507) and no queued job is started; running
+jobs go on (their writes are kept and retried) for ``disk_full_grace`` seconds, then are
+stopped and queued again, to resume from their last checkpoint once the store writes again.
+A watcher thread does this and dispatches again when the store recovers.
+What a running job's worker sends is written by the :class:`~.recorder.Recorder`; every row
+and file goes through the store (:mod:`..store`).
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ from importlib import metadata
 from foamlab.scene import Scene
 
 from ..core.config import Settings
-from ..store import TERMINAL, Store
+from ..store import TERMINAL, Store, StoreUnavailable
 from ..store.repo import (
     fail_job,
     finish_job,
@@ -94,10 +101,12 @@ class JobManager:
         self.executor = executor or make_executor(settings)
         self.recorder = Recorder(self.store, settings, service={
             **{p: _version(p) for p in SERVICE_PACKAGES},
-            "executor": getattr(self.executor, "name", "?")})
+            "executor": getattr(self.executor, "name", "?")}, on_requeued=self.dispatch)
         self._lock = threading.RLock()
         self._runs: dict[str, RunState] = {}
         self.started_at = time.time()
+        self._stop = threading.Event()
+        self._watcher: threading.Thread | None = None
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
@@ -105,10 +114,34 @@ class JobManager:
         self.recover()
         self.store.start()
         self.executor.start(self._sink, self.dispatch)
+        self._watcher = threading.Thread(target=self._watch_store, name="foamlab-store-watch",
+                                         daemon=True)
+        self._watcher.start()
 
     def stop(self) -> None:
+        self._stop.set()
         self.executor.shutdown()
         self.store.close()
+
+    def _watch_store(self) -> None:
+        """Pause running jobs when the store has not written for ``disk_full_grace`` s;
+        dispatch again when it writes again."""
+        was_ok = True
+        while not self._stop.wait(0.25):
+            st = self.store.state()
+            ok = st["state"] == "ok"
+            if not ok and st["since"] is not None and \
+                    time.time() - st["since"] >= self.settings.disk_full_grace:
+                with self._lock:
+                    paused = [r for r in self._runs.values() if r.interrupt is None]
+                    for run in paused:
+                        run.interrupt = st["message"] or st["state"]
+                for run in paused:
+                    log.warning("job %s paused: %s", run.job_id, run.interrupt)
+                    self.executor.cancel(run.job_id)
+            if ok and not was_ok:
+                self.dispatch()
+            was_ok = ok
 
     def recover(self) -> None:
         """Jobs left 'running' by a dead server go back to the queue (to resume from their
@@ -141,6 +174,7 @@ class JobManager:
         study of the scene with ``params`` tols, dts, ref_tol, epsilons, prepare)."""
         if kind not in KINDS:
             raise ValueError(f"unknown job kind {kind!r}")
+        self.check_space()
         with self._lock:
             if self.store.count("queued") >= self.settings.max_queued:
                 raise QueueFull(f"{self.settings.max_queued} jobs are already queued; "
@@ -154,6 +188,17 @@ class JobManager:
             self.store.call(op, jobs=[jid])
         self.dispatch()
         return self.store.job(jid)
+
+    def check_space(self) -> None:
+        """Raise :class:`StoreUnavailable` while the store cannot write or the data folder's
+        filesystem has less than ``min_free_bytes`` free (new work would fill it)."""
+        self.store.raise_unless_writable()
+        free = self.store.free_bytes()
+        if free is not None and free < self.settings.min_free_bytes:
+            raise StoreUnavailable(
+                f"the disk of the data folder is nearly full ({free / 2**20:.1f} MiB free, "
+                f"min_free_bytes {self.settings.min_free_bytes / 2**20:.1f} MiB); free "
+                "some space and try again")
 
     def cancel(self, job_id: str) -> dict:
         with self._lock:
@@ -189,7 +234,10 @@ class JobManager:
 
     # -- dispatch -------------------------------------------------------------------------------
     def dispatch(self) -> None:
-        """Give queued jobs (oldest first) to idle workers."""
+        """Give queued jobs (oldest first) to idle workers (none while the store cannot
+        write: a started job could not record anything)."""
+        if not self.store.writable():
+            return
         with self._lock:
             while self.executor.idle() > 0:
                 rows = self.store.queued(len(self._runs) + 8)
@@ -217,7 +265,8 @@ class JobManager:
                     kind=job["kind"],
                     params=json.loads(job["params"]) if job["params"] else None)
         run = RunState(jid, kind_of(job), job["dim"], keys, attempt,
-                       checkpoint_file=job["checkpoint_file"])
+                       checkpoint_file=job["checkpoint_file"],
+                       checkpoint_t=job.get("checkpoint_t") or 0.0)
         self._runs[jid] = run
         # the 'running' event is queued before any frame of the worker can be
         self.store.call(lambda con: start_attempt(con, jid, attempt, resume is not None),
@@ -237,14 +286,23 @@ class JobManager:
             if msg[0] == "frame":
                 self.recorder.frame(run, msg[1], msg[2])
             elif msg[0] == "end":
-                self.recorder.end(run, msg[1])
+                # under the lock: a requeued job is dispatched only once it is off _runs
                 with self._lock:
-                    self._runs.pop(job_id, None)
+                    try:
+                        self.recorder.end(run, msg[1], crashed=msg[2:] == ("crashed",))
+                    finally:
+                        self._runs.pop(job_id, None)
         except Exception:  # pragma: no cover - keep the slot alive; record the failure
             log.exception("job %s: handling %s failed", job_id, msg[0])
 
     # -- reads -----------------------------------------------------------------------------------
     def health(self) -> dict:
-        return {"status": "ok", "uptime_s": time.time() - self.started_at,
+        """``status`` 'ok', or 'degraded' while the store cannot write (``store`` says why,
+        with the free space)."""
+        store = self.store.state()
+        store["min_free_bytes"] = self.settings.min_free_bytes
+        low = store["free_bytes"] is not None and store["free_bytes"] < self.settings.min_free_bytes
+        return {"status": "ok" if store["state"] == "ok" and not low else "degraded",
+                "uptime_s": time.time() - self.started_at,
                 "queued": self.store.count("queued"), "running": len(self._runs),
-                **self.executor.info()}
+                "store": store, **self.executor.info()}

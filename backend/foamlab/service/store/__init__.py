@@ -1,7 +1,16 @@
 """Persistence of the lab: the data folder's database (:mod:`.db`: schema, the one writer
 thread) and the repository over it (:mod:`.repo`: every SQL statement, the file layout)."""
 
-from .db import SCHEMA, SCHEMA_VERSION, TERMINAL, DataDirLock
-from .repo import Store
+from .db import (
+    SCHEMA,
+    SCHEMA_VERSION,
+    TERMINAL,
+    DataDirLock,
+    StoreDamaged,
+    StoreUnavailable,
+    check_database,
+)
+from .repo import DamagedFile, Store
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "TERMINAL", "DataDirLock", "Store"]
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "TERMINAL", "DamagedFile", "DataDirLock", "Store",
+           "StoreDamaged", "StoreUnavailable", "check_database"]

@@ -15,20 +15,100 @@ per-thread connections (WAL lets them run beside the writer). A committed transa
 the process being killed (WAL pages are in the OS before ``commit`` returns);
 ``synchronous=NORMAL`` trades only power-loss durability of the last commits for speed.
 What the rows mean, and every SQL statement on them, is :mod:`.repo`'s.
+
+Failures. A write that fails for want of space or a transient I/O error (SQLite's "database
+or disk is full", ``OSError`` ENOSPC/EDQUOT/EIO from a file an op writes, "database is
+locked") rolls its transaction back and is retried, with a growing pause (up to
+:data:`RETRY_MAX_S`), until it commits: nothing is dropped and nothing committed is lost, and
+the store recovers by itself when space returns. Meanwhile :meth:`Database.state` says so
+(``disk_full`` or ``error``, with the message and the free space), and :meth:`Database.call`
+refuses new waiting writes with :class:`StoreUnavailable` instead of hanging. Any other
+error of an op is handed to its caller; the writer thread never dies of one. At open,
+:func:`check_database` refuses an empty, unreadable or damaged database file
+(:class:`StoreDamaged`) rather than starting an empty lab over it.
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
+import logging
 import os
 import queue
+import shutil
 import sqlite3
 import threading
+import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 
+log = logging.getLogger("foamlab.service")
+
 SCHEMA_VERSION = 2
+RETRY_MIN_S = 0.2  # first pause before a failed write is retried
+RETRY_MAX_S = 2.0  # longest pause between retries (so recovery is seen within ~2 s)
+RETRY_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EAGAIN}
+
+
+class StoreUnavailable(RuntimeError):
+    """The store cannot write now (disk full, I/O error): try again later (HTTP 507/503)."""
+
+    def __init__(self, message: str, state: str = "disk_full"):
+        super().__init__(message)
+        self.state = state
+
+
+class StoreDamaged(RuntimeError):
+    """The database file is empty, not a database, or fails SQLite's integrity check."""
+
+
+def retryable(exc: BaseException) -> str | None:
+    """``'disk_full'`` or ``'error'`` for a failure worth retrying (no space, a transient
+    I/O error, a lock), None for one that is the op's own (a bad statement, a bug)."""
+    if isinstance(exc, sqlite3.OperationalError):
+        text = str(exc).lower()
+        if "full" in text:
+            return "disk_full"
+        if "disk i/o" in text or "locked" in text or "busy" in text:
+            return "error"
+        return None
+    if isinstance(exc, OSError) and exc.errno in RETRY_ERRNOS:
+        return "disk_full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "error"
+    return None
+
+
+def check_database(path: Path) -> None:
+    """Refuse a database file that is empty, not SQLite, or damaged (``PRAGMA quick_check``),
+    and a missing one beside job folders: each would otherwise start an empty lab over lost
+    data. Raises :class:`StoreDamaged` with what is wrong and what to do."""
+    path = Path(path)
+    fix = (f"restore {path.name} from a backup, or move the data folder away to start an "
+           "empty lab")
+    if not path.exists():
+        jobs = path.parent / "jobs"
+        if jobs.is_dir() and any(jobs.iterdir()):
+            raise StoreDamaged(f"{path} is missing but {jobs} holds job folders; {fix}")
+        return
+    if path.stat().st_size == 0:
+        raise StoreDamaged(f"{path} is empty (0 bytes); {fix}")
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+        try:
+            rows = con.execute("PRAGMA quick_check").fetchall()
+            names = {r[0] for r in con.execute(
+                "SELECT name FROM sqlite_master WHERE type='table'")}
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as exc:
+        raise StoreDamaged(f"{path} cannot be read as a database ({exc}); {fix}") from None
+    problems = [r[0] for r in rows if r[0] != "ok"]
+    if problems:
+        raise StoreDamaged(f"{path} is damaged (integrity check: "
+                           f"{'; '.join(problems[:3])}); {fix}")
+    if "jobs" not in names:
+        raise StoreDamaged(f"{path} is not a foamlab database (no jobs table); {fix}")
 # columns added after schema 1 (ALTER TABLE ... ADD COLUMN on an older database)
 MIGRATIONS = {2: [("jobs", "kind", "TEXT NOT NULL DEFAULT 'run'"), ("jobs", "params", "TEXT")]}
 
@@ -101,11 +181,12 @@ class Op:
     """A write: ``fn(con) -> result``; ``barrier`` ops run after a commit of what came before
     (so a file they write never refers to rows that are not yet durable)."""
 
-    __slots__ = ("fn", "future", "barrier", "jobs")
+    __slots__ = ("fn", "future", "barrier", "jobs", "abandoned")
 
     def __init__(self, fn, jobs: Iterable[str] = (), barrier: bool = False):
         self.fn, self.barrier, self.jobs = fn, barrier, tuple(jobs)
         self.future: Future = Future()
+        self.abandoned = False  # its caller gave up before it committed: never apply it
 
 
 class Database:
@@ -120,6 +201,15 @@ class Database:
         self._q: queue.Queue[Op | None] = queue.Queue()
         self._local = threading.local()
         self._thread: threading.Thread | None = None
+        self._closing = threading.Event()
+        self._commit_lock = threading.Lock()
+        self._state = "ok"
+        self._state_msg: str | None = None
+        self._state_since: float | None = None
+        self._retries = 0  # failed write attempts retried (since start)
+        self._recoveries = 0  # times the store came back after a failure
+        self.last_recovery_s: float | None = None  # how long the last failure lasted
+        check_database(self.path)
         con = _connect(self.path)
         con.execute("PRAGMA journal_mode=WAL")
         con.executescript(SCHEMA)
@@ -155,6 +245,7 @@ class Database:
 
     def close(self) -> None:
         if self._thread is not None:
+            self._closing.set()  # a write being retried gives up (it was never committed)
             self._q.put(None)
             self._thread.join(timeout=30)
             self._thread = None
@@ -171,8 +262,37 @@ class Database:
         return op.future
 
     def call(self, fn, *, jobs: Iterable[str] = (), timeout: float = 60.0):
-        """A write whose result (or exception) the caller waits for."""
-        return self.write(fn, jobs=jobs).result(timeout)
+        """A write whose result (or exception) the caller waits for. While the store cannot
+        write (:meth:`writable` is false) it raises :class:`StoreUnavailable` at once, and
+        also when the store fails while it waits and the write can still be withdrawn
+        (then it is never applied); a write already past that point is waited for."""
+        self.raise_unless_writable()
+        op = Op(fn, jobs)
+        if self._thread is None:
+            self._run_batch([op])
+            return op.future.result(0)
+        self._q.put(op)
+        t0 = time.monotonic()
+        while True:
+            try:
+                return op.future.result(0.25)
+            except FutureTimeout:
+                pass
+            if not self.writable() and self._abandon(op):
+                self.raise_unless_writable()
+            if time.monotonic() - t0 > timeout:
+                if self._abandon(op):
+                    raise StoreUnavailable(f"the store did not answer in {timeout:g} s",
+                                           "error")
+                return op.future.result()
+
+    def _abandon(self, op: Op) -> bool:
+        """Withdraw ``op`` unless it is committing or done; True when withdrawn."""
+        with self._commit_lock:
+            if op.future.done():
+                return False
+            op.abandoned = True
+            return True
 
     def flush(self, timeout: float = 60.0) -> None:
         self.call(lambda con: None, timeout=timeout)
@@ -183,57 +303,158 @@ class Database:
             if op is None:
                 return
             batch = [op]
+            stop = False
             while len(batch) < 500:
                 try:
                     nxt = self._q.get_nowait()
                 except queue.Empty:
                     break
                 if nxt is None:
-                    self._run_batch(batch)
-                    return
+                    stop = True
+                    break
                 batch.append(nxt)
-            self._run_batch(batch)
+            try:
+                self._run_batch(batch)
+            except BaseException:  # pragma: no cover - never let the writer die silently
+                log.exception("store writer: a batch of %d writes failed", len(batch))
+                for o in batch:
+                    if not o.future.done():
+                        o.future.set_exception(StoreUnavailable(
+                            "internal error of the store writer (see the log)", "error"))
+            if stop:
+                return
 
     def _run_batch(self, batch: list[Op]) -> None:
-        con = self._wcon
-        done: list[tuple[Op, object, BaseException | None]] = []
-        touched: set[str] = set()
-
-        def commit():
-            if con.in_transaction:
-                con.execute("COMMIT")
-            for o, res, err in done:
-                if err is None:
-                    o.future.set_result(res)
-                else:
-                    o.future.set_exception(err)
-            done.clear()
-            if touched and self.on_commit is not None:
-                try:
-                    self.on_commit(set(touched))
-                except Exception:  # pragma: no cover - a listener must not stop the writer
-                    pass
-            touched.clear()
-
+        """Run ``batch`` in transactions (a barrier op commits what came before it and is
+        committed on its own); each transaction is retried until it commits."""
+        seg: list[Op] = []
         for op in batch:
             if op.barrier:
-                commit()
-            if not con.in_transaction:
-                con.execute("BEGIN IMMEDIATE")
-            con.execute("SAVEPOINT op")
+                if seg:
+                    self._run_segment(seg)
+                self._run_segment([op])
+                seg = []
+            else:
+                seg.append(op)
+        if seg:
+            self._run_segment(seg)
+
+    def _run_segment(self, seg: list[Op]) -> None:
+        con = self._wcon
+        pause = RETRY_MIN_S
+        while True:
+            seg = [o for o in seg if not self._drop_abandoned(o)]
+            if not seg:
+                return
+            results: list[tuple[Op, object, BaseException | None]] = []
             try:
-                res = op.fn(con)
-            except BaseException as exc:  # noqa: BLE001 - handed to the waiting caller
-                con.execute("ROLLBACK TO op")
-                con.execute("RELEASE op")
-                done.append((op, None, exc))
+                con.execute("BEGIN IMMEDIATE")
+                for op in seg:
+                    con.execute("SAVEPOINT op")
+                    try:
+                        res = op.fn(con)
+                    except Exception as exc:  # noqa: BLE001 - the caller's, or retried
+                        if retryable(exc):
+                            raise
+                        con.execute("ROLLBACK TO op")
+                        con.execute("RELEASE op")
+                        results.append((op, None, exc))
+                        continue
+                    con.execute("RELEASE op")
+                    results.append((op, res, None))
+                with self._commit_lock:
+                    if any(o.abandoned for o in seg):
+                        con.execute("ROLLBACK")
+                        continue  # run again without the withdrawn ops
+                    con.execute("COMMIT")
+                    for o, res, err in results:
+                        if err is None:
+                            o.future.set_result(res)
+                        else:
+                            o.future.set_exception(err)
+            except Exception as exc:  # noqa: BLE001 - retried below, or handed on
+                self._rollback()
+                kind = retryable(exc)
+                if kind is None:  # not the disk's fault (a bug): hand it to the callers
+                    log.exception("store writer: a transaction failed")
+                    for o in seg:
+                        if not o.future.done():
+                            o.future.set_exception(exc)
+                    return
+                self._failed(kind, exc)
+                if self._thread is None or self._closing.is_set():
+                    for o in seg:  # inline (startup) or closing: nothing to retry with
+                        if not o.future.done():
+                            o.future.set_exception(StoreUnavailable(self._state_msg, kind))
+                    return
+                self._closing.wait(pause)
+                pause = min(RETRY_MAX_S, pause * 2)
                 continue
-            con.execute("RELEASE op")
-            done.append((op, res, None))
-            touched.update(op.jobs)
-            if op.barrier:
-                commit()
-        commit()
+            self._succeeded()
+            touched = {j for o, _, err in results if err is None for j in o.jobs}
+            if touched and self.on_commit is not None:
+                try:
+                    self.on_commit(touched)
+                except Exception:  # pragma: no cover - a listener must not stop the writer
+                    log.exception("store writer: on_commit failed")
+            return
+
+    def _drop_abandoned(self, op: Op) -> bool:
+        if op.abandoned and not op.future.done():
+            op.future.set_exception(StoreUnavailable("withdrawn: the store could not write"))
+        return op.abandoned
+
+    def _rollback(self) -> None:
+        try:
+            if self._wcon.in_transaction:
+                self._wcon.execute("ROLLBACK")
+        except sqlite3.Error:  # pragma: no cover - rolled back by SQLite already
+            pass
+
+    # -- state ------------------------------------------------------------------------------
+    def _failed(self, kind: str, exc: BaseException) -> None:
+        self._retries += 1
+        what = ("the disk of the data folder is full" if kind == "disk_full"
+                else "the store cannot write")
+        msg = f"{what}: {exc}"
+        if self._state == "ok":
+            self._state_since = time.time()
+            log.error("store: %s; writes are kept and retried", msg)
+        self._state, self._state_msg = kind, msg
+
+    def _succeeded(self) -> None:
+        if self._state != "ok":
+            self.last_recovery_s = time.time() - (self._state_since or time.time())
+            self._recoveries += 1
+            log.warning("store: writing again after %.1f s", self.last_recovery_s)
+            self._state, self._state_msg, self._state_since = "ok", None, None
+
+    def writable(self) -> bool:
+        return self._state == "ok"
+
+    def raise_unless_writable(self) -> None:
+        if self._state != "ok":
+            raise StoreUnavailable(
+                f"{self._state_msg or self._state}; try again when space is free", self._state)
+
+    def free_bytes(self) -> int | None:
+        try:
+            return shutil.disk_usage(self.data_dir).free
+        except OSError:  # pragma: no cover
+            return None
+
+    def state(self) -> dict:
+        """The store's health: ``state`` ('ok', 'disk_full', 'error'), ``message``, ``since``
+        (Unix time the failure began), ``free_bytes`` of the data folder's filesystem,
+        ``pending_writes`` (queued, not yet committed), ``retries``, ``recoveries``,
+        ``writer_alive``."""
+        alive = self._thread is None or self._thread.is_alive()
+        state = self._state if alive else "error"
+        return {"state": state,
+                "message": self._state_msg if alive else "the store's writer has stopped",
+                "since": self._state_since, "free_bytes": self.free_bytes(),
+                "pending_writes": self._q.qsize(), "retries": self._retries,
+                "recoveries": self._recoveries, "writer_alive": alive}
 
     # -- reads ------------------------------------------------------------------------------
     def _rcon(self) -> sqlite3.Connection:
@@ -248,11 +469,17 @@ class Database:
         return self._rcon().execute(sql, params).fetchall()
 
 def write_file_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file (removed again on failure, so a
+    full disk is not left fuller)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class DataDirLock:

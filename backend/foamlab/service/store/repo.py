@@ -12,6 +12,8 @@ Data folder::
                                             a half-written file is never the referenced one)
 
 Paths stored in rows are relative to the data folder; :meth:`Store.file` resolves them.
+A row whose file is missing or unreadable raises :class:`DamagedFile` (the routes answer
+410 with its message; the event stream marks the item and goes on).
 Job ids are server-made (:func:`new_job_id`, 32 hex digits) and :func:`is_job_id` is the one
 check of an id that comes from a client, before it is used in a query or a path.
 """
@@ -34,6 +36,15 @@ from foamlab.io.rundir import dumps
 from .db import JOB_COLUMNS, Database, write_file_atomic
 
 JOB_ID = re.compile(r"^[0-9a-f]{32}$")
+MAX_INT = 2**63 - 1  # SQLite's largest integer: ids, indices and offsets above it match nothing
+
+
+class DamagedFile(LookupError):
+    """A stored row refers to a file that is missing or cannot be read."""
+
+    def __init__(self, rel: str, reason: str):
+        super().__init__(f"{rel}: {reason}")
+        self.rel, self.reason = rel, reason
 
 
 def new_job_id() -> str:
@@ -194,13 +205,28 @@ class Store(Database):
         return rel
 
     def snapshot_arrays(self, job_id: str, k: int) -> tuple[dict, dict] | None:
-        """Snapshot ``k``: (meta, arrays from its npz); None when there is none."""
+        """Snapshot ``k``: (meta, arrays from its npz); None when there is none. Raises
+        :class:`DamagedFile` when its file is missing or unreadable."""
         row = self.snapshot(job_id, k)
         if row is None:
             return None
-        with np.load(self.file(row["file"]), allow_pickle=False) as z:
-            arrays = {key: z[key] for key in z.files}
+        rel = row["file"]
+        try:
+            with np.load(self.file(rel), allow_pickle=False) as z:
+                arrays = {key: z[key] for key in z.files}
+        except FileNotFoundError:
+            raise DamagedFile(rel, f"snapshot {k}'s file is missing") from None
+        except Exception as exc:  # noqa: BLE001 - zip, npy header, I/O: all "damaged"
+            raise DamagedFile(rel, f"snapshot {k}'s file is damaged ({type(exc).__name__}: "
+                                   f"{exc})") from None
         return json.loads(row["meta"]), arrays
+
+    def snapshot_file(self, row: dict) -> Path:
+        """The file of snapshot row ``row``; :class:`DamagedFile` when it is missing."""
+        path = self.file(row["file"])
+        if not path.is_file():
+            raise DamagedFile(row["file"], f"snapshot {row['k']}'s file is missing")
+        return path
 
     # -- reads ----------------------------------------------------------------------------------
     def job(self, job_id: str) -> dict | None:
@@ -218,13 +244,15 @@ class Store(Database):
             where.append("kind=?")
             params.append(kind)
         cond = f"WHERE {' AND '.join(where)} " if where else ""
+        limit, offset = min(limit, MAX_INT), min(offset, MAX_INT)
         rows = self.read(f"SELECT {cols} FROM jobs {cond}ORDER BY seq DESC LIMIT ? OFFSET ?",
                          (*params, limit, offset))
         return [dict(r) for r in rows]
 
     def queued(self, limit: int) -> list[dict]:
         """The oldest ``limit`` queued jobs, with what a run of them needs."""
-        rows = self.read("SELECT id, scene, n, dim, attempts, checkpoint_file, kind, params "
+        rows = self.read("SELECT id, scene, n, dim, attempts, checkpoint_file, checkpoint_t, "
+                         "kind, params "
                          "FROM jobs WHERE status='queued' ORDER BY seq LIMIT ?", (limit,))
         return [dict(r) for r in rows]
 
@@ -238,6 +266,8 @@ class Store(Database):
         return self.read("SELECT COUNT(*) FROM jobs WHERE status=?", (status,))[0][0]
 
     def events(self, job_id: str, after: int = 0, limit: int = 1000) -> list[sqlite3.Row]:
+        if after >= MAX_INT:
+            return []
         return self.read("SELECT id, kind, key, data FROM events WHERE job_id=? AND id>? "
                          "ORDER BY id LIMIT ?", (job_id, after, limit))
 
@@ -261,6 +291,8 @@ class Store(Database):
         return [dict(r) for r in rows]
 
     def snapshot(self, job_id: str, k: int) -> dict | None:
+        if not -MAX_INT <= k <= MAX_INT:
+            return None
         rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
                          "AND k=?", (job_id, k))
         return dict(rows[0]) if rows else None

@@ -3,6 +3,9 @@
 Every event is read from the database (never only from memory), so a client that reconnects
 with ``Last-Event-ID`` — also after a server restart — gets exactly the events after that id,
 in order, once. The stream ends after the job's ``done`` event.
+
+A snapshot whose file is missing or damaged does not cut the stream: its event carries the
+stored metadata without arrays and ``"damaged": "<reason>"``, and the stream goes on.
 """
 
 from __future__ import annotations
@@ -15,8 +18,11 @@ import anyio
 from fastapi import APIRouter, Header, HTTPException, Query, Request
 from sse_starlette.sse import EventSourceResponse, ServerSentEvent
 
+from foamlab.io.rundir import dumps
+
 from ...payloads import compact_snapshot
-from ...store import TERMINAL
+from ...store import TERMINAL, DamagedFile
+from ...store.repo import MAX_INT
 from ..deps import JobDep, ManagerDep, SettingsDep
 
 router = APIRouter(prefix="/jobs", tags=["events"])
@@ -34,6 +40,8 @@ def _parse_id(value: str | None) -> int:
         raise HTTPException(400, "Last-Event-ID must be an event id (an integer)") from None
     if v < 0:
         raise HTTPException(400, "Last-Event-ID must not be negative")
+    if v > MAX_INT:
+        raise HTTPException(400, f"Last-Event-ID must be at most {MAX_INT} (2^63 - 1)")
     return v
 
 
@@ -42,7 +50,7 @@ def _parse_id(value: str | None) -> int:
 async def job_events(job: JobDep, manager: ManagerDep, settings: SettingsDep,
                      request: Request,
                      last_event_id: Annotated[str | None, Header(max_length=32)] = None,
-                     after: Annotated[int | None, Query(ge=0, description=(
+                     after: Annotated[int | None, Query(ge=0, le=MAX_INT, description=(
                          "resume after this event id (for clients that cannot set the "
                          "Last-Event-ID header)"))] = None):
     """Events ``status``, ``progress``, ``series``, ``snapshot``, ``gstar`` (``accuracy`` for
@@ -58,7 +66,11 @@ async def job_events(job: JobDep, manager: ManagerDep, settings: SettingsDep,
         inline = meta.get("n", 0) <= inline_max
         arrays = None
         if inline:
-            got = store.snapshot_arrays(jid, meta["index"])
+            try:
+                got = store.snapshot_arrays(jid, meta["index"])
+            except DamagedFile as exc:
+                return dumps({**json.loads(compact_snapshot(jid, meta, None, inline=False)),
+                              "damaged": exc.reason})
             arrays = got[1] if got else None
         return compact_snapshot(jid, meta, arrays, inline=inline)
 

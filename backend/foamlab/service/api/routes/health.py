@@ -12,9 +12,9 @@ router = APIRouter(tags=["health"])
 
 @router.get("/health", response_model=Health)
 def health(manager: ManagerDep, settings: SettingsDep) -> Health:
-    """Liveness and the worker pool's state."""
+    """Liveness, the worker pool's state and the store's (writes failing, free space)."""
     h = manager.health()
-    return Health(version=__version__, auth_required=settings.auth_required,
+    return Health(version=__version__, auth_required=settings.auth_required, store=h["store"],
                   worker_pids=[p for p in h.get("pids", []) if p is not None],
                   **{k: h[k] for k in ("status", "uptime_s", "queued", "running", "executor",
                                        "workers", "ready", "busy")})

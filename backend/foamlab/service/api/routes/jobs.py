@@ -6,7 +6,7 @@ import io
 import json
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request, Response
+from fastapi import APIRouter, HTTPException, Path, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, PlainTextResponse
 from starlette.background import BackgroundTask
@@ -20,6 +20,7 @@ from ...jobs.kinds import kind_of
 from ...jobs.manager import NotCancellable, NotDeletable, QueueFull
 from ...payloads import compact_snapshot
 from ...schemas import JobKindName, JobList, JobPublic, JobStatus, SeriesPublic, SnapshotInfo
+from ...store.repo import MAX_INT
 from ..body import BadBody, parse_json_body, scene_from
 from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with_link
 
@@ -64,7 +65,7 @@ def list_jobs(store: StoreDep,
               status: Annotated[JobStatus | None, Query()] = None,
               kind: Annotated[JobKindName | None, Query()] = None,
               limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-              offset: Annotated[int, Query(ge=0)] = 0) -> JobList:
+              offset: Annotated[int, Query(ge=0, le=MAX_INT)] = 0) -> JobList:
     """Jobs (runs and accuracy studies, each with its ``kind``), newest first."""
     rows = store.jobs(status=status, kind=kind, limit=limit, offset=offset)
     return JobList(jobs=[JobPublic.from_row(r, full=False) for r in rows], count=len(rows))
@@ -138,7 +139,7 @@ def job_snapshots(job: JobDep, store: StoreDep) -> list[SnapshotInfo]:
 
 @router.get("/{job_id}/snapshots/{k}", responses={200: {"content": {
     "application/json": {}, "application/octet-stream": {}}}})
-def job_snapshot(job: JobDep, store: StoreDep, k: int,
+def job_snapshot(job: JobDep, store: StoreDep, k: Annotated[int, Path(ge=0, le=MAX_INT)],
                  format: Annotated[Literal["json", "npz", "f32"], Query()] = "json"):
     """Snapshot ``k``: ``json`` (float64 lists), ``npz`` (the stored file: positions [n, dim],
     radii [n], ids [n], box, tilt, t, t_star, index) or ``f32`` (the compact form the event
@@ -147,7 +148,7 @@ def job_snapshot(job: JobDep, store: StoreDep, k: int,
     if row is None:
         raise HTTPException(404, f"job has no snapshot {k}")
     if format == "npz":
-        return FileResponse(store.file(row["file"]), media_type="application/octet-stream",
+        return FileResponse(store.snapshot_file(row), media_type="application/octet-stream",
                             filename=f"snapshot_{k:04d}.npz")
     meta, arrays = store.snapshot_arrays(job["id"], k)
     if format == "f32":

@@ -26,6 +26,7 @@ import re
 import sqlite3
 import time
 import uuid
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -222,10 +223,14 @@ class Store(Database):
         return json.loads(row["meta"]), arrays
 
     def snapshot_file(self, row: dict) -> Path:
-        """The file of snapshot row ``row``; :class:`DamagedFile` when it is missing."""
+        """The file of snapshot row ``row``; :class:`DamagedFile` when it is missing or not a
+        zip (npz) file."""
         path = self.file(row["file"])
         if not path.is_file():
             raise DamagedFile(row["file"], f"snapshot {row['k']}'s file is missing")
+        if not zipfile.is_zipfile(path):
+            raise DamagedFile(row["file"], f"snapshot {row['k']}'s file is damaged (not an "
+                                           "npz file)")
         return path
 
     # -- reads ----------------------------------------------------------------------------------

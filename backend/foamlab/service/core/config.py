@@ -6,7 +6,7 @@ import ipaddress
 import os
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from foamlab.scene import max_n_limit
@@ -52,6 +52,12 @@ class Settings(BaseSettings):
     executor: str = Field("local", description="job executor: 'local' (processes)")
     allowed_hosts: list[str] = Field(default_factory=list,
                                      description="Host headers accepted; empty: automatic")
+
+    @field_validator("token")
+    @classmethod
+    def _blank_token_is_none(cls, v: str | None) -> str | None:
+        """``FOAMLAB_TOKEN=`` (empty or blanks) means no token, never an empty one."""
+        return (v.strip() or None) if v is not None else None
 
     @property
     def max_n(self) -> int:

@@ -81,6 +81,15 @@ def build_archive(store: Store, job: dict) -> tuple[Path, tempfile.TemporaryDire
 
 
 # -- import ------------------------------------------------------------------------------------
+def looks_like_zip(body: bytes) -> bool:
+    """True when ``body``'s zip directory can be read (no member is unpacked)."""
+    try:
+        with zipfile.ZipFile(io.BytesIO(body)):
+            return True
+    except (zipfile.BadZipFile, ValueError, OSError):
+        return False
+
+
 def _members(z: zipfile.ZipFile) -> dict[str, zipfile.ZipInfo]:
     infos = z.infolist()
     if len(infos) > MAX_MEMBERS:

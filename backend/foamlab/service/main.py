@@ -14,6 +14,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 from foamlab import __version__
 
 from .api.body import BodyLimit
+from .api.crosssite import CrossSiteGuard
 from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
 from .dashboard import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
@@ -58,6 +59,7 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
     if hosts is not None:
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=hosts)
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
+    app.add_middleware(CrossSiteGuard)  # outermost: refuses before a byte of body is read
 
     front = frontend_dir()
     if front is not None:

@@ -88,6 +88,9 @@ def _depth_ok(obj, limit: int) -> bool:
 def parse_json_body(body: bytes, content_type: str | None, max_depth: int):
     """Strict JSON: no NaN/Infinity, bounded nesting; raises :class:`BadBody` (4xx)."""
     ctype = (content_type or "").split(";")[0].strip().lower()
+    if body and not ctype:
+        # a body without a type is what a cross-site page's no-cors fetch of a Blob sends
+        raise BadBody(415, "send the body with Content-Type: application/json")
     if ctype and ctype != "application/json" and not ctype.endswith("+json"):
         raise BadBody(415, f"send the scene as application/json, not {ctype[:60]!r}")
     if not body.strip():

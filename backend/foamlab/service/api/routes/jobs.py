@@ -25,6 +25,9 @@ from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
+ZIP_TYPES = frozenset({"application/zip", "application/x-zip-compressed",
+                       "application/octet-stream"})
+
 
 @router.post("", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
              openapi_extra={"requestBody": {"required": False, "content": {
@@ -184,6 +187,13 @@ async def import_archive(request: Request, store: StoreDep, settings: SettingsDe
     """Reopen a result: an archive from ``/archive`` or a zipped CLI run folder becomes a
     finished job (origin 'imported') that the dashboard and the API read like any other."""
     body = await request.body()
+    ctype = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
+    if ctype not in ZIP_TYPES:
+        # no type at all: say first whether it is a zip (nothing is stored either way)
+        if not ctype and not archive_mod.looks_like_zip(body):
+            raise HTTPException(422, [{"field": "(archive)", "msg": "not a zip file"}])
+        raise HTTPException(415, "send the archive with Content-Type: application/zip"
+                                 + (f", not {ctype[:60]!r}" if ctype else ""))
     try:
         row = await run_in_threadpool(archive_mod.import_archive, store, body, settings.max_n)
     except archive_mod.ArchiveError as exc:

@@ -4,11 +4,15 @@ reason (:class:`BadBody`; 422 details name the field as ``{"field", "msg"}``).""
 
 from __future__ import annotations
 
+import asyncio
 import json
+from contextlib import asynccontextmanager
 
 from fastapi.responses import JSONResponse
 
-from foamlab.scene import SceneError, load_scene
+from foamlab.scene import SceneError
+
+from ..validation import ScreenError, checked_scene, scene_errors
 
 
 class BodyLimit:
@@ -62,6 +66,43 @@ class BodyLimit:
         await resp({"type": "http"}, None, send)
 
 
+class ParseBudget:
+    """Bytes of request bodies being parsed and validated at once (JSON text becomes Python
+    objects several times its size): a body waits while others would push the total above
+    ``limit``, so many large bodies at once cost no more than one at the limit. Bodies under
+    ``small`` bytes do not wait."""
+
+    def __init__(self, limit: int, small: int = 256 * 1024):
+        self.limit, self.small, self.used = max(1, limit), small, 0
+        self._cond: asyncio.Condition | None = None
+
+    @asynccontextmanager
+    async def hold(self, size: int):
+        if size < self.small:
+            yield
+            return
+        if self._cond is None:
+            self._cond = asyncio.Condition()
+        n = min(size, self.limit)
+        async with self._cond:
+            await self._cond.wait_for(lambda: self.used + n <= self.limit)
+            self.used += n
+        try:
+            yield
+        finally:
+            async with self._cond:
+                self.used -= n
+                self._cond.notify_all()
+
+
+def parse_budget(app, limit: int) -> ParseBudget:
+    """The app's :class:`ParseBudget` (made on first use)."""
+    budget = getattr(app.state, "parse_budget", None)
+    if budget is None:
+        budget = app.state.parse_budget = ParseBudget(limit)
+    return budget
+
+
 class BadBody(Exception):
     def __init__(self, status: int, detail):
         self.status, self.detail = status, detail
@@ -113,9 +154,11 @@ def parse_json_body(body: bytes, content_type: str | None, max_depth: int):
 
 
 def scene_from(data, max_n: int):
+    """The validated scene, or :class:`BadBody` 422 with the first errors and a count of the
+    rest (:mod:`..validation`: long lists are screened before the full validator)."""
     try:
-        return load_scene(data, max_n=max_n)
-    except SceneError as exc:
-        raise BadBody(422, [{"field": loc, "msg": msg} for loc, msg in exc.errors]) from None
+        return checked_scene(data, max_n)
+    except (SceneError, ScreenError) as exc:
+        raise BadBody(422, scene_errors(exc)) from None
     except (TypeError, ValueError, OverflowError) as exc:  # pragma: no cover - defensive
         raise BadBody(422, [{"field": "(scene)", "msg": str(exc)[:200]}]) from None

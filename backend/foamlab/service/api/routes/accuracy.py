@@ -15,12 +15,13 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import PlainTextResponse
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from foamlab.scene import format_loc
+from foamlab.scene import SceneError, format_loc
 from foamlab.studies import accuracy as study
 
 from ...jobs.manager import QueueFull
 from ...schemas import AccuracyPublic, JobPublic
-from ..body import BadBody, parse_json_body, scene_from
+from ...validation import MAX_ERRORS, ScreenError, capped, checked_scene, error_list
+from ..body import BadBody, parse_budget, parse_json_body
 from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with_link
 
 router = APIRouter(tags=["accuracy"])
@@ -83,19 +84,25 @@ def parse_study(data, max_n: int):
     try:
         req = AccuracyRequest.model_validate(data)
     except ValidationError as exc:
-        raise BadBody(422, [{"field": format_loc(e["loc"]) if e["loc"] else "(body)",
-                             "msg": e["msg"]} for e in exc.errors()]) from None
+        raise BadBody(422, capped([{"field": format_loc(e["loc"]) if e["loc"] else "(body)",
+                                    "msg": e["msg"]}
+                                   for e in exc.errors(include_url=False)[:MAX_ERRORS]],
+                                  exc.error_count())) from None
     errs = _check(req)
+    total = len(errs)
     try:
-        scene = scene_from(req.scene, max_n)
-    except BadBody as exc:
-        errs += [{"field": f"scene.{e['field']}" if e["field"] != "(scene)" else "scene",
-                  "msg": e["msg"]} for e in exc.detail]
+        scene = checked_scene(req.scene, max_n)
+    except (SceneError, ScreenError) as exc:
+        first, more = error_list(exc, prefix="scene.")
+        errs += first
+        total += more
         scene = None
     if scene is not None:
-        errs += [{"field": f"scene.{f}", "msg": m} for f, m in study.study_scene_errors(scene)]
+        found = [{"field": f"scene.{f}", "msg": m} for f, m in study.study_scene_errors(scene)]
+        errs += found
+        total += len(found)
     if errs:
-        raise BadBody(422, errs)
+        raise BadBody(422, capped(errs, total))
     params = {"tols": req.tols, "dts": req.dts, "ref_tol": req.ref_tol,
               "epsilons": req.epsilons, "prepare": req.prepare}
     return scene, params
@@ -111,12 +118,17 @@ async def create_study(request: Request, manager: ManagerDep, settings: Settings
     names the bad field (``tols[1]``, ``scene.n``, ...); 429 when the queue is full. Follow
     it at ``/api/jobs/{id}/events`` (an ``accuracy`` event per finished run)."""
     body = await request.body()
-    try:
-        data = parse_json_body(body, request.headers.get("content-type"),
-                               settings.max_json_depth)
-        scene, params = await run_in_threadpool(parse_study, data, settings.max_n)
-    except BadBody as exc:
-        raise HTTPException(exc.status, exc.detail) from None
+    ctype = request.headers.get("content-type")
+
+    def parse():  # in a thread, the parsed JSON dropped on return
+        return parse_study(parse_json_body(body, ctype, settings.max_json_depth),
+                           settings.max_n)
+
+    async with parse_budget(request.app, settings.max_body_bytes).hold(len(body)):
+        try:
+            scene, params = await run_in_threadpool(parse)
+        except BadBody as exc:
+            raise HTTPException(exc.status, exc.detail) from None
     try:
         row = await run_in_threadpool(manager.submit, scene, kind="accuracy", params=params)
     except QueueFull as exc:

@@ -20,7 +20,7 @@ from ...jobs.kinds import kind_of
 from ...jobs.manager import NotCancellable, NotDeletable, QueueFull
 from ...payloads import compact_snapshot
 from ...schemas import JobKindName, JobList, JobPublic, JobStatus, SeriesPublic, SnapshotInfo
-from ..body import BadBody, parse_json_body, scene_from
+from ..body import BadBody, parse_budget, parse_json_body, scene_from
 from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with_link
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -39,27 +39,33 @@ async def create_job(request: Request, manager: ManagerDep, settings: SettingsDe
                                                          max_length=100)] = None) -> JobPublic:
     """Queue a scene. 422 names the bad field; 413 too large; 429 when the queue is full."""
     body = await request.body()
-    try:
-        if preset is not None:
-            if preset not in PRESETS:
-                raise BadBody(422, [{"field": "preset", "msg": f"unknown preset; known: "
-                                                               f"{', '.join(PRESETS)}"}])
-            if body.strip():
-                raise BadBody(422, [{"field": "(body)",
-                                     "msg": "give a scene body or ?preset, not both"}])
-            data = get_preset(preset)
-        else:
-            data = parse_json_body(body, request.headers.get("content-type"),
-                                   settings.max_json_depth)
-        scene = await run_in_threadpool(scene_from, data, settings.max_n)
-    except BadBody as exc:
-        raise HTTPException(exc.status, exc.detail) from None
+    ctype = request.headers.get("content-type")
+    async with parse_budget(request.app, settings.max_body_bytes).hold(len(body)):
+        try:
+            scene = await run_in_threadpool(_scene_of, body, ctype, preset, settings)
+        except BadBody as exc:
+            raise HTTPException(exc.status, exc.detail) from None
     try:
         row = await run_in_threadpool(manager.submit, scene)
     except QueueFull as exc:
         raise HTTPException(429, str(exc), headers={"Retry-After": "10"}) from None
     response.headers["Location"] = f"/api/jobs/{row['id']}"
     return JobPublic.from_row(row)
+
+
+def _scene_of(body: bytes, ctype: str | None, preset: str | None, settings):
+    """The validated scene of a submission (its parsed JSON is dropped on return)."""
+    if preset is not None:
+        if preset not in PRESETS:
+            raise BadBody(422, [{"field": "preset", "msg": f"unknown preset; known: "
+                                                           f"{', '.join(PRESETS)}"}])
+        if body.strip():
+            raise BadBody(422, [{"field": "(body)",
+                                 "msg": "give a scene body or ?preset, not both"}])
+        data = get_preset(preset)
+    else:
+        data = parse_json_body(body, ctype, settings.max_json_depth)
+    return scene_from(data, settings.max_n)
 
 
 @router.get("", response_model=JobList)

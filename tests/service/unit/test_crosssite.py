@@ -105,6 +105,8 @@ def test_own_pages_and_programs_pass(client):
     assert client.post("/api/jobs", content=BODY, headers={
         "Content-Type": "application/json", "Sec-Fetch-Site": "none"}).status_code == 201
     assert count(client) == 4
+    for job in client.get("/api/jobs").json()["jobs"]:
+        wait_finished(client, job["id"])  # end the fake runs before the lab stops
     # reads stay open (a page cannot read the answer: the lab sends no CORS headers)
     r = client.get("/api/jobs", headers=EVIL)
     assert r.status_code == 200 and "access-control-allow-origin" not in r.headers

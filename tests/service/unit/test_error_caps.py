@@ -4,7 +4,6 @@ listed, and a bad scene cannot make the web process use many times its size."""
 from __future__ import annotations
 
 import asyncio
-import json
 import subprocess
 import sys
 import textwrap

@@ -9,7 +9,7 @@ from foamlab.service.core.config import Settings
 from foamlab.service.core.security import ensure_token, token_ok
 from tests.support.lab import small_scene
 
-from .fakes import lab_client, settings_for
+from .fakes import lab_client, settings_for, wait_finished
 
 
 @pytest.mark.parametrize("blank", ["", "   ", "\t\n"])
@@ -51,3 +51,4 @@ def test_exposed_lab_with_empty_token_refuses_empty_bearer(tmp_path):
         ok = client.post("/api/jobs", json=small_scene(),
                          headers={"Authorization": f"Bearer {settings.token}"})
         assert ok.status_code == 201
+        wait_finished(client, ok.json()["id"])  # end the fake run before the lab stops

@@ -200,10 +200,12 @@ async def import_archive(request: Request, store: StoreDep, settings: SettingsDe
             raise HTTPException(422, [{"field": "(archive)", "msg": "not a zip file"}])
         raise HTTPException(415, "send the archive with Content-Type: application/zip"
                                  + (f", not {ctype[:60]!r}" if ctype else ""))
-    try:
-        row = await run_in_threadpool(archive_mod.import_archive, store, body, settings.max_n)
-    except archive_mod.ArchiveError as exc:
-        raise HTTPException(422, [{"field": "(archive)", "msg": str(exc)}]) from None
+    async with parse_budget(request.app, settings.max_body_bytes).hold(len(body)):
+        try:
+            row = await run_in_threadpool(archive_mod.import_archive, store, body,
+                                          settings.max_n)
+        except archive_mod.ArchiveError as exc:
+            raise HTTPException(422, exc.detail()) from None
     response.headers["Location"] = f"/api/jobs/{row['id']}"
     return JobPublic.from_row(row)
 

@@ -95,11 +95,15 @@ class ParseBudget:
                 self._cond.notify_all()
 
 
-def parse_budget(app, limit: int) -> ParseBudget:
-    """The app's :class:`ParseBudget` (made on first use)."""
+PARSE_BUDGET = 16 * 2**20
+
+
+def parse_budget(app, max_body: int) -> ParseBudget:
+    """The app's :class:`ParseBudget` (made on first use): :data:`PARSE_BUDGET` bytes of
+    bodies at once (one body at the size limit alone when that is larger)."""
     budget = getattr(app.state, "parse_budget", None)
     if budget is None:
-        budget = app.state.parse_budget = ParseBudget(limit)
+        budget = app.state.parse_budget = ParseBudget(min(max_body, PARSE_BUDGET))
     return budget
 
 

@@ -12,12 +12,14 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import PlainTextResponse
 from pydantic import Field
 
+from foamlab.scene import SceneError
 from foamlab.studies import accuracy as study
 from foamlab.studies.accuracy import StudyParams, StudyParamsError
 
 from ...jobs.manager import QueueFull
 from ...schemas import AccuracyPublic, JobPublic
-from ..body import BadBody, parse_json_body, scene_from
+from ...validation import ScreenError, capped, checked_scene, error_list
+from ..body import BadBody, parse_budget, parse_json_body
 from ..deps import JobDep, ManagerDep, SettingsDep, StoreDep, TokenDep, job_with_link
 
 router = APIRouter(tags=["accuracy"])
@@ -43,21 +45,27 @@ def parse_study(data, max_n: int):
         params = StudyParams.parse({k: v for k, v in data.items() if k != "scene"}, strict=True)
     except StudyParamsError as exc:
         errs += [{"field": f, "msg": m} for f, m in exc.errors]
+    total = len(errs)
     scene = None
     if "scene" not in data:
         errs.append({"field": "scene", "msg": "Field required"})
+        total += 1
     elif not isinstance(data["scene"], dict):
         errs.append({"field": "scene", "msg": "Input should be a valid dictionary"})
+        total += 1
     else:
         try:
-            scene = scene_from(data["scene"], max_n)
-        except BadBody as exc:
-            errs += [{"field": f"scene.{e['field']}" if e["field"] != "(scene)" else "scene",
-                      "msg": e["msg"]} for e in exc.detail]
+            scene = checked_scene(data["scene"], max_n)
+        except (SceneError, ScreenError) as exc:
+            first, more = error_list(exc, prefix="scene.")
+            errs += first
+            total += more
     if scene is not None:
-        errs += [{"field": f"scene.{f}", "msg": m} for f, m in study.study_scene_errors(scene)]
+        found = [{"field": f"scene.{f}", "msg": m} for f, m in study.study_scene_errors(scene)]
+        errs += found
+        total += len(found)
     if errs:
-        raise BadBody(422, errs)
+        raise BadBody(422, capped(errs, total))
     return scene, params.model_dump()
 
 
@@ -71,12 +79,17 @@ async def create_study(request: Request, manager: ManagerDep, settings: Settings
     names the bad field (``tols[1]``, ``scene.n``, ...); 429 when the queue is full. Follow
     it at ``/api/jobs/{id}/events`` (an ``accuracy`` event per finished run)."""
     body = await request.body()
-    try:
-        data = parse_json_body(body, request.headers.get("content-type"),
-                               settings.max_json_depth)
-        scene, params = await run_in_threadpool(parse_study, data, settings.max_n)
-    except BadBody as exc:
-        raise HTTPException(exc.status, exc.detail) from None
+    ctype = request.headers.get("content-type")
+
+    def parse():  # in a thread, the parsed JSON dropped on return
+        return parse_study(parse_json_body(body, ctype, settings.max_json_depth),
+                           settings.max_n)
+
+    async with parse_budget(request.app, settings.max_body_bytes).hold(len(body)):
+        try:
+            scene, params = await run_in_threadpool(parse)
+        except BadBody as exc:
+            raise HTTPException(exc.status, exc.detail) from None
     try:
         row = await run_in_threadpool(manager.submit, scene, kind="accuracy", params=params)
     except QueueFull as exc:

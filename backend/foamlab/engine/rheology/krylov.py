@@ -9,14 +9,18 @@ Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import scipy.linalg
 import scipy.sparse.linalg as spla
 
 from .matrices import ResponseMatrices
 from .pencil import PencilLU, reduced_blocks, static_schur
+
+#: Shift-and-invert powers per start vector and pole. Measured on relaxed 2D (300, 2000
+#: bubbles) and 3D (1000 bubbles) packings, 40 frequencies: depths 6-10 were the fastest
+#: (deeper spaces lose orthogonality, certify fewer frequencies and fall back to direct LU:
+#: depth 14-20 took 2-7x longer); depth 8 agrees with one LU per frequency to ~1e-13.
+KRYLOV_DEPTH = 8
 
 
 def schur_rational_krylov(
@@ -42,10 +46,12 @@ def schur_rational_krylov(
     Relaxed packings converge in 4-6 poles; measured against one LU per frequency: 1e-12
     relative or better on 2D/3D packings of 10^3..10^4 bubbles.
 
-    The Krylov depth per pole is set from the measured time of the first factorisation against
-    one solve, so the basis, and G* at round-off level, can differ between runs (measured up to
-    4e-11 relative on a 300-bubble 2D mean-field packing; the fingerprint rounds G* to 10
-    digits). ``omega [k] >= 0``; returns ``V G*`` ``[k]`` complex.
+    The Krylov depth per pole is fixed (:data:`KRYLOV_DEPTH` shift-and-invert powers per start
+    vector), so the basis, and G* to the last
+    bit, depend only on the problem: two runs of the same packing give identical spectra.
+    (The depth used to follow the measured time of the first factorisation against one solve,
+    which made G* differ between runs at round-off level.) ``omega [k] >= 0``; returns
+    ``V G*`` ``[k]`` complex.
     """
     kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=mats.damping == "contact")
     m = kpp.shape[0]
@@ -66,9 +72,7 @@ def schur_rational_krylov(
     else:
         queue = [float(np.exp(0.5 * (lw.min() + lw.max())))]
     pencil = PencilLU(kpp, kpg, bpp, bpg)
-    t0 = time.perf_counter()
     first_lu = pencil.factor(queue[0])  # also fixes the ordering for all later poles
-    t_first = time.perf_counter() - t0
     kg, bg, kmat, bmat = pencil.kg, pencil.bg, pencil.k, pencil.b
     starts = [kg, bg] if np.any(bg) else [kg]
     a_norm = np.sqrt(np.dot(kg, kg) + (w * np.linalg.norm(bg)) ** 2)
@@ -80,7 +84,8 @@ def schur_rational_krylov(
     bw = np.zeros((m, 0))
     # Past this many poles one LU per remaining frequency is cheaper than more projection.
     pole_budget = max_poles if max_poles is not None else max(4, len(w) // 5)
-    depth = 6
+    # depth from the problem only (never from timings): G* is reproducible to the bit
+    depth = KRYLOV_DEPTH
     used = []
     s = np.zeros(len(w), dtype=np.complex128)
     while queue:
@@ -90,7 +95,6 @@ def schur_rational_krylov(
             lu, first_lu = first_lu, None
         else:
             lu = pencil.factor(pole)
-        t1 = time.perf_counter()
         vecs = []
         block = [lu.solve(v + 0j) for v in starts]
         for _ in range(depth):
@@ -98,9 +102,6 @@ def schur_rational_krylov(
                 vecs.append(v.real)
                 vecs.append(v.imag)
             block = [lu.solve(bmat @ v) for v in block]
-        if len(used) == 1:  # balance Krylov depth against the cost of a factorisation
-            t_solve = (time.perf_counter() - t1) / (depth * len(starts))
-            depth = int(np.clip(0.5 * t_first / max(t_solve, 1e-9), 4, 24))
         new = np.array(vecs).T
         for _ in range(2):  # classical Gram–Schmidt, twice
             new -= basis @ (basis.T @ new)

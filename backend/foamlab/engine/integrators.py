@@ -13,7 +13,12 @@ right-hand-side evaluations (PC2) or one (Euler). :meth:`reset` forgets the hist
 bubble removal or at a stage change). The stage's dynamics owns the housekeeping (box
 schedule, pair list, memory order: :meth:`StageDynamics.upkeep`); an integrator only re-indexes
 the rates it stores when told to. Every way a step cannot be taken raises a subclass of
-:class:`IntegrationStopped`, whose ``stop_reason`` the run reports.
+:class:`IntegrationStopped` (:mod:`foamlab.engine.errors`), whose ``stop_reason`` the run
+reports. No step can make the state non-finite: Euler checks its update before applying it, and
+PC2 rejects (and shrinks) a step whose prediction or correction is not finite; a state that
+turns non-finite anyway (a box deformed into nonsense) stops the run as "unstable" before it
+reaches a kernel that indexes by positions (:class:`~foamlab.engine.errors.NonFiniteState`).
+A step too small to advance the clock (``t + h == t``) stops the run as "step_floor".
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from .dynamics import StageDynamics
+from .errors import IntegrationStopped, NonFiniteState, StepSizeFloor, UnstableStep
 from .geometry import radii_from_volumes
 from .state import State
 
@@ -47,25 +53,30 @@ def ab2_predict(y, f, f_old, ha, hb, out):
 
 @njit(cache=True)
 def trapezoid_correct(y, f, fp, half_h, yp, out):
-    """out = y + h/2 (f + fp); returns max |yp - out|."""
+    """out = y + h/2 (f + fp); returns max |yp - out| (inf if a value is not finite)."""
     yf, ff, fpf, ypf, of = y.reshape(-1), f.reshape(-1), fp.reshape(-1), yp.reshape(-1), \
         out.reshape(-1)
     err = 0.0
+    finite = True
     for k in range(yf.shape[0]):
         v = yf[k] + half_h * (ff[k] + fpf[k])
         of[k] = v
         e = abs(ypf[k] - v)
         if e > err:
             err = e
-    return err
+        elif not e <= err:  # NaN
+            finite = False
+    return err if finite and err < math.inf else math.inf
 
 
 @njit(cache=True)
 def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
-    """Corrected volumes and radii; returns (min corrected volume, max |R_p - R_c|)."""
+    """Corrected volumes and radii; returns (min corrected volume, max |R_p - R_c|), the
+    error inf if a value is not finite."""
     c = 1.0 / math.pi if dim == 2 else 3.0 / (4.0 * math.pi)
     vmin = math.inf
     err = 0.0
+    finite = True
     for i in range(vol.shape[0]):
         v = vol[i] + half_h * (f[i] + fp[i])
         v_out[i] = v
@@ -79,25 +90,22 @@ def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
         e = abs(rp[i] - r)
         if e > err:
             err = e
+        elif not e <= err:  # NaN
+            finite = False
+    if not finite or not err < math.inf:
+        err = math.inf
     return vmin, err
 
 
-class IntegrationStopped(RuntimeError):
-    """No further step can be taken; ``stop_reason`` names why (the run's stop reason)."""
-
-    stop_reason = "integration_stopped"
-
-
-class StepSizeFloor(IntegrationStopped):
-    """The adaptive step fell below its floor: the run cannot proceed at this tolerance."""
-
-    stop_reason = "step_floor"
-
-
-class UnstableStep(IntegrationStopped):
-    """A fixed step would drive a gas volume negative (a bubble vanishing within one step)."""
-
-    stop_reason = "unstable"
+@njit(cache=True)
+def axpy_finite(a, x, y):
+    """Would ``y + a * x`` be finite everywhere? (reads only; any shape, C-contiguous)"""
+    xf = x.reshape(-1)
+    yf = y.reshape(-1)
+    for k in range(xf.shape[0]):
+        if not math.isfinite(yf[k] + a * xf[k]):
+            return False
+    return True
 
 
 class StepStats:
@@ -206,7 +214,20 @@ class Euler(Integrator):
         self._ensure_current(dyn, state)
         h = min(self.dt, t_limit - state.t)
         clipped = h < self.dt
+        if not clipped and not math.isfinite(state.t + h):
+            raise UnstableStep(f"euler step dt={h:g} takes the time t={state.t:.6g} beyond the "
+                               "largest number; the step is far too large: use a smaller "
+                               "integrator.dt or pc2")
+        if not clipped and state.t + h == state.t:
+            raise StepSizeFloor(f"euler step dt={h:g} is below the resolution of the time "
+                                f"t={state.t:.6g} (t + dt == t): the run would not advance; "
+                                "use a larger integrator.dt")
         if dyn.moves_positions:
+            if not axpy_finite(h, self.fx, state.x):
+                raise UnstableStep(
+                    f"euler step dt={h:g} drives bubble positions to non-finite values at "
+                    f"t={state.t:.6g}: the step is far beyond the stability limit (of order "
+                    "mu0/sigma0, the contact relaxation time); use a smaller integrator.dt or pc2")
             axpy(h, self.fx, state.x)
         if dyn.moves_volumes:
             if state.n and float((state.vol + h * self.fv).min()) < 0.0:
@@ -214,6 +235,11 @@ class Euler(Integrator):
                     f"euler step dt={h:g} drives a gas volume negative at t={state.t:.6g} (a "
                     f"bubble would vanish within one step); use a smaller integrator.dt or pc2"
                 )
+            if not axpy_finite(h, self.fv, state.vol):
+                raise UnstableStep(
+                    f"euler step dt={h:g} drives gas volumes to non-finite values at "
+                    f"t={state.t:.6g}: the step is far too large; use a smaller integrator.dt "
+                    "or pc2")
             axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)
         state.t = state.t + h if not clipped else t_limit
@@ -275,6 +301,11 @@ class PC2(Integrator):
             if state.t + h >= t_limit:
                 h = t_limit - state.t
                 clipped = True
+            if not clipped and state.t + h == state.t:
+                raise StepSizeFloor(
+                    f"pc2 step {h:g} is below the resolution of the time t={state.t:.6g} "
+                    "(t + dt == t): the run would not advance; raise integrator.dt_max or "
+                    "integrator.dt_min, or loosen integrator.tol")
             if self.fx_prev is not None:
                 r = h / self.h_prev
                 a, b = 1.0 + 0.5 * r, -0.5 * r
@@ -293,22 +324,22 @@ class PC2(Integrator):
             else:
                 vp[:] = vol
                 rp[:] = rad
-            if mv and vp.size and float(vp.min()) < 0.0:
-                # a predicted volume is negative: shrink the step without evaluating a state
-                # with vanished bubbles (two radii of 0 in one pair would give s = 0)
+            if mv and vp.size and not float(vp.min()) >= 0.0:
+                # a predicted volume is negative (or not finite): shrink the step without
+                # evaluating a state with vanished bubbles (two radii of 0 give s = 0)
                 err = math.inf
             else:
-                dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
-                # corrector (trapezoid) and the error estimate |predicted - corrected|
-                err = 0.0
-                if mx:
-                    err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
-                if mv:
-                    vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp,
-                                                           vc, rc, state.dim)
-                    # a volume that would turn negative: shrink the step
-                    err = math.inf if vmin < 0.0 else max(err, rerr)
-                err /= self.r_in
+                try:
+                    dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp,
+                                 self._fvp)
+                except NonFiniteState:  # the predicted box or radii are not finite: shrink
+                    err = math.inf
+                    self._fxp[:] = 0.0
+                    self._fvp[:] = 0.0
+                else:
+                    err = self._correct(state, h, mx, mv)
+            if math.isnan(err):
+                err = math.inf  # a non-finite correction counts as the worst error
             if err <= self.tol:
                 break
             self.stats.rejected += 1
@@ -338,6 +369,20 @@ class PC2(Integrator):
         if not clipped:
             self.h = h * self._growth(err)
         return h
+
+    def _correct(self, state: State, h: float, mx: bool, mv: bool) -> float:
+        """Corrector (trapezoid) into the work buffers; returns the error estimate
+        |predicted - corrected| in units of <R_in> (inf if a corrected value is not finite or
+        a volume would turn negative)."""
+        err = 0.0
+        if mx:
+            err = trapezoid_correct(state.x, self.fx, self._fxp, 0.5 * h, self._xp, self._xc)
+        if mv:
+            vmin, rerr = trapezoid_correct_volumes(state.vol, self.fv, self._fvp, 0.5 * h,
+                                                   self._rp, self._vc, self._rc, state.dim)
+            # a volume that would turn negative: shrink the step
+            err = math.inf if vmin < 0.0 else max(err, rerr)
+        return err / self.r_in
 
     def _reorder_history(self, perm: np.ndarray | None) -> None:
         """Permute the stored f_{n-1} (or, with ``perm=None``, forget it)."""

@@ -25,22 +25,39 @@ import math
 import numpy as np
 from numba import njit
 
+from .errors import NonFiniteState
 from .geometry import wrap_positions
 
 
 @njit(cache=True)
+def _cell_index(frac, ncell):
+    """Cell of fractional coordinate ``frac`` along an axis of ``ncell`` cells, in
+    [0, ncell - 1] for any input (NaN included)."""
+    v = frac * ncell
+    if not v >= 0.0:  # negative or NaN
+        return 0
+    if v >= ncell - 1:
+        return ncell - 1
+    return int(v)
+
+
+@njit(cache=True)
 def _build_cells(s, ncell):
-    """Counting sort of particles into cells. s: fractional coords [n, dim] in [0, 1)."""
+    """Counting sort of particles into cells. s: fractional coords [n, dim] in [0, 1).
+
+    Every cell index is clamped into its range (a coordinate outside [0, 1), or NaN, goes to
+    an edge cell), so no input can index out of bounds; :meth:`PairList.build` refuses
+    non-finite states before they get here."""
     n, dim = s.shape
     ncz = ncell[2] if dim == 3 else 1
     ntot = ncell[0] * ncell[1] * ncz
     cell_of = np.empty(n, np.int64)
     for i in range(n):
-        cx = min(int(s[i, 0] * ncell[0]), ncell[0] - 1)
-        cy = min(int(s[i, 1] * ncell[1]), ncell[1] - 1)
+        cx = _cell_index(s[i, 0], ncell[0])
+        cy = _cell_index(s[i, 1], ncell[1])
         c = cx + ncell[0] * cy
         if dim == 3:
-            cz = min(int(s[i, 2] * ncz), ncz - 1)
+            cz = _cell_index(s[i, 2], ncz)
             c += ncell[0] * ncell[1] * cz
         cell_of[i] = c
     start = np.zeros(ntot + 1, np.int64)
@@ -135,6 +152,18 @@ def max_shift(x, x_ref, rad, rad_ref):
     return best
 
 
+def check_finite_state(x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> None:
+    """Raise :class:`~foamlab.engine.errors.NonFiniteState` unless positions, radii, box and
+    tilt are finite and the box sides and radii positive: the cell list indexes by them."""
+    if not (np.isfinite(x).all() and np.isfinite(rad).all() and math.isfinite(tilt)
+            and np.isfinite(box).all() and (box > 0).all() and not (rad < 0).any()):
+        what = ("positions" if not np.isfinite(x).all() else
+                "radii" if not np.isfinite(rad).all() or (rad < 0).any() else "box")
+        raise NonFiniteState(
+            f"the state became non-finite ({what}): the integration step is far too large "
+            "for this foam (beyond the stability limit); use a smaller integrator.dt, or pc2")
+
+
 SORT_MIN_N = 4096
 SORT_EVERY = 10
 
@@ -200,6 +229,7 @@ class PairList:
         """
         n, dim = x.shape
         box = np.asarray(box, dtype=np.float64)
+        check_finite_state(x, rad, box, tilt)
         xw = wrap_positions(x, box, tilt)
         self.wrapped_any = False
         if wrap:
@@ -208,10 +238,11 @@ class PairList:
         rmax = float(rad.max()) if n else 0.0
         cutoff = 2.0 * rmax + self.skin
         widths = perpendicular_widths(box, tilt)
-        ncell = np.maximum(np.floor(widths / max(cutoff, 1e-300)), 1).astype(np.int64)
+        # (capped at 2^40 per axis before the integer cast: no overflow for any geometry)
+        ncell = np.clip(np.floor(widths / max(cutoff, 1e-300)), 1, 2.0**40).astype(np.int64)
         ncell[ncell < 3] = 1
         # also cap cell count so empty cells never dominate memory (>= 1 particle per cell)
-        while ncell.prod() > max(4 * n, 1):
+        while math.prod(int(c) for c in ncell) > max(4 * n, 1):
             k = int(np.argmax(ncell))
             ncell[k] = max(ncell[k] // 2, 1)
             if ncell[k] < 3:

@@ -12,13 +12,24 @@ checkpoint format is :mod:`foamlab.engine.checkpoint`; G* probes are
 Loop order per accepted step (documented like HOOMD's ``Simulation.run``):
 integrator step -> removal of vanished bubbles (gas stages) -> stage counters -> ``on_step``
 hook -> size check -> series row / probes / snapshot when due -> stop conditions -> (every
-``chunk_seconds``) progress frame, ``should_stop``, checkpoint.
+``chunk_seconds``) progress frame, ``should_stop``, wall-time limit, checkpoint.
 Output times never shorten a step: a row is the first state at or after its nominal time, so
 the trajectory does not depend on the output cadence, the chunking or the probes.
+
+A G* probe runs in a helper thread while the loop yields a progress frame every
+``chunk_seconds`` (a relaxation or a spectrum can take minutes); its result does not depend on
+that. A run with ``limits.wall_s`` stops at the first chunk boundary past that wall time
+(counted from the start of this run or its resume) with stop_reason "time_limit" (ok true:
+a requested stop, like "cancelled"), after a checkpoint frame from which it can be resumed.
+A step that cannot be taken (:class:`~foamlab.engine.errors.IntegrationStopped`: "unstable",
+"step_floor") ends the run with ok false and the reason in ``message``; if it left the state
+non-finite, no further rows, snapshots or spectra are written from it.
 """
 
 from __future__ import annotations
 
+import math
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -110,6 +121,9 @@ class Simulation:
         self.message = ""
         self.ok = True
         self.resumed = resume is not None
+        self._bad_state = False  # a stop left the state non-finite: write nothing more of it
+        self._chunk_seconds = 0.25
+        self._t_wall0 = time.perf_counter()
         self._effect_states: list[dict] | None = None
         if resume is not None:
             self._effect_states = checkpoint.restore(self, resume)
@@ -161,17 +175,42 @@ class Simulation:
         self.spectra_emitted += 1
         return Frame("gstar", d)
 
-    def _due_probes(self) -> list[Frame]:
+    def _due_probes(self) -> Iterator[Frame]:
+        """The spectra due now, each computed in a helper thread while progress frames are
+        yielded every ``chunk_seconds`` (a probe never goes silent for long)."""
         t_star = self.t_star() if self.t_gas0 is not None else None
-        return [self._gstar(target) for target in self.probes.due(t_star)]
+        for target in self.probes.due(t_star):
+            yield from self._probe(target)
 
-    def _progress(self, t_wall0: float) -> Frame:
+    def _probe(self, target: float) -> Iterator[Frame]:
+        box: dict = {}
+
+        def work():
+            try:
+                box["frame"] = self._gstar(target)
+            except BaseException as exc:  # re-raised in the run's thread
+                box["error"] = exc
+
+        worker = threading.Thread(target=work, name="foamlab-gstar-probe", daemon=True)
+        worker.start()
+        while True:
+            worker.join(self._chunk_seconds)
+            if not worker.is_alive():
+                break
+            yield self._progress(self._t_wall0, probe=target)
+        if "error" in box:
+            raise box["error"]
+        yield box["frame"]
+
+    def _progress(self, t_wall0: float, probe: float | None = None) -> Frame:
+        """A progress frame; ``probe``: the t* target of the G* probe under way, if any."""
         return Frame("progress", {
             "progress": self.overall_progress(), "t": float(self.state.t),
             "t_star": self.t_star(), "N": self.state.n,
             "stage": min(self.stage_index, max(self.n_stages - 1, 0)),  # the last when done
             "steps": self.integrator.stats.accepted,
             "wall_s": self.wall_before + time.perf_counter() - t_wall0,
+            **({"probe_t_star": float(probe)} if probe is not None else {}),
         })
 
     # -- stages ---------------------------------------------------------------------------
@@ -197,7 +236,7 @@ class Simulation:
         return StageDynamics(build_effects(stage.effects, self.consts, params), self.pairs,
                              self.consts.mu0)
 
-    def _begin_stage(self, k: int, dyn: StageDynamics) -> list[Frame]:
+    def _begin_stage(self, k: int, dyn: StageDynamics) -> Iterator[Frame]:
         """Anchor the stage (effects, clock, output schedule); returns frames due at its
         start."""
         st = self.state
@@ -209,11 +248,10 @@ class Simulation:
                                       self.consts.epsilon, builds=self.pairs.n_builds,
                                       stats=self.integrator.stats)
         self.outputs.start_stage(dyn.exchanges_gas, st.t, self.t_star())
-        frames = [Frame("stage", {"index": k, "effects": list(self.scene.stages[k].effects),
-                                  "t": float(st.t)})]
+        yield Frame("stage", {"index": k, "effects": list(self.scene.stages[k].effects),
+                              "t": float(st.t)})
         if dyn.exchanges_gas:
-            frames.extend(self._due_probes())
-        return frames
+            yield from self._due_probes()
 
     def _resume_stage(self, dyn: StageDynamics) -> None:
         """Give a resumed stage's effects their anchors from the checkpoint."""
@@ -239,8 +277,12 @@ class Simulation:
         ``on_step(StepInfo)`` is called after every accepted step (after the removal of
         vanished bubbles). Either returning true stops the run with stop_reason "cancelled".
         """
-        t_wall0 = time.perf_counter()
+        t_wall0 = self._t_wall0 = time.perf_counter()
+        self._chunk_seconds = chunk_seconds
         last_ckpt = time.perf_counter()
+        limits = getattr(self.scene, "limits", None)
+        wall_limit = limits.wall_s if limits is not None and limits.wall_s is not None \
+            else math.inf
         snaps = self.scene.output.snapshots
         if not self.resumed:
             yield self._row()
@@ -262,6 +304,7 @@ class Simulation:
                     self.integrator.step(dyn, self.state, clock.t_end)
                 except IntegrationStopped as exc:  # step_floor, unstable
                     self.ok, self.stop_reason, self.message = False, exc.stop_reason, str(exc)
+                    self._bad_state = not self.state.is_finite()
                     reason = exc.stop_reason
                     break
                 n_before = self.state.n
@@ -296,13 +339,17 @@ class Simulation:
                     if should_stop is not None and should_stop():
                         reason = self._cancel()
                         break
+                    if now - t_wall0 >= wall_limit:
+                        yield Frame("checkpoint", {"blob": self.checkpoint(t_wall0)})
+                        reason = self._time_limit(wall_limit)
+                        break
                     if checkpoint_every is not None and now - last_ckpt >= checkpoint_every:
                         last_ckpt = now
                         yield Frame("checkpoint", {"blob": self.checkpoint(t_wall0)})
             self.stage_reports.append(clock.report(
                 k, self.scene.stages[k].effects, reason, self.state, self.integrator.stats,
                 dyn.n_evaluations, self.pairs.n_builds))
-            if self.row_step != self.integrator.stats.accepted:
+            if self.row_step != self.integrator.stats.accepted and not self._bad_state:
                 yield self._row()  # the stage's last state, unless just written
             if self.stop_reason is not None:  # the run ends, not only the stage
                 break
@@ -313,8 +360,8 @@ class Simulation:
         # probes at t* = 0 in a scene without gas exchange measure the final state
         if self.stop_reason == "completed" and self.t_gas0 is None:
             for target in self.probes.at_zero():
-                yield self._gstar(target)
-        if snaps >= 1:
+                yield from self._probe(target)
+        if snaps >= 1 and not self._bad_state:
             yield self._snapshot()
         yield self._progress(t_wall0)
         yield Frame("done", self.summary(time.perf_counter() - t_wall0 + self.wall_before))
@@ -322,6 +369,12 @@ class Simulation:
     def _cancel(self) -> str:
         self.stop_reason, self.message = "cancelled", "cancelled by request"
         return "cancelled"
+
+    def _time_limit(self, wall_limit: float) -> str:
+        self.stop_reason = "time_limit"
+        self.message = (f"stopped at the wall-time limit limits.wall_s = {wall_limit:g} s; the "
+                        "checkpoint written before this summary continues the run")
+        return "time_limit"
 
     def _step_info(self, n_before: int) -> StepInfo:
         def row() -> dict:

@@ -39,6 +39,12 @@ class State:
     def dim(self) -> int:
         return int(self.x.shape[1])
 
+    def is_finite(self) -> bool:
+        """Are positions, volumes, radii, box, tilt and time all finite?"""
+        return bool(np.isfinite(self.x).all() and np.isfinite(self.vol).all()
+                    and np.isfinite(self.rad).all() and np.isfinite(self.box).all()
+                    and np.isfinite(self.tilt) and np.isfinite(self.t))
+
     def sync_radii(self) -> None:
         self.rad = radius_of(self.vol, self.dim)
 

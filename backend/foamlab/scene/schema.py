@@ -1,7 +1,12 @@
 """The scene: a complete, validated description of one simulation (SPEC §5).
 
 Strict by design: unknown fields are errors (a typo must not pass silently), physical ranges
-are checked, and every error names its field. ``Scene.model_json_schema()`` is what the API
+are checked, and every error names its field. Types are strict too (pydantic strict mode): a
+boolean or a string is never a number ("n": true, "phi": "0.9" are refused); a JSON integer
+is accepted for a number field, and a number with an integral value (``1e3``, ``300.0``) for an
+integer field. Values that are meaningless, or would make a run never end, are refused at
+their field: each field's description states its range. Every field carries a description
+(with its unit: box units for lengths, mechanical time mu0/sigma0, <R_in>, F0, t*). ``Scene.model_json_schema()`` is what the API
 publishes. Per-effect parameter blocks come from the effect registry: an effect that defines
 ``Params`` gets a stage field of its name (``"compress": {...}``), allowed only in stages that
 list that effect.
@@ -14,8 +19,10 @@ import os
 import re
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -39,25 +46,54 @@ def max_n_limit() -> int:
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=False, strict=True)
 
 
-PosFloat = Annotated[float, Field(gt=0)]
+def _as_float(v: Any) -> Any:
+    """numpy numbers are numbers (scenes built in Python); bools and strings stay as they are
+    and are refused by strict validation."""
+    if isinstance(v, np.floating | np.integer) and not isinstance(v, np.bool_):
+        return float(v)
+    return v
+
+
+def _as_int(v: Any) -> Any:
+    """An integral float (``1e3``) or a numpy integer is an integer; bools, strings and
+    fractional numbers are refused by strict validation."""
+    if isinstance(v, bool | np.bool_):
+        return v
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating) and math.isfinite(v) and float(v).is_integer():
+        return int(v)
+    return v
+
+
+Float = Annotated[float, BeforeValidator(_as_float)]
+Int = Annotated[int, BeforeValidator(_as_int)]
+PosFloat = Annotated[Float, Field(gt=0)]
+#: lengths in box units: 1e-9 ... 1e12 (cubes and volumes stay far from under- and overflow)
+Length = Annotated[Float, Field(ge=1e-9, le=1e12)]
 
 
 class Radius(Strict):
     """Initial radius distribution: Gaussian, mean ``mean``, sd ``cv * mean`` (SPEC §3)."""
 
-    mean: PosFloat = Field(0.006, description="mean initial radius <R_in> (box units)")
-    cv: float = Field(0.21, ge=0, le=1.0, description="coefficient of variation of radii")
+    mean: Float = Field(0.006, ge=1e-9, le=1e9, description="mean of the Gaussian radius "
+                        "distribution, the nominal <R_in> (box units; 1e-9 to 1e9)")
+    cv: Float = Field(0.21, ge=0, le=1.0, description="coefficient of variation of the radii: "
+                      "standard deviation / mean (dimensionless, 0 to 1)")
 
 
 class Initial(Strict):
     """An explicit initial state; n, phi and radius then come from it."""
 
-    box: list[PosFloat] = Field(description="box side lengths [Lx, Ly(, Lz)]")
-    positions: list[list[float]] = Field(description="bubble centres, [n][dim]")
-    radii: list[PosFloat] = Field(description="bubble radii, [n], all > 0")
+    box: list[Length] = Field(description="box side lengths [Lx, Ly(, Lz)] (box units; each "
+                              "1e-9 to 1e12)")
+    positions: list[list[Float]] = Field(description="bubble centres, [n][dim] finite numbers "
+                                         "(box units; wrapped into the box)")
+    radii: list[Annotated[Float, Field(ge=1e-9, le=1e9)]] = Field(
+        description="bubble radii, [n] (box units; each 1e-9 to 1e9); <R_in> is their mean")
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -79,23 +115,50 @@ class Initial(Strict):
 
 
 class Physics(Strict):
-    epsilon: float = Field(1e-3, ge=0, description="coarsening rate K/<R_in>^2; t* = epsilon t")
-    r_min: float = Field(0.1, gt=0, lt=1, description="removal radius in units of <R_in>")
-    mu0: PosFloat = Field(1.0, description="drag coefficient (viscosity)")
-    sigma0: PosFloat = Field(1.0, description="surface tension; F0 = sigma0 <R_in>")
-    gas_bulk_ratio: float = Field(
-        0.1, ge=0, description="K_b/K for the optional gas_bulk effect (used only if listed)"
-    )
+    """Physical constants (units: box units, mechanical time mu0/sigma0, F0 = sigma0 <R_in>)."""
+
+    epsilon: Float = Field(1e-3, ge=0, description="coarsening rate epsilon = K/<R_in>^2 "
+                           "(1/mechanical time), so t* = epsilon (t - t_gas); 0 (no gas "
+                           "exchange) or 1e-12 and above; must be > 0 if a stage exchanges gas")
+    r_min: Float = Field(0.1, ge=1e-6, lt=1, description="removal radius (<R_in>; 1e-6 to "
+                         "below 1): a bubble smaller than r_min <R_in> is removed; also the "
+                         "lower cut of the drawn radii")
+    mu0: Float = Field(1.0, ge=1e-12, le=1e12, description="drag coefficient mu0 "
+                       "(force/velocity; 1e-12 to 1e12), also the damping b of G*")
+    sigma0: Float = Field(1.0, ge=1e-12, le=1e12, description="surface tension sigma0 "
+                          "(force/length; 1e-12 to 1e12); the force scale is F0 = sigma0 <R_in>")
+    gas_bulk_ratio: Float = Field(
+        0.1, ge=0, le=1e6, description="K_b/K of the gas_bulk effect (dimensionless, 0 to "
+        "1e6; used only in stages that list it)")
+
+    @field_validator("epsilon")
+    @classmethod
+    def _epsilon_range(cls, v: float) -> float:
+        if 0 < v < 1e-12:
+            raise ValueError("must be 0 or at least 1e-12 (a smaller coarsening rate never "
+                             "advances t* within a run)")
+        return v
 
 
 class Integrator(Strict):
-    method: Literal["pc2", "euler"] = "pc2"
-    tol: PosFloat = Field(1e-6, description="pc2 error tolerance in units of <R_in>")
-    dt: PosFloat | None = Field(None, description="euler step (mechanical time); required there")
-    dt_initial: PosFloat = Field(1e-2, description="pc2 first step")
-    dt_min: PosFloat = Field(1e-10, description="pc2 step floor: the run stops below it")
-    dt_max: PosFloat = Field(1e6, description="pc2 largest step")
-    skin: PosFloat = Field(0.5, description="Verlet skin in units of <R_in>")
+    """Time integration (SPEC §3). Steps are in mechanical time (mu0/sigma0); a step below
+    1e-15 (1e-12 for euler) is below the resolution of the clock at the times a run reaches
+    and is refused; a step that still stops advancing the clock ends the run ("step_floor")."""
+
+    method: Literal["pc2", "euler"] = Field("pc2", description="integrator: 'pc2' (adaptive "
+                                            "predictor-corrector) or 'euler' (fixed step)")
+    tol: Float = Field(1e-6, ge=1e-14, le=1.0, description="pc2 error tolerance per step "
+                       "(<R_in>; 1e-14 to 1: below 1e-14 is round-off)")
+    dt: Float | None = Field(None, ge=1e-12, description="euler's fixed step (mechanical time, "
+                             "at least 1e-12); required for euler, unused by pc2")
+    dt_initial: Float = Field(1e-2, ge=1e-15, description="pc2's first step (mechanical time, "
+                              "at least 1e-15)")
+    dt_min: Float = Field(1e-10, ge=1e-15, description="pc2 step floor (mechanical time, at "
+                          "least 1e-15): below it the run stops with 'step_floor'")
+    dt_max: Float = Field(1e6, ge=1e-15, description="pc2's largest step (mechanical time); "
+                          "must exceed dt_min")
+    skin: Float = Field(0.5, ge=1e-3, le=10.0, description="Verlet skin of the pair list "
+                        "(<R_in>; 1e-3 to 10; performance only)")
 
     @model_validator(mode="after")
     def _method_params(self):
@@ -107,18 +170,29 @@ class Integrator(Strict):
 
 
 class Relaxed(Strict):
-    rtol: PosFloat = Field(1e-6, description="relative energy change per step")
-    window: int = Field(1000, ge=1, description="consecutive steps below rtol")
+    """Relaxation test: the elastic energy changed by at most ``rtol`` (relative) for
+    ``window`` consecutive accepted steps."""
+
+    rtol: Float = Field(1e-6, ge=1e-15, le=1.0, description="relative energy change per "
+                        "accepted step (dimensionless; 1e-15 to 1: below is round-off)")
+    window: Int = Field(1000, ge=1, le=10**9, description="consecutive accepted steps within "
+                        "rtol (steps; 1 to 1e9)")
 
 
 class Until(Strict):
     """Stop conditions; the stage ends at the first one met."""
 
-    t: PosFloat | None = Field(None, description="mechanical time spent in this stage")
-    t_star: PosFloat | None = Field(None, description="coarsening age t* (since gas began)")
-    n_below: int | None = Field(None, ge=1, description="stop when N drops below this")
-    relaxed: Relaxed | None = None
-    steps: int | None = Field(None, ge=1, description="accepted steps in this stage")
+    t: PosFloat | None = Field(None, description="mechanical time spent in this stage "
+                               "(mu0/sigma0)")
+    t_star: PosFloat | None = Field(None, description="coarsening age t* reached (t*, counted "
+                                    "from t_gas, when gas exchange began); only in a stage "
+                                    "that exchanges gas")
+    n_below: Int | None = Field(None, ge=1, description="stop when the number of bubbles N "
+                                "drops below this (bubbles)")
+    relaxed: Relaxed | None = Field(None, description="stop when the elastic energy has "
+                                    "relaxed (rtol, window)")
+    steps: Int | None = Field(None, ge=1, description="accepted integration steps in this "
+                              "stage (steps)")
 
     @model_validator(mode="after")
     def _something(self):
@@ -143,7 +217,9 @@ EFFECT_DOCS: dict[str, dict] = {
 _STAGE_ENDERS = [name for name, cls in REGISTRY.items() if cls.ends_stage]
 
 _effect_param_fields: dict[str, Any] = {
-    name: (cls.Params | None, None)
+    name: (cls.Params | None, Field(None, description=(
+        f"parameters of the {name} effect ({cls.description}); allowed only if the stage "
+        f"lists {name}")))
     for name, cls in REGISTRY.items()
     if getattr(cls, "Params", None)
 }
@@ -151,9 +227,10 @@ _effect_param_fields: dict[str, Any] = {
 
 class _StageBase(Strict):
     effects: list[EffectName] = Field(  # type: ignore[valid-type]
-        min_length=1, description="effects this stage runs",
-        json_schema_extra={"x-effects": EFFECT_DOCS})
-    until: Until | None = None
+        min_length=1, description="the effects this stage runs, distinct names (the others "
+        "cost nothing)", json_schema_extra={"x-effects": EFFECT_DOCS})
+    until: Until | None = Field(None, description="stop conditions, the first met ends the "
+                                "stage; required unless an effect ends the stage itself")
 
     @model_validator(mode="after")
     def _effects_and_params(self):
@@ -168,10 +245,19 @@ class _StageBase(Strict):
                     setattr(self, name, REGISTRY[name].Params())
                 except ValidationError:
                     raise ValueError(f"{name}: parameters missing for '{name}'") from None
-        if self.until is None and not any(REGISTRY[e].ends_stage for e in self.effects):
+        ends_itself = any(REGISTRY[e].ends_stage for e in self.effects)
+        if self.until is None and not ends_itself:
             raise ValueError(
                 f"until: a stage without {' or '.join(_STAGE_ENDERS) or 'an effect that ends it'}"
                 " needs a stop condition")
+        u = self.until
+        gas = any(getattr(REGISTRY[e], "exchanges_gas", False) for e in self.effects)
+        if (u is not None and u.t_star is not None and not gas and not ends_itself
+                and all(v is None for v in (u.t, u.n_below, u.relaxed, u.steps))):
+            raise ValueError(
+                "until.t_star: this stage exchanges no gas, so t* does not advance in it and "
+                "the stage would never end; add gas_film or gas_bulk, or stop it by t, steps, "
+                "relaxed or n_below")
         return self
 
 
@@ -180,9 +266,14 @@ Stage.__doc__ = "One stage: the effects it runs, their parameters, and when it s
 
 
 class OmegaGrid(Strict):
-    min: PosFloat = 1e-5
-    max: PosFloat = 10.0
-    points: int = Field(40, ge=2, le=2000)
+    """Log-spaced angular frequencies (1/mechanical time)."""
+
+    min: Float = Field(1e-5, ge=1e-12, le=1e12, description="lowest angular frequency "
+                       "(1/mechanical time; 1e-12 to 1e12)")
+    max: Float = Field(10.0, ge=1e-12, le=1e12, description="highest angular frequency "
+                       "(1/mechanical time; 1e-12 to 1e12), above min")
+    points: Int = Field(40, ge=2, le=2000, description="number of log-spaced frequencies "
+                        "(2 to 2000)")
 
     @model_validator(mode="after")
     def _order(self):
@@ -192,46 +283,80 @@ class OmegaGrid(Strict):
 
 
 class GStarProbe(Strict):
-    at_t_star: list[Annotated[float, Field(ge=0)]] = Field(min_length=1)
-    damping: Literal["contact", "mean_field"] = "contact"
-    omega: OmegaGrid = OmegaGrid()
+    """G*(omega) spectra during the run (SPEC §4); moduli in F0/length^(D-1)."""
+
+    at_t_star: list[Annotated[Float, Field(ge=0)]] = Field(
+        min_length=1, max_length=1000, description="coarsening ages t* at which to take a "
+        "spectrum (t*, each >= 0; 1 to 1000 of them)")
+    damping: Literal["contact", "mean_field"] = Field(
+        "contact", description="damping model: 'contact' (drag on relative velocities of "
+        "touching bubbles) or 'mean_field' (drag relative to the affine flow)")
+    omega: OmegaGrid = Field(OmegaGrid(), description="the frequency grid "
+                             "(1/mechanical time)")
     relax: bool = Field(
         True, description="relax a copy of the sampled state at frozen radii (FIRE on the "
         "elastic energy) to force balance before linearising; the run continues unchanged")
-    relax_ftol: PosFloat = Field(1e-10, description="relaxation ends when the largest net "
-                                 "force is below relax_ftol * F0")
+    relax_ftol: Float = Field(1e-10, ge=1e-14, description="relaxation ends when the largest "
+                              "net force is below relax_ftol * F0 (F0; at least 1e-14)")
 
 
 class Probes(Strict):
-    gstar: GStarProbe | None = None
+    gstar: GStarProbe | None = Field(None, description="G*(omega) spectra during the run, or "
+                                     "null for none")
 
 
 class RadiusPdf(Strict):
-    bins: int = Field(40, ge=2, le=1000)
+    bins: Int = Field(40, ge=2, le=1000, description="number of bins of R/<R> on [0, 3] "
+                      "(2 to 1000)")
 
 
 class Output(Strict):
-    series_dt_star: PosFloat | None = Field(0.1, description="row spacing in t* (gas stages)")
-    series_dt: PosFloat | None = Field(None, description="row spacing in t (other stages)")
-    snapshots: int = Field(10, ge=0, le=100_000)
-    radius_pdf: RadiusPdf | None = None
+    series_dt_star: Float | None = Field(0.1, ge=1e-12, description="row spacing in stages "
+                                         "that exchange gas (t*; at least 1e-12), or null")
+    series_dt: Float | None = Field(None, ge=1e-12, description="row spacing in the other "
+                                    "stages (mechanical time; at least 1e-12), or null for none")
+    snapshots: Int = Field(10, ge=0, le=100_000, description="number of full states kept, "
+                           "first and last included (0 to 100000)")
+    radius_pdf: RadiusPdf | None = Field(None, description="a radius PDF with each snapshot, "
+                                         "or null")
+
+
+class Limits(Strict):
+    """Bounds on the work of one run."""
+
+    wall_s: Float | None = Field(
+        None, gt=0, description="wall-time limit in seconds (counted from the start of the "
+        "run or of its resume), or null for none: past it the run stops at the next chunk "
+        "boundary with stop_reason 'time_limit' (ok true) after writing a checkpoint from "
+        "which it can be resumed")
 
 
 class Scene(Strict):
     """A simulation scene (SPEC §5). Validate with :func:`load_scene`."""
 
-    name: str = Field("scene", max_length=200)
-    seed: int = Field(0, ge=0, lt=2**63)
-    dim: Literal[2, 3] = 2
-    n: int = Field(100, ge=1)
-    phi: float = Field(0.9, gt=0, lt=1)
-    radius: Radius = Radius()
-    initial: Initial | None = None
-    physics: Physics = Physics()
-    integrator: Integrator = Integrator()
-    stages: list[Stage] = Field(default_factory=list)  # type: ignore[valid-type]
-    probes: Probes = Probes()
-    output: Output = Output()
+    name: str = Field("scene", max_length=200, description="a label, copied to summary.json "
+                      "(at most 200 characters)")
+    seed: Int = Field(0, ge=0, lt=2**63, description="random seed of a generated state "
+                      "(radii, then positions); 0 <= seed < 2^63")
+    dim: Literal[2, 3] = Field(2, description="dimension D, 2 or 3 (taken from initial.box "
+                               "when given)")
+    n: Int = Field(100, ge=1, description="initial number of bubbles (bubbles; at least 1, at "
+                   "most the configured limit; taken from initial when given)")
+    phi: Float = Field(0.9, ge=1e-3, lt=1, description="target gas fraction (dimensionless, "
+                       "1e-3 to below 1): where compress stages go unless they set "
+                       "phi_target, and where bubbles are placed when the first stage sets no "
+                       "phi_start")
+    radius: Radius = Field(Radius(), description="initial radius distribution (box units)")
+    initial: Initial | None = Field(None, description="an explicit initial state instead of a "
+                                    "generated one, or null")
+    physics: Physics = Field(Physics(), description="physical constants")
+    integrator: Integrator = Field(Integrator(), description="time integration")
+    stages: list[Stage] = Field(  # type: ignore[valid-type]
+        default_factory=list, description="what runs, in order: each stage runs its effects "
+        "until one of its stop conditions")
+    probes: Probes = Field(Probes(), description="measurements during the run")
+    output: Output = Field(Output(), description="output cadence")
+    limits: Limits = Field(Limits(), description="bounds on the run's work (wall time)")
 
     @field_validator("n")
     @classmethod

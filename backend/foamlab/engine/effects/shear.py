@@ -56,19 +56,22 @@ class ShearParams(BaseModel):
     earlier stage sheared).
     """
 
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     rate: float | None = Field(
-        None, description="steady shear: strain rate gamma_dot (1/time), non-zero",
+        None, ge=-1e12, le=1e12, description="steady shear: strain rate gamma_dot "
+        "(1/mechanical time), non-zero, |rate| at most 1e12",
         json_schema_extra={"x-label": "γ̇ (1/time)"},
     )
     omega: float | None = Field(
-        None, gt=0, description="oscillatory shear: angular frequency in 1/time (needs gamma0)"
+        None, gt=0, le=1e12, description="oscillatory shear: angular frequency "
+        "(1/mechanical time, at most 1e12; needs gamma0)"
     )
     # declared after omega, and validated even when absent, so that a missing or zero gamma0
     # is reported at its own field (the scene's error paths come from pydantic's locations)
     gamma0: float | None = Field(
-        None, validate_default=True,
-        description="oscillatory shear: strain amplitude, non-zero (needs omega)",
+        None, validate_default=True, ge=-1e3, le=1e3,
+        description="oscillatory shear: strain amplitude (dimensionless), non-zero, |gamma0| "
+        "at most 1e3 (needs omega)",
     )
 
     @field_validator("gamma0")

@@ -29,7 +29,8 @@ import numpy as np
 from numba import njit
 
 from .dynamics import StageDynamics
-from .errors import IntegrationStopped, NonFiniteState, StepSizeFloor, UnstableStep
+from .errors import IntegrationStopped as IntegrationStopped  # re-exported (the base)
+from .errors import NonFiniteState, StepSizeFloor, UnstableStep
 from .geometry import radii_from_volumes
 from .state import State
 

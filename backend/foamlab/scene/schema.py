@@ -6,10 +6,10 @@ boolean or a string is never a number ("n": true, "phi": "0.9" are refused); a J
 is accepted for a number field, and a number with an integral value (``1e3``, ``300.0``) for an
 integer field. Values that are meaningless, or would make a run never end, are refused at
 their field: each field's description states its range. Every field carries a description
-(with its unit: box units for lengths, mechanical time mu0/sigma0, <R_in>, F0, t*). ``Scene.model_json_schema()`` is what the API
-publishes. Per-effect parameter blocks come from the effect registry: an effect that defines
-``Params`` gets a stage field of its name (``"compress": {...}``), allowed only in stages that
-list that effect.
+(with its unit: box units for lengths, mechanical time mu0/sigma0, <R_in>, F0, t*).
+``Scene.model_json_schema()`` is what the API publishes. Per-effect parameter blocks come
+from the effect registry: an effect that defines ``Params`` gets a stage field of its name
+(``"compress": {...}``), allowed only in stages that list that effect.
 """
 
 from __future__ import annotations

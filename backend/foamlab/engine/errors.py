@@ -29,6 +29,16 @@ class UnstableStep(IntegrationStopped):
     stop_reason = "unstable"
 
 
-class NonFiniteState(UnstableStep):
-    """A state with non-finite positions, radii or box reached a kernel that indexes by them
-    (the pair list's cell list); nothing was indexed."""
+class StateOutOfRange(UnstableStep):
+    """A state the kernels cannot represent reached the pair list (nothing was indexed): an
+    adaptive integrator rejects such a trial step and shrinks it; elsewhere the run stops."""
+
+
+class NonFiniteState(StateOutOfRange):
+    """Non-finite positions, radii or box reached a kernel that indexes by them (the pair
+    list's cell list)."""
+
+
+class DriftedState(StateOutOfRange):
+    """Positions moved more than 100 boxes between two pair-list builds (image vectors are
+    int8)."""

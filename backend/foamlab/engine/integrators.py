@@ -30,7 +30,7 @@ from numba import njit
 
 from .dynamics import StageDynamics
 from .errors import IntegrationStopped as IntegrationStopped  # re-exported (the base)
-from .errors import NonFiniteState, StepSizeFloor, UnstableStep
+from .errors import StateOutOfRange, StepSizeFloor, UnstableStep
 from .geometry import radii_from_volumes
 from .state import State
 
@@ -227,8 +227,9 @@ class Euler(Integrator):
             if not axpy_finite(h, self.fx, state.x):
                 raise UnstableStep(
                     f"euler step dt={h:g} drives bubble positions to non-finite values at "
-                    f"t={state.t:.6g}: the step is far beyond the stability limit (of order "
-                    "mu0/sigma0, the contact relaxation time); use a smaller integrator.dt or pc2")
+                    f"t={state.t:.6g}: the step is far too large, beyond the stability limit "
+                    "(of order mu0/sigma0, the contact relaxation time); use a smaller "
+                    "integrator.dt or pc2")
             axpy(h, self.fx, state.x)
         if dyn.moves_volumes:
             if state.n and float((state.vol + h * self.fv).min()) < 0.0:
@@ -333,7 +334,7 @@ class PC2(Integrator):
                 try:
                     dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp,
                                  self._fvp)
-                except NonFiniteState:  # the predicted box or radii are not finite: shrink
+                except StateOutOfRange:  # a prediction the pair list cannot hold: shrink
                     err = math.inf
                     self._fxp[:] = 0.0
                     self._fvp[:] = 0.0

@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .errors import NonFiniteState
+from .errors import DriftedState, NonFiniteState
 from .geometry import wrap_positions
 
 
@@ -272,7 +272,8 @@ class PairList:
             k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int32)
             m = m + k[self.pi] - k[self.pj]
         if m.size and int(np.abs(m).max()) > 127:
-            raise OverflowError("pair image vector beyond int8: positions drifted > 100 boxes")
+            raise DriftedState("pair image vector beyond int8: positions drifted more than 100 "
+                               "boxes in one step; the integration step is far too large")
         self.m = np.ascontiguousarray(m, dtype=np.int8)
         self._x_ref = x.copy()
         self._rad_ref = np.array(rad, dtype=np.float64, copy=True)

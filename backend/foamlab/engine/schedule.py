@@ -14,8 +14,11 @@ from dataclasses import asdict, dataclass, field
 
 
 def next_multiple(value: float, spacing: float) -> float:
-    """The first multiple of ``spacing`` strictly after ``value``."""
-    return (math.floor(value / spacing) + 1) * spacing
+    """The first multiple of ``spacing`` strictly after ``value`` (inf past the float range)."""
+    q = value / spacing
+    if not math.isfinite(q):
+        return math.inf
+    return (math.floor(q) + 1) * spacing
 
 
 @dataclass

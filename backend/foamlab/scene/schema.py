@@ -91,7 +91,8 @@ class Initial(Strict):
     box: list[Length] = Field(description="box side lengths [Lx, Ly(, Lz)] (box units; each "
                               "1e-9 to 1e12)")
     positions: list[list[Float]] = Field(description="bubble centres, [n][dim] finite numbers "
-                                         "(box units; wrapped into the box)")
+                                         "(box units; each within 100 box sides of 0, i.e. "
+                                         "|x_k| <= 100 L_k; wrapped into the box)")
     radii: list[Annotated[Float, Field(ge=1e-9, le=1e9)]] = Field(
         description="bubble radii, [n] (box units; each 1e-9 to 1e9); <R_in> is their mean")
 
@@ -111,6 +112,8 @@ class Initial(Strict):
                 raise ValueError(f"positions[{k}] has {len(p)} coordinates; the box has {dim}")
             if not all(math.isfinite(c) for c in p):
                 raise ValueError(f"positions[{k}] is not finite")
+            if any(abs(c) > 100.0 * b for c, b in zip(p, self.box, strict=True)):
+                raise ValueError(f"positions[{k}] is more than 100 box sides from the box")
         return self
 
 

@@ -345,8 +345,8 @@ class Scene(Strict):
                                "when given)")
     n: Int = Field(100, ge=1, description="initial number of bubbles (bubbles; at least 1, at "
                    "most the configured limit; taken from initial when given)")
-    phi: Float = Field(0.9, ge=1e-3, lt=1, description="target gas fraction (dimensionless, "
-                       "1e-3 to below 1): where compress stages go unless they set "
+    phi: Float = Field(0.9, ge=1e-12, lt=1, description="target gas fraction (dimensionless, "
+                       "1e-12 to below 1): where compress stages go unless they set "
                        "phi_target, and where bubbles are placed when the first stage sets no "
                        "phi_start")
     radius: Radius = Field(Radius(), description="initial radius distribution (box units)")

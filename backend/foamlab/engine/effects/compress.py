@@ -20,11 +20,12 @@ class CompressParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
     phi_start: float | None = Field(
-        None, ge=1e-3, lt=1, description="place the generated bubbles at this gas fraction "
-        "first (dimensionless, 1e-3 to below 1; first stage of a generated state only)"
+        None, ge=1e-12, lt=1, description="place the generated bubbles at this gas fraction "
+        "first (dimensionless, 1e-12 to below 1; first stage of a generated state only)"
     )
-    phi_target: float | None = Field(None, ge=1e-3, lt=1, description="gas fraction at which "
-                                     "the stage ends (dimensionless; default: the scene's phi)")
+    phi_target: float | None = Field(None, ge=1e-12, lt=1, description="gas fraction at "
+                                     "which the stage ends (dimensionless, 1e-12 to below 1; "
+                                     "default: the scene's phi)")
     rate: float = Field(0.01, ge=1e-9, le=1e9, description="speed of the box side |dL_x/dt| "
                         "(<R_in> per mechanical time; 1e-9 to 1e9)",
                         json_schema_extra={"x-label": "rate (⟨R_in⟩ per μ₀/σ₀)"})

@@ -1,5 +1,7 @@
 """Small scene builders shared by the engine tests."""
 
+import math
+
 import numpy as np
 
 
@@ -24,3 +26,14 @@ def pair_energy(x, rad, box, f0, tilt=0.0):
     d = np.sqrt((r**2).sum(1))
     s = rad[p[:, 0]] + rad[p[:, 1]]
     return float((0.5 * f0 * s * (1 - d / s) ** 2).sum())
+
+
+def reference_contact_area(d, ri, rj, dim):
+    """Contact area A_ij (docs/model.md §1), written independently of the engine."""
+    if d >= ri + rj:
+        return 0.0
+    if d < max(ri, rj):
+        h2 = min(ri, rj) ** 2
+    else:
+        h2 = max(ri**2 - ((d * d + ri * ri - rj * rj) / (2 * d)) ** 2, 0.0)
+    return 2 * math.sqrt(h2) if dim == 2 else math.pi * h2

@@ -14,18 +14,7 @@ from foamlab.engine.effects import Constants, build_effects
 from foamlab.engine.geometry import volume_of
 from foamlab.engine.neighbors import PairList
 
-from .helpers import explicit_scene
-
-
-def _area(d, ri, rj, dim):
-    """SPEC §1 contact area, written independently of the engine."""
-    if d >= ri + rj:
-        return 0.0
-    if d < max(ri, rj):
-        h2 = min(ri, rj) ** 2
-    else:
-        h2 = max(ri**2 - ((d * d + ri * ri - rj * rj) / (2 * d)) ** 2, 0.0)
-    return 2 * math.sqrt(h2) if dim == 2 else math.pi * h2
+from .helpers import explicit_scene, reference_contact_area
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -48,7 +37,7 @@ def test_rates_are_the_mean_field_formula_with_free_surfaces(dim, rng):
         for j in range(i + 1, n):
             r = x[j] - x[i]
             r -= np.round(r / box) * box
-            a = _area(float(np.sqrt((r * r).sum())), rad[i], rad[j], dim)
+            a = reference_contact_area(float(np.sqrt((r * r).sum())), rad[i], rad[j], dim)
             touching += a > 0
             free[i] -= a
             free[j] -= a

@@ -9,21 +9,10 @@ from scipy.integrate import solve_ivp
 
 import foamlab
 from foamlab.engine.effects import elastic as elastic_module
-from foamlab.engine.effects.gas_film import contact_area
 from foamlab.engine.geometry import volume_of
+from foamlab.engine.laws import contact_area
 
-from .helpers import explicit_scene
-
-
-def _area(d, ri, rj, dim):
-    """SPEC §1 contact area, written independently of the engine."""
-    if d >= ri + rj:
-        return 0.0
-    if d < max(ri, rj):
-        h2 = min(ri, rj) ** 2
-    else:
-        h2 = max(ri**2 - ((d * d + ri * ri - rj * rj) / (2 * d)) ** 2, 0.0)
-    return 2 * math.sqrt(h2) if dim == 2 else math.pi * h2
+from .helpers import explicit_scene, reference_contact_area
 
 
 def test_contact_area_is_the_chord_and_the_disk():
@@ -58,7 +47,7 @@ def test_two_bubbles_exchange_gas_as_the_ode_says_then_the_small_one_vanishes(di
 
     def rhs(t, v):
         a, b = rad(v[0]), rad(v[1])
-        f = k * _area(d, a, b, dim) * (1 / b - 1 / a)
+        f = k * reference_contact_area(d, a, b, dim) * (1 / b - 1 / a)
         return [f, -f]
 
     v0 = volume_of(np.array([r1, r2]), dim)

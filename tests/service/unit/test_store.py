@@ -111,3 +111,65 @@ def test_one_job_id_check_guards_paths(tmp_path):
                 store.job_dir(bad)
     finally:
         store.close()
+
+
+def _insert(i):
+    return lambda con: con.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)",
+                                   (f"k{i}", str(i)))
+
+
+@pytest.mark.parametrize("started", [True, False])
+def test_write_after_close_raises_store_closed(tmp_path, started):
+    """A late write never reaches the closed connection: it raises StoreClosed (a write
+    used to run inline on the closing sqlite connection once the writer was gone)."""
+    from foamlab.service.store import StoreClosed, StoreUnavailable
+
+    store = Store(tmp_path)
+    if started:
+        store.start()
+    store.write(_insert(0)).result(10)
+    store.close()
+    assert store.closed
+    with pytest.raises(StoreClosed, match="closed"):
+        store.write(_insert(1))
+    with pytest.raises(StoreClosed):
+        store.call(_insert(2))
+    assert issubclass(StoreClosed, StoreUnavailable)  # the API answers 503, not a crash
+    store.close()  # twice is harmless
+
+
+def test_writes_racing_close_commit_or_raise_store_closed(tmp_path):
+    """Threads writing while the store closes: each write either commits or raises
+    StoreClosed; none fails on the closed connection."""
+    import threading
+
+    from foamlab.service.store import StoreClosed
+
+    for _round in range(5):
+        store = Store(tmp_path)
+        store.start()
+        outcomes, go = [], threading.Event()
+
+        def writer(base, store=store, outcomes=outcomes, go=go):
+            go.wait()
+            for i in range(200):
+                try:
+                    fut = store.write(_insert(base + i))
+                except StoreClosed:
+                    outcomes.append("closed")
+                    return
+                try:
+                    fut.result(10)
+                    outcomes.append("ok")
+                except Exception as exc:  # noqa: BLE001 - what the test looks for
+                    outcomes.append(f"{type(exc).__name__}: {exc}")
+
+        threads = [threading.Thread(target=writer, args=(1000 * j,)) for j in range(4)]
+        for t in threads:
+            t.start()
+        go.set()
+        store.close()
+        for t in threads:
+            t.join(20)
+        bad = [o for o in outcomes if o not in ("ok", "closed")]
+        assert not bad, bad[:3]

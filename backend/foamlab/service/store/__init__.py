@@ -6,6 +6,7 @@ from .db import (
     SCHEMA_VERSION,
     TERMINAL,
     DataDirLock,
+    StoreClosed,
     StoreDamaged,
     StoreUnavailable,
     check_database,
@@ -13,4 +14,4 @@ from .db import (
 from .repo import DamagedFile, Store
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "TERMINAL", "DamagedFile", "DataDirLock", "Store",
-           "StoreDamaged", "StoreUnavailable", "check_database"]
+           "StoreClosed", "StoreDamaged", "StoreUnavailable", "check_database"]

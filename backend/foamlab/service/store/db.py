@@ -60,6 +60,14 @@ class StoreUnavailable(RuntimeError):
         self.state = state
 
 
+class StoreClosed(StoreUnavailable):
+    """A write after :meth:`Database.close` began (the lab is shutting down)."""
+
+    def __init__(self, path: Path):
+        super().__init__(f"the store of {path.parent} is closed (the lab is shutting down)",
+                         "closed")
+
+
 class StoreDamaged(RuntimeError):
     """The database file is empty, not a database, or fails SQLite's integrity check."""
 
@@ -202,6 +210,10 @@ class Database:
         self._local = threading.local()
         self._thread: threading.Thread | None = None
         self._closing = threading.Event()
+        # held while a write is handed over (queued, or run inline) and while close() marks
+        # the store closed: no write can reach the connection once close() has begun
+        self._life = threading.RLock()
+        self._closed = False
         self._commit_lock = threading.Lock()
         self._state = "ok"
         self._state_msg: str | None = None
@@ -244,21 +256,45 @@ class Database:
         self._thread.start()
 
     def close(self) -> None:
-        if self._thread is not None:
-            self._closing.set()  # a write being retried gives up (it was never committed)
-            self._q.put(None)
-            self._thread.join(timeout=30)
+        """Stop the writer (after the writes queued so far) and close the connection; a
+        :meth:`write` or :meth:`call` from then on raises :class:`StoreClosed`."""
+        with self._life:
+            if self._closed:
+                return
+            self._closed = True  # from here no write is queued or run inline
+            thread = self._thread
+            if thread is not None:
+                self._closing.set()  # a write being retried gives up (never committed)
+                self._q.put(None)
+        if thread is not None:
+            thread.join(timeout=30)
             self._thread = None
-        self._wcon.close()
+        with self._life:  # an inline write (no writer thread) has finished by now
+            self._wcon.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def _hand_over(self, op: Op) -> bool:
+        """Queue ``op`` for the writer, or run it inline when there is none (not started:
+        tests, recovery); True when it ran inline. Raises :class:`StoreClosed` after close."""
+        with self._life:
+            if self._closed:
+                raise StoreClosed(self.path)
+            if self._thread is None:
+                self._run_batch([op])
+                return True
+            self._q.put(op)
+            return False
 
     # -- writes -----------------------------------------------------------------------------
     def write(self, fn: Callable[[sqlite3.Connection], object], *, jobs: Iterable[str] = (),
               barrier: bool = False) -> Future:
+        """Queue a write; its future holds the result. Raises :class:`StoreClosed` once
+        :meth:`close` has begun."""
         op = Op(fn, jobs, barrier)
-        if self._thread is None:  # not started (tests, recovery): run inline
-            self._run_batch([op])
-        else:
-            self._q.put(op)
+        self._hand_over(op)
         return op.future
 
     def call(self, fn, *, jobs: Iterable[str] = (), timeout: float = 60.0):
@@ -268,10 +304,8 @@ class Database:
         (then it is never applied); a write already past that point is waited for."""
         self.raise_unless_writable()
         op = Op(fn, jobs)
-        if self._thread is None:
-            self._run_batch([op])
+        if self._hand_over(op):
             return op.future.result(0)
-        self._q.put(op)
         t0 = time.monotonic()
         while True:
             try:

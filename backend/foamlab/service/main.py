@@ -26,15 +26,19 @@ from .store import DataDirLock
 log = logging.getLogger("foamlab.service")
 
 
-def create_app(settings: Settings | None = None, *, executor: Executor | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, *, executor: Executor | None = None,
+               data_lock: DataDirLock | None = None) -> FastAPI:
     """The lab. ``executor``: where jobs run (default: the one ``settings.executor`` names;
-    tests pass an in-process fake)."""
+    tests pass an in-process fake). ``data_lock``: the data folder's lock, already held
+    (``foamlab serve`` takes it before it starts the server, so a second lab on the same
+    folder stops with one line); by default the app takes it at startup."""
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        lock = DataDirLock(settings.data_dir)
-        lock.acquire()
+        lock = data_lock or DataDirLock(settings.data_dir)
+        if lock.fd is None:
+            lock.acquire()
         manager = JobManager(settings, executor)
         app.state.manager = manager
         manager.start(asyncio.get_running_loop())

@@ -32,7 +32,7 @@ def cmd_serve(args) -> int:
     from .core.config import Settings
     from .core.security import ensure_token
     from .main import create_app
-    from .store import StoreDamaged, check_database
+    from .store import DataDirLock, StoreDamaged, check_database
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "data_dir": args.data,
                                    "workers": args.workers, "token": args.token,
@@ -50,9 +50,16 @@ def cmd_serve(args) -> int:
             msg = e["msg"].removeprefix("Value error, ")
             print(f"foamlab: error: {loc + ': ' if loc else ''}{msg}", file=sys.stderr)
         return 2
+    lock = DataDirLock(settings.data_dir)
+    try:
+        lock.acquire()  # before anything is printed: a second lab on the folder says only this
+    except (RuntimeError, OSError) as exc:
+        print(f"foamlab: error: {exc}", file=sys.stderr)
+        return 1
     try:
         check_database(settings.data_dir / "foamlab.sqlite3")
     except StoreDamaged as exc:
+        lock.release()
         print(f"foamlab: error: {exc}", file=sys.stderr)
         return 1
     settings, note = ensure_token(settings)
@@ -62,11 +69,13 @@ def cmd_serve(args) -> int:
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     print(f"foamlab: the lab is at http://{shown}:{settings.port}/ (API docs at /docs); "
           f"data in {settings.data_dir.resolve()}", file=sys.stderr, flush=True)
-    app = create_app(settings)
+    app = create_app(settings, data_lock=lock)
     try:
         uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
                     timeout_graceful_shutdown=5)
     except RuntimeError as exc:
         print(f"foamlab: error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        lock.release()
     return 0

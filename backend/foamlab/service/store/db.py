@@ -529,8 +529,15 @@ class DataDirLock:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
+            try:
+                pid = os.read(fd, 32).decode("ascii", "replace").strip()
+            except OSError:  # pragma: no cover
+                pid = ""
             os.close(fd)
-            raise RuntimeError(f"another foamlab server uses {self.path.parent}") from None
+            who = f" (pid {pid})" if pid.isdigit() else ""
+            raise RuntimeError(f"another foamlab lab{who} uses the data folder "
+                               f"{self.path.parent.resolve()}; stop it, or start this one "
+                               "with another --data") from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         self.fd = fd

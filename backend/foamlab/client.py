@@ -222,7 +222,7 @@ class Client:
 
     # -- results ----------------------------------------------------------------------------
     def series(self, job_id: str) -> dict[str, np.ndarray]:
-        """Series columns (SPEC §2 names) as numpy arrays (float64; N as int64)."""
+        """Series columns (the names of docs/model.md) as numpy arrays (float64; N as int64)."""
         d = self._json("GET", f"/api/jobs/{job_id}/series")
         out = {}
         for c in d["columns"]:
@@ -234,12 +234,8 @@ class Client:
         return self._json("GET", f"/api/jobs/{job_id}/snapshots")
 
     def snapshot(self, job_id: str, k: int = -1) -> dict[str, np.ndarray]:
-        """Snapshot ``k`` (negative: from the end) with full float64 arrays."""
-        if k < 0:
-            snaps = self.snapshots(job_id)
-            if not snaps:
-                raise LabError(404, "the job has no snapshots")
-            k = snaps[k]["index"]
+        """Snapshot ``k`` with full float64 arrays; negative ``k`` counts from the end
+        (``-1``: the latest so far), as ``GET /api/jobs/{id}/snapshots/{k}`` does."""
         r = self._call("GET", f"/api/jobs/{job_id}/snapshots/{k}", params={"format": "npz"})
         with np.load(io.BytesIO(r.content), allow_pickle=False) as z:
             return {key: z[key] for key in z.files}

@@ -1,4 +1,4 @@
-"""The ``foamlab`` parser: one module per command registers its subcommand (SPEC §6).
+"""The ``foamlab`` parser: one module per command registers its subcommand.
 
 Exit codes are those of :mod:`.common`. ``serve`` is registered by the service
 (:mod:`foamlab.service.serve`, imported when the parser is built), the only command that

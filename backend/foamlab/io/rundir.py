@@ -1,8 +1,9 @@
-"""The run folder format shared by the CLI and the service's archive (SPEC §6): its writer
+"""The run folder format shared by the CLI and the service's archive: its writer
 (:class:`RunWriter`) and its reader (:class:`RunFolder`).
 
-``series.csv`` (SPEC §2 columns, first row t = 0), ``summary.json``, ``gstar.json`` (if
-probed), ``scene.json``, ``snapshots/snapshot_KKKK.npz`` and ``radius_pdf.json`` (if asked).
+``series.csv`` (the series columns of docs/model.md, first row t = 0), ``summary.json``,
+``gstar.json`` (if probed), ``scene.json``, ``snapshots/snapshot_KKKK.npz`` and
+``radius_pdf.json`` (if asked).
 Rows are appended and flushed as they arrive, so an interrupted run keeps what it produced.
 """
 

@@ -1,5 +1,5 @@
 """The lab service: a FastAPI app that queues scenes, runs them in worker processes, keeps
-everything in a data folder (SQLite + files) and streams results (SPEC §6, docs/service.md).
+everything in a data folder (SQLite + files) and streams results (docs/service.md).
 
 Layout (after the FastAPI full-stack template): :func:`main.create_app` builds the app;
 ``api/routes/<resource>.py`` one router per resource, ``api/deps.py`` typed dependencies,

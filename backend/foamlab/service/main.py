@@ -52,7 +52,7 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
     app = FastAPI(
         title="foamlab", version=__version__, lifespan=lifespan,
         description="A simulation lab for wet foams: queue scenes, follow them live, fetch "
-                    "R(t), N(t), z(t), snapshots and G*(omega). See SPEC §6 and "
+                    "R(t), N(t), z(t), snapshots and G*(omega). See docs/model.md and "
                     "docs/service.md.",
         openapi_url="/api/openapi.json", docs_url="/docs", redoc_url=None,
     )

@@ -28,7 +28,7 @@ class AccuracyRequest(StudyParams):
     """The body of ``POST /api/accuracy``: the scene and the study's parameters
     (:class:`foamlab.studies.accuracy.StudyParams`; unknown keys are rejected)."""
 
-    scene: dict[str, Any] = Field(description="the scene to study (SPEC §5); it needs a "
+    scene: dict[str, Any] = Field(description="the scene to study (docs/model.md); it needs a "
                                               "gas-exchanging stage and output.series_dt_star")
 
 

@@ -33,7 +33,7 @@ ZIP_TYPES = frozenset({"application/zip", "application/x-zip-compressed",
 @router.post("", status_code=201, response_model=JobPublic, dependencies=[TokenDep],
              openapi_extra={"requestBody": {"required": False, "content": {
                  "application/json": {"schema": {"$ref": "/api/schema/scene"}}},
-                 "description": "the scene (SPEC §5); or none with ?preset=NAME"}})
+                 "description": "the scene (docs/model.md); or none with ?preset=NAME"}})
 async def create_job(request: Request, manager: ManagerDep, settings: SettingsDep,
                      response: Response,
                      preset: Annotated[str | None, Query(description="run a named preset",
@@ -125,7 +125,8 @@ def job_provenance(job: JobDep) -> dict:
             responses={200: {"content": {"text/csv": {}}}})
 def job_series(job: JobDep, store: StoreDep,
                format: Annotated[Literal["json", "csv"], Query()] = "json"):
-    """R(t), N(t), z(t), ...: SPEC §2 columns, one row per output time (so far)."""
+    """R(t), N(t), z(t), ...: the series columns of docs/model.md, one row per output time
+    (so far)."""
     rows = [d["row"] for d in store.indexed(job["id"], "series")]
     if format == "csv":
         out = io.StringIO()
@@ -148,14 +149,24 @@ def job_snapshots(job: JobDep, store: StoreDep) -> list[SnapshotInfo]:
 
 @router.get("/{job_id}/snapshots/{k}", responses={200: {"content": {
     "application/json": {}, "application/octet-stream": {}}}})
-def job_snapshot(job: JobDep, store: StoreDep, k: Annotated[int, Path(ge=0, le=MAX_INT)],
+def job_snapshot(job: JobDep, store: StoreDep,
+                 k: Annotated[int, Path(ge=-MAX_INT, le=MAX_INT,
+                                        description="the snapshot's index; negative counts "
+                                                    "from the end (-1: the latest)")],
                  format: Annotated[Literal["json", "npz", "f32"], Query()] = "json"):
-    """Snapshot ``k``: ``json`` (float64 lists), ``npz`` (the stored file: positions [n, dim],
-    radii [n], ids [n], box, tilt, t, t_star, index) or ``f32`` (the compact form the event
-    stream uses: base64 little-endian float32/int32)."""
+    """Snapshot ``k`` (``-1``: the latest so far, as in Python): ``json`` (float64 lists),
+    ``npz`` (the stored file: positions [n, dim], radii [n], ids [n], box, tilt, t, t_star,
+    index) or ``f32`` (the compact form the event stream uses: base64 little-endian
+    float32/int32)."""
+    asked = k
+    if k < 0:
+        ks = [s["k"] for s in store.snapshots(job["id"])]
+        if -k > len(ks):
+            raise HTTPException(404, f"job has no snapshot {asked} (it has {len(ks)})")
+        k = ks[k]
     row = store.snapshot(job["id"], k)
     if row is None:
-        raise HTTPException(404, f"job has no snapshot {k}")
+        raise HTTPException(404, f"job has no snapshot {asked}")
     if format == "npz":
         return FileResponse(store.snapshot_file(row), media_type="application/octet-stream",
                             filename=f"snapshot_{k:04d}.npz")
@@ -167,10 +178,40 @@ def job_snapshot(job: JobDep, store: StoreDep, k: Annotated[int, Path(ge=0, le=M
             "radii": arrays["radii"].tolist(), "ids": arrays["ids"].tolist()}
 
 
-@router.get("/{job_id}/gstar")
-def job_gstar(job: JobDep, store: StoreDep) -> list[dict]:
-    """G*(omega) spectra as in gstar.json (SPEC §6), in the order they were taken."""
-    return store.indexed(job["id"], "gstar")
+GSTAR_CSV_COLUMNS = ("index", "t", "t_star", "t_star_target", "omega", "omega_t_star", "g_prime",
+                     "g_double_prime", "g0", "g_aff", "tau_r", "n_rattlers", "damping")
+
+
+def gstar_csv(spectra: list[dict]) -> str:
+    """Spectra as one long table: a row per (spectrum, frequency); the per-spectrum values
+    (``index``, ``t``, ``t_star``, ``g0``, ``g_aff``, ``tau_r``, ``n_rattlers``,
+    ``damping``) repeat on each of its rows; ``nan`` where a value is absent (no crossing:
+    ``tau_r``; no epsilon: ``omega_t_star``), as in ``series.csv``."""
+    out = io.StringIO()
+    out.write(",".join(GSTAR_CSV_COLUMNS) + "\r\n")
+    for i, s in enumerate(spectra):
+        omega = s.get("omega") or []
+        for j in range(len(omega)):
+            cells = []
+            for c in GSTAR_CSV_COLUMNS:
+                v = i if c == "index" and s.get("index") is None else s.get(c)
+                if isinstance(v, list):
+                    v = v[j] if j < len(v) else None
+                cells.append("nan" if v is None else v if isinstance(v, str)
+                             else format_value(v))
+            out.write(",".join(cells) + "\r\n")
+    return out.getvalue()
+
+
+@router.get("/{job_id}/gstar", responses={200: {"content": {"text/csv": {}}}})
+def job_gstar(job: JobDep, store: StoreDep,
+              format: Annotated[Literal["json", "csv"], Query()] = "json"):
+    """G*(omega) spectra as in gstar.json (docs/model.md), in the order they were taken;
+    ``?format=csv``: one row per (spectrum, frequency), columns as docs/service.md lists."""
+    spectra = store.indexed(job["id"], "gstar")
+    if format == "csv":
+        return PlainTextResponse(gstar_csv(spectra), media_type="text/csv")
+    return spectra
 
 
 @router.get("/{job_id}/archive", responses={200: {"content": {"application/zip": {}}}})

@@ -23,5 +23,5 @@ def one_preset(name: str) -> dict:
 
 @router.get("/schema/scene")
 def schema() -> dict:
-    """The scene JSON Schema (SPEC §5)."""
+    """The scene JSON Schema (docs/model.md describes every field)."""
     return scene_schema()

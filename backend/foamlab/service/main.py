@@ -15,6 +15,7 @@ from foamlab import __version__
 
 from .api.body import BodyLimit
 from .api.crosssite import CrossSiteGuard
+from .api.docs import add_docs_routes
 from .api.failures import add_failure_handlers
 from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
@@ -54,9 +55,10 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
         description="A simulation lab for wet foams: queue scenes, follow them live, fetch "
                     "R(t), N(t), z(t), snapshots and G*(omega). See docs/model.md and "
                     "docs/service.md.",
-        openapi_url="/api/openapi.json", docs_url="/docs", redoc_url=None,
+        openapi_url="/api/openapi.json", docs_url=None, redoc_url=None,
     )
     app.state.settings = settings
+    add_docs_routes(app)  # /docs and /redoc from local assets: they work offline
     add_failure_handlers(app)
     for r in (health.router, jobs.router, accuracy.router, events.router, presets.router):
         app.include_router(r, prefix="/api")

@@ -33,7 +33,11 @@ def read_scene_arg(path: str, preset: str | None):
     if not p.is_file():
         raise ValueError(f"scene file {path!r} not found")
     try:
-        return json.loads(p.read_text())
+        text = p.read_text()
+        if not text.strip():
+            raise ValueError(f"{path}: the file is empty (a scene is a JSON object; "
+                             "`foamlab presets quick` prints one)")
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno} "
                          f"column {exc.colno})") from None
@@ -42,21 +46,27 @@ def read_scene_arg(path: str, preset: str | None):
 
 
 class ProgressBar:
-    """A one-line progress bar on a terminal (stderr); silent otherwise."""
+    """A one-line progress bar on a terminal (stderr); silent otherwise. Stages are numbered
+    from 1, as the dashboard numbers them ("stage 2/3" with ``stages``, their count)."""
 
-    def __init__(self, enabled: bool):
+    def __init__(self, enabled: bool, stages: int | None = None):
         self.enabled = enabled
+        self.stages = stages
         self.t0 = time.perf_counter()
+
+    def line(self, d: dict, elapsed: float) -> str:
+        """The bar's text for a progress frame ``d`` (its ``stage`` counts from 0)."""
+        p = d["progress"]
+        eta = f"{elapsed * (1 - p) / p:6.0f}s" if p > 1e-3 else "     ?"
+        bar = "#" * int(30 * p) + "-" * (30 - int(30 * p))
+        stage = f"{d['stage'] + 1}" + (f"/{self.stages}" if self.stages else "")
+        return (f"[{bar}] {100 * p:5.1f}%  stage {stage}  N={d['N']:<7d} "
+                f"t*={d['t_star']:<9.4g} {elapsed:6.0f}s elapsed, ~{eta} left ")
 
     def update(self, d: dict) -> None:
         if not self.enabled:
             return
-        p = d["progress"]
-        el = time.perf_counter() - self.t0
-        eta = f"{el * (1 - p) / p:6.0f}s" if p > 1e-3 else "     ?"
-        bar = "#" * int(30 * p) + "-" * (30 - int(30 * p))
-        sys.stderr.write(f"\r[{bar}] {100 * p:5.1f}%  stage {d['stage']}  N={d['N']:<7d} "
-                         f"t*={d['t_star']:<9.4g} {el:6.0f}s elapsed, ~{eta} left ")
+        sys.stderr.write("\r" + self.line(d, time.perf_counter() - self.t0))
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -83,3 +93,21 @@ def scene_and_out(args):
         _fail(f"--out {args.out!r} exists and is not a folder")
         return None, None
     return scene, out
+
+
+def claim_out(out: Path, force: bool) -> str | None:
+    """Make ``out`` ready for a new run folder: refuse one that is not empty (the message,
+    for exit 2) unless ``force``; with ``force`` remove only the files foamlab writes there
+    (:func:`foamlab.io.rundir.clear_run_folder`: a stale report.html too) and keep the rest."""
+    from ..io.rundir import clear_run_folder
+
+    if not out.is_dir() or not any(out.iterdir()):
+        return None
+    if not force:
+        names = sorted(p.name for p in out.iterdir())
+        shown = ", ".join(names[:5]) + (f", ... ({len(names)} entries)" if len(names) > 5
+                                         else "")
+        return (f"--out {str(out)!r} is not empty ({shown}); give --force to replace the "
+                "run folder's files in it, or choose another --out")
+    clear_run_folder(out)
+    return None

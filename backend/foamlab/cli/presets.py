@@ -8,19 +8,25 @@ from .common import _fail
 
 
 def cmd_presets(args) -> int:
-    from ..scene.presets import PRESETS
+    from ..scene.presets import PRESETS, describe
 
     if args.name:
         if args.name not in PRESETS:
             return _fail(f"unknown preset {args.name!r}; known: {', '.join(PRESETS)}")
         print(json.dumps(PRESETS[args.name], indent=2))
     else:
-        for name, sc in PRESETS.items():
-            print(f"{name:18s} {sc['name']}")
+        print(f"{'name':16s} {'dim':>3s} {'n':>6s} {'phi':>5s}  {'expected run time':20s} title")
+        for name in PRESETS:
+            d = describe(name)
+            print(f"{name:16s} {d['dim']:3d} {d['n']:6d} {d['phi']:5.2f}  "
+                  f"{d['expected_run_time']:20s} {d['title']}")
+        print("(run times: `foamlab run --preset NAME` on a 2-core 2.6 GHz machine; "
+              "docs/benchmarks.md)")
     return 0
 
 
 def register(sub) -> None:
-    p = sub.add_parser("presets", help="list the named scenes, or print one")
+    p = sub.add_parser("presets", help="list the named scenes (dim, n, phi, expected run "
+                                       "time), or print one")
     p.add_argument("name", nargs="?")
     p.set_defaults(func=cmd_presets)

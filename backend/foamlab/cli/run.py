@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from .common import ProgressBar, _fail, scene_and_out
+from .common import ProgressBar, _fail, claim_out, scene_and_out
 
 
 def cmd_run(args) -> int:
@@ -14,8 +14,11 @@ def cmd_run(args) -> int:
     scene, out = scene_and_out(args)
     if scene is None:
         return 2
+    refused = claim_out(out, args.force)
+    if refused:
+        return _fail(refused)
     writer = RunWriter(out, scene.model_dump(mode="json"))
-    bar = ProgressBar(sys.stderr.isatty() and not args.quiet)
+    bar = ProgressBar(sys.stderr.isatty() and not args.quiet, stages=len(scene.stages))
     summary = {}
     try:
         for fr in stream(scene):
@@ -43,6 +46,10 @@ def register(sub) -> None:
     r = sub.add_parser("run", help="run a scene and write its results to a folder")
     r.add_argument("scene", nargs="?", help="scene JSON file")
     r.add_argument("--preset", help="run a named preset instead of a file")
-    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--out", required=True,
+                   help="output folder (new or empty; see --force)")
+    r.add_argument("--force", action="store_true",
+                   help="run into a folder that is not empty: remove the files a run and its "
+                        "report write there first (other files are kept)")
     r.add_argument("--quiet", action="store_true", help="no progress bar or final line")
     r.set_defaults(func=cmd_run)

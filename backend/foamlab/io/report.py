@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .page import render_page
-from .rundir import SERIES_CSV, RunFolder, RunFolderError, read_series_csv
+from .rundir import REPORT_HTML, SERIES_CSV, RunFolder, RunFolderError, read_series_csv
 
 MAX_SNAPSHOTS = 12          # snapshots embedded (evenly spaced, the last always)
 MAX_SNAPSHOT_VALUES = 2_000_000  # numbers embedded over all snapshots
@@ -193,6 +193,6 @@ def make_report(run: Path, out: Path | None = None, title: str | None = None) ->
     """Write the report page (default ``RUN/report.html``) and return its path."""
     run = Path(run)
     data = collect(run)
-    out = Path(out) if out else run / "report.html"
+    out = Path(out) if out else run / REPORT_HTML
     out.write_text(render(data, title), encoding="utf-8")
     return out

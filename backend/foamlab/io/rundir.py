@@ -24,6 +24,33 @@ SCENE_JSON = "scene.json"
 GSTAR_JSON = "gstar.json"
 RADIUS_PDF_JSON = "radius_pdf.json"
 SNAPSHOTS = "snapshots"
+REPORT_HTML = "report.html"  # written by ``foamlab report DIR``
+# every file of a run folder foamlab writes (``snapshots/snapshot_KKKK.npz`` besides)
+RUN_FILES = (SCENE_JSON, SERIES_CSV, SUMMARY_JSON, GSTAR_JSON, RADIUS_PDF_JSON, REPORT_HTML)
+
+
+def run_folder_files(out: Path) -> list[Path]:
+    """The files in ``out`` that a run (or its report) wrote: :data:`RUN_FILES` and the
+    snapshot files, those that exist."""
+    out = Path(out)
+    found = [out / n for n in RUN_FILES if (out / n).is_file()]
+    snaps = out / SNAPSHOTS
+    if snaps.is_dir():
+        found += sorted(p for p in snaps.glob("snapshot_*.npz") if p.is_file())
+    return found
+
+
+def clear_run_folder(out: Path) -> list[Path]:
+    """Remove what :func:`run_folder_files` lists (and ``snapshots/`` when that leaves it
+    empty); anything else in ``out`` is kept. Returns the removed files."""
+    out = Path(out)
+    removed = run_folder_files(out)
+    for p in removed:
+        p.unlink()
+    snaps = out / SNAPSHOTS
+    if snaps.is_dir() and not any(snaps.iterdir()):
+        snaps.rmdir()
+    return removed
 
 
 def snapshot_name(index: int) -> str:

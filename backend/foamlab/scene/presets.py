@@ -8,7 +8,8 @@ PAPER_PHIS = (0.86, 0.87, 0.88, 0.90, 0.95)
 
 
 def paper_scene(phi: float, n: int = 3000, seed: int = 1) -> dict:
-    """The paper's protocol (SPEC §3): place at phi=0.45, compress, relax, coarsen to N<300."""
+    """The paper's protocol (docs/model.md): place at phi=0.45, compress, relax, coarsen to
+    N<300."""
     return {
         "name": f"paper phi={phi:.2f}",
         "seed": seed,
@@ -64,6 +65,25 @@ PRESETS: dict[str, dict] = {
     "quick": quick_scene(),
     "quick-3d": quick_3d_scene(),
 }
+
+
+# Wall time of `foamlab run --preset NAME` (numba cache warm), on a 2-core Xeon @ 2.60 GHz
+# shared with other jobs (docs/benchmarks.md): the small ones measured (quick 4.1 s, quick-3d
+# 5.6 s, interpreter start included); the paper ones estimated from the φ = 0.90 preset's
+# 68.9 s without G* probes (docs/benchmarks.md) plus its four G* probes at N ≤ 3000.
+EXPECTED_RUN_TIME = {
+    **{f"paper-phi-{phi:.2f}": "~1-2 min (estimate)" for phi in PAPER_PHIS},
+    "quick": "~4 s",
+    "quick-3d": "~6 s",
+}
+
+
+def describe(name: str) -> dict:
+    """What ``foamlab presets`` lists of a preset: its ``name``, ``title`` (the scene's
+    name), ``dim``, ``n``, ``phi`` and ``expected_run_time`` (text)."""
+    sc = PRESETS[name]
+    return {"name": name, "title": sc["name"], "dim": sc["dim"], "n": sc["n"],
+            "phi": sc["phi"], "expected_run_time": EXPECTED_RUN_TIME.get(name, "?")}
 
 
 def get_preset(name: str) -> dict:

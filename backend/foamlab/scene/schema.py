@@ -239,7 +239,7 @@ class Scene(Strict):
         ctx = info.context or {}
         limit = int(ctx.get("max_n", max_n_limit()))
         if v > limit:
-            raise ValueError(f"n = {v} exceeds the configured limit {limit}")
+            raise ValueError(f"at most {limit} (FOAMLAB_MAX_N); got {v}")
         return v
 
     @model_validator(mode="before")

@@ -375,7 +375,7 @@ def _check_heads(name: str, heads: dict, dim: int, max_n: int) -> int:
         fail("radii", f"has shape {n_shape}; [n] is needed")
     n = n_shape[0]
     if n > max_n:
-        fail("radii", f"has {n} entries; the limit is n <= {max_n}")
+        fail("radii", f"has {n} entries; n: at most {max_n} (FOAMLAB_MAX_N)")
     pos = heads["positions"][0]
     if pos != (n, dim):
         fail("positions", f"has shape {list(pos)}; the scene is {dim}D with {n} radii, so "

@@ -62,8 +62,8 @@ def _scan_initial(init: dict, max_n: int, found: _Found) -> None:
         if not isinstance(vals, list):
             continue
         if len(vals) > max_n:
-            found.add(f"initial.{key}", f"has {len(vals)} entries; the limit is n <= {max_n}",
-                      too_long=True)
+            found.add(f"initial.{key}", f"has {len(vals)} entries; n: at most {max_n} "
+                                        "(FOAMLAB_MAX_N)", too_long=True)
             continue
         for k, v in enumerate(vals):
             if key == "radii":

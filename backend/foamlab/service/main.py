@@ -15,6 +15,7 @@ from foamlab import __version__
 
 from .api.body import BodyLimit
 from .api.crosssite import CrossSiteGuard
+from .api.docs import add_docs_routes
 from .api.failures import add_failure_handlers
 from .api.routes import accuracy, events, health, jobs, presets
 from .core.config import Settings, effective_allowed_hosts
@@ -26,15 +27,19 @@ from .store import DataDirLock
 log = logging.getLogger("foamlab.service")
 
 
-def create_app(settings: Settings | None = None, *, executor: Executor | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, *, executor: Executor | None = None,
+               data_lock: DataDirLock | None = None) -> FastAPI:
     """The lab. ``executor``: where jobs run (default: the one ``settings.executor`` names;
-    tests pass an in-process fake)."""
+    tests pass an in-process fake). ``data_lock``: the data folder's lock, already held
+    (``foamlab serve`` takes it before it starts the server, so a second lab on the same
+    folder stops with one line); by default the app takes it at startup."""
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        lock = DataDirLock(settings.data_dir)
-        lock.acquire()
+        lock = data_lock or DataDirLock(settings.data_dir)
+        if lock.fd is None:
+            lock.acquire()
         manager = JobManager(settings, executor)
         app.state.manager = manager
         manager.start(asyncio.get_running_loop())
@@ -48,11 +53,12 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
     app = FastAPI(
         title="foamlab", version=__version__, lifespan=lifespan,
         description="A simulation lab for wet foams: queue scenes, follow them live, fetch "
-                    "R(t), N(t), z(t), snapshots and G*(omega). See SPEC §6 and "
+                    "R(t), N(t), z(t), snapshots and G*(omega). See docs/model.md and "
                     "docs/service.md.",
-        openapi_url="/api/openapi.json", docs_url="/docs", redoc_url=None,
+        openapi_url="/api/openapi.json", docs_url=None, redoc_url=None,
     )
     app.state.settings = settings
+    add_docs_routes(app)  # /docs and /redoc from local assets: they work offline
     add_failure_handlers(app)
     for r in (health.router, jobs.router, accuracy.router, events.router, presets.router):
         app.include_router(r, prefix="/api")

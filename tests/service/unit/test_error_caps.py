@@ -4,6 +4,7 @@ listed, and a bad scene cannot make the web process use many times its size."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import subprocess
 import sys
 import textwrap
@@ -119,7 +120,10 @@ def test_parse_budget_lets_one_large_body_at_a_time():
         await asyncio.gather(one("a", 800, 0.05), one("b", 900, 0.0), one("tiny", 5, 0.0))
         return order, budget.used
 
-    order, used = asyncio.run(run())
+    # in a thread of its own: a sync Playwright in the same test session keeps a loop running
+    # on the main thread, where asyncio.run() refuses to start
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        order, used = pool.submit(asyncio.run, run()).result(30)
     assert used == 0
     assert order.index("a-") < order.index("b+")  # b waited for a
     assert order.index("tiny+") < order.index("a-")  # small bodies do not wait

@@ -401,6 +401,7 @@ class Database:
                         con.execute("ROLLBACK")
                         continue  # run again without the withdrawn ops
                     con.execute("COMMIT")
+                    self._succeeded()  # before the callers hear of it: they may ask state()
                     for o, res, err in results:
                         if err is None:
                             o.future.set_result(res)
@@ -424,7 +425,6 @@ class Database:
                 self._closing.wait(pause)
                 pause = min(RETRY_MAX_S, pause * 2)
                 continue
-            self._succeeded()
             touched = {j for o, _, err in results if err is None for j in o.jobs}
             if touched and self.on_commit is not None:
                 try:

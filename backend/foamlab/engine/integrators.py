@@ -8,6 +8,18 @@
   :class:`StepSizeFloor` instead of stalling.
 - :class:`Euler`: fixed step ``dt`` (explicit forward Euler), for comparisons.
 
+Removal crossings (both): ``step(..., r_remove=R)`` with ``R > 0`` (a stage that moves volumes)
+lands a step on the time a bubble's volume falls to ``V_rm = c_D R^D``: when an accepted step
+takes some bubble from above ``V_rm`` to below it, the crossing is located within the step on
+the step's own polynomial in V (pc2: the quadratic whose ends are the trapezoid's, with the
+rates at both ends; euler: the straight line) and the step is retaken, shorter, ending there.
+That bubble (and any other crossing at the same time) is then handed to the removal
+(:meth:`Integrator.take_landed`, by id), so removal times carry the trajectory's error (second
+order for pc2) instead of up to one whole step. A landed step does not change the next step's
+size (like a step shortened onto a time limit); several crossings in one step are landed one
+after the other, the earliest first; when a retaken pc2 step fails its error test the
+original step is kept (removal at its end, the behaviour without location).
+
 Both keep ``f_n = f(t_n, y_n)`` of the current state, so each accepted step costs two
 right-hand-side evaluations (PC2) or one (Euler). :meth:`reset` forgets the history (after a
 bubble removal or at a stage change). The stage's dynamics owns the housekeeping (box
@@ -24,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from .dynamics import StageDynamics
-from .geometry import radii_from_volumes
+from .geometry import radii_from_volumes, volume_prefactor
 from .state import State
 
 
@@ -80,6 +92,51 @@ def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
         if e > err:
             err = e
     return vmin, err
+
+
+def _first_crossing(v0, v1, f0, f1, h, v_rm, quadratic: bool):
+    """Fraction theta in (0, 1] of a step of size ``h`` at which the earliest bubble that goes
+    from ``v0 > v_rm`` to ``v1 < v_rm`` reaches ``v_rm``, and the indices of the bubbles
+    crossing then (within 1e-9 of that fraction); ``(1.0, empty)`` if none crosses.
+
+    ``quadratic``: V(theta) = v0 + h f0 theta + h (f1 - f0) theta^2 / 2 (the trapezoid's
+    polynomial: V(1) = v1); otherwise the straight line from v0 to v1."""
+    cand = np.flatnonzero((v1 < v_rm) & (v0 > v_rm))
+    if cand.size == 0:
+        return 1.0, cand
+    c = v0[cand] - v_rm  # > 0
+    if quadratic:
+        b = h * f0[cand]
+        a = 0.5 * h * (f1[cand] - f0[cand])
+        theta = np.empty(cand.size)
+        for q in range(cand.size):
+            theta[q] = _root_in_unit(a[q], b[q], c[q], v1[cand[q]] - v_rm)
+    else:
+        theta = c / (c - (v1[cand] - v_rm))
+    theta = np.clip(theta, 0.0, 1.0)
+    first = float(theta.min())
+    return first, cand[theta <= first + 1e-9]
+
+
+def _root_in_unit(a: float, b: float, c: float, g1: float) -> float:
+    """The root in (0, 1) of g(s) = a s^2 + b s + c, with g(0) = c > 0 > g(1) = g1 (exactly
+    one root there); bisection safeguards the closed form against round-off."""
+    disc = b * b - 4.0 * a * c
+    if abs(a) > 1e-14 * (abs(b) + abs(c)) and disc >= 0.0:
+        q = -0.5 * (b + math.copysign(math.sqrt(disc), b))
+        for r in ((q / a) if a != 0.0 else math.nan, (c / q) if q != 0.0 else math.nan):
+            if 0.0 <= r <= 1.0:
+                return r
+    elif b != 0.0 and 0.0 <= -c / b <= 1.0:
+        return -c / b
+    lo, hi = 0.0, 1.0  # bisection on the sign change (round-off cases only)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if (a * mid + b) * mid + c > 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return hi
 
 
 class IntegrationStopped(RuntimeError):
@@ -143,6 +200,13 @@ class Integrator:
         self.fx = None  # dx/dt at the current state
         self.fv = None  # dV/dt at the current state
         self.energy = 0.0  # elastic energy of the current state (if an effect computes it)
+        self.landed = None  # ids of bubbles the last step landed on their removal volume
+
+    def take_landed(self):
+        """Ids of the bubbles whose removal volume the last step ended on (to be removed
+        now, whatever their radius after round-off), or None; cleared by the call."""
+        out, self.landed = self.landed, None
+        return out
 
     def reset(self) -> None:
         self.fx = None
@@ -201,19 +265,32 @@ class Euler(Integrator):
         super().__init__(r_in)
         self.dt = float(dt)
 
-    def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf) -> float:
-        """Advance one step (shortened to land on ``t_limit``); returns the step taken."""
+    def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf,
+             r_remove: float = 0.0) -> float:
+        """Advance one step (shortened to land on ``t_limit``, or on a bubble's removal
+        volume when ``r_remove > 0``: module docstring); returns the step taken."""
         self._ensure_current(dyn, state)
+        self.landed = None
         h = min(self.dt, t_limit - state.t)
         clipped = h < self.dt
-        if dyn.moves_positions:
-            axpy(h, self.fx, state.x)
-        if dyn.moves_volumes:
-            if state.n and float((state.vol + h * self.fv).min()) < 0.0:
+        if dyn.moves_volumes and state.n:
+            v1 = state.vol + h * self.fv
+            if float(v1.min()) < 0.0:
                 raise UnstableStep(
                     f"euler step dt={h:g} drives a gas volume negative at t={state.t:.6g} (a "
                     f"bubble would vanish within one step); use a smaller integrator.dt or pc2"
                 )
+            if r_remove > 0.0:
+                v_rm = volume_prefactor(state.dim) * r_remove ** state.dim
+                theta, ids = _first_crossing(state.vol, v1, self.fv, self.fv, h, v_rm, False)
+                if ids.size and theta < 1.0:
+                    h, clipped = h * theta, True
+                    t_limit = state.t + h
+                if ids.size:
+                    self.landed = state.ids[ids].copy()
+        if dyn.moves_positions:
+            axpy(h, self.fx, state.x)
+        if dyn.moves_volumes:
             axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)
         state.t = state.t + h if not clipped else t_limit
@@ -263,52 +340,88 @@ class PC2(Integrator):
         self._vc = np.empty_like(state.vol)
         self._rc = np.empty_like(state.rad)
 
-    def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf) -> float:
-        """Advance one accepted step (shortened to land on ``t_limit``); returns its size."""
-        self._ensure_current(dyn, state)
+    def _attempt(self, dyn: StageDynamics, state: State, h: float) -> float:
+        """Predict and correct a step of size ``h`` into the work arrays; returns its error in
+        units of <R_in> (inf when a volume would turn negative)."""
         mx, mv = dyn.moves_positions, dyn.moves_volumes
         x, vol, rad = state.x, state.vol, state.rad
         xp, vp, rp, xc, vc, rc = self._xp, self._vp, self._rp, self._xc, self._vc, self._rc
+        if self.fx_prev is not None:
+            r = h / self.h_prev
+            a, b = 1.0 + 0.5 * r, -0.5 * r
+        else:
+            a, b = 1.0, 0.0
+        # predictor (AB2; Euler on the first step of a history)
+        fxo = self.fx_prev if b != 0.0 else self.fx
+        fvo = self.fv_prev if b != 0.0 else self.fv
+        if mx:
+            ab2_predict(x, self.fx, fxo, h * a, h * b, xp)
+        else:
+            xp[:] = x
+        if mv:
+            ab2_predict(vol, self.fv, fvo, h * a, h * b, vp)
+            radii_from_volumes(vp, state.dim, rp)
+        else:
+            vp[:] = vol
+            rp[:] = rad
+        if mv and vp.size and float(vp.min()) < 0.0:
+            # a predicted volume is negative: shrink the step without evaluating a state
+            # with vanished bubbles (two radii of 0 in one pair would give s = 0)
+            return math.inf
+        dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
+        # corrector (trapezoid) and the error estimate |predicted - corrected|
+        err = 0.0
+        if mx:
+            err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
+        if mv:
+            vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp,
+                                                   vc, rc, state.dim)
+            # a volume that would turn negative: shrink the step
+            err = math.inf if vmin < 0.0 else max(err, rerr)
+        return err / self.r_in
+
+    def _land(self, dyn: StageDynamics, state: State, h: float, err: float, v_rm: float):
+        """After an accepted attempt of size ``h``: if it takes a bubble below ``v_rm``, retake
+        it ending at the (first) crossing. Returns ``(h, err, landed ids or None)`` of the
+        step to accept (the work arrays hold it)."""
+        vol, vc = state.vol, self._vc
+        if not vc.size or float(vc.min()) >= v_rm:
+            return h, err, None
+        theta, idx = _first_crossing(vol, vc, self.fv, self._fvp, h, v_rm, True)
+        if not idx.size:
+            return h, err, None  # only bubbles already below v_rm (removed at the step's end)
+        ids = state.ids[idx].copy()
+        if theta >= 1.0 - 1e-12:
+            return h, err, ids
+        keep = [a.copy() for a in (self._xc, self._vc, self._rc, self._fxp, self._fvp)]
+        h_land = max(h * theta, 1e-12 * h)
+        err_land = self._attempt(dyn, state, h_land)
+        if err_land <= self.tol:
+            return h_land, err_land, ids
+        # the shorter step failed its test (round-off, a history ratio far from 1): keep the
+        # step already accepted, its crossing bubbles are removed at its end
+        self.stats.rejected += 1
+        for dst, src in zip((self._xc, self._vc, self._rc, self._fxp, self._fvp), keep,
+                            strict=True):
+            dst[:] = src
+        return h, err, None
+
+    def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf,
+             r_remove: float = 0.0) -> float:
+        """Advance one accepted step (shortened to land on ``t_limit``, or on a bubble's
+        removal volume when ``r_remove > 0``: module docstring); returns its size."""
+        self._ensure_current(dyn, state)
+        self.landed = None
+        mx, mv = dyn.moves_positions, dyn.moves_volumes
+        x, vol, rad = state.x, state.vol, state.rad
+        xc, vc, rc = self._xc, self._vc, self._rc
         while True:
             h = min(self.h, self.dt_max)
             clipped = False
             if state.t + h >= t_limit:
                 h = t_limit - state.t
                 clipped = True
-            if self.fx_prev is not None:
-                r = h / self.h_prev
-                a, b = 1.0 + 0.5 * r, -0.5 * r
-            else:
-                a, b = 1.0, 0.0
-            # predictor (AB2; Euler on the first step of a history)
-            fxo = self.fx_prev if b != 0.0 else self.fx
-            fvo = self.fv_prev if b != 0.0 else self.fv
-            if mx:
-                ab2_predict(x, self.fx, fxo, h * a, h * b, xp)
-            else:
-                xp[:] = x
-            if mv:
-                ab2_predict(vol, self.fv, fvo, h * a, h * b, vp)
-                radii_from_volumes(vp, state.dim, rp)
-            else:
-                vp[:] = vol
-                rp[:] = rad
-            if mv and vp.size and float(vp.min()) < 0.0:
-                # a predicted volume is negative: shrink the step without evaluating a state
-                # with vanished bubbles (two radii of 0 in one pair would give s = 0)
-                err = math.inf
-            else:
-                dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
-                # corrector (trapezoid) and the error estimate |predicted - corrected|
-                err = 0.0
-                if mx:
-                    err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
-                if mv:
-                    vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp,
-                                                           vc, rc, state.dim)
-                    # a volume that would turn negative: shrink the step
-                    err = math.inf if vmin < 0.0 else max(err, rerr)
-                err /= self.r_in
+            err = self._attempt(dyn, state, h)
             if err <= self.tol:
                 break
             self.stats.rejected += 1
@@ -320,6 +433,16 @@ class PC2(Integrator):
                     f"(error {err:.3g} > tol {self.tol:g}); loosen integrator.tol, lower "
                     f"integrator.dt_min, or use a smaller epsilon"
                 )
+        landed = None
+        if mv and r_remove > 0.0:
+            v_rm = volume_prefactor(state.dim) * r_remove ** state.dim
+            h_full = h
+            h, err, landed = self._land(dyn, state, h, err, v_rm)
+            if h < h_full:
+                self.stats.rejected += 1  # the full attempt was thrown away
+                clipped = False
+            self.landed = landed
+        shortened = landed is not None and h < min(self.h, self.dt_max)
         # accept
         if mx:
             x[:] = xc
@@ -327,7 +450,7 @@ class PC2(Integrator):
             vol[:] = vc
             rad[:] = rc
         state.t = t_limit if clipped else state.t + h
-        self.stats.accept(h, clipped)
+        self.stats.accept(h, clipped or shortened)
         self.h_prev = h
         # f_n becomes f_{n-1}; its buffer (or a new one) receives f_{n+1}
         spare_x = self.fx_prev if self.fx_prev is not None else np.zeros_like(x)
@@ -335,7 +458,7 @@ class PC2(Integrator):
         self.fx_prev, self.fv_prev = self.fx, self.fv
         self.fx, self.fv = spare_x, spare_v
         self._refresh(dyn, state)
-        if not clipped:
+        if not (clipped or shortened):
             self.h = h * self._growth(err)
         return h
 

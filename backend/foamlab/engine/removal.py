@@ -2,7 +2,10 @@
 
 A bubble whose radius falls below ``r_min <R_in>`` is removed; its remaining gas goes to the
 bubbles it touches in proportion to contact area, or to all remaining bubbles uniformly if it
-touches none, so ``sum V`` is unchanged up to round-off.
+touches none, so ``sum V`` is unchanged up to round-off. The integrator lands a step on the
+time a bubble's volume reaches the removal volume (:mod:`foamlab.engine.integrators`); such a
+bubble is named by id (``landed``) and removed even if round-off left its radius a hair above
+the threshold.
 """
 
 from __future__ import annotations
@@ -32,14 +35,24 @@ def contact_areas_of(k, d, pi, pj, rad, dim):
     return partners[:c], areas[:c]
 
 
-def remove_vanished(state, pairs, threshold: float) -> int:
-    """Remove every bubble with radius below ``threshold``, smallest first; returns how many.
+def remove_vanished(state, pairs, threshold: float, landed=None) -> int:
+    """Remove every bubble with radius below ``threshold``, and those whose ids are in
+    ``landed``, smallest first; returns how many.
 
     The pair list is used for contacts (it must be valid for ``state``) and is invalidated.
     """
+    marked = {int(i) for i in landed} if landed is not None else set()
     removed = 0
-    while state.n > 0 and float(state.rad.min()) < threshold:
+    while state.n > 0:
         k = int(np.argmin(state.rad))
+        if not float(state.rad[k]) < threshold:
+            if not marked:
+                break
+            idx = np.flatnonzero(np.isin(state.ids, np.fromiter(marked, np.int64)))
+            if idx.size == 0:
+                break
+            k = int(idx[np.argmin(state.rad[idx])])
+        marked.discard(int(state.ids[k]))
         gas = float(state.vol[k])
         if state.n > 1:
             _, d, _ = pairs.geometry(state.x, state.rad, state.box, state.tilt)

@@ -10,7 +10,8 @@ checkpoint format is :mod:`foamlab.engine.checkpoint`; G* probes are
 :mod:`foamlab.engine.probes`.
 
 Loop order per accepted step (documented like HOOMD's ``Simulation.run``):
-integrator step -> removal of vanished bubbles (gas stages) -> stage counters -> ``on_step``
+integrator step (landed on a removal crossing, if any) -> removal of vanished bubbles (gas
+stages) -> stage counters -> ``on_step``
 hook -> size check -> series row / probes / snapshot when due -> stop conditions -> (every
 ``chunk_seconds``) progress frame, ``should_stop``, checkpoint.
 Output times never shorten a step: a row is the first state at or after its nominal time, so
@@ -259,7 +260,8 @@ class Simulation:
             chunk_t0 = time.perf_counter()
             while reason is None:
                 try:
-                    self.integrator.step(dyn, self.state, clock.t_end)
+                    self.integrator.step(dyn, self.state, clock.t_end,
+                                         r_remove=self.consts.r_min * self.r_in)
                 except IntegrationStopped as exc:  # step_floor, unstable
                     self.ok, self.stop_reason, self.message = False, exc.stop_reason, str(exc)
                     reason = exc.stop_reason
@@ -267,7 +269,8 @@ class Simulation:
                 n_before = self.state.n
                 if dyn.moves_volumes:
                     nrem = remove_vanished(self.state, self.pairs,
-                                           self.consts.r_min * self.r_in)
+                                           self.consts.r_min * self.r_in,
+                                           self.integrator.take_landed())
                     if nrem:
                         self.removed += nrem
                         self.integrator.reset()

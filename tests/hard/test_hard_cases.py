@@ -70,8 +70,10 @@ def test_small_bubble_inside_large_one_vanishes_on_the_ode_time(dim):
                     rtol=1e-11, atol=1e-20, method="LSODA")
     t_ode = float(sol.t_events[0][0])
     steps = out.summary["integrator"]["accepted"]
-    # removal is detected after the step that crosses r_min: within one (last) step of t_ode
-    assert t_ode <= out.state.t <= t_ode * (1 + 5e-3), (out.state.t, t_ode)
+    # the step lands on the crossing of r_min: the removal time carries the trajectory's
+    # error (measured 1.7e-5 and 3.4e-5 relative; 1.2e-3 and 4.0e-4, always late, when
+    # removal waited for the end of the step that crossed)
+    assert abs(out.state.t - t_ode) <= 2e-4 * t_ode, (out.state.t, t_ode)
     assert steps < 5000, steps
 
 

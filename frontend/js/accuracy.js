@@ -15,6 +15,21 @@ const TABLE_COLUMNS = ["method", "tol", "dt", "epsilon", "role", "wall_s", "step
                        "n_final", "ok", "err_mean_R", "err_N", "err_z", "err_mean_R_same_N",
                        "dt_star_removal", "note"];
 const STORE_KEY = "foamlab.accuracy";
+/** The error measures, in the order offered; the first present is the default. The
+ * convergent ones come first: the others are quantised by removals (1/N) and contacts. */
+export const MEASURES = [
+  { col: "err_mean_R_same_N", label: "⟨R⟩ at equal N",
+    help: "Largest relative error of ⟨R⟩ over the rows where the run and the reference have the same N: the smooth part of the error. It falls with the tolerance (about tol^(2/3) for pc2) and in proportion to dt for euler." },
+  { col: "dt_star_removal", label: "removal times (Δt*)",
+    help: "Largest shift in t* of the times at which N first fell below each level both runs reached. Steps land on the crossing of r_min, so removal times converge at the integrator's order (second for pc2, first for euler)." },
+  { col: "err_mean_R", label: "⟨R⟩ over all rows",
+    help: "Largest relative error of ⟨R⟩ over every row. A removal on the other side of a row time in one run changes ⟨R⟩ by about 1/N, so this is either small or about 1/N, whatever the tolerance: it does not fall steadily (quantised)." },
+  { col: "err_N", label: "N(t*)",
+    help: "Largest relative error of the bubble count: 0, or at least 1/N when a removal falls on the other side of a row time (quantised)." },
+  { col: "err_z", label: "z(t*)",
+    help: "Largest relative error of the mean contact number: one contact that opens or closes costs 2/(N z), and marginal contacts flip with any perturbation, so it has a floor (quantised)." },
+];
+const MEASURE = Object.fromEntries(MEASURES.map((m) => [m.col, m]));
 const INPUTS = { tols: "acc-tols", dts: "acc-dts", ref_tol: "acc-ref", epsilons: "acc-eps" };
 
 /** Parse a simple CSV (header row; quoted fields without embedded newlines). */
@@ -71,12 +86,17 @@ export class Accuracy {
     this.timer = null;
     this.panel = this.$("panel-accuracy");
     this.$("acc-file").addEventListener("change", (e) => this.load(e.target.files[0]));
-    this.$("acc-err").addEventListener("change", () => this.draw());
+    this.$("acc-err").addEventListener("change", () => {
+      this.$("acc-err").dataset.chosen = this.$("acc-err").value;
+      this.explain();
+      this.draw();
+    });
     this.$("acc-form").addEventListener("submit", (e) => { e.preventDefault(); this.submit(); });
     this.$("acc-cancel").addEventListener("click", () => this.cancel());
     for (const id of Object.values(INPUTS)) {
       this.$(id).addEventListener("input", () => this.$(id).removeAttribute("aria-invalid"));
     }
+    this.explain();
     const drop = this.$("acc-drop");
     drop.addEventListener("dragover", (e) => { e.preventDefault(); drop.classList.add("drag"); });
     drop.addEventListener("dragleave", () => drop.classList.remove("drag"));
@@ -318,13 +338,29 @@ export class Accuracy {
   }
 
   // ---- a CSV file ------------------------------------------------------------------------
+  /** The measures a table offers (known ones in the order of MEASURES, then any other error
+   * column); keeps the measure chosen if offered, else the first: a convergent one. */
   setErrOptions(columns) {
-    const errs = columns.filter((c) => c.startsWith("err") || c === "dt_star_removal");
+    const known = MEASURES.map((m) => m.col).filter((c) => columns.includes(c));
+    const other = columns.filter((c) => c.startsWith("err") && !MEASURE[c]);
+    const errs = [...known, ...other];
     const sel = this.$("acc-err");
-    const prev = sel.value;
-    sel.replaceChildren(...errs.map((c) => el("option", { value: c, text: c })));
-    if (errs.includes(prev)) sel.value = prev;
+    const prev = sel.dataset.chosen || "";
+    sel.replaceChildren(...errs.map((c) => el("option", { value: c,
+      text: MEASURE[c] ? `${MEASURE[c].label} (${c})` : c })));
+    sel.value = errs.includes(prev) ? prev : (errs[0] || "");
+    this.explain();
     return errs;
+  }
+
+  /** The chosen measure's meaning, beside the selector; the list under the plot marks it. */
+  explain() {
+    const sel = this.$("acc-err");
+    const m = MEASURE[sel.value];
+    this.$("acc-err-help").textContent = m ? m.help : "";
+    for (const dt of this.panel.querySelectorAll("#acc-measures [data-measure]")) {
+      dt.toggleAttribute("data-selected", dt.dataset.measure === sel.value);
+    }
   }
 
   async load(file) {

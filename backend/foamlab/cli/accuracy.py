@@ -2,12 +2,14 @@
 (:mod:`foamlab.studies.accuracy`), written as accuracy.csv, accuracy.html and accuracy.json.
 
 The options are parsed here (comma-separated numbers); their rules are those of
-:class:`foamlab.studies.accuracy.StudyParams`, reported with the option's name (exit 2)."""
+:class:`foamlab.studies.accuracy.StudyParams`, reported with the option's name (exit 2).
+Progress goes to stderr (:class:`StudyProgress`): one line per run, updated while it runs."""
 
 from __future__ import annotations
 
 import json
 import sys
+import time
 
 from ..studies.accuracy import (
     DEFAULT_DTS,
@@ -60,6 +62,74 @@ def params_from_args(args) -> StudyParams:
         raise ValueError(_option_errors(exc)) from None
 
 
+class StudyProgress:
+    """The study's progress on a stream: ``[k/total] label`` when run k starts (counted from
+    1; the preparation is ``[0/total]``), then, while it runs, a bar with the run's fraction
+    done, t*, N, steps and its wall time: redrawn in place on a terminal (at most every
+    ``redraw`` s), a new line every ``every`` s otherwise (a log file or a pipe), so a long
+    reference run is visibly moving; the run's end (100 %) is always shown."""
+
+    WIDTH = 20
+
+    def __init__(self, stream=None, *, every: float = 10.0, redraw: float = 0.2):
+        self.stream = stream if stream is not None else sys.stderr
+        isatty = getattr(self.stream, "isatty", None)
+        self.tty = bool(isatty()) if isatty is not None else False
+        self.every, self.redraw = float(every), float(redraw)
+        self.head = ""
+        self.t_study = time.perf_counter()
+        self.t_run = self.t_study
+        self.last = -float("inf")
+        self.open_line = False  # a redrawn line without its newline yet
+
+    def _write(self, text: str) -> None:
+        self.stream.write(text)
+        self.stream.flush()
+
+    def _close_line(self) -> None:
+        if self.open_line:
+            self._write("\n")
+            self.open_line = False
+
+    def run_started(self, d: dict) -> None:
+        """``progress`` of :func:`run_study`: ``{"done", "total", "label"}`` before each run."""
+        self._close_line()
+        now = time.perf_counter()
+        if d["label"] == "done":
+            self._write(f"[{d['total']}/{d['total']}] done: {d['total']} runs in "
+                        f"{now - self.t_study:.0f} s\n")
+            return
+        k = d["done"] if d.get("preparing") else d["done"] + 1
+        self.head = f"[{k}/{d['total']}] {d['label']}"
+        self.t_run, self.last = now, now
+        if self.tty:
+            self._write(self.head)
+            self.open_line = True
+        else:
+            self._write(self.head + "\n")
+
+    def run_progress(self, d: dict) -> None:
+        """The running run's engine progress (``progress`` 0..1, ``t_star``, ``N``,
+        ``steps``)."""
+        now = time.perf_counter()
+        p = min(max(float(d.get("progress") or 0.0), 0.0), 1.0)
+        if p < 1.0 and now - self.last < (self.redraw if self.tty else self.every):
+            return  # the end of a run is always shown (with its wall time)
+        self.last = now
+        fill = round(p * self.WIDTH)
+        bar = "#" * fill + "." * (self.WIDTH - fill)
+        text = (f"{self.head}  [{bar}] {100 * p:3.0f}%  t*={float(d.get('t_star') or 0):.4g}  "
+                f"N={d.get('N')}  steps={d.get('steps')}  {now - self.t_run:.0f} s")
+        if self.tty:
+            self._write("\r" + text + "\x1b[K")
+            self.open_line = True
+        else:
+            self._write(text + "\n")
+
+    def finish(self) -> None:
+        self._close_line()
+
+
 def cmd_accuracy(args) -> int:
     try:
         params = params_from_args(args)
@@ -69,16 +139,19 @@ def cmd_accuracy(args) -> int:
     if scene is None:
         return 2
 
-    def report(d):
-        if not args.quiet:
-            print(f"[{d['done']}/{d['total']}] {d['label']}", file=sys.stderr, flush=True)
-
+    shown = None if args.quiet else StudyProgress()
     try:
-        outcome = run_study(scene, params, progress=report)
+        outcome = run_study(scene, params,
+                            progress=shown.run_started if shown else None,
+                            run_progress=shown.run_progress if shown else None,
+                            prepare_progress=shown.run_progress if shown else None)
     except ValueError as exc:
         return _fail(str(exc))
     except RuntimeError as exc:
         return _fail(str(exc), 1)
+    finally:
+        if shown is not None:
+            shown.finish()
     rows = outcome.rows
     out.mkdir(parents=True, exist_ok=True)
     write_csv(rows, out / "accuracy.csv")
@@ -90,7 +163,8 @@ def cmd_accuracy(args) -> int:
         for r in rows:
             print(f"{r['method']:5s} tol={r['tol'] or '':<8} dt={r['dt'] or '':<6} "
                   f"eps={r['epsilon']:<7g} {r['wall_s']:8.2f} s  steps={r['steps']}  "
-                  f"err R={r['err_mean_R']:.2e} N={r['err_N']:.2e} z={r['err_z']:.2e} "
+                  f"err R@N={r['err_mean_R_same_N']:.2e} removal={r['dt_star_removal']:.2e} "
+                  f"R={r['err_mean_R']:.2e} N={r['err_N']:.2e} z={r['err_z']:.2e} "
                   f"{r['note']}")
         print(f"results in {out}")
     return 0

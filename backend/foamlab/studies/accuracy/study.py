@@ -16,11 +16,12 @@ Choices (docs/accuracy.md explains them with measurements):
   one step of that run after ``g``). Each run is compared at its own rows, which are exact
   states of its discrete trajectory, and the reference is evaluated at exactly those t*: the
   reference run records its state after every accepted step, and its value at t* is that of
-  its last step at or before t* (a zero-order hold, exact up to one reference step). Nothing
-  is interpolated: N(t*) is a step function, z(t*) jumps at contact changes and <R>(t*)
-  jumps at every removal, so linear interpolation between rows a ``series_dt_star`` apart
-  (or holding the last row before ``g``) would put an error of order 1/N into every
-  comparison near a removal, whatever the tolerance.
+  its last step at or before t* (a zero-order hold, exact up to one reference step), except
+  <R> between two reference steps with the same N, which is interpolated linearly (smooth
+  there). Nothing else is interpolated: N(t*) is a step function, z(t*) jumps at contact
+  changes and <R>(t*) jumps at every removal, so linear interpolation between rows a
+  ``series_dt_star`` apart (or holding the last row before ``g``) would put an error of
+  order 1/N into every comparison near a removal, whatever the tolerance.
 - **Errors** are the largest relative deviation from the reference over those rows,
   ``max |a - a_ref| / |a_ref|``. N, z and (through the removals) <R> are discontinuous, so
   these errors are quantised: one removal happening on the other side of a comparison time
@@ -106,7 +107,8 @@ def study_scene_errors(scene: Scene) -> list[tuple[str, str]]:
     return errs
 
 
-def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
+def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None,
+                        run_progress: Callable[[dict], None] | None = None
                         ) -> tuple[Scene, dict]:
     """The scene the study's runs start from, and a description of the preparation.
 
@@ -116,7 +118,7 @@ def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
     moves no gas). Scenes without a preparation (or whose preparation leaves a sheared box)
     are returned as they are. ``should_stop`` is polled after every step (the engine's
     per-step hook; a true answer stops it); a cancelled preparation has ``info["cancelled"]``
-    true.
+    true. ``run_progress`` gets the preparation's engine progress frames.
     """
     from ...engine.geometry import wrap_positions
     from ...engine.simulation import Simulation
@@ -131,6 +133,8 @@ def prepare_study_scene(scene, should_stop: Callable[[], bool] | None = None
     t0 = time.perf_counter()
     stop = (lambda _step: should_stop()) if should_stop is not None else None
     for fr in sim.frames(on_step=stop):
+        if fr.kind == "progress" and run_progress is not None:
+            run_progress(fr.data)
         if fr.kind == "done" and fr.data["stop_reason"] == "cancelled":
             return sc, {"prepared": False, "wall_s": time.perf_counter() - t0,
                         "cancelled": True}
@@ -246,12 +250,27 @@ def comparison_rows(series: dict, dt_star: float) -> dict:
 
 
 def reference_at(dense: dict, t_star: np.ndarray) -> dict:
-    """The reference's state at the given t*: its last step at or before each (zero-order
-    hold of the discrete trajectory, exact up to one reference step; nothing interpolated,
-    so the step functions N(t*) and z(t*) and the jumps of <R> at removals stay sharp)."""
-    idx = np.searchsorted(dense["t_star"], t_star, side="right") - 1
-    idx = np.clip(idx, 0, dense["t_star"].size - 1)
-    return {k: dense[k][idx] for k in ("N", "mean_R", "z")}
+    """The reference's state at the given t*: N and z of its last step at or before each
+    (zero-order hold of the discrete trajectory, exact up to one reference step, so the step
+    functions N(t*) and z(t*) stay sharp); <R> the same, except between two reference steps
+    with the same N (no removal between them, where <R> is smooth), where it is interpolated
+    linearly (exact to second order in the reference step: the hold's first-order error,
+    d<R>/dt* times a reference step, would otherwise be a floor of every run's <R> error)."""
+    ts = dense["t_star"]
+    last = ts.size - 1
+    idx = np.clip(np.searchsorted(ts, t_star, side="right") - 1, 0, last)
+    out = {k: dense[k][idx] for k in ("N", "mean_R", "z")}
+    nxt = np.minimum(idx + 1, last)
+    span = ts[nxt] - ts[idx]
+    smooth = (nxt > idx) & (dense["N"][nxt] == dense["N"][idx]) & (span > 0) & \
+        (t_star > ts[idx])
+    if smooth.any():
+        i, j = idx[smooth], nxt[smooth]
+        w = (t_star[smooth] - ts[i]) / span[smooth]
+        r = dense["mean_R"]
+        out["mean_R"] = out["mean_R"].astype(float).copy()
+        out["mean_R"][smooth] = r[i] + w * (r[j] - r[i])
+    return out
 
 
 def removal_times(events: list[tuple[float, int, int]]) -> dict[int, float]:
@@ -340,7 +359,8 @@ def run_study(scene, params: StudyParams | None = None, *,
               progress: Callable[[dict], None] | None = None, eps_tol: float | None = None,
               should_stop: Callable[[], bool] | None = None,
               on_row: Callable[[int, dict], None] | None = None,
-              run_progress: Callable[[dict], None] | None = None) -> StudyOutcome:
+              run_progress: Callable[[dict], None] | None = None,
+              prepare_progress: Callable[[dict], None] | None = None) -> StudyOutcome:
     """Work–precision study of ``scene`` (dict, JSON text or Scene) with ``params``
     (:class:`StudyParams`, default values if None); one row per run (columns of
     :data:`.table.COLUMNS`).
@@ -363,8 +383,11 @@ def run_study(scene, params: StudyParams | None = None, *,
     as soon as it is known: the reference and tol/dt rows after their run, the epsilon rows
     together at the end (they are compared with the smallest-epsilon run). ``run_progress``
     receives the running run's engine progress data (``progress`` 0..1 of that run,
-    ``t_star``, ``N``, ...) about every 0.25 s. Raises ValueError for a scene that cannot be
-    studied, RuntimeError when the preparation or the reference run fails.
+    ``t_star``, ``N``, ...) about every 0.25 s; ``prepare_progress`` those of the shared
+    preparation, which ``progress`` announces first as ``{"done": 0, "total", "label",
+    "preparing": True}`` (only when given, so a caller counting runs is not confused).
+    Raises ValueError for a scene that cannot be studied, RuntimeError when the preparation
+    or the reference run fails.
     """
     params = params if params is not None else StudyParams()
     sc = load_scene(scene)
@@ -373,18 +396,21 @@ def run_study(scene, params: StudyParams | None = None, *,
     dt_star = sc.output.series_dt_star
     poll = _throttled(should_stop)
     outcome = StudyOutcome()
-    if params.prepare == "shared":
-        base, info = prepare_study_scene(sc, poll)
-        if info.get("cancelled"):
-            outcome.cancelled = True
-            return outcome
-    else:
-        base = sc
     epsilon0 = float(sc.physics.epsilon)
     eps_tol = float(eps_tol) if eps_tol is not None else \
         min([*params.tols, sc.integrator.tol])
     plan = _plan(params, eps_tol)
     total = len(plan)
+    if params.prepare == "shared":
+        if progress is not None and prepare_progress is not None:
+            progress({"done": 0, "total": total, "preparing": True,
+                      "label": "preparation (the stages before coarsening, shared by all runs)"})
+        base, info = prepare_study_scene(sc, poll, prepare_progress)
+        if info.get("cancelled"):
+            outcome.cancelled = True
+            return outcome
+    else:
+        base = sc
     _warm_up(base)
 
     def add(row: dict) -> None:

@@ -59,6 +59,25 @@ def test_study_from_the_accuracy_panel(page, lab):
     assert page.evaluate("document.getElementById('plot-accuracy').layout.xaxis.type") == "log"
     assert page.evaluate("document.getElementById('plot-accuracy').layout.yaxis.type") == "log"
     assert page.locator("#acc-table tbody tr").count() == 4
+    # the default measure is one that converges (<R> at equal N), explained beside the plot;
+    # choosing another explains that one and redraws
+    assert page.input_value("#acc-err") == "err_mean_R_same_N"
+    assert page.evaluate("document.getElementById('plot-accuracy').layout.yaxis.title.text"
+                         ).startswith("error of ⟨R⟩ at equal N")
+    assert "same N" in page.inner_text("#acc-err-help")
+    assert page.is_visible("#acc-measures")
+    assert page.locator("#acc-measures dt[data-selected]").get_attribute(
+        "data-measure") == "err_mean_R_same_N"
+    for col in ("dt_star_removal", "err_mean_R", "err_N", "err_z"):
+        assert page.locator(f"#acc-measures dt[data-measure='{col}']").count() == 1
+    page.select_option("#acc-err", "err_mean_R")
+    assert "quantised" in page.inner_text("#acc-err-help")
+    assert page.locator("#acc-measures dt[data-selected]").get_attribute(
+        "data-measure") == "err_mean_R"
+    page.select_option("#acc-err", "dt_star_removal")
+    assert "removal" in page.evaluate(
+        "document.getElementById('plot-accuracy').layout.yaxis.title.text")
+    page.select_option("#acc-err", "err_mean_R_same_N")
     seen = page.evaluate("window.__accSeen")
     assert any(st == "running" and 0 < n < 4 for st, n, _ in seen), seen
     assert any(st == "running" and pts > 0 for st, _, pts in seen), seen  # drawn while running

@@ -38,13 +38,16 @@ def test_a_log_gets_a_line_every_interval_not_every_frame():
     for k in range(5):
         p.run_progress({"progress": 0.1 * k, "t_star": k, "N": 10, "steps": k})
     assert out.getvalue() == "[1/2] pc2 tol=1e-10\n"
-    p.run_progress({"progress": 1.0, "t_star": 5.0, "N": 8, "steps": 9})  # the end: shown
-    assert out.getvalue().splitlines()[-1].startswith("[1/2] pc2 tol=1e-10  [####")
-    assert "100%" in out.getvalue()
-    p.every = 0.0
+    p.run_progress({"progress": 1.0, "t_star": 5.0, "N": 8, "steps": 9})
+    p.run_started({"done": 1, "total": 2, "label": "euler dt=0.1"})
+    # the run's last frame is shown once it ends, then the next run
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 3 and lines[1].startswith("[1/2] pc2 tol=1e-10  [####")
+    assert "100%" in lines[1] and "N=8" in lines[1] and lines[2] == "[2/2] euler dt=0.1"
+    p.every = 0.0  # an interval passed: a line at once
     p.run_progress({"progress": 0.5, "t_star": 2.0, "N": 9, "steps": 7})
     assert "\r" not in out.getvalue() and out.getvalue().splitlines()[-1].startswith(
-        "[1/2] pc2 tol=1e-10  [##########..........]  50%")
+        "[2/2] euler dt=0.1  [##########..........]  50%")
 
 
 def test_the_cli_reports_progress_inside_the_reference_run(tmp_path, monkeypatch):

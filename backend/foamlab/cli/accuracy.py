@@ -67,7 +67,7 @@ class StudyProgress:
     1; the preparation is ``[0/total]``), then, while it runs, a bar with the run's fraction
     done, t*, N, steps and its wall time: redrawn in place on a terminal (at most every
     ``redraw`` s), a new line every ``every`` s otherwise (a log file or a pipe), so a long
-    reference run is visibly moving; the run's end (100 %) is always shown."""
+    reference run is visibly moving; each run's last frame (its end) is always shown."""
 
     WIDTH = 20
 
@@ -81,6 +81,7 @@ class StudyProgress:
         self.t_run = self.t_study
         self.last = -float("inf")
         self.open_line = False  # a redrawn line without its newline yet
+        self.pending = None  # the last frame not shown (throttled)
 
     def _write(self, text: str) -> None:
         self.stream.write(text)
@@ -91,8 +92,15 @@ class StudyProgress:
             self._write("\n")
             self.open_line = False
 
+    def _flush(self) -> None:
+        """Show the last frame held back by the throttle (a run's final state)."""
+        if self.pending is not None:
+            self._show(self.pending, time.perf_counter())
+            self.pending = None
+
     def run_started(self, d: dict) -> None:
         """``progress`` of :func:`run_study`: ``{"done", "total", "label"}`` before each run."""
+        self._flush()
         self._close_line()
         now = time.perf_counter()
         if d["label"] == "done":
@@ -112,10 +120,15 @@ class StudyProgress:
         """The running run's engine progress (``progress`` 0..1, ``t_star``, ``N``,
         ``steps``)."""
         now = time.perf_counter()
-        p = min(max(float(d.get("progress") or 0.0), 0.0), 1.0)
-        if p < 1.0 and now - self.last < (self.redraw if self.tty else self.every):
-            return  # the end of a run is always shown (with its wall time)
+        if now - self.last < (self.redraw if self.tty else self.every):
+            self.pending = d  # shown when the run ends, unless a later frame replaces it
+            return
+        self.pending = None
+        self._show(d, now)
+
+    def _show(self, d: dict, now: float) -> None:
         self.last = now
+        p = min(max(float(d.get("progress") or 0.0), 0.0), 1.0)
         fill = round(p * self.WIDTH)
         bar = "#" * fill + "." * (self.WIDTH - fill)
         text = (f"{self.head}  [{bar}] {100 * p:3.0f}%  t*={float(d.get('t_star') or 0):.4g}  "
@@ -127,6 +140,7 @@ class StudyProgress:
             self._write(text + "\n")
 
     def finish(self) -> None:
+        self._flush()
         self._close_line()
 
 

@@ -33,7 +33,7 @@ from .observables import observe, radius_pdf
 from .prepare import initial_state
 from .probes import gstar_probe
 from .removal import remove_vanished
-from .schedule import OutputSchedule, ProbeSchedule
+from .schedule import OutputSchedule, ProbeSchedule, snapshot_progress
 from .stages import StageClock
 
 
@@ -285,7 +285,7 @@ class Simulation:
                     yield self._row()
                     self.outputs.row_written(self.state.t, self.t_star())
                 yield from self._due_probes()
-                if self.outputs.snapshot_due(self.overall_progress()):
+                if self.outputs.snapshot_due(snapshot_progress(self)):
                     yield self._snapshot()
                     self.outputs.snapshot_written()
                 reason = self._stage_done()

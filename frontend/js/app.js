@@ -33,7 +33,9 @@ function selectTab(name, focus) {
   }
   if (name === "runs") runs.refresh().then(() => runs.drawOverlay());
   if (name === "accuracy") accuracy.redraw();
-  history.replaceState(null, "", `#${name}`);
+  // "#/live", not "#live": a fragment naming an element id (div#live) would make the browser
+  // scroll to that element when the page finishes loading
+  history.replaceState(null, "", `#/${name}`);
 }
 for (const t of TABS) {
   const tab = $(`tab-${t}`);
@@ -50,17 +52,45 @@ for (const t of TABS) {
 }
 
 // ---- parts ----------------------------------------------------------------------------
-const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); } });
-const runs = new Runs({ onOpen: (id) => { live.open(id); selectTab("live"); },
+// the header's counts follow what the dashboard sees happen (a job submitted, started,
+// finished, cancelled), not only the 5 s poll
+let healthTimer = null;
+function healthSoon() {
+  clearTimeout(healthTimer);
+  healthTimer = setTimeout(health, 100);
+}
+const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); },
+                                   onStatus: () => { healthSoon(); runs.refresh(); } });
+// Open (or Follow) in the Runs tab: the live view follows the run and the builder shows its
+// scene, ready to edit and run again
+let builderReady = Promise.resolve();
+/** The live view, scrolled into sight (the page is one scroll area: after pressing Run at
+ *  the foot of a long scene the plots would be above the window). */
+function showLive() {
+  selectTab("live");
+  if ($("panel-live").getBoundingClientRect().top < 0) window.scrollTo(0, 0);
+}
+async function openRun(id) {
+  live.open(id);
+  showLive();
+  try {
+    const [scene] = await Promise.all([api.scene(id), builderReady.catch(() => {})]);
+    if (live.run && live.run.id === id) builder.loadFromRun(scene, id);
+  } catch {
+    /* the live view reports a lab that cannot be reached */
+  }
+}
+const runs = new Runs({ onOpen: (id) => { openRun(id); },
+                        onStatusChange: () => healthSoon(),
                         onOpenStudy: (id) => { accuracy.open(id); selectTab("accuracy"); },
                         onDeleted: (id) => { live.deleted(id); accuracy.deleted(id); },
                         isActive: () => active === "runs" });
 const builder = new Builder($("scene-form"), {
-  onSubmitted: (job) => { live.open(job.id); selectTab("live"); runs.refresh(); },
+  onSubmitted: (job) => { live.open(job.id); showLive(); runs.refresh(); healthSoon(); },
 });
 const accuracy = new Accuracy({
   getScene: () => (builder.scene && Object.keys(builder.scene).length ? structuredClone(builder.scene) : null),
-  onSubmitted: () => runs.refresh(),
+  onSubmitted: () => { runs.refresh(); healthSoon(); },
   onSceneErrors: (errs) => builder.showErrors(errs),
 });
 
@@ -86,7 +116,8 @@ setInterval(health, 5000);
 // after a reload the live view reopens its run; the builder then shows that run's scene
 // (not the default preset), so what is on screen belongs together
 const restored = live.restore() ? live.run.id : null;
-builder.init()
+builderReady = builder.init();
+builderReady
   .then(async () => {
     if (!restored) return;
     const scene = await api.scene(restored);
@@ -97,6 +128,6 @@ builder.init()
   });
 accuracy.restore();
 runs.refresh();
-const hash = location.hash.replace("#", "");
+const hash = location.hash.replace(/^#\/?/, "");
 selectTab(TABS.includes(hash) ? hash : "live");
 window.foamlab = { live, runs, builder, accuracy, selectTab };

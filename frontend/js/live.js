@@ -4,8 +4,14 @@
 // (Last-Event-ID) when a connection drops; across a page reload the data so far and the
 // last id are kept in sessionStorage, and the stream is reopened with ?after=<last id>.
 // The stream is followed by api.js's followJob (each event id handled once).
+//
+// Snapshots: while "Follow the run" is on (the default), the bubble view and the radius PDF
+// show each snapshot as it arrives, and the series plots mark its time; dragging the slider
+// looks back at an earlier one (following stops, the slider's label says so) until Follow is
+// pressed again. The time left is estimated by eta.js from the progress frames.
 
 import { api, downloadText, el, followJob, fmtDuration, gstarCsv, TERMINAL } from "./api.js";
+import { Eta, etaText } from "./eta.js";
 
 const FP = () => window.FoamPlots;
 const STORE_KEY = "foamlab.live";
@@ -17,13 +23,16 @@ function emptyRun(id) {
 }
 
 export class Live {
-  constructor(root, { onChange }) {
+  constructor(root, { onChange, onStatus }) {
     this.root = root;
     this.onChange = onChange || (() => {});
+    this.onStatus = onStatus || (() => {});
+    this.snaps = new Map(); // index -> {index, t, t_star, n} of the snapshots known
+    this.follow = true;
+    this.eta = new Eta();
     this.run = null;
     this.es = null;
     this.snap = null;
-    this.snapChoice = "latest";
     this.renderTimer = null;
     this.saveTimer = null;
     this.tick = null;
@@ -31,10 +40,11 @@ export class Live {
     this.$("live-cancel").addEventListener("click", () => this.cancel());
     this.$("x-mode").addEventListener("change", () => this.render(true));
     this.$("w-units").addEventListener("change", () => this.render(true));
-    const pick = this.$("snap-pick");
-    pick.addEventListener("focus", () => this.refreshSnapList());
-    pick.addEventListener("pointerdown", () => this.refreshSnapList());
-    pick.addEventListener("change", () => this.pickSnapshot(pick.value));
+    const scrub = this.$("snap-scrub");
+    scrub.addEventListener("focus", () => this.refreshSnapList());
+    scrub.addEventListener("pointerdown", () => this.refreshSnapList());
+    scrub.addEventListener("input", () => this.scrubTo(Number(scrub.value)));
+    this.$("snap-follow").addEventListener("click", () => this.setFollow(!this.follow));
     window.addEventListener("pagehide", () => this.save(true));
     this.render(true);
   }
@@ -58,8 +68,11 @@ export class Live {
     this.close();
     this.run = run || emptyRun(id);
     this.snap = null;
-    this.snapChoice = "latest";
-    this.$("snap-pick").replaceChildren(el("option", { value: "latest", text: "latest" }));
+    this.snaps = new Map();
+    this.eta = new Eta();
+    this.follow = true;
+    this.wanted = undefined;
+    this.renderSnapControls();
     this.root.dataset.jobId = id;
     this.render(true);
     const r = this.run;
@@ -128,6 +141,7 @@ export class Live {
       onLost: () => { this.$("live-message").textContent = "Connection to the lab lost; retrying…"; },
       handlers: {
         status: (d) => {
+          if (d.status && d.status !== r.status) this.onStatus(d.status);
           if (d.status) r.status = d.status;
           if (d.stage) r.stage = d.stage;
           if (d.error) r.error = d.error;
@@ -135,7 +149,11 @@ export class Live {
         progress: (d) => {
           r.progress = d;
           r.progressAt = performance.now();
-          if (!TERMINAL.has(r.status)) r.status = "running";
+          this.eta.add(d);
+          if (!TERMINAL.has(r.status)) {
+            if (r.status !== "running") this.onStatus("running");
+            r.status = "running";
+          }
         },
         series: (d) => {
           const row = d.row || d;
@@ -147,18 +165,20 @@ export class Live {
             r.pdfs.push({ t: d.t, t_star: d.t_star, ...d.radius_pdf });
             if (r.pdfs.length > 40) r.pdfs.splice(0, r.pdfs.length - 40);
           }
-          if (d.encoding === "base64") {
-            if (this.snapChoice === "latest") this.snap = FP().decodeSnapshot(d);
-          } else if (this.snapChoice === "latest") {
-            this.fetchSnapshot(d.index); // too large to ride the stream: fetch it
+          this.addSnap(d);
+          if (this.follow) {
+            if (d.encoding === "base64") this.snap = FP().decodeSnapshot(d);
+            else this.fetchSnapshot(d.index); // too large to ride the stream: fetch it
           }
-          this.addSnapOption(d.index, d.t_star, d.n);
+          this.renderSnapControls();
+          this.refreshSnapListSoon(); // the stream carries a throttled subset
         },
         gstar: (d) => { r.gstar.push(d); },
         done: (d) => {
           r.done = true;
           r.summary = d;
           r.status = d.status || (d.ok === false ? "failed" : "completed");
+          this.onStatus(r.status);
           // progress events are throttled: the summary has the final numbers
           const last = r.progress || {};
           r.progress = { ...last, progress: r.status === "completed" ? 1 : (last.progress ?? 0),
@@ -206,10 +226,81 @@ export class Live {
   }
 
   // ---- snapshots -------------------------------------------------------------------------
-  addSnapOption(k, tStar, n) {
-    const pick = this.$("snap-pick");
-    if (pick.querySelector(`option[value="${k}"]`)) return;
-    pick.append(el("option", { value: String(k), text: `#${k} · t* ${FP().fmt(tStar)} · N ${n}` }));
+  addSnap(d) {
+    if (!this.snaps.has(d.index)) {
+      this.snaps.set(d.index, { index: d.index, t: d.t, t_star: d.t_star, n: d.n });
+    }
+  }
+
+  /** The known snapshots in order. */
+  snapList() { return [...this.snaps.values()].sort((a, b) => a.index - b.index); }
+
+  setFollow(on) {
+    this.follow = on;
+    if (on) {
+      this.wanted = undefined;
+      const list = this.snapList();
+      const last = list[list.length - 1];
+      if (last && (!this.snap || this.snap.index !== last.index)) this.fetchSnapshot(last.index);
+      this.refreshSnapList().then(() => {
+        const l = this.snapList();
+        const newest = l[l.length - 1];
+        if (this.follow && newest && (!this.snap || this.snap.index < newest.index)) {
+          this.fetchSnapshot(newest.index);
+        }
+      });
+    }
+    this.renderSnapControls();
+    this.scheduleRender();
+  }
+
+  /** The user dragged the slider to position `i`: stop following, show that snapshot. */
+  scrubTo(i) {
+    const list = this.snapList();
+    const s = list[Math.max(0, Math.min(list.length - 1, i))];
+    if (!s) return;
+    this.follow = false;
+    this.wanted = s.index;
+    this.renderSnapControls();
+    clearTimeout(this.scrubTimer);
+    this.scrubTimer = setTimeout(() => this.fetchSnapshot(s.index), 60);
+  }
+
+  renderSnapControls() {
+    const list = this.snapList();
+    const scrub = this.$("snap-scrub"), btn = this.$("snap-follow"), label = this.$("snap-label");
+    const shownIdx = this.follow ? (this.snap ? this.snap.index : null)
+      : (this.wanted ?? (this.snap ? this.snap.index : null));
+    const pos = list.findIndex((s) => s.index === shownIdx);
+    scrub.max = String(Math.max(0, list.length - 1));
+    scrub.disabled = list.length < 2;
+    if (this.follow) scrub.value = String(Math.max(0, list.length - 1));
+    else if (pos >= 0) scrub.value = String(pos);
+    const running = this.run && !TERMINAL.has(this.run.status) && !this.run.done;
+    btn.disabled = !this.run;
+    btn.setAttribute("aria-pressed", String(this.follow));
+    btn.textContent = !this.run ? "Follow the run"
+      : this.follow ? (running ? "Following the run" : "Showing the last")
+        : (running ? "Follow the run" : "Show the last");
+    btn.classList.toggle("on", this.follow);
+    const cur = list[pos];
+    let text = "no snapshot yet";
+    if (cur) {
+      text = `#${cur.index} · t* ${FP().fmt(cur.t_star)} · N ${cur.n}`;
+      if (this.follow) text += running ? " — the newest: it follows the run" : " — the last";
+      else text += running ? " — held here: press Follow to track the run" : " — press Show the last to return";
+    } else if (list.length) {
+      text = `${list.length} snapshot${list.length > 1 ? "s" : ""}; loading…`;
+    }
+    label.textContent = text;
+    scrub.setAttribute("aria-valuetext", cur ? `snapshot ${cur.index}, t* ${FP().fmt(cur.t_star)}` : "none");
+    this.root.dataset.follow = this.follow ? "1" : "0";
+    this.root.dataset.snapshots = String(list.length);
+  }
+
+  refreshSnapListSoon() {
+    if (this.listTimer) return;
+    this.listTimer = setTimeout(() => { this.listTimer = null; this.refreshSnapList(); }, 1500);
   }
 
   async refreshSnapList() {
@@ -218,12 +309,8 @@ export class Live {
     try {
       const list = await api.snapshots(r.id);
       if (this.run !== r) return;
-      for (const s of list) this.addSnapOption(s.index, s.t_star, s.n);
-      const pick = this.$("snap-pick");
-      const opts = [...pick.options].slice(1).sort((a, b) => Number(a.value) - Number(b.value));
-      const cur = pick.value;
-      pick.replaceChildren(pick.options[0], ...opts);
-      pick.value = cur;
+      for (const s of list) this.addSnap(s);
+      this.renderSnapControls();
     } catch {
       /* not fatal */
     }
@@ -234,7 +321,8 @@ export class Live {
     try {
       const list = await api.snapshots(r.id);
       if (this.run !== r || !list.length) return;
-      for (const s of list) this.addSnapOption(s.index, s.t_star, s.n);
+      for (const s of list) this.addSnap(s);
+      this.renderSnapControls();
       if (!this.snap) await this.fetchSnapshot(list[list.length - 1].index);
     } catch {
       /* not fatal */
@@ -246,22 +334,27 @@ export class Live {
     try {
       const d = await api.snapshot(r.id, k);
       if (this.run !== r) return;
+      // a late answer must not replace what the user (or following) asked for since
+      if (!this.follow && this.wanted !== undefined && this.wanted !== k) return;
+      if (this.follow && this.snap && this.snap.index > k) return;
       this.snap = FP().decodeSnapshot(d);
+      this.addSnap(d);
+      this.renderSnapControls();
       this.scheduleRender();
     } catch {
       /* not fatal */
     }
   }
 
-  pickSnapshot(v) {
-    this.snapChoice = v;
-    if (v === "latest") this.loadLatestSnapshotForce();
-    else this.fetchSnapshot(Number(v));
-  }
-
-  async loadLatestSnapshotForce() {
-    this.snap = null;
-    await this.loadLatestSnapshot();
+  /** Radius PDFs to draw: those up to the shown snapshot, the shown one last (bold). */
+  pdfsShown() {
+    const r = this.run;
+    if (!r) return [];
+    const shown = this.snap && this.snap.radius_pdf
+      ? { t: this.snap.t, t_star: this.snap.t_star, ...this.snap.radius_pdf } : null;
+    if (!shown) return r.pdfs;
+    const before = r.pdfs.filter((p) => p.t < shown.t);
+    return [...before.slice(-5), shown];
   }
 
   // ---- persistence -----------------------------------------------------------------------
@@ -319,7 +412,12 @@ export class Live {
       const el_s = r.progress.wall_s + (live ? (performance.now() - r.progressAt) / 1000 : 0);
       parts.push(`elapsed ${fmtDuration(el_s)}`);
       if (!TERMINAL.has(r.status)) {
-        parts.push(p > 0.005 ? `~${fmtDuration(r.progress.wall_s * (1 - p) / p)} left` : "estimating…");
+        const est = this.eta.estimate(r.scene);
+        const since = live ? (performance.now() - r.progressAt) / 1000 : 0;
+        parts.push(etaText(est, since, fmtDuration));
+        this.root.dataset.etaLo = est ? String(Math.max(0, est.lo - since)) : "";
+        this.root.dataset.etaHi = est ? String(Math.max(0, est.hi - since)) : "";
+        this.root.dataset.etaSettled = est && est.settled ? "1" : "0";
       }
       const nst = r.scene?.stages?.length;
       if (r.progress.stage !== undefined) parts.push(`stage ${r.progress.stage + 1}${nst ? `/${nst}` : ""}`);
@@ -356,11 +454,15 @@ export class Live {
         console.error(`foamlab: drawing ${name} failed:`, err);
       }
     };
+    this.renderSnapControls();
     safely("bubbles", () => P.bubbles("plot-bubbles", this.snap));
+    // the series plots mark the time of the snapshot shown
+    const marker = this.snap ? { t: this.snap.t, t_star: this.snap.t_star,
+                                 label: this.follow ? "snapshot (newest)" : "snapshot shown" } : null;
     for (const key of ["R", "N", "A", "z"]) {
-      safely(key, () => P.series(`plot-${key}`, key, runs, { xmode }));
+      safely(key, () => P.series(`plot-${key}`, key, runs, { xmode, marker }));
     }
-    safely("pdf", () => P.pdf("plot-pdf", r ? r.pdfs : []));
+    safely("pdf", () => P.pdf("plot-pdf", this.pdfsShown()));
     safely("gstar", () => P.gstar("plot-gstar", r ? r.gstar : [], { units: this.$("w-units").value }));
   }
 

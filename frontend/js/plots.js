@@ -209,7 +209,8 @@
     return { x, y };
   }
 
-  /** One series panel. runs: [{label, series: {col: [...]}, dim}]; opts.xmode. */
+  /** One series panel. runs: [{label, series: {col: [...]}, dim}]; opts.xmode; opts.marker
+   *  {t, t_star, label}: a dotted vertical line at that time. */
   function series(div, key, runs, opts) {
     const o = opts || {};
     let xmode = o.xmode || "t_star";
@@ -242,6 +243,15 @@
       const ys = traces.flatMap((t) => t.y).concat(shapes.map((sh) => sh.y0));
       const lo = Math.min(...ys), hi = Math.max(...ys), pad = 0.08 * Math.max(hi - lo, 0.5);
       yrange = [lo - pad, hi + pad];
+    }
+    // opts.marker {t, t_star, label}: a vertical line at that time (the snapshot shown)
+    const mx = o.marker ? o.marker[xm.col] : null;
+    if (Number.isFinite(mx) && (!xm.log || mx > 0)) {
+      shapes.push({ type: "line", xref: "x", yref: "paper", x0: mx, x1: mx, y0: 0, y1: 1,
+                    line: { color: "#c2410c", dash: "dot", width: 1.4 }, name: "snapshot" });
+      annotations.push({ xref: "x", yref: "paper", x: xm.log ? Math.log10(mx) : mx, y: 1,
+                         yanchor: "bottom", text: o.marker.label || "snapshot", showarrow: false,
+                         font: { size: 10, color: "#c2410c" } });
     }
     if (!traces.some((t) => t.x.length)) annotations.push(...emptyNote("no data yet"));
     const lay = baseLayout(xm.title, spec.y, {

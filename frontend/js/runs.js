@@ -22,24 +22,57 @@ function flatten(obj, prefix, out) {
 const SHORT = { phi: "φ", "physics.epsilon": "ε", "radius.cv": "cv", "integrator.tol": "tol",
                 "integrator.method": "method", "probes.gstar.damping": "damping" };
 
-/** Legend labels: the parameters that differ between the scenes (name only if nothing does). */
-export function differingLabels(scenes) {
+/** Per scene, the [short name, value text] of every field in which the scenes differ
+ *  (the name excluded). */
+export function differingFields(scenes) {
   const flats = scenes.map((s) => flatten(s, "", {}));
   const keys = [...new Set(flats.flatMap((f) => Object.keys(f)))]
     .filter((k) => k !== "name" && new Set(flats.map((f) => JSON.stringify(f[k]))).size > 1);
+  return flats.map((f) => keys.map((k) => {
+    const v = f[k];
+    const short = SHORT[k] || k.replace(/^stages\[(\d+)\]\./, "s$1.");
+    return [short, typeof v === "number" ? FP().fmt(v, 4) : v ?? "–"];
+  }));
+}
+
+/** Legend labels: the parameters that differ between the scenes (name only if nothing does). */
+export function differingLabels(scenes) {
+  const fields = differingFields(scenes);
   return scenes.map((s, i) => {
-    if (!keys.length) return `${s.name || "run"} #${i + 1}`;
-    return keys.slice(0, 4).map((k) => {
-      const v = flats[i][k];
-      const short = SHORT[k] || k.replace(/^stages\[(\d+)\]\./, "s$1.");
-      return `${short}=${typeof v === "number" ? FP().fmt(v, 4) : v ?? "–"}`;
-    }).join(", ") + (keys.length > 4 ? " …" : "");
+    const f = fields[i];
+    if (!f.length) return `${s.name || "run"} #${i + 1}`;
+    return f.slice(0, 4).map(([k, v]) => `${k}=${v}`).join(", ") + (f.length > 4 ? " …" : "");
   });
 }
 
+const SVG_NS = "http://www.w3.org/2000/svg";
+/** An inline SVG "i in a circle" (no font needed), with `title` as its tooltip and name. */
+export function infoIcon(title) {
+  const svg = document.createElementNS(SVG_NS, "svg");
+  svg.setAttribute("viewBox", "0 0 16 16");
+  svg.setAttribute("class", "icon info");
+  svg.setAttribute("role", "img");
+  svg.setAttribute("aria-label", title);
+  const t = document.createElementNS(SVG_NS, "title");
+  t.textContent = title;
+  const c = document.createElementNS(SVG_NS, "circle");
+  for (const [k, v] of Object.entries({ cx: 8, cy: 8, r: 7, fill: "none", stroke: "currentColor",
+                                        "stroke-width": 1.4 })) c.setAttribute(k, v);
+  const dot = document.createElementNS(SVG_NS, "circle");
+  for (const [k, v] of Object.entries({ cx: 8, cy: 4.6, r: 1.05, fill: "currentColor" })) dot.setAttribute(k, v);
+  const bar = document.createElementNS(SVG_NS, "rect");
+  for (const [k, v] of Object.entries({ x: 7.1, y: 6.7, width: 1.8, height: 5.6, rx: .6,
+                                        fill: "currentColor" })) bar.setAttribute(k, v);
+  svg.append(t, c, dot, bar);
+  return svg;
+}
+
 export class Runs {
-  constructor({ onOpen, onOpenStudy, onDeleted, isActive }) {
+  constructor({ onOpen, onOpenStudy, onDeleted, isActive, onStatusChange }) {
     this.onOpen = onOpen;
+    this.onStatusChange = onStatusChange || (() => {});
+    this.scenes = new Map(); // id -> scene (a job's scene never changes)
+    this.statuses = new Map(); // id -> last status seen
     this.onOpenStudy = onOpenStudy || (() => {});
     this.onDeleted = onDeleted || (() => {});
     this.isActive = isActive;
@@ -65,7 +98,14 @@ export class Runs {
     try {
       const data = await api.jobs();
       this.jobs = data.jobs || [];
+      let changed = false;
+      for (const j of this.jobs) {
+        if (this.statuses.get(j.id) !== j.status) changed = true;
+        this.statuses.set(j.id, j.status);
+      }
+      if (changed) this.onStatusChange();
       this.renderTable();
+      this.loadScenes();
     } catch {
       /* the health indicator shows a dead lab */
     }
@@ -74,16 +114,58 @@ export class Runs {
   renderTable() {
     const tbody = this.$("jobs-table").querySelector("tbody");
     if (!this.jobs.length) {
-      tbody.replaceChildren(el("tr", {}, el("td", { colspan: "9", class: "help",
+      tbody.replaceChildren(el("tr", {}, el("td", { colspan: "10", class: "help",
         text: "No runs yet: build a scene and press Run." })));
       return;
     }
     const focusedId = document.activeElement?.dataset?.jobAction;
-    tbody.replaceChildren(...this.jobs.map((j) => this.row(j)));
+    const diffs = this.differences();
+    tbody.replaceChildren(...this.jobs.map((j) => this.row(j, diffs)));
     if (focusedId) tbody.querySelector(`[data-job-action="${focusedId}"]`)?.focus();
   }
 
-  row(j) {
+  /** Fetch the scenes of the runs listed (once each), then show how same-named runs differ. */
+  async loadScenes() {
+    const missing = this.jobs.filter((j) => j.kind !== "accuracy" && !this.scenes.has(j.id));
+    if (!missing.length || this.loadingScenes) return;
+    this.loadingScenes = true;
+    try {
+      for (let i = 0; i < missing.length; i += 8) {
+        await Promise.all(missing.slice(i, i + 8).map((j) => api.scene(j.id)
+          .then((sc) => this.scenes.set(j.id, sc)).catch(() => this.scenes.set(j.id, null))));
+      }
+    } finally {
+      this.loadingScenes = false;
+    }
+    this.renderTable();
+  }
+
+  /** id -> {text, title}: for runs sharing a name, the scene fields in which they differ. */
+  differences() {
+    const groups = new Map();
+    for (const j of this.jobs) {
+      if (j.kind === "accuracy") continue;
+      const sc = this.scenes.get(j.id);
+      if (!sc) continue;
+      if (!groups.has(j.name)) groups.set(j.name, []);
+      groups.get(j.name).push([j.id, sc]);
+    }
+    const out = new Map();
+    for (const members of groups.values()) {
+      if (members.length < 2) continue;
+      const fields = differingFields(members.map(([, sc]) => sc));
+      members.forEach(([id], i) => {
+        const f = fields[i];
+        const all = f.map(([k, v]) => `${k}=${v}`);
+        out.set(id, f.length
+          ? { text: all.slice(0, 5).join(" ") + (all.length > 5 ? " …" : ""), title: all.join("\n") }
+          : { text: "same scene", title: "the same scene as the other runs of this name", same: true });
+      });
+    }
+    return out;
+  }
+
+  row(j, diffs) {
     const base = `/api/jobs/${j.id}`, name = `foamlab-${j.id.slice(0, 8)}`;
     const study = j.kind === "accuracy";
     const cb = el("input", { type: "checkbox", "aria-label": `overlay ${j.name} (${j.id.slice(0, 8)})`,
@@ -117,11 +199,12 @@ export class Runs {
         el("a", { href: `${base}/archive`, download: `${name}.zip` }, "zip"));
     // a cancelled job is not an error: only failures get the warning sign
     const note = j.status === "failed" && j.error ? el("span", { class: "help", title: j.error, text: " ⚠" })
-      : j.message ? el("span", { class: "help", title: j.message, text: " ⓘ" }) : null;
+      : j.message ? el("span", { class: "help note", title: j.message }, infoIcon(j.message)) : null;
     const tr = el("tr", { "data-job-id": j.id, "data-status": j.status, "data-kind": j.kind || "run",
                           class: j.id === this.current ? "current" : "" },
       el("td", {}, cb),
       el("td", { title: j.id }, j.name, j.origin === "imported" ? el("span", { class: "help", text: " (imported)" }) : null),
+      this.differsCell(j, diffs),
       el("td", {}, study ? "accuracy study" : "run"),
       el("td", {}, el("span", { class: `badge ${j.status}`, text: j.status }), note),
       el("td", {}, el("span", { class: "bar", role: "progressbar", "aria-valuemin": "0", "aria-valuemax": "100",
@@ -132,6 +215,18 @@ export class Runs {
       el("td", { title: created.toISOString() }, created.toLocaleString()),
       actions, dl);
     return tr;
+  }
+
+  differsCell(j, diffs) {
+    const d = diffs ? diffs.get(j.id) : null;
+    if (j.kind === "accuracy") {
+      const p = j.params || {};
+      const txt = p.tols ? `tols ${p.tols.map((v) => FP().fmt(v, 2)).join(",")}` : "";
+      return el("td", { class: "differs", "data-differs": txt }, txt);
+    }
+    if (!d) return el("td", { class: "differs", "data-differs": "" });
+    return el("td", { class: "differs", title: d.title, "data-differs": d.text },
+              d.same ? el("span", { class: "same", text: d.text }) : d.text);
   }
 
   /** Delete a finished job from the lab (its events and files), after asking. */

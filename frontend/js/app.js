@@ -54,10 +54,12 @@ for (const t of TABS) {
 // ---- parts ----------------------------------------------------------------------------
 // the header's counts follow what the dashboard sees happen (a job submitted, started,
 // finished, cancelled), not only the 5 s poll
-let healthTimer = null;
+let healthTimers = [];
 function healthSoon() {
-  clearTimeout(healthTimer);
-  healthTimer = setTimeout(health, 100);
+  // at once, and again a moment later (the lab may count a run that just ended until its
+  // worker is free)
+  for (const t of healthTimers) clearTimeout(t);
+  healthTimers = [100, 1000, 2500].map((ms) => setTimeout(health, ms));
 }
 const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); },
                                    onStatus: () => { healthSoon(); runs.refresh(); } });

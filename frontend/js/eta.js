@@ -39,14 +39,16 @@ export function stopQuantities(scene, k, first) {
   return out;
 }
 
-/** The rate of q (per wall second) between the samples nearest wall times `from` and `to`. */
+/** The rate of q (per active wall second, Eta.add) from the last sample at or before `from`
+ *  to the last one at or before `to` (progress frames are sparse: a window is never shorter). */
 function rate(q, samples, from, to) {
-  let i = samples.findIndex((x) => x.wall_s >= from);
-  let j = samples.findIndex((x) => x.wall_s >= to);
-  if (i < 0) i = samples.length - 1;
-  if (j < 0) j = samples.length - 1;
+  let i = 0, j = 0;
+  samples.forEach((x, k) => {
+    if (x.a <= from) i = k;
+    if (x.a <= to) j = k;
+  });
   const a = samples[i], b = samples[j];
-  const dt = b.wall_s - a.wall_s;
+  const dt = b.a - a.a;
   return dt > 0 ? (q.value(b) - q.value(a)) / dt : NaN;
 }
 
@@ -61,8 +63,8 @@ function leftFor(q, samples) {
   const last = samples[samples.length - 1];
   const rest = q.target - q.value(last);
   if (!(rest > 0)) return { lo: 0, hi: 0, both: true };
-  const w = last.wall_s;
-  const span = w - samples[0].wall_s;
+  const w = last.a; // active wall time (see Eta.add)
+  const span = w - samples[0].a;
   if (span <= 0) return null;
   const W = Math.min(4, span / 2 > 1 ? span / 2 : span);
   const now = rate(q, samples, w - W, w);
@@ -72,10 +74,12 @@ function leftFor(q, samples) {
   // the quantity only started to move (the first bubbles vanish): its rate is rising from 0,
   // so the steady-rate estimate is an upper bound
   if (before === 0) return { lo: steady, hi: steady, both: false, upper: true };
-  if (!(before > 0)) return { lo: steady, hi: steady, both: false };
+  // one window only: no telling yet whether the rate changes; a wide range
+  if (!(before > 0)) return { lo: steady / 2, hi: 2 * steady, both: false };
   const k = Math.log(now / before) / W; // growth of the rate per wall second
   if (Math.abs(k) < 1e-9) return { lo: steady, hi: steady, both: true };
-  const x = (k * rest) / now;
+  // the rates are window means (at the windows' middles): the rate at the last frame
+  const x = (k * rest) / (now * Math.exp((k * W) / 2));
   if (k > 0) return { lo: Math.log1p(x) / k, hi: steady, both: true };
   const slow = x > -1 ? Math.log1p(x) / k : Infinity; // k < 0: never, if the rate dies first
   return { lo: steady, hi: Math.min(slow, 4 * steady), both: true };
@@ -87,6 +91,28 @@ export class Eta {
     this.samples = [];
   }
 
+  /**
+   * Set each sample's "active" wall time: an interval in which a G* probe was measured (t*
+   * crossed a probe age of the scene) or one far longer than the usual spacing of the frames
+   * (the machine busy elsewhere) counts as the usual spacing, so a pause does not read as a
+   * slow run.
+   */
+  activeTime(scene) {
+    const s = this.samples;
+    const ages = scene?.probes?.gstar?.at_t_star || [];
+    const dts = s.slice(1).map((x, i) => x.wall_s - s[i].wall_s).sort((x, y) => x - y);
+    const usual = dts.length ? dts[Math.floor(dts.length / 2)] : 0;
+    let a = 0;
+    s.forEach((x, i) => {
+      if (i > 0) {
+        const p = s[i - 1], dt = x.wall_s - p.wall_s;
+        const probed = ages.some((g) => g > p.t_star && g <= x.t_star);
+        a += probed || dt > Math.max(1, 3 * usual) ? Math.min(dt, usual) : dt;
+      }
+      x.a = a;
+    });
+  }
+
   /** A progress frame. A new stage starts a new history. */
   add(frame) {
     if (!frame || !Number.isFinite(frame.wall_s)) return;
@@ -96,7 +122,7 @@ export class Eta {
     }
     const last = this.samples[this.samples.length - 1];
     if (last && frame.wall_s <= last.wall_s) return;
-    this.samples.push({ wall_s: frame.wall_s, progress: frame.progress ?? 0, t: frame.t ?? 0,
+    this.samples.push({ wall_s: frame.wall_s, a: 0, progress: frame.progress ?? 0, t: frame.t ?? 0,
                         t_star: frame.t_star ?? 0, N: frame.N ?? 0, steps: frame.steps ?? 0 });
     if (this.samples.length > MAX_SAMPLES) {
       // keep the first (the stage's start) and thin the rest
@@ -112,6 +138,7 @@ export class Eta {
   estimate(scene) {
     const s = this.samples;
     if (s.length < 2 || this.stage === null) return null;
+    this.activeTime(scene);
     const qs = stopQuantities(scene, this.stage, s[0]);
     const followed = qs.filter((q) => !q.fallback);
     let best = null;
@@ -135,7 +162,7 @@ export class Eta {
     if (!best) return null;
     if (best.hi < best.lo) best.hi = best.lo;
     best.bound = still || !!best.upper;
-    const elapsed = s[s.length - 1].wall_s - s[0].wall_s;
+    const elapsed = s[s.length - 1].a - s[0].a;
     best.settled = !still && best.both && s.length >= 4 && elapsed >= 1
       && best.hi <= 1.25 * best.lo + 0.5;
     best.later = Math.max(0, (scene?.stages?.length || 1) - 1 - this.stage);

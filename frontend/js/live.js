@@ -141,7 +141,6 @@ export class Live {
       onLost: () => { this.$("live-message").textContent = "Connection to the lab lost; retrying…"; },
       handlers: {
         status: (d) => {
-          if (d.status && d.status !== r.status) this.onStatus(d.status);
           if (d.status) r.status = d.status;
           if (d.stage) r.stage = d.stage;
           if (d.error) r.error = d.error;
@@ -151,7 +150,6 @@ export class Live {
           r.progressAt = performance.now();
           this.eta.add(d);
           if (!TERMINAL.has(r.status)) {
-            if (r.status !== "running") this.onStatus("running");
             r.status = "running";
           }
         },
@@ -178,7 +176,6 @@ export class Live {
           r.done = true;
           r.summary = d;
           r.status = d.status || (d.ok === false ? "failed" : "completed");
-          this.onStatus(r.status);
           // progress events are throttled: the summary has the final numbers
           const last = r.progress || {};
           r.progress = { ...last, progress: r.status === "completed" ? 1 : (last.progress ?? 0),
@@ -430,6 +427,12 @@ export class Live {
 
   render(all) {
     const r = this.run;
+    // every change of the open run's status, whichever way it came, is reported
+    const st = r ? `${r.id}:${r.status}` : "";
+    if (st !== this.lastStatus) {
+      this.lastStatus = st;
+      if (r && r.status) this.onStatus(r.status);
+    }
     this.root.dataset.status = r ? r.status : "";
     this.root.dataset.seriesCount = String(r ? r.rows : 0);
     this.root.dataset.gstarCount = String(r ? r.gstar.length : 0);

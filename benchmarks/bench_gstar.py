@@ -1,4 +1,4 @@
-"""Benchmark of the G*(omega) solver (SPEC §4): 60 log-spaced frequencies per spectrum.
+"""Benchmark of the G*(omega) solver (docs/model.md §4): 60 log-spaced frequencies per spectrum.
 
 Packings are built quickly, not relaxed (the linear-response solver does not need a relaxed
 state to run): a jittered triangular lattice in 2D and a jittered FCC lattice in 3D, radii

@@ -1,10 +1,12 @@
 """Time-domain cross-check of the linear-response G*(omega) with the ``shear`` effect.
 
-A relaxed jammed 2D packing (the paper's preparation protocol, SPEC §3: place at phi = 0.45,
+A relaxed jammed 2D packing (the paper's preparation protocol, docs/model.md §3: place at phi =
+0.45,
 compress, relax elastically; no coarsening) is driven by small-amplitude oscillatory
 Lees–Edwards shear, ``gamma(t) = gamma0 sin(omega t)``, with the elastic and shear effects only.
 Drag is relative to the affine flow, which is the ``damping="mean_field"`` model of
-:func:`foamlab.engine.rheology.gstar_spectrum` (SPEC §4). After the transients (ten times the
+:func:`foamlab.engine.rheology.gstar_spectrum` (docs/model.md §4). After the transients (ten times
+the
 slowest relaxation time ``mu0/lambda_min`` of the non-affine modes, and at least two periods),
 the ``shear_stress`` series is fitted to ``a + gamma0 (G' sin(omega t) + G'' cos(omega t))``
 (:func:`foamlab.engine.rheology.fit_oscillatory_moduli`) over two whole periods, and

@@ -1,4 +1,4 @@
-"""Where a result came from: versions, machine, commit (SPEC §6 summary.json)."""
+"""Where a result came from: versions, machine, commit (docs/model.md §6 summary.json)."""
 
 from __future__ import annotations
 

@@ -20,7 +20,8 @@ from .scene import Scene, load_scene
 
 @dataclass
 class Result:
-    """A finished run: ``series`` (column name -> array, SPEC §2 names), ``snapshots`` (dicts
+    """A finished run: ``series`` (column name -> array, docs/model.md §2 names), ``snapshots``
+    (dicts
     with ``positions`` [n, dim], ``radii`` [n], ``ids``, ``box``, ``tilt``, ``t``, ``t_star``),
     ``gstar`` (spectra as in gstar.json), ``summary`` (summary.json)."""
 

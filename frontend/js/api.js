@@ -1,4 +1,4 @@
-// Small helpers around the lab's HTTP API (SPEC §6).
+// Small helpers around the lab's HTTP API (docs/model.md §6).
 
 export class ApiError extends Error {
   constructor(status, detail) {

@@ -1,4 +1,4 @@
-// Scene builder: a form over the scene JSON, driven by /api/schema/scene (SPEC §5).
+// Scene builder: a form over the scene JSON, driven by /api/schema/scene (docs/model.md §5).
 // Every input names its scene path in data-path ("stages[0].until.t"); a 422 from the lab
 // names the same paths, so its message lands next to the field.
 

@@ -3,7 +3,7 @@
  * A classic script (not a module) so that `foamlab report` can inline it into one
  * self-contained HTML file; it defines `window.FoamPlots`. Needs `window.Plotly`.
  *
- * Units (SPEC §1): lengths in box units, t in mu0/sigma0, t* = epsilon t (dimensionless),
+ * Units (docs/model.md §1): lengths in box units, t in mu0/sigma0, t* = epsilon t (dimensionless),
  * omega in sigma0/mu0 (or in 1/t* units: omega/epsilon), moduli G in sigma0 per box length.
  */
 (function () {

@@ -94,7 +94,7 @@ def test_preset_run_fills_plots_and_completes(page, lab):
         "document.getElementById('plot-z').layout.annotations"))
     assert page.evaluate("document.getElementById('live-progress').value") == 1
     assert "Done" in page.inner_text("#live-message")
-    # downloads: the series CSV has the SPEC §2 columns
+    # downloads: the series CSV has the docs/model.md §2 columns
     with page.expect_download() as dl:
         page.click("#live-downloads a:text('series.csv')")
     head = open(dl.value.path()).readline()

@@ -1,4 +1,4 @@
-"""Scene validation names the bad field; the CLI writes SPEC §6 outputs and exits 2 on bad
+"""Scene validation names the bad field; the CLI writes docs/model.md §6 outputs and exits 2 on bad
 input."""
 
 import csv

@@ -1,11 +1,11 @@
 """The shear effect: Lees–Edwards boundaries, affine background flow, and G*(omega) in time.
 
-Physics checked (SPEC §1, §4):
+Physics checked (docs/model.md §1, §4):
 - with nothing else listed, bubbles follow the affine flow exactly, x(t) = x0 + gamma(t) y0;
 - contacts across the sheared y boundary are the minimum images under the tilt (brute force),
   before and after the tilt wraps by Lx/Ly, and the forces are continuous across the wrap;
 - quasi-static steady shear of a jammed packing: d(shear_stress)/d(gamma) = G0 of the Hessian,
-  and dE/dgamma = V * shear_stress (the virial sign and normalisation of SPEC §4);
+  and dE/dgamma = V * shear_stress (the virial sign and normalisation of docs/model.md §4);
 - small-amplitude oscillatory shear: the fitted G', G'' equal the linear-response mean-field
   G*(omega) (drag relative to the affine flow is exactly that model).
 """
@@ -39,7 +39,7 @@ def initial(box, x, r) -> dict:
 
 def brute_force_energy_stress(x, rad, box, tilt, f0):
     """(E, sigma_xy) from every minimum-image pair: U = (f0/2) s (1-d/s)^2,
-    sigma_xy = -(1/V) sum f r_x r_y / d (SPEC §1, §2)."""
+    sigma_xy = -(1/V) sum f r_x r_y / d (docs/model.md §1, §2)."""
     pairs, r = brute_force_contacts(x, rad, box, tilt)
     if len(pairs) == 0:
         return 0.0, 0.0
@@ -265,7 +265,8 @@ def test_quasistatic_steady_shear_stress_slope_is_g0(jammed64):
     assert g0 > 0
     assert slope == pytest.approx(g0, rel=0.05)  # measured: +2.3 %
     assert stress[-1] - stress[0] > 0.5 * g0 * gamma_end  # positive strain, rising stress
-    # dE/dgamma = V sigma (SPEC §4): the energy gained is the work V int sigma dgamma less what
+    # dE/dgamma = V sigma (docs/model.md §4): the energy gained is the work V int sigma dgamma
+    # less what
     # the non-affine drag dissipates, which vanishes in the quasi-static limit
     volume = float(np.prod(box))
     work = volume * float(np.sum(0.5 * (stress[1:] + stress[:-1]) * np.diff(gamma)))

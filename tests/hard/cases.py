@@ -1,6 +1,6 @@
 """Hard cases: scene builders and the invariants every run must keep.
 
-Each builder returns a scene dict (SPEC §5). :func:`run_checked` runs a scene and checks,
+Each builder returns a scene dict (docs/model.md §5). :func:`run_checked` runs a scene and checks,
 after every accepted step (a progress frame per step): no NaN or inf anywhere in the state,
 no non-positive gas volume, total gas conserved to 1e-10 relative (removals included), and at
 the end a clean stop — completed, or the documented ``bubble_too_large`` / ``step_floor``

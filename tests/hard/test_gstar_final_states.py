@@ -1,4 +1,5 @@
-"""G*(omega) of the final states of hard cases is finite (SPEC §4). A coarsening state is not
+"""G*(omega) of the final states of hard cases is finite (docs/model.md §4). A coarsening state is
+not
 force-balanced, so its Hessian can be indefinite and G0 < 0 there is possible (measured: 3D);
 the bounds 0 <= G0 <= G' <= G_aff, G'' >= 0 are asserted for the equilibrium lattice only."""
 

@@ -34,7 +34,8 @@ def cells_per_side(out):
 # -- a bubble vanishing next to a much larger one ------------------------------------------
 @pytest.mark.parametrize("dim", [2, 3])
 def test_small_bubble_inside_large_one_vanishes_on_the_ode_time(dim):
-    """Centre of the small bubble inside the large one: A = 2r (2D) or pi r^2 (3D), SPEC §1.
+    """Centre of the small bubble inside the large one: A = 2r (2D) or pi r^2 (3D), docs/model.md
+    §1.
     Positions frozen (gas_film only); the removal time matches the two-bubble ODE, the gas
     ends in the large bubble, and the step size does not collapse as dR/dt diverges."""
     big, small, d = 5 * R0, R0, 2 * R0

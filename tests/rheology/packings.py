@@ -1,6 +1,7 @@
 """Small relaxed Durian packings for tests (brute force, independent of the engine's kernels).
 
-Energy (SPEC §1): ``E = sum_{i<j, d<s} (f0/2) s (1 - d/s)^2`` with Lees–Edwards minimum image.
+Energy (docs/model.md §1): ``E = sum_{i<j, d<s} (f0/2) s (1 - d/s)^2`` with Lees–Edwards minimum
+image.
 ``relax`` minimises it with L-BFGS on the analytic gradient and then polishes with a few
 Newton steps on a finite-difference Hessian (pseudo-inverse: the translations are zero modes),
 down to a residual force of about 1e-13 f0.

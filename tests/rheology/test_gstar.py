@@ -1,4 +1,4 @@
-"""G*(omega) of the bubble model (SPEC §4, Tighe PRL 107, 158303, 2011).
+"""G*(omega) of the bubble model (docs/model.md §4, Tighe PRL 107, 158303, 2011).
 
 Every check compares with something independent of the solver: the curvature of the relaxed
 (or affinely strained) energy computed by brute force, a dense numpy solve with the
@@ -99,7 +99,8 @@ def test_static_modulus_is_curvature_of_relaxed_energy(packing):
 
 def test_affine_modulus_is_curvature_of_affine_energy(packing):
     spec = _spectrum(packing, [1.0])
-    # G_aff is defined on the rattler-free packing (SPEC §4: remove rattlers first); in 3D a
+    # G_aff is defined on the rattler-free packing (docs/model.md §4: remove rattlers first); in
+    # 3D a
     # rattler with 3 contacts can carry force, so drop the rattlers before straining.
     pairs, _ = brute_force_contacts(packing.positions, packing.radii, packing.box)
     keep, _, _ = rattler_analysis(len(packing.radii), pairs[:, 0], pairs[:, 1], packing.dim)

@@ -1,6 +1,6 @@
 """Periodic box geometry: volumes and radii, minimum image under Lees–Edwards shear.
 
-Conventions (SPEC §1):
+Conventions (docs/model.md §1):
 
 - Positions ``x`` have shape ``[n, dim]`` (``dim`` = 2 or 3), Cartesian, box units.
 - The box is ``box = [Lx, Ly(, Lz)]`` plus a shear ``tilt`` (dimensionless strain gamma):

@@ -1,4 +1,4 @@
-"""Time integrators over positions and gas volumes together (SPEC §3).
+"""Time integrators over positions and gas volumes together (docs/model.md §3).
 
 - :class:`PC2`: adaptive second-order predictor–corrector, PECE form: Adams–Bashforth-2
   predictor (variable step), trapezoidal corrector, error = max |predicted - corrected| over

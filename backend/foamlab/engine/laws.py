@@ -49,7 +49,7 @@ def harmonic_overlap(d, s, f0):
 
 @njit(cache=True, inline="always")
 def contact_area(d, ri, rj, dim):
-    """A_ij of two bubbles at centre distance d (0 if they do not touch), SPEC §1."""
+    """A_ij of two bubbles at centre distance d (0 if they do not touch), docs/model.md §1."""
     if d >= ri + rj:
         return 0.0
     if d < max(ri, rj):

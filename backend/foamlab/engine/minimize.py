@@ -53,7 +53,7 @@ def fire_relax(x, rad, box, f0, *, ftol=1e-10, dt=0.1, dt_max=1.0, max_steps=200
     """Relax positions ``x`` in place until the largest net force is below ``ftol * f0``.
 
     Returns ``(steps, max_force / f0, energy)``. Forces are the Durian elastic forces
-    (SPEC §1); time units are those of unit mass and drag-free motion (FIRE's own).
+    (docs/model.md §1); time units are those of unit mass and drag-free motion (FIRE's own).
     """
     rad = np.asarray(rad, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)

@@ -10,7 +10,7 @@ The list stays valid while no pair can have come into contact unseen. With ``m_i
 displacement of bubble i from the affine image ``F x_ref`` of its build position plus its radius
 growth, and ``s`` the smallest singular value of the box deformation ``F`` since the build, a
 missed contact needs ``2 max_i m_i >= min(skin, s*(2 R_max + skin) - 2 R_max)``: for a fixed box
-this is SPEC §3's "displacement plus radius growth reaches half the skin".
+this is docs/model.md §3's "displacement plus radius growth reaches half the skin".
 
 Cells are laid out in the fractional coordinates of the sheared box, each at least one cutoff
 wide (perpendicular width); an axis with fewer than 3 such cells is scanned whole, so small

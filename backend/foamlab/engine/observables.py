@@ -1,6 +1,8 @@
-"""Observables of a state (SPEC §2): contacts, rattlers, z, contact areas, energy, stresses.
+"""Observables of a state (docs/model.md §2): contacts, rattlers, z, contact areas, energy,
+stresses.
 
-Rattlers (SPEC §2): repeatedly remove every bubble with fewer than D+1 contacts until none is
+Rattlers (docs/model.md §2): repeatedly remove every bubble with fewer than D+1 contacts until
+none is
 left to remove; ``z = 2 * contacts_among_remaining / remaining``.
 Virial stresses per box volume V: ``pressure = (1/(D V)) sum_c f_c d_c``,
 ``shear_stress = (1/V) dE/dgamma = -(1/V) sum_c f_c r_x r_y / d`` (positive under positive
@@ -98,7 +100,7 @@ def rattler_analysis(n: int, ci: np.ndarray, cj: np.ndarray, dim: int):
 
 
 def observe(state, pairs, consts, t_star: float) -> dict:
-    """One series row (SPEC §2 column names) for ``state`` using the current pair list."""
+    """One series row (docs/model.md §2 column names) for ``state`` using the current pair list."""
     n, dim = state.n, state.dim
     vbox = float(np.prod(state.box))
     if n >= 2:

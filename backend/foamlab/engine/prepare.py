@@ -1,4 +1,4 @@
-"""Initial states: the paper's generated packings (SPEC §3) or an explicit state."""
+"""Initial states: the paper's generated packings (docs/model.md §3) or an explicit state."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from .state import State
 
 def draw_radii(rng: np.random.Generator, n: int, mean: float, cv: float, r_min: float):
     """Gaussian radii (mean, sd = cv*mean); draws that are non-positive or below
-    ``r_min*mean`` are redrawn (SPEC §3)."""
+    ``r_min*mean`` are redrawn (docs/model.md §3)."""
     out = rng.normal(mean, cv * mean, n)
     bad = out < max(r_min * mean, np.finfo(float).tiny)
     while bad.any():

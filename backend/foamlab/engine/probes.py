@@ -1,4 +1,5 @@
-"""G*(omega) probes of a running foam (SPEC §4): a spectrum of the current state, optionally
+"""G*(omega) probes of a running foam (docs/model.md §4): a spectrum of the current state,
+optionally
 of a copy first relaxed to force balance. The run's own state is never changed."""
 
 from __future__ import annotations

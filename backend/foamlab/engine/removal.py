@@ -1,4 +1,4 @@
-"""Removal of vanished bubbles with their gas handed on (SPEC §1).
+"""Removal of vanished bubbles with their gas handed on (docs/model.md §1).
 
 A bubble whose radius falls below ``r_min <R_in>`` is removed; its remaining gas goes to the
 bubbles it touches in proportion to contact area, or to all remaining bubbles uniformly if it

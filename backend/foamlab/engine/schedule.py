@@ -1,4 +1,4 @@
-"""When a run writes: series rows, snapshots and G* probes (SPEC §2, §4).
+"""When a run writes: series rows, snapshots and G* probes (docs/model.md §2, §4).
 
 Output times never shorten a step: an output is due at the first accepted state at or after
 its nominal time, so the trajectory does not depend on the cadence. Series rows fall on

@@ -14,7 +14,7 @@ class State:
     """N bubbles in a periodic (possibly sheared) box.
 
     ``x`` [n, dim] positions (not necessarily wrapped), ``vol`` [n] gas volumes (the integrated
-    variable, SPEC §3), ``rad`` [n] radii kept consistent with ``vol``, ``box`` [dim] side
+    variable, docs/model.md §3), ``rad`` [n] radii kept consistent with ``vol``, ``box`` [dim] side
     lengths, ``tilt`` Lees–Edwards strain, ``t`` mechanical time, ``ids`` [n] the bubbles'
     original indices (removal keeps the order of the rest).
     """

@@ -1,4 +1,4 @@
-"""The scene: a complete, validated description of one simulation (SPEC §5).
+"""The scene: a complete, validated description of one simulation (docs/model.md §5).
 
 Strict by design: unknown fields are errors (a typo must not pass silently), physical ranges
 are checked, and every error names its field. Types are strict too (pydantic strict mode): a
@@ -77,7 +77,7 @@ Length = Annotated[Float, Field(ge=1e-9, le=1e12)]
 
 
 class Radius(Strict):
-    """Initial radius distribution: Gaussian, mean ``mean``, sd ``cv * mean`` (SPEC §3)."""
+    """Initial radius distribution: Gaussian, mean ``mean``, sd ``cv * mean`` (docs/model.md §3)."""
 
     mean: Float = Field(0.006, ge=1e-9, le=1e9, description="mean of the Gaussian radius "
                         "distribution, the nominal <R_in> (box units; 1e-9 to 1e9)")
@@ -144,7 +144,7 @@ class Physics(Strict):
 
 
 class Integrator(Strict):
-    """Time integration (SPEC §3). Steps are in mechanical time (mu0/sigma0); a step below
+    """Time integration (docs/model.md §3). Steps are in mechanical time (mu0/sigma0); a step below
     1e-15 (1e-12 for euler) is below the resolution of the clock at the times a run reaches
     and is refused; a step that still stops advancing the clock ends the run ("step_floor")."""
 
@@ -286,7 +286,7 @@ class OmegaGrid(Strict):
 
 
 class GStarProbe(Strict):
-    """G*(omega) spectra during the run (SPEC §4); moduli in F0/length^(D-1)."""
+    """G*(omega) spectra during the run (docs/model.md §4); moduli in F0/length^(D-1)."""
 
     at_t_star: list[Annotated[Float, Field(ge=0)]] = Field(
         min_length=1, max_length=1000, description="coarsening ages t* at which to take a "
@@ -335,7 +335,7 @@ class Limits(Strict):
 
 
 class Scene(Strict):
-    """A simulation scene (SPEC §5). Validate with :func:`load_scene`."""
+    """A simulation scene (docs/model.md §5). Validate with :func:`load_scene`."""
 
     name: str = Field("scene", max_length=200, description="a label, copied to summary.json "
                       "(at most 200 characters)")
@@ -415,7 +415,7 @@ class Scene(Strict):
 
     # -- helpers ----------------------------------------------------------------------------
     def placement_phi(self) -> float:
-        """Gas fraction at which generated bubbles are placed (SPEC §5): the first stage's
+        """Gas fraction at which generated bubbles are placed (docs/model.md §5): the first stage's
         effect that places bubbles (``Effect.placement_field``, e.g. ``compress.phi_start``),
         else ``phi``."""
         if self.stages:

@@ -1,7 +1,7 @@
 """Registry of effects by name: one file per effect, one entry here.
 
 A stage lists effect names; :func:`build_effects` instantiates exactly those, and nothing
-else is evaluated (SPEC §5: "an effect not listed costs nothing").
+else is evaluated (docs/model.md §5: "an effect not listed costs nothing").
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ An effect contributes to the equations of motion of a stage: forces ``F`` [n, di
 background velocity ``v_bg`` [n, dim], gas-volume rates ``dV/dt`` [n], and/or a schedule for
 the box (side lengths and Lees–Edwards tilt as functions of time). The stage's dynamics
 (:mod:`foamlab.engine.dynamics`) applies the mobility once, ``dx/dt = F/mu0 + v_bg``. A stage
-builds its equations from the effects it lists and nothing else (SPEC §5), like HOOMD's
+builds its equations from the effects it lists and nothing else (docs/model.md §5), like HOOMD's
 ``forces=[...]``.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Constants:
-    """Scene-wide physical constants (SPEC §1), in box units and mechanical time.
+    """Scene-wide physical constants (docs/model.md §1), in box units and mechanical time.
 
     ``f0 = sigma0 <R_in>`` force scale, ``mu0`` drag coefficient, ``K = epsilon <R_in>^2``
     film permeability, ``r_in = <R_in>``.

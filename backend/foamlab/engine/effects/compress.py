@@ -1,6 +1,6 @@
 """Compress effect: affine rescaling of the box at constant side speed to a target phi.
 
-SPEC §1/§5: the box side ``Lx`` changes at ``|dLx/dt| = rate * <R_in>`` (other sides in
+docs/model.md §1/§5: the box side ``Lx`` changes at ``|dLx/dt| = rate * <R_in>`` (other sides in
 proportion), positions follow the affine flow ``dx_k/dt = (dL_k/dt / L_k) x_k``; radii are
 unchanged. The stage ends when phi reaches the target (HOOMD's box-resize updater with a
 ``Ramp`` was the model).

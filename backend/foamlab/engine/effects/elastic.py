@@ -1,6 +1,6 @@
 """Elastic effect: Durian's harmonic overlap repulsion with overdamped drag.
 
-Pair law (SPEC §1, Durian PRL 75, 4780 (1995), doi:10.1103/PhysRevLett.75.4780):
+Pair law (docs/model.md §1, Durian PRL 75, 4780 (1995), doi:10.1103/PhysRevLett.75.4780):
 ``U_ij = (F0/2) s (1 - d/s)^2`` for ``d < s = R_i + R_j``; force on i along ``-n`` of magnitude
 ``f = F0 (1 - d/s)`` (:mod:`foamlab.engine.laws`). Overdamped motion
 ``mu0 dx_i/dt = sum_j F_ij``: the stage's dynamics applies the drag.

@@ -1,6 +1,7 @@
 """Gas-bulk effect (optional, beyond the paper): liquid-mediated exchange in wetter foams.
 
-Mean-field Lifshitz–Slyozov-like term (SPEC §1): ``dV_i/dt = K_b a_i (1/R_m - 1/R_i)``, with
+Mean-field Lifshitz–Slyozov-like term (docs/model.md §1): ``dV_i/dt = K_b a_i (1/R_m - 1/R_i)``,
+with
 ``a_i`` the bubble's free (non-contact) surface, approximated as its full surface (``2 pi R``
 in 2D, ``4 pi R^2`` in 3D) minus its contact areas ``A_ij`` (clipped at 0), and
 ``1/R_m = sum_i a_i / R_i / sum_i a_i`` so that ``sum_i dV_i/dt = 0``.

@@ -1,6 +1,6 @@
 """Gas-film effect: coarsening by gas diffusion through the films between touching bubbles.
 
-Gardiner, Dlugogorski & Jameson, J. Rheol. 44, 1057 (2000), doi:10.1122/1.551130; SPEC §1:
+Gardiner, Dlugogorski & Jameson, J. Rheol. 44, 1057 (2000), doi:10.1122/1.551130; docs/model.md §1:
 ``dV_i/dt = K sum_j A_ij (1/R_j - 1/R_i)`` over touching pairs, with the contact "area"
 ``A_ij = 2h`` (2D chord) or ``pi h^2`` (3D disk), ``h^2 = R_i^2 - ((d^2 + R_i^2 - R_j^2)/(2d))^2``,
 and ``h^2 = min(R_i, R_j)^2`` when one centre lies inside the other bubble.

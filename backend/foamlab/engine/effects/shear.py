@@ -1,6 +1,7 @@
 """Shear effect: Lees–Edwards boundaries driven by a strain schedule, drag relative to the flow.
 
-SPEC §1 (beyond the paper): the cell is sheared by the Lees–Edwards strain ``gamma(t)`` — the
+docs/model.md §1 (beyond the paper): the cell is sheared by the Lees–Edwards strain ``gamma(t)`` —
+the
 box tilt, so that crossing the y boundary shifts x by ``tilt * Ly`` — and every bubble is
 dragged relative to the affine background flow ``v_bg = gamma_dot(t) * y * e_x`` (flow along x,
 gradient along y, vorticity along z in 3D). With the elastic effect this is Durian's mean-field

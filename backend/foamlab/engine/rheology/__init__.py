@@ -1,4 +1,4 @@
-"""Linear-response complex shear modulus G*(omega) of a frozen bubble packing (SPEC §4).
+"""Linear-response complex shear modulus G*(omega) of a frozen bubble packing (docs/model.md §4).
 
 After B. P. Tighe, "Relaxations and rheology near jamming", Phys. Rev. Lett. 107, 158303
 (2011), doi:10.1103/PhysRevLett.107.158303, as used in Khakalo et al., PRE 98, 012607 (2018).
@@ -11,7 +11,7 @@ response is (Tighe 2011, Eq. 1 of Khakalo et al.) ``(K + i omega B) q = sigma V 
 
     G*(omega) = (A_gg - A_gp A_pp^-1 A_pg) / V = 1 / (V [A^-1]_gg).
 
-Rattlers are removed first (SPEC §2: repeatedly drop bubbles with fewer than ``dim + 1``
+Rattlers are removed first (docs/model.md §2: repeatedly drop bubbles with fewer than ``dim + 1``
 contacts; the observables' analysis, :func:`foamlab.engine.observables.rattler_analysis`).
 A rigid translation of one connected cluster, ``t``, has ``J_c t = 0`` for every contact, so
 ``K t = B t = 0`` (contact damping): it is removed exactly by fixing the displacement of one

@@ -1,7 +1,7 @@
 """Contacts of a frozen packing, its rattlers and its rigid clusters, for the G* assembly.
 
 A contact is a pair with centre distance ``d < s = R_i + R_j`` (minimum image, Lees–Edwards
-under ``tilt``). Rattlers (SPEC §2) are found by the same analysis as the observables'
+under ``tilt``). Rattlers (docs/model.md §2) are found by the same analysis as the observables'
 (:func:`foamlab.engine.observables.rattler_analysis`: repeatedly drop bubbles with fewer than
 ``dim + 1`` contacts); they carry no load in the linear response (Tighe, PRL 107, 158303
 (2011), doi:10.1103/PhysRevLett.107.158303) and are left out of K and B.

@@ -1,4 +1,4 @@
-"""Adaptive rational Krylov solver for ``V G*(omega)`` on a whole frequency grid (SPEC §4).
+"""Adaptive rational Krylov solver for ``V G*(omega)`` on a whole frequency grid (docs/model.md §4).
 
 A few sparse LU factorisations (poles) serve every frequency of the grid; the result is
 certified by the true residual at each grid frequency, and frequencies the projection does not

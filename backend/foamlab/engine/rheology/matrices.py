@@ -1,4 +1,4 @@
-"""Stiffness K and damping B of the linear-response problem for G*(omega) (SPEC §4).
+"""Stiffness K and damping B of the linear-response problem for G*(omega) (docs/model.md §4).
 
 After B. P. Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303.
 Degrees of freedom ``q = (u_1 .. u_N, gamma)``: non-affine displacements of the bubbles
@@ -9,7 +9,7 @@ displaced separation is linear in ``q``::
     r_c(q) = r_c + (u_j - u_i) + gamma * y_c * e_x ,     J_c = dr_c/dq = [-I (at i), +I (at j),
                                                                         a_c = y_c e_x (at gamma)]
 
-Elastic energy (SPEC §1, Durian, PRL 75, 4780 (1995), doi:10.1103/PhysRevLett.75.4780):
+Elastic energy (docs/model.md §1, Durian, PRL 75, 4780 (1995), doi:10.1103/PhysRevLett.75.4780):
 ``U(d) = (f0/2) s (1 - d/s)^2`` for ``d < s = R_i + R_j``, force magnitude ``f = f0 (1 - d/s)``
 (> 0: repulsive, ``U'(d) = -f``), stiffness ``k = f0/s``. The Hessian of ``U(|r|)`` with respect
 to the vector ``r`` is (``n = r/d``)::

@@ -1,4 +1,5 @@
-"""Sparse factorisations of the reduced pencil ``A_pp(omega) = K_pp + i omega B_pp`` (SPEC §4).
+"""Sparse factorisations of the reduced pencil ``A_pp(omega) = K_pp + i omega B_pp``
+(docs/model.md §4).
 
 Shared by the G* solvers (:mod:`.solvers`, :mod:`.krylov`): the reduction that fixes one bubble
 per connected cluster (removes the rigid translations exactly), the static Schur complement

@@ -1,4 +1,4 @@
-"""The G*(omega) solvers and their dispatcher :func:`complex_modulus` (SPEC §4).
+"""The G*(omega) solvers and their dispatcher :func:`complex_modulus` (docs/model.md §4).
 
 All methods solve ``(K + i omega B) q = sigma V e_gamma`` through the Schur complement
 ``G*(omega) = (A_gg - A_gp A_pp^-1 A_pg) / V``, ``A = K + i omega B`` complex symmetric

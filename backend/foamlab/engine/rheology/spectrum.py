@@ -1,4 +1,4 @@
-"""G*(omega) of a frozen packing on a frequency grid, and its result object (SPEC §4, §6).
+"""G*(omega) of a frozen packing on a frequency grid, and its result object (docs/model.md §4, §6).
 
 Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303.
 """
@@ -40,7 +40,7 @@ class GStarSpectrum:
     damping: str
 
     def to_dict(self, t=None, t_star=None, epsilon=None) -> dict:
-        """The SPEC §6 ``gstar.json`` record (plain floats and lists).
+        """The docs/model.md §6 ``gstar.json`` record (plain floats and lists).
 
         ``omega_t_star = omega / epsilon``: frequency in units of 1/t* (``t* = epsilon t``);
         ``None`` when ``epsilon`` is not given.
@@ -101,7 +101,7 @@ def gstar_spectrum(
     rij=None,
     method="auto",
 ) -> GStarSpectrum:
-    """Complex shear modulus ``G*(omega) = G' + i G''`` of a frozen packing (SPEC §4).
+    """Complex shear modulus ``G*(omega) = G' + i G''`` of a frozen packing (docs/model.md §4).
 
     Parameters
     ----------

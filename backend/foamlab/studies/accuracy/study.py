@@ -1,4 +1,4 @@
-"""What accuracy costs in time: work–precision studies of a scene (SPEC §3).
+"""What accuracy costs in time: work–precision studies of a scene (docs/model.md §3).
 
 :func:`accuracy_study` runs one scene with ``pc2`` at a ladder of tolerances, with fixed-step
 ``euler`` at several ``dt``, and optionally at several coarsening rates ``epsilon``, and

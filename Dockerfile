@@ -16,7 +16,7 @@ COPY frontend ./frontend
 RUN pip install . \
     && mkdir -p /opt/numba-cache /data \
     # compile every numba kernel once, at build time, into NUMBA_CACHE_DIR
-    && python -c "from foamlab.service.worker import warm_up; print('warm-up', warm_up(), 's')" \
+    && python -c "from foamlab.service.jobs.worker import warm_up; print('warm-up', warm_up(), 's')" \
     && useradd --system --uid 10001 --home /data foamlab \
     && chown -R foamlab /data \
     && chmod -R a+rX /opt/numba-cache

@@ -1,4 +1,4 @@
-"""Executors run :class:`~foamlab.service.worker.Task` objects somewhere else than the web
+"""Executors run :class:`~foamlab.service.jobs.worker.Task` objects somewhere else than the web
 process and hand their messages back, in order, to a sink.
 
 The interface is small on purpose, so a Dask executor (parameter sweeps on a cluster) can be
@@ -14,7 +14,7 @@ added without touching the routes or the store::
         def info(self) -> dict: ...          # executor, workers, ready, busy, pids (health)
         def shutdown(self): ...
 
-Messages are those of :func:`~foamlab.service.worker.run_task`, and every submitted task ends
+Messages are those of :func:`~foamlab.service.jobs.worker.run_task`, and every submitted task ends
 with one ``("end", error)`` message, also when its worker died or was killed on cancel; when
 the worker process died on its own (killed by the OS, a crash) it is
 ``("end", error, "crashed")``, and the manager queues the job again (a bounded retry from its

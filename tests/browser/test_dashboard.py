@@ -19,12 +19,15 @@ def open_dashboard(page, lab):
     page.wait_for_function("!!document.querySelector('[data-path=\"stages[2].until.n_below\"]')")
 
 
-def set_scene_json(page, scene: dict):
-    """Through the builder's JSON editor (what a user pasting a scene does)."""
+def set_scene_json(page, scene: dict, close: bool = False):
+    """Through the builder's JSON editor (what a user pasting a scene does); ``close`` folds
+    the editor again afterwards, as a user would leave it."""
     if not page.is_visible("#scene-json"):
         page.click("#json-details summary")
     page.fill("#scene-json", json.dumps(scene))
     page.click("#json-apply")
+    if close:
+        page.click("#json-details summary")
 
 
 def plot_points(page, div: str) -> int:

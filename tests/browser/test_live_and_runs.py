@@ -4,12 +4,12 @@ differing-fields column and the info icon (see conftest.py)."""
 
 from __future__ import annotations
 
-import json
 import time
 
 import pytest
 
 from .conftest import long_scene, shot, tiny_scene
+from .test_dashboard import open_dashboard, set_scene_json
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 
@@ -21,20 +21,6 @@ SCROLLERS = """[...document.querySelectorAll('body *')].filter(e => {
     return (/(auto|scroll)/.test(c.overflowY) && e.scrollHeight > e.clientHeight + 1)
         || (/(auto|scroll)/.test(c.overflowX) && e.scrollWidth > e.clientWidth + 1);
   }).map(e => e.tagName + '#' + e.id + '.' + e.className)"""
-
-
-def open_dashboard(page, lab):
-    page.goto(lab.url + "/")
-    page.wait_for_function("document.querySelectorAll('#preset option').length > 0")
-    page.wait_for_function("!!document.querySelector('[data-path=\"stages[2].until.n_below\"]')")
-
-
-def set_scene_json(page, scene: dict):
-    if not page.is_visible("#scene-json"):
-        page.click("#json-details summary")
-    page.fill("#scene-json", json.dumps(scene))
-    page.click("#json-apply")
-    page.click("#json-details summary")  # closed again, as a user would leave it
 
 
 def in_view(page, selector: str) -> bool:
@@ -153,7 +139,7 @@ def test_live_view_follows_the_run_and_scrubs_back(page, lab):
     lab_idle(lab)  # the header's count then changes with this run only
     page.set_viewport_size({"width": 1600, "height": 1000})
     open_dashboard(page, lab)
-    set_scene_json(page, tiny_scene(n=900, n_below=150, name="follow me"))
+    set_scene_json(page, tiny_scene(n=900, n_below=150, name="follow me"), close=True)
     header_shows(page, 0)
     # stop every timer of the page so far (the header's 5 s poll among them): the header
     # must follow the run from what the page sees happen

@@ -97,3 +97,26 @@ def test_route_uses_the_same_rules():
                     max_n=10_000)
     fields = [d["field"] for d in exc.value.detail]
     assert exc.value.status == 422 and "ref_tol" in fields and "scene.phi" in fields
+
+
+def test_cli_refuses_a_non_empty_out_and_force_replaces_only_the_study_files(tmp_path, capsys):
+    """A study into a folder that holds other files is refused (exit 2, nothing run); with
+    --force the study's own files are replaced and the user's are kept."""
+    import json
+
+    scene = tmp_path / "s.json"
+    scene.write_text(json.dumps(TINY))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    (out / "accuracy.html").write_text("an old page 7f3a9c")
+    args = ["accuracy", str(scene), "--out", str(out), "--tols", "1e-3", "--dts", "",
+            "--ref-tol", "1e-5", "--quiet"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "not empty" in err and "--force" in err
+    assert (out / "accuracy.html").read_text() == "an old page 7f3a9c"
+    assert main(args + ["--force"]) == 0
+    assert (out / "notes.txt").read_text() == "mine"
+    assert "an old page 7f3a9c" not in (out / "accuracy.html").read_text()
+    assert (out / "accuracy.csv").is_file()

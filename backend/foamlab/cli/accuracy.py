@@ -21,7 +21,7 @@ from ..studies.accuracy import (
     write_csv,
     write_page,
 )
-from .common import _fail, scene_and_out
+from .common import _fail, claim_out, scene_and_out
 
 OPTIONS = {"tols": "--tols", "dts": "--dts", "ref_tol": "--ref-tol", "epsilons": "--epsilons",
            "prepare": "--prepare"}
@@ -152,6 +152,9 @@ def cmd_accuracy(args) -> int:
     scene, out = scene_and_out(args)
     if scene is None:
         return 2
+    refused = claim_out(out, args.force, owned=STUDY_FILES)
+    if refused:
+        return _fail(refused)
 
     shown = None if args.quiet else StudyProgress()
     try:
@@ -184,13 +187,19 @@ def cmd_accuracy(args) -> int:
     return 0
 
 
+STUDY_FILES = ("accuracy.csv", "accuracy.html", "accuracy.json")
+
+
 def register(subparsers) -> None:
     """Add ``foamlab accuracy`` to the CLI."""
     a = subparsers.add_parser("accuracy", help="work–precision study of a scene "
                               "(error vs wall time for pc2 tolerances and euler steps)")
     a.add_argument("scene", nargs="?", help="scene JSON file")
     a.add_argument("--preset", help="study a named preset instead of a file")
-    a.add_argument("--out", required=True, help="output folder")
+    a.add_argument("--out", required=True, help="output folder (new or empty; see --force)")
+    a.add_argument("--force", action="store_true",
+                   help="write into a non-empty --out, replacing only a study's files "
+                        "(accuracy.csv, .html, .json)")
     a.add_argument("--tols", default=",".join(f"{t:g}" for t in DEFAULT_TOLS),
                    help="pc2 tolerances, comma-separated")
     a.add_argument("--dts", default=",".join(f"{d:g}" for d in DEFAULT_DTS),

@@ -95,10 +95,11 @@ def scene_and_out(args):
     return scene, out
 
 
-def claim_out(out: Path, force: bool) -> str | None:
+def claim_out(out: Path, force: bool, owned: tuple[str, ...] | None = None) -> str | None:
     """Make ``out`` ready for a new run folder: refuse one that is not empty (the message,
     for exit 2) unless ``force``; with ``force`` remove only the files foamlab writes there
-    (:func:`foamlab.io.rundir.clear_run_folder`: a stale report.html too) and keep the rest."""
+    and keep the rest: the command's ``owned`` file names, or by default a run folder's
+    (:func:`foamlab.io.rundir.clear_run_folder`: a stale report.html too)."""
     from ..io.rundir import clear_run_folder
 
     if not out.is_dir() or not any(out.iterdir()):
@@ -108,6 +109,10 @@ def claim_out(out: Path, force: bool) -> str | None:
         shown = ", ".join(names[:5]) + (f", ... ({len(names)} entries)" if len(names) > 5
                                          else "")
         return (f"--out {str(out)!r} is not empty ({shown}); give --force to replace the "
-                "run folder's files in it, or choose another --out")
-    clear_run_folder(out)
+                "files foamlab wrote there, or choose another --out")
+    if owned is None:
+        clear_run_folder(out)
+    else:
+        for name in owned:
+            (out / name).unlink(missing_ok=True)
     return None

@@ -174,7 +174,9 @@ def test_reload_mid_run_resumes_the_stream(page, lab):
     jid = page.evaluate(f"{LIVE}.jobId")
     assert lab.api("GET", f"/api/jobs/{jid}").json()["status"] == "running", \
         "the run ended before the reload: make the test scene longer"
-    before = int(page.evaluate(f"{LIVE}.lastEventId"))
+    # the last id the page had seen when it was unloaded (events keep arriving until then)
+    page.evaluate("addEventListener('pagehide', () => sessionStorage.setItem('test-seen', "
+                  "document.getElementById('live').dataset.lastEventId))")
     page.reload()
     page.wait_for_function(f"{LIVE}.jobId === '{jid}'")
     # the builder shows the running job's scene, not the default preset
@@ -182,6 +184,7 @@ def test_reload_mid_run_resumes_the_stream(page, lab):
     assert page.input_value("#f-n") == "700"
     assert "open run" in page.inner_text("#submit-note")
     resumed = page.evaluate(f"{LIVE}.resumedFrom")
+    before = int(page.evaluate("sessionStorage.getItem('test-seen')"))
     # reconnected after the last id kept with the data (not from 0, not past what was seen)
     assert resumed and 0 < int(resumed) <= before
     wait_status(page, "completed", timeout=120_000)

@@ -17,7 +17,7 @@ from .api.body import BodyLimit
 from .api.crosssite import CrossSiteGuard
 from .api.docs import add_docs_routes
 from .api.failures import add_failure_handlers
-from .api.routes import accuracy, events, health, jobs, presets
+from .api.routes import accuracy, events, health, jobs, presets, sweeps
 from .core.config import Settings, effective_allowed_hosts
 from .dashboard import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
 from .jobs.executor import Executor
@@ -60,7 +60,8 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
     app.state.settings = settings
     add_docs_routes(app)  # /docs and /redoc from local assets: they work offline
     add_failure_handlers(app)
-    for r in (health.router, jobs.router, accuracy.router, events.router, presets.router):
+    for r in (health.router, jobs.router, accuracy.router, events.router, presets.router,
+              sweeps.router):
         app.include_router(r, prefix="/api")
 
     hosts = effective_allowed_hosts(settings)

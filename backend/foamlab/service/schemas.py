@@ -119,3 +119,109 @@ class SnapshotInfo(BaseModel):
     t_star: float
     n: int
     url: str
+
+
+# -- sweeps ---------------------------------------------------------------------------------------
+SweepStatus = Literal["queued", "running", "completed", "failed", "cancelled"]
+STATUSES = ("queued", "running", "completed", "failed", "cancelled")
+
+
+def sweep_status(counts: dict[str, int]) -> str:
+    """The status of a sweep from its jobs' counts: 'running' while one runs (or some have
+    ended and others wait), 'queued' while all wait; once all have ended 'completed' (all
+    completed), 'failed' (one failed) or 'cancelled'."""
+    active = counts["queued"] + counts["running"]
+    ended = counts["completed"] + counts["failed"] + counts["cancelled"]
+    if counts["running"] or (counts["queued"] and ended):
+        return "running"
+    if active:
+        return "queued"
+    if counts["failed"]:
+        return "failed"
+    if counts["cancelled"]:
+        return "cancelled"
+    return "completed"
+
+
+class SweepPoint(BaseModel):
+    index: int = Field(description="the point's index in the grid's order (from 0)")
+    label: str = Field(description="its grid values as text, e.g. 'phi=0.9_seed=2'")
+    values: dict[str, Any] = Field(description="grid field -> this point's value")
+    job_id: str = Field(description="the point's job (an ordinary job of kind 'run')")
+    status: JobStatus
+    progress: float = Field(description="0..1")
+    attempts: int = 0
+    started_at: float | None = None
+    finished_at: float | None = None
+    error: str | None = None
+    message: str | None = None
+    summary: dict[str, Any] | None = Field(None, description=(
+        "once finished: stop_reason, t_star_end, t_end, n_initial, n_final, removed, wall_s "
+        "(from summary.json); the series-derived numbers are in /table"))
+    links: dict[str, str] = Field(default_factory=dict)
+
+
+class SweepPublic(BaseModel):
+    id: str = Field(description="server-made sweep id (32 hex digits)")
+    name: str = Field(description="the base scene's name")
+    status: SweepStatus = Field(description="aggregate of its jobs' statuses (docs/service.md)")
+    progress: float = Field(description="0..1: the mean over its jobs (ended jobs count 1)")
+    created_at: float
+    finished_at: float | None = Field(None, description="when its last job ended")
+    points: int = Field(description="number of points (jobs)")
+    counts: dict[str, int] = Field(description="jobs by status")
+    fields: list[str] = Field(description="the grid's fields, in its order")
+    base: dict[str, Any] | None = Field(None, description="the base scene (validated)")
+    grid: dict[str, Any] | None = Field(None, description="the grid as submitted")
+    jobs: list[SweepPoint] | None = Field(None, description="its points, in index order")
+    links: dict[str, str] = Field(default_factory=dict)
+
+    @classmethod
+    def from_rows(cls, row: dict, points: list[dict] | None = None) -> SweepPublic:
+        from foamlab.studies.sweep.table import SUMMARY_KEYS
+
+        sid = row["id"]
+        base = f"/api/sweeps/{sid}"
+        counts = {s: int(row[f"n_{s}"] or 0) for s in STATUSES}
+        status = sweep_status(counts)
+        n = int(row["jobs"] or 0)
+        jobs = None
+        if points is not None:
+            jobs = []
+            for p in points:
+                summ = json.loads(p["summary"]) if p["summary"] else None
+                jb = f"/api/jobs/{p['job_id']}"
+                jobs.append(SweepPoint(
+                    index=p["idx"], label=p["label"], values=json.loads(p["vals"]),
+                    job_id=p["job_id"], status=p["status"], progress=p["progress"],
+                    attempts=p["attempts"], started_at=p["started_at"],
+                    finished_at=p["finished_at"], error=p["error"], message=p["message"],
+                    summary=None if summ is None else {k: summ.get(k) for k in SUMMARY_KEYS},
+                    links={"job": jb, "series": f"{jb}/series", "events": f"{jb}/events"}))
+        return cls(
+            id=sid, name=row["name"], status=status,
+            progress=(float(row["progress_sum"]) / n) if n else 1.0,
+            created_at=row["created_at"],
+            finished_at=row["last_finished_at"] if status in ("completed", "failed",
+                                                              "cancelled") else None,
+            points=n, counts=counts, fields=json.loads(row["fields"]),
+            base=json.loads(row["base"]) if "base" in row and points is not None else None,
+            grid=json.loads(row["grid"]) if "grid" in row and points is not None else None,
+            jobs=jobs,
+            links={"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
+                   "table": f"{base}/table"})
+
+
+class SweepList(BaseModel):
+    sweeps: list[SweepPublic]
+    count: int
+
+
+class SweepTable(BaseModel):
+    id: str
+    status: SweepStatus
+    base: dict[str, Any]
+    grid: dict[str, Any]
+    columns: list[str] = Field(description="the columns of sweep.csv (docs/model.md)")
+    count: int
+    points: list[dict[str, Any]] = Field(description="one row per point; NaN as null")

@@ -1,4 +1,5 @@
-"""The job manager: the queue (submit, cancel, delete), dispatch to the executor, recovery
+"""The job manager: the queue (submit, cancel, delete; sweeps: many run jobs queued, cancelled
+and deleted as one), dispatch to the executor, recovery
 after a crash, and the wake-ups of live streams.
 
 While the store cannot write (a full disk, :meth:`~..store.db.Database.state`), new work is
@@ -25,10 +26,13 @@ from foamlab.scene import Scene
 from ..core.config import Settings
 from ..store import TERMINAL, Store, StoreUnavailable
 from ..store.repo import (
+    delete_sweep_rows,
     fail_job,
     finish_job,
     insert_event,
     insert_job,
+    insert_sweep,
+    insert_sweep_point,
     new_job_id,
     start_attempt,
     status_event,
@@ -57,6 +61,12 @@ class NotDeletable(Exception):
     pass
 
 
+def sweep_key(sweep_id: str) -> str:
+    """The wake-up key of a sweep's event stream (woken by a commit touching any of its
+    jobs)."""
+    return f"sweep:{sweep_id}"
+
+
 def _version(pkg: str) -> str | None:
     try:
         return metadata.version(pkg)
@@ -71,8 +81,13 @@ class Wakeups:
     def __init__(self):
         self.loop: asyncio.AbstractEventLoop | None = None
         self._waiters: dict[str, asyncio.Event] = {}
+        self.groups: dict[str, str] = {}  # job id -> the key of its sweep's stream
 
     def committed(self, job_ids: set[str]) -> None:
+        groups = {self.groups[j] for j in job_ids if j in self.groups}
+        self._committed(job_ids | groups if groups else job_ids)
+
+    def _committed(self, job_ids: set[str]) -> None:
         if self.loop is not None and not self.loop.is_closed():
             try:
                 self.loop.call_soon_threadsafe(self._wake, job_ids)
@@ -111,6 +126,7 @@ class JobManager:
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
         self.wakeups.loop = loop
+        self.wakeups.groups.update((j, sweep_key(s)) for j, s in self.store.sweep_memberships())
         self.recover()
         self.store.start()
         self.executor.start(self._sink, self.dispatch)
@@ -176,7 +192,8 @@ class JobManager:
             raise ValueError(f"unknown job kind {kind!r}")
         self.check_space()
         with self._lock:
-            if self.store.count("queued") >= self.settings.max_queued:
+            if (self.store.count("queued") - self.store.count_queued_points()
+                    >= self.settings.max_queued):
                 raise QueueFull(f"{self.settings.max_queued} jobs are already queued; "
                                 "try again when some have run")
             jid = new_job_id()
@@ -188,6 +205,87 @@ class JobManager:
             self.store.call(op, jobs=[jid])
         self.dispatch()
         return self.store.job(jid)
+
+    # -- sweeps: ordinary run jobs grouped under one record -------------------------------------
+    def submit_sweep(self, base: dict, grid: dict, points: list) -> str:
+        """Queue a sweep: ``points`` are ``(Point, Scene)`` pairs of
+        :func:`foamlab.studies.sweep.expand_scenes` (every scene already validated). The sweep
+        row, one job of kind 'run' per point and their 'queued' events are one transaction,
+        so a crash leaves all of them or none. Sweep points do not count against
+        ``max_queued``; at most ``max_points_limit()`` of them wait at once (else
+        :class:`QueueFull`). Returns the sweep's id."""
+        from foamlab.studies.sweep import max_points_limit
+
+        self.check_space()
+        limit = max_points_limit()
+        with self._lock:
+            waiting = self.store.count_queued_points()
+            if waiting + len(points) > limit:
+                raise QueueFull(f"{waiting} sweep points are queued and this sweep has "
+                                f"{len(points)}; at most {limit} wait at once "
+                                "(FOAMLAB_MAX_SWEEP_POINTS): try again when some have run")
+            sid = new_job_id()
+            jids = [new_job_id() for _ in points]
+            fields = list(points[0][0].values) if points else []
+            queued = json.dumps({"status": "queued"})
+
+            def op(con):
+                insert_sweep(con, sid, name=str(base.get("name", "sweep"))[:200], base=base,
+                             grid=grid, fields=fields, points=len(points))
+                for jid, (p, scene) in zip(jids, points, strict=True):
+                    insert_job(con, jid, scene)
+                    insert_sweep_point(con, sid, p.index, jid, p.label, p.values)
+                    insert_event(con, jid, "status", queued)
+
+            self.wakeups.groups.update((j, sweep_key(sid)) for j in jids)
+            self.store.call(op, jobs=jids)
+        self.dispatch()
+        return sid
+
+    def cancel_sweep(self, sweep_id: str) -> None:
+        """Cancel every queued and running job of the sweep (queued ones at once, in one
+        transaction; running ones as :meth:`cancel` does). Raises :class:`NotCancellable`
+        when none is left to cancel, KeyError for an unknown sweep."""
+        with self._lock:  # no dispatch starts one of them meanwhile
+            if self.store.sweep(sweep_id) is None:
+                raise KeyError(sweep_id)
+            pts = [p for p in self.store.sweep_points(sweep_id) if p["status"] not in TERMINAL]
+            if not pts:
+                raise NotCancellable(f"sweep {sweep_id} has no queued or running job")
+            running = [p["job_id"] for p in pts if p["job_id"] in self._runs]
+            queued = [p["job_id"] for p in pts if p["job_id"] not in self._runs]
+            note = {"ok": False, "stop_reason": "cancelled",
+                    "message": "cancelled while queued (sweep cancelled)"}
+
+            def op(con):
+                for jid in queued:
+                    finish_job(con, jid, "cancelled", note)
+                for jid in running:
+                    update_job(con, jid, cancel_requested=1)
+
+            self.store.call(op, jobs=queued + running)
+            for jid in running:
+                self.executor.cancel(jid)
+
+    def delete_sweep(self, sweep_id: str) -> None:
+        """Remove a sweep whose jobs have all ended: its rows, its jobs' rows and files.
+        Raises :class:`NotDeletable` while one is queued or running (cancel it first)."""
+        with self._lock:
+            if self.store.sweep(sweep_id) is None:
+                raise KeyError(sweep_id)
+            pts = self.store.sweep_points(sweep_id)
+            busy = [p for p in pts if p["status"] not in TERMINAL or p["job_id"] in self._runs]
+            if busy:
+                raise NotDeletable(f"sweep {sweep_id} has {len(busy)} queued or running jobs: "
+                                   "cancel it first")
+            jids = self.store.call(lambda con: delete_sweep_rows(con, sweep_id),
+                                   jobs=[p["job_id"] for p in pts])
+        for jid in jids:
+            shutil.rmtree(self.store.job_dir(jid), ignore_errors=True)
+        self.wakeups.committed(set(jids))  # streams that follow them see them gone and end
+        self.wakeups._committed({sweep_key(sweep_id)})
+        for jid in jids:
+            self.wakeups.groups.pop(jid, None)
 
     def check_space(self) -> None:
         """Raise :class:`StoreUnavailable` while the store cannot write or the data folder's

@@ -6,6 +6,8 @@ Tables
 - ``events``: the event log that ``/events`` streams, in id order (``id`` is the SSE id).
   ``key`` names an event that a resumed run regenerates (``series:12``, ``gstar:0``,
   ``snapshot:3``, ``stage:2``, ``done``); ``UNIQUE(job_id, key)`` keeps each once.
+- ``sweeps`` and ``sweep_points``: a sweep (its base scene, grid, fields) and its points (index,
+  label, grid values, the id of the point's ordinary job); see :data:`SWEEP_SCHEMA`.
 - ``snapshots``: every snapshot the engine produced (the log streams a throttled subset);
   the arrays live in files beside the database (:mod:`.repo` names them).
 
@@ -171,6 +173,29 @@ CREATE TABLE IF NOT EXISTS snapshots (
 );
 """
 
+# sweeps (a grouping of ordinary jobs; their own tables, so no column of jobs changes and no
+# migration is needed: CREATE ... IF NOT EXISTS adds them to a database of any schema)
+SWEEP_SCHEMA = """
+CREATE TABLE IF NOT EXISTS sweeps (
+    id TEXT PRIMARY KEY,
+    seq INTEGER NOT NULL,
+    name TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    base TEXT NOT NULL,
+    grid TEXT NOT NULL,
+    fields TEXT NOT NULL,
+    points INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS sweep_points (
+    sweep_id TEXT NOT NULL,
+    idx INTEGER NOT NULL,
+    job_id TEXT NOT NULL UNIQUE,
+    label TEXT NOT NULL,
+    vals TEXT NOT NULL,
+    PRIMARY KEY (sweep_id, idx)
+);
+"""
+
 TERMINAL = ("completed", "failed", "cancelled")
 JOB_COLUMNS = ("id", "seq", "status", "name", "seed", "n", "dim", "scene", "created_at",
                "started_at", "finished_at", "progress", "error", "message", "cancel_requested",
@@ -225,6 +250,7 @@ class Database:
         con = _connect(self.path)
         con.execute("PRAGMA journal_mode=WAL")
         con.executescript(SCHEMA)
+        con.executescript(SWEEP_SCHEMA)
         row = con.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
         if row is None:
             con.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))

@@ -1,7 +1,8 @@
 """The repository: every SQL statement on jobs, events and snapshots, and the layout of the
-data folder's files. Routes read through :class:`Store`; the manager, the recorder and the
-archive importer write through the functions below (each runs on the writer thread, inside
-the transaction of one :meth:`~.db.Database.write`).
+data folder's files. A sweep is a row of ``sweeps`` whose
+points (``sweep_points``) are ordinary jobs. Routes read through :class:`Store`; the
+manager, the recorder and the archive importer write through the functions below (each
+runs on the writer thread, inside the transaction of one :meth:`~.db.Database.write`).
 
 Data folder::
 
@@ -178,6 +179,43 @@ def delete_job_rows(con: sqlite3.Connection, job_id: str) -> None:
     con.execute("DELETE FROM events WHERE job_id=?", (job_id,))
     con.execute("DELETE FROM snapshots WHERE job_id=?", (job_id,))
     con.execute("DELETE FROM jobs WHERE id=?", (job_id,))
+    con.execute("DELETE FROM sweep_points WHERE job_id=?", (job_id,))  # a point of a sweep
+
+
+# -- sweeps: a row grouping ordinary jobs (their points) -------------------------------------------
+def insert_sweep(con: sqlite3.Connection, sweep_id: str, *, name: str, base: dict, grid: dict,
+                 fields: list[str], points: int) -> None:
+    """Add a sweep row (its ``seq`` is the next one, as for jobs)."""
+    con.execute("INSERT INTO sweeps (seq, id, name, created_at, base, grid, fields, points) "
+                "SELECT COALESCE(MAX(seq), 0) + 1, ?, ?, ?, ?, ?, ?, ? FROM sweeps",
+                (sweep_id, name, time.time(), json.dumps(base), json.dumps(grid),
+                 json.dumps(fields), points))
+
+
+def insert_sweep_point(con: sqlite3.Connection, sweep_id: str, index: int, job_id: str,
+                       label: str, values: dict) -> None:
+    con.execute("INSERT INTO sweep_points (sweep_id, idx, job_id, label, vals) VALUES "
+                "(?, ?, ?, ?, ?)", (sweep_id, index, job_id, label, json.dumps(values)))
+
+
+def delete_sweep_rows(con: sqlite3.Connection, sweep_id: str) -> list[str]:
+    """Remove a sweep, its points and their jobs' rows; returns the jobs' ids (whose folders
+    the caller removes after this has committed)."""
+    jobs = [r[0] for r in con.execute("SELECT job_id FROM sweep_points WHERE sweep_id=?",
+                                      (sweep_id,))]
+    for jid in jobs:
+        delete_job_rows(con, jid)
+    con.execute("DELETE FROM sweeps WHERE id=?", (sweep_id,))
+    return jobs
+
+
+_SWEEP_COUNTS = (
+    "COUNT(j.id) AS jobs, "
+    + ", ".join(f"COALESCE(SUM(j.status='{s}'), 0) AS n_{s}"
+                for s in ("queued", "running", "completed", "failed", "cancelled"))
+    + ", COALESCE(SUM(CASE WHEN j.status IN ('completed', 'failed', 'cancelled') THEN 1.0 "
+      "ELSE j.progress END), 0) AS progress_sum, MAX(j.finished_at) AS last_finished_at, "
+      "MIN(j.started_at) AS first_started_at")
 
 
 class Store(Database):
@@ -301,6 +339,55 @@ class Store(Database):
         rows = self.read("SELECT k, t, t_star, n, file, meta FROM snapshots WHERE job_id=? "
                          "AND k=?", (job_id, k))
         return dict(rows[0]) if rows else None
+
+    # -- sweeps -----------------------------------------------------------------------------------
+    def sweep(self, sweep_id: str) -> dict | None:
+        """A sweep row with its jobs' counts by status (``n_<status>``), ``jobs`` and
+        ``progress_sum``."""
+        rows = self.read(f"SELECT s.*, {_SWEEP_COUNTS} FROM sweeps s LEFT JOIN sweep_points p "
+                         "ON p.sweep_id=s.id LEFT JOIN jobs j ON j.id=p.job_id WHERE s.id=? "
+                         "GROUP BY s.id", (sweep_id,))
+        return dict(rows[0]) if rows else None
+
+    def sweeps(self, limit: int = 100, offset: int = 0) -> list[dict]:
+        """Sweeps (newest first) with their counts, as :meth:`sweep`, without base and grid."""
+        limit, offset = min(limit, MAX_INT), min(offset, MAX_INT)
+        rows = self.read(f"SELECT s.id, s.seq, s.name, s.created_at, s.fields, s.points, "
+                         f"{_SWEEP_COUNTS} FROM sweeps s LEFT JOIN sweep_points p ON "
+                         "p.sweep_id=s.id LEFT JOIN jobs j ON j.id=p.job_id GROUP BY s.id "
+                         "ORDER BY s.seq DESC LIMIT ? OFFSET ?", (limit, offset))
+        return [dict(r) for r in rows]
+
+    def sweep_points(self, sweep_id: str) -> list[dict]:
+        """The sweep's points in index order, each with its job's status, progress, summary
+        and timestamps (``job_id``, ``idx``, ``label``, ``vals``, ...)."""
+        rows = self.read("SELECT p.idx, p.label, p.vals, p.job_id, j.status, j.progress, "
+                         "j.summary, j.error, j.message, j.attempts, j.started_at, "
+                         "j.finished_at, j.cancel_requested FROM sweep_points p JOIN jobs j "
+                         "ON j.id=p.job_id WHERE p.sweep_id=? ORDER BY p.idx", (sweep_id,))
+        return [dict(r) for r in rows]
+
+    def sweep_memberships(self) -> list[tuple[str, str]]:
+        """``(job_id, sweep_id)`` of every sweep point."""
+        return [(r[0], r[1]) for r in self.read("SELECT job_id, sweep_id FROM sweep_points")]
+
+    def sweep_events(self, sweep_id: str, after: int = 0, limit: int = 500,
+                     kinds: tuple[str, ...] = ("status", "progress", "done")) -> list[dict]:
+        """The sweep's jobs' events of ``kinds`` after id ``after``, in id order, each with
+        the point's ``idx`` and ``job_id``."""
+        if after >= MAX_INT:
+            return []
+        marks = ", ".join("?" * len(kinds))
+        rows = self.read("SELECT e.id, e.job_id, e.kind, e.data, p.idx FROM sweep_points p "
+                         "JOIN events e ON e.job_id=p.job_id WHERE p.sweep_id=? AND e.id>? "
+                         f"AND e.kind IN ({marks}) ORDER BY e.id LIMIT ?",
+                         (sweep_id, after, *kinds, limit))
+        return [dict(r) for r in rows]
+
+    def count_queued_points(self) -> int:
+        """Queued jobs that are points of a sweep."""
+        return self.read("SELECT COUNT(*) FROM jobs j JOIN sweep_points p ON p.job_id=j.id "
+                         "WHERE j.status='queued'")[0][0]
 
     def delete_job(self, job_id: str) -> None:
         """Remove a job's rows (events, snapshots, the job) in one transaction; the caller

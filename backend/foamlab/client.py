@@ -13,6 +13,10 @@
         snap = lab.snapshot(job["id"], -1)                # positions [n, dim], radii, ids
         lab.archive(job["id"], "quick.zip")               # the run folder as one file
 
+        sweep = lab.submit_sweep(get_preset("quick"), {"phi": [0.86, 0.9], "seed": [1, 2]})
+        lab.wait(sweep)                                   # a sweep: until all its jobs end
+        rows = lab.sweep_table(sweep["id"])               # grid values + summary numbers
+
 ``events`` reconnects by itself with ``Last-Event-ID`` when the connection drops (also
 across a server restart), so the events it yields have no gaps and no repeats.
 This module needs only httpx and numpy; it does not import the service.
@@ -202,8 +206,14 @@ class Client:
                 raise LabError(503, f"lost the event stream of {job_id} for {retry_for} s")
             time.sleep(min(4.0, 0.5 * 2 ** max(0, stalls - 1)))
 
-    def wait(self, job_id: str, timeout: float | None = None) -> dict:
-        """Block until the job has ended; returns the job. Raises TimeoutError."""
+    def wait(self, job_id: str | dict, timeout: float | None = None) -> dict:
+        """Block until the job has ended; returns the job. Raises TimeoutError. Given a sweep
+        (the dict :meth:`submit_sweep` or :meth:`sweep` returns), waits for the sweep
+        (:meth:`wait_sweep`)."""
+        if isinstance(job_id, dict):
+            if "jobs" in job_id and "points" in job_id:
+                return self.wait_sweep(job_id["id"], timeout)
+            job_id = job_id["id"]
         t0 = time.monotonic()
         while True:
             job = self.job(job_id)
@@ -216,6 +226,77 @@ class Client:
                     if ev.event == "done":
                         break
                     if timeout is not None and time.monotonic() - t0 > timeout:
+                        break
+            except httpx.TransportError:
+                time.sleep(0.5)
+
+    # -- sweeps -----------------------------------------------------------------------------
+    def submit_sweep(self, base: dict, grid: dict) -> dict:
+        """Queue a sweep: one run job per point of ``grid`` (field -> list of values, dotted
+        paths such as ``physics.epsilon``, ``{"zip": {...}}`` for lists that go together) on
+        the scene ``base``. Returns the sweep, its ``jobs`` listing each point's job id and
+        grid values. A bad field: :class:`LabError` 422 naming it."""
+        body = json.dumps({"base": base, "grid": grid}, allow_nan=False)
+        return self._json("POST", "/api/sweeps", content=body,
+                          headers={"Content-Type": "application/json"})
+
+    def sweep(self, sweep_id: str) -> dict:
+        """A sweep: aggregate ``status``, ``progress``, ``counts`` and its ``jobs``."""
+        return self._json("GET", f"/api/sweeps/{sweep_id}")
+
+    def sweeps(self, limit: int = 100) -> list[dict]:
+        return self._json("GET", "/api/sweeps", params={"limit": limit})["sweeps"]
+
+    def cancel_sweep(self, sweep_id: str) -> dict:
+        """Cancel the sweep's queued and running jobs."""
+        return self._json("POST", f"/api/sweeps/{sweep_id}/cancel")
+
+    def delete_sweep(self, sweep_id: str) -> None:
+        """Remove an ended sweep with all its jobs; 409 while one is queued or running."""
+        self._call("DELETE", f"/api/sweeps/{sweep_id}")
+
+    def sweep_table(self, sweep_id: str) -> list[dict]:
+        """The sweep's rows (the columns of sweep.csv; missing numbers as NaN)."""
+        d = self._json("GET", f"/api/sweeps/{sweep_id}/table")
+        num = set(d["columns"][d["columns"].index("run") + 2:])
+        return [{k: (np.nan if v is None and k in num else v) for k, v in r.items()}
+                for r in d["points"]]
+
+    def sweep_events(self, sweep_id: str, *, last_event_id: int | None = None
+                     ) -> Iterator[Event]:
+        """Follow the sweep's stream (``point_status``, ``point_progress``, ``point_done``,
+        then ``done``) to its end; one connection (see :meth:`wait_sweep` for a wait that
+        survives dropped connections)."""
+        headers = {"Accept": "text/event-stream"}
+        if last_event_id is not None:
+            headers["Last-Event-ID"] = str(last_event_id)
+        with self.http.stream("GET", f"/api/sweeps/{sweep_id}/events", headers=headers,
+                              timeout=httpx.Timeout(30.0, read=60.0)) as r:
+            if r.status_code >= 400:
+                r.read()
+                raise LabError(r.status_code, r.text)
+            for ev in parse_sse(r.iter_lines()):
+                yield ev
+                if ev.event == "done":
+                    return
+
+    def wait_sweep(self, sweep_id: str, timeout: float | None = None) -> dict:
+        """Block until every job of the sweep has ended; returns the sweep. Follows the
+        sweep's stream and resumes it (``Last-Event-ID``) after a dropped connection.
+        Raises TimeoutError."""
+        t0 = time.monotonic()
+        last = None
+        while True:
+            sw = self.sweep(sweep_id)
+            if sw["status"] in TERMINAL:
+                return sw
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"sweep {sweep_id} still {sw['status']} after {timeout} s")
+            try:
+                for ev in self.sweep_events(sweep_id, last_event_id=last):
+                    last = ev.id
+                    if ev.event == "done" or (
+                            timeout is not None and time.monotonic() - t0 > timeout):
                         break
             except httpx.TransportError:
                 time.sleep(0.5)

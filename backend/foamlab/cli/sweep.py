@@ -225,7 +225,7 @@ def _run_dask(address: str, scenes, out: Path, done) -> int:
     except ImportError:
         return _fail("--scheduler needs dask.distributed: pip install 'dask[distributed]'")
     try:
-        client = Client(address, timeout="10s")
+        client = Client(address, timeout="5s")
     except (OSError, TimeoutError, ValueError) as exc:
         return _fail(f"--scheduler {address}: cannot connect ({exc})")
     try:

@@ -1,11 +1,12 @@
-// foamlab dashboard: wires the scene builder, the live view, the runs list and the
-// accuracy panel together. Plain ES modules, no build step.
+// foamlab dashboard: wires the scene builder, the live view, the runs list, the accuracy
+// panel and the sweeps view together. Plain ES modules, no build step.
 
 import { api } from "./api.js";
 import { Accuracy } from "./accuracy.js";
 import { Builder } from "./builder.js";
 import { Live } from "./live.js";
 import { Runs } from "./runs.js";
+import { Sweeps } from "./sweeps.js";
 
 const $ = (id) => document.getElementById(id);
 
@@ -16,7 +17,7 @@ function banner(text) {
 }
 
 // ---- tabs (WAI-ARIA tabs pattern: arrow keys move between tabs) ---------------------------
-const TABS = ["live", "runs", "accuracy"];
+const TABS = ["live", "runs", "accuracy", "sweeps"];
 let active = "live";
 function selectTab(name, focus) {
   active = name;
@@ -33,6 +34,7 @@ function selectTab(name, focus) {
   }
   if (name === "runs") runs.refresh().then(() => runs.drawOverlay());
   if (name === "accuracy") accuracy.redraw();
+  if (name === "sweeps") sweeps.redraw();
   // "#/live", not "#live": a fragment naming an element id (div#live) would make the browser
   // scroll to that element when the page finishes loading
   history.replaceState(null, "", `#/${name}`);
@@ -96,6 +98,13 @@ const accuracy = new Accuracy({
   onSceneErrors: (errs) => builder.showErrors(errs),
 });
 
+const sweeps = new Sweeps({
+  getScene: () => (builder.scene && Object.keys(builder.scene).length ? structuredClone(builder.scene) : null),
+  onOpen: (id) => { openRun(id); },
+  onSubmitted: () => { runs.refresh(); healthSoon(); },
+  onSceneErrors: (errs) => builder.showErrors(errs),
+});
+
 if (window.__plotlyMissing || !window.Plotly) {
   banner("plotly.js could not be loaded from /vendor/plotly.min.js: the plots are off. " +
          "Is the Python package 'plotly' installed where the lab runs?");
@@ -129,7 +138,8 @@ builderReady
     if (!restored) banner(`Could not load presets or the scene schema: ${err.message}`);
   });
 accuracy.restore();
+sweeps.restore();
 runs.refresh();
 const hash = location.hash.replace(/^#\/?/, "");
 selectTab(TABS.includes(hash) ? hash : "live");
-window.foamlab = { live, runs, builder, accuracy, selectTab };
+window.foamlab = { live, runs, builder, accuracy, sweeps, selectTab };

@@ -34,14 +34,17 @@ def free_port() -> int:
 
 class LabProcess:
     """``foamlab serve`` on ``data_dir`` with ``workers`` workers. ``env``: extra ``FOAMLAB_*``
-    settings (an inherited ``FOAMLAB_TOKEN`` is dropped; ``token`` sets one). ``log_path``:
+    settings (an inherited ``FOAMLAB_TOKEN`` is dropped; ``token`` sets one); ``args``: more
+flags of ``foamlab serve`` (``--executor dask --scheduler tcp://…``). ``log_path``:
     where its output goes (default: ``<data_dir>-server.log`` beside the data folder;
     None for no log)."""
 
     def __init__(self, data_dir: Path, *, workers: int = 2, env: dict | None = None,
-                 token: str | None = None, log_path: Path | None | str = "default"):
+                 token: str | None = None, log_path: Path | None | str = "default",
+                 args: list[str] | tuple[str, ...] = ()):
         self.data_dir = Path(data_dir)
-        self.workers = workers
+        self.workers = workers  # with --executor dask: the cluster's slots (threads)
+        self.args = list(args)  # more flags of foamlab serve (--executor dask --scheduler …)
         self.env = {**os.environ, **(env or {})}
         self.env.pop("FOAMLAB_TOKEN", None)
         self.token = token
@@ -55,7 +58,7 @@ class LabProcess:
     def start(self, timeout: float = 90.0) -> LabProcess:
         """Start it (again, after :meth:`kill` or :meth:`stop`) and wait until it is ready."""
         cmd = [FOAMLAB, "serve", "--port", str(self.port), "--data", str(self.data_dir),
-               "--workers", str(self.workers), "--log-level", "warning"]
+               "--workers", str(self.workers), "--log-level", "warning", *self.args]
         if self.token:
             cmd += ["--token", self.token]
         if self.log_path is None:

@@ -38,6 +38,11 @@ class JobPublic(BaseModel):
     summary: dict[str, Any] | None = Field(None, description="summary.json once finished")
     params: dict[str, Any] | None = Field(None, description="an accuracy study's tols, dts, "
                                                             "ref_tol, epsilons, prepare")
+    executor: str | None = Field(None, description="where its latest attempt ran: 'local' or "
+                                                   "'dask' (null until it started)")
+    worker: str | None = Field(None, description="which worker ran it: 'slot K, pid P' "
+                                                 "(local) or the Dask worker's address, "
+                                                 "name and pid")
     links: dict[str, str] = Field(default_factory=dict)
 
     @classmethod
@@ -60,7 +65,8 @@ class JobPublic(BaseModel):
             message=message, cancel_requested=bool(row["cancel_requested"]),
             attempts=row["attempts"], checkpoint_at=row["checkpoint_at"],
             checkpoint_t=row["checkpoint_t"], origin=row["origin"], summary=summary,
-            params=json.loads(row["params"]) if row.get("params") else None, links=links,
+            params=json.loads(row["params"]) if row.get("params") else None,
+            executor=row.get("executor"), worker=row.get("worker"), links=links,
         )
 
 
@@ -104,6 +110,9 @@ class Health(BaseModel):
     ready: int
     busy: int
     worker_pids: list[int] = Field(default_factory=list)
+    executor_info: dict[str, Any] = Field(default_factory=dict, description=(
+        "the executor's own state: for 'dask' the scheduler address, whether it is connected "
+        "and its workers (address, name, nthreads, running)"))
     auth_required: bool
 
 

@@ -18,6 +18,11 @@ def register(sub) -> None:
                                    "user of the machine: prefer --token-file")
     p.add_argument("--token-file", help="file whose first line is the bearer token "
                                         "(or FOAMLAB_TOKEN_FILE)")
+    p.add_argument("--executor", choices=["local", "dask"],
+                   help="where jobs run: 'local' worker processes (default) or 'dask' "
+                        "(or FOAMLAB_EXECUTOR)")
+    p.add_argument("--scheduler", help="Dask scheduler address tcp://HOST:PORT for "
+                                       "--executor dask (or FOAMLAB_SCHEDULER)")
     p.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=cmd_serve)
@@ -36,7 +41,9 @@ def cmd_serve(args) -> int:
 
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "data_dir": args.data,
                                    "workers": args.workers, "token": args.token,
-                                   "token_file": args.token_file}.items()
+                                   "token_file": args.token_file,
+                                   "executor": args.executor,
+                                   "scheduler": args.scheduler}.items()
                  if v is not None}
     if args.token is not None or args.token_file is not None:
         # a flag wins over the environment, whichever of the two it is
@@ -62,6 +69,17 @@ def cmd_serve(args) -> int:
         lock.release()
         print(f"foamlab: error: {exc}", file=sys.stderr)
         return 1
+    from .jobs.executor import make_executor
+
+    executor = make_executor(settings)
+    connect = getattr(executor, "connect", None)
+    if connect is not None:  # a remote executor: fail now, clearly, not in the server
+        try:
+            connect()
+        except ConnectionError as exc:
+            lock.release()
+            print(f"foamlab: error: {exc}", file=sys.stderr)
+            return 1
     settings, note = ensure_token(settings)
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s: %(message)s")
     if note:
@@ -69,7 +87,7 @@ def cmd_serve(args) -> int:
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
     print(f"foamlab: the lab is at http://{shown}:{settings.port}/ (API docs at /docs); "
           f"data in {settings.data_dir.resolve()}", file=sys.stderr, flush=True)
-    app = create_app(settings, data_lock=lock)
+    app = create_app(settings, executor=executor, data_lock=lock)
     try:
         uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level,
                     timeout_graceful_shutdown=5)

@@ -59,7 +59,13 @@ class Settings(BaseSettings):
         "free space the data folder's filesystem must have for a new job to be accepted "
         "(507 below it)"))
     warm_up: bool = Field(True, description="run a tiny scene in each worker at start")
-    executor: str = Field("local", description="job executor: 'local' (processes)")
+    executor: str = Field("local", description="job executor: 'local' (the lab's worker "
+                                               "processes) or 'dask' (a Dask cluster: "
+                                               "scheduler)")
+    scheduler: str | None = Field(None, description="address of the Dask scheduler "
+                                                    "(tcp://HOST:PORT) for executor 'dask'")
+    scheduler_timeout: float = Field(10.0, gt=0, le=300, description=(
+        "seconds the lab tries to reach the Dask scheduler at start before it exits"))
     allowed_hosts: list[str] = Field(default_factory=list,
                                      description="Host headers accepted; empty: automatic")
 
@@ -68,6 +74,35 @@ class Settings(BaseSettings):
     def _blank_token_is_none(cls, v: str | None) -> str | None:
         """``FOAMLAB_TOKEN=`` (empty or blanks) means no token, never an empty one."""
         return (v.strip() or None) if v is not None else None
+
+    @field_validator("executor")
+    @classmethod
+    def _known_executor(cls, v: str) -> str:
+        if v not in ("local", "dask"):
+            raise ValueError(f"unknown executor {v!r} (known: local, dask)")
+        return v
+
+    @field_validator("scheduler")
+    @classmethod
+    def _scheduler_address(cls, v: str | None) -> str | None:
+        if v is None or not v.strip():
+            return None
+        v = v.strip()
+        proto, sep, rest = v.partition("://")
+        if not sep:
+            proto, rest = "tcp", v
+        host, _, port = rest.rpartition(":")
+        if proto not in ("tcp", "tls", "ws", "wss", "inproc") or not host or \
+                not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(f"not a scheduler address: {v!r} (expected tcp://HOST:PORT)")
+        return f"{proto}://{rest}"
+
+    @model_validator(mode="after")
+    def _dask_needs_scheduler(self) -> Settings:
+        if self.executor == "dask" and self.scheduler is None:
+            raise ValueError("executor 'dask' needs a scheduler address (--scheduler "
+                             "tcp://HOST:PORT or FOAMLAB_SCHEDULER)")
+        return self
 
     @model_validator(mode="after")
     def _read_token_file(self) -> Settings:

@@ -14,14 +14,17 @@ added without touching the routes or the store::
         def info(self) -> dict: ...          # executor, workers, ready, busy, pids (health)
         def shutdown(self): ...
 
-Messages are those of :func:`~foamlab.service.jobs.worker.run_task`, and every submitted task ends
+Messages are those of :func:`~foamlab.service.jobs.worker.run_task`, preceded by one
+``("worker", executor_name, worker_text)`` saying which worker took the task (stored in the
+job's ``executor`` and ``worker`` columns); every submitted task ends
 with one ``("end", error)`` message, also when its worker died or was killed on cancel; when
 the worker process died on its own (killed by the OS, a crash) it is
 ``("end", error, "crashed")``, and the manager queues the job again (a bounded retry from its
 last checkpoint).
-A Dask executor would run ``run_task`` in ``client.submit`` with ``emit`` publishing to a
-``distributed.Queue`` per job and ``should_stop`` reading a ``distributed.Variable``; the
-checkpoint frames come back the same way, so the server keeps them and can resume anywhere.
+:class:`~.dask_executor.DaskExecutor` (``--executor dask``) runs ``run_task`` on a Dask
+cluster: ``emit`` publishes to a ``distributed.Queue`` per task and ``should_stop`` reads a
+``distributed.Variable`` per job; the checkpoint frames come back the same way, so the
+server keeps them and can resume anywhere.
 
 :class:`LocalProcessExecutor`: ``workers`` long-lived processes (``spawn``ed: the web process
 has threads), each warm (numba cache loaded once), each with a duplex pipe and one thread
@@ -135,6 +138,8 @@ class _Slot:
 
     def _drive(self, task: Task) -> None:
         sink = self.ex.sink
+        sink(task.job_id, ("worker", self.ex.name,
+                           f"slot {self.index}, pid {self.info.get('pid')}"))
         try:
             self.conn.send(task)
         except OSError as exc:
@@ -219,7 +224,10 @@ class LocalProcessExecutor:
         return {"executor": self.name, "workers": self.workers,
                 "ready": sum(1 for s in self.slots if s.ready),
                 "busy": sum(1 for s in self.slots if s.job_id is not None),
-                "pids": [s.info.get("pid") for s in self.slots if s.ready]}
+                "pids": [s.info.get("pid") for s in self.slots if s.ready],
+                "executor_info": {"workers": [{"slot": s.index, "pid": s.info.get("pid"),
+                                               "ready": s.ready, "job": s.job_id}
+                                              for s in self.slots]}}
 
     def shutdown(self) -> None:
         self.stopping = True
@@ -234,9 +242,16 @@ class LocalProcessExecutor:
             s._kill()
 
 
+def _dask(settings) -> Executor:
+    from .dask_executor import DaskExecutor  # distributed is imported only when asked for
+
+    return DaskExecutor.from_settings(settings)
+
+
 EXECUTORS: dict[str, Callable[..., Executor]] = {
     "local": lambda settings: LocalProcessExecutor(
         settings.workers, cancel_grace=settings.cancel_grace, warm=settings.warm_up),
+    "dask": _dask,
 }
 
 

@@ -30,6 +30,7 @@ from ..store.repo import (
     insert_event,
     insert_job,
     new_job_id,
+    set_runner,
     start_attempt,
     status_event,
     update_job,
@@ -285,6 +286,9 @@ class JobManager:
         try:
             if msg[0] == "frame":
                 self.recorder.frame(run, msg[1], msg[2])
+            elif msg[0] == "worker":  # ("worker", executor name, worker): who runs it
+                self.store.write(lambda con: set_runner(con, job_id, msg[1], msg[2]),
+                                 jobs=[job_id])
             elif msg[0] == "end":
                 # under the lock: a requeued job is dispatched only once it is off _runs
                 with self._lock:

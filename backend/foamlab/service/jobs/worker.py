@@ -13,6 +13,7 @@ by the engine's ``should_stop`` poll (every ~0.25 s of work).
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -32,6 +33,39 @@ class Task:
     attempt: int = 1
     kind: str = "run"  # a key of kinds.KINDS
     params: dict | None = None  # the kind's parameters (accuracy: tols, dts, ref_tol, ...)
+    # threads the job may use (numba, OpenBLAS, OpenMP); honoured by the Dask executor
+    # (:func:`limit_threads`); no job option sets it yet, so every job runs on one thread
+    threads: int = 1
+
+
+THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def limit_threads(n: int) -> dict:
+    """Let the calling thread's job use ``n`` threads: the ``THREAD_ENV`` variables (read by
+    numba and the BLAS libraries when they are first loaded: a worker process started with
+    them set, as a Dask nanny does, gets them before numba is imported), numba's thread
+    count of this thread (``numba.set_num_threads``, within the limit numba started with)
+    and the bundled OpenBLAS's. Returns what was set."""
+    n = max(1, int(n))
+    numba_loaded = "numba" in sys.modules
+    for k in THREAD_ENV:
+        # numba refuses a changed NUMBA_NUM_THREADS once it is loaded: then its call below
+        if not (numba_loaded and k == "NUMBA_NUM_THREADS"):
+            os.environ[k] = str(n)
+    out = {"threads": n}
+    if numba_loaded:
+        import numba
+
+        limit = numba.config.NUMBA_NUM_THREADS
+        out["numba"] = min(n, limit)
+        if out["numba"] != limit:
+            numba.set_num_threads(out["numba"])
+    from foamlab.engine.rheology.blas import openblas_thread_controls
+
+    for _, set_threads in openblas_thread_controls():
+        set_threads(n)
+    return out
 
 
 def warm_up() -> float:

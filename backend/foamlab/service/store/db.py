@@ -2,7 +2,7 @@
 
 Tables
 - ``jobs``: one row per job (scene, status, timestamps, error text, summary, provenance,
-  latest checkpoint file).
+  latest checkpoint file, the executor and worker of its latest attempt).
 - ``events``: the event log that ``/events`` streams, in id order (``id`` is the SSE id).
   ``key`` names an event that a resumed run regenerates (``series:12``, ``gstar:0``,
   ``snapshot:3``, ``stage:2``, ``done``); ``UNIQUE(job_id, key)`` keeps each once.
@@ -46,7 +46,7 @@ from pathlib import Path
 
 log = logging.getLogger("foamlab.service")
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 RETRY_MIN_S = 0.2  # first pause before a failed write is retried
 RETRY_MAX_S = 2.0  # longest pause between retries (so recovery is seen within ~2 s)
 RETRY_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EAGAIN}
@@ -119,6 +119,8 @@ def check_database(path: Path) -> None:
         raise StoreDamaged(f"{path} is not a foamlab database (no jobs table); {fix}")
 # columns added after schema 1 (ALTER TABLE ... ADD COLUMN on an older database)
 MIGRATIONS = {2: [("jobs", "kind", "TEXT NOT NULL DEFAULT 'run'"), ("jobs", "params", "TEXT")]}
+# schema 3: which executor and which of its workers ran the job (its latest attempt)
+MIGRATIONS[3] = [("jobs", "executor", "TEXT"), ("jobs", "worker", "TEXT")]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -146,7 +148,9 @@ CREATE TABLE IF NOT EXISTS jobs (
     checkpoint_t REAL,
     origin TEXT NOT NULL DEFAULT 'submitted',
     kind TEXT NOT NULL DEFAULT 'run',
-    params TEXT
+    params TEXT,
+    executor TEXT,
+    worker TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_status ON jobs(status, seq);
 CREATE TABLE IF NOT EXISTS events (
@@ -175,7 +179,7 @@ TERMINAL = ("completed", "failed", "cancelled")
 JOB_COLUMNS = ("id", "seq", "status", "name", "seed", "n", "dim", "scene", "created_at",
                "started_at", "finished_at", "progress", "error", "message", "cancel_requested",
                "attempts", "summary", "provenance", "checkpoint_file", "checkpoint_at",
-               "checkpoint_t", "origin", "kind", "params")
+               "checkpoint_t", "origin", "kind", "params", "executor", "worker")
 
 
 def _connect(path: Path) -> sqlite3.Connection:

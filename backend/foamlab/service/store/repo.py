@@ -142,6 +142,12 @@ def start_attempt(con: sqlite3.Connection, job_id: str, attempt: int, resumed: b
     status_event(con, job_id, "running", **extra)
 
 
+def set_runner(con: sqlite3.Connection, job_id: str, executor: str, worker: str) -> None:
+    """Which executor (``local``, ``dask``) and which of its workers runs the job's current
+    attempt (a later attempt overwrites it)."""
+    update_job(con, job_id, executor=executor, worker=worker)
+
+
 def insert_snapshot(con: sqlite3.Connection, job_id: str, meta: dict, file: str) -> str:
     """Add a snapshot row (kept once per index); returns its meta as JSON text."""
     text = dumps(meta)

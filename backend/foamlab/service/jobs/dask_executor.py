@@ -11,14 +11,14 @@ What runs where
     identically. The first message says which worker took the task (``("worker", "dask",
     "ADDRESS (name NAME, pid PID)")``).
 
-Keys and the job's Variable
+Keys and stopping
     A task's key is ``foamlab-<job id>-<attempt>-<move>``: deterministic per job attempt (a
-    worker retire moves a job within one attempt, see below). A ``distributed.Variable``
-    ``foamlab-<job id>`` holds the key of the one task that may run the job. The task polls
-    it through ``should_stop`` (at most every ``poll_every`` s) and stops as soon as it
-    names another key (cancel: ``"cancelled"``; a newer attempt: its key). The task also
-    stops when the scheduler no longer wants it (its future was cancelled, or the lab that
-    submitted it is gone), so no orphan keeps computing.
+    worker retire moves a job within one attempt, see below). The task polls, through
+    ``should_stop`` (at most every ``poll_every`` s), a ``distributed.Event``
+    ``foamlab-stop-<key>`` that the lab sets to cancel it, and whether the scheduler still
+    wants it: a task whose future the lab cancelled, or whose lab is gone (its client
+    disconnected), stops at its next poll, so no orphan keeps computing. A task still
+    waiting in Dask's queue is cancelled with ``future.cancel()``.
 
 Capacity
     :meth:`DaskExecutor.idle` is the scheduler's thread count (the sum of its workers'
@@ -32,8 +32,8 @@ Failures: the lab decides, not Dask
     run the task again elsewhere and, after ``distributed.scheduler.allowed-failures``,
     blame it with ``KilledWorker``. The lab does not let it: when the task's worker leaves
     the scheduler, when a second ``started`` message shows that Dask ran the task again, or
-    when the future errs, the lab cancels the future, points the job's Variable away from
-    the key (a rerun stops at its first poll) and ends the attempt with ``("end", why,
+    when the future errs, the lab sets the task's stop event and cancels its future (a rerun
+    stops at its first poll) and ends the attempt with ``("end", why,
     "crashed")``: the manager queues the job again to resume from its last checkpoint
     (bounded by ``max_attempts``), as after a local worker's crash.
 
@@ -48,8 +48,8 @@ Lab restart
     Cancel-and-resume: when the lab stops or dies, its Dask client disconnects and the
     scheduler releases the lab's tasks; each stops at its next poll. The restarted lab
     queues the jobs left running again (as it does for local workers) and they resume from
-    their last stored checkpoint as the next attempt, whose key and Variable value differ
-    from the old task's, so an old task that has not stopped yet can write nothing the lab
+    their last stored checkpoint as the next attempt, whose key and queue differ from the
+    old task's, so an old task that has not stopped yet can write nothing the lab
     reads. Nothing is lost (the store holds everything up to the checkpoint, and the resumed
     run makes the rest again bit-identically, its already stored frames skipped by key) and
     nothing is duplicated. Re-attaching to the running task instead would need the task to
@@ -75,7 +75,7 @@ log = logging.getLogger("foamlab.service")
 
 Sink = Callable[[str, tuple], None]
 
-VAR_PREFIX = "foamlab-"
+EVENT_PREFIX = "foamlab-stop-"
 QUEUE_MAXSIZE = 256  # batches waiting on the scheduler before a task's put blocks
 PUT_TIMEOUT = 120.0  # a task whose lab takes none of its messages this long stops
 TICK = b"tick"  # put by the lab's monitor to wake a job's reader (never a pickle)
@@ -85,8 +85,9 @@ def task_key(job_id: str, attempt: int, move: int = 0) -> str:
     return f"foamlab-{job_id}-{attempt}-{move}"
 
 
-def job_variable(job_id: str) -> str:
-    return f"{VAR_PREFIX}{job_id}"
+def stop_event(key: str) -> str:
+    """The ``distributed.Event`` the lab sets to stop the task ``key`` (cancel)."""
+    return f"{EVENT_PREFIX}{key}"
 
 
 # -- on the worker -----------------------------------------------------------------------------
@@ -119,16 +120,20 @@ def run_on_dask(task: Task, key: str, flush_every: float = 0.2,
     how it ended: ``"ended"``, ``"moved"`` (retired worker; checkpoint sent), ``"stopped"``
     (not the job's current task, or the lab is gone) or ``"lost"`` (messages could not be
     sent)."""
-    from distributed import Queue, Variable, get_client, get_worker
+    from distributed import Event, Queue, get_client, get_worker
     from distributed.core import Status
 
     worker = get_worker()
     client = get_client()
-    var = Variable(job_variable(task.job_id), client=client)
-    try:
-        if var.get(timeout=10) != key:
-            return "stopped"  # cancelled or superseded before it started
-    except Exception:  # noqa: BLE001 - no Variable: the lab is gone
+    stop = Event(stop_event(key), client=client)
+
+    def wanted() -> bool:
+        """The scheduler still wants this task (not cancelled by the lab, whose client is
+        still there)."""
+        ts = worker.state.tasks.get(key)
+        return ts is not None and ts.state not in ("cancelled", "released", "forgotten")
+
+    if not wanted():
         return "stopped"
     queue = Queue(key, client=client, maxsize=QUEUE_MAXSIZE)
     threads = limit_threads(getattr(task, "threads", 1) or 1)
@@ -160,10 +165,6 @@ def run_on_dask(task: Task, key: str, flush_every: float = 0.2,
         elif msg[0] == "end" or time.monotonic() - st["flushed"] >= flush_every:
             flush()
 
-    def wanted() -> bool:
-        ts = worker.state.tasks.get(key)
-        return ts is not None and ts.state not in ("cancelled", "released", "forgotten")
-
     def should_stop() -> bool:
         if st["stop"]:
             return True
@@ -177,10 +178,9 @@ def run_on_dask(task: Task, key: str, flush_every: float = 0.2,
                 st["stop"] = True
             else:
                 try:
-                    current = var.get(timeout=2)
-                except Exception:  # noqa: BLE001 - deleted (the job ended) or no scheduler
-                    current = None
-                st["stop"] = current != key
+                    st["stop"] = stop.is_set()
+                except Exception:  # noqa: BLE001 - the scheduler is unreachable: keep going
+                    pass
         return st["stop"]
 
     emit(("started", {"address": worker.address, "name": str(worker.name),
@@ -379,9 +379,8 @@ class DaskExecutor:
         return True
 
     def _launch(self, run: _Run, task: Task) -> None:
-        from distributed import Queue, Variable
+        from distributed import Queue
 
-        Variable(job_variable(task.job_id), client=self.client).set(run.key)
         run.queue = Queue(run.key, client=self.client, maxsize=QUEUE_MAXSIZE)
         run.address = None
         run.lost_since = None
@@ -401,23 +400,25 @@ class DaskExecutor:
             except Exception:  # noqa: BLE001
                 pass
 
-    def _retarget(self, run: _Run, value: str) -> None:
-        """Point the job's Variable away from the running task's key: it stops at its next
-        poll."""
-        from distributed import Variable
+    def _retarget(self, run: _Run, why: str) -> None:
+        """Set the running task's stop event: it stops at its next poll (``why`` is for the
+        log)."""
+        from distributed import Event
 
+        log.debug("job %s: stopping task %s (%s)", run.task.job_id, run.key, why)
         try:
-            Variable(job_variable(run.task.job_id), client=self.client).set(value, timeout=5)
+            Event(stop_event(run.key), client=self.client).set()
         except Exception:  # noqa: BLE001 - the scheduler is gone: the task stops with it
             pass
 
     def _end(self, run: _Run, msg: tuple) -> None:
         """The attempt is over: forget the task on the scheduler, then tell the manager."""
-        from distributed import Variable
+        from distributed import Event
 
         run.done.set()
+        key = run.key
         for f in (lambda: run.future.cancel(), lambda: run.queue.close(),
-                  lambda: Variable(job_variable(run.task.job_id), client=self.client).delete()):
+                  lambda: Event(stop_event(key), client=self.client).clear()):
             try:
                 f()
             except Exception:  # noqa: BLE001
@@ -524,12 +525,15 @@ class DaskExecutor:
         """Submit the job again from the checkpoint its retiring worker sent (same attempt)."""
         if run.move >= self.max_moves or self.stopping:
             return False
-        old = run.future
+        from distributed import Event
+
+        old, old_key = run.future, run.key
         log.info("job %s: worker %s retired; moving it (from its checkpoint)", run.task.job_id,
                  run.address)
         try:
             run.queue.close()
             old.cancel()
+            Event(stop_event(old_key), client=self.client).clear()
         except Exception:  # noqa: BLE001
             pass
         run.move += 1

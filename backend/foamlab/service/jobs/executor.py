@@ -23,7 +23,7 @@ the worker process died on its own (killed by the OS, a crash) it is
 last checkpoint).
 :class:`~.dask_executor.DaskExecutor` (``--executor dask``) runs ``run_task`` on a Dask
 cluster: ``emit`` publishes to a ``distributed.Queue`` per task and ``should_stop`` reads a
-``distributed.Variable`` per job; the checkpoint frames come back the same way, so the
+``distributed.Event`` per task; the checkpoint frames come back the same way, so the
 server keeps them and can resume anywhere.
 
 :class:`LocalProcessExecutor`: ``workers`` long-lived processes (``spawn``ed: the web process

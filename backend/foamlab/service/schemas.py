@@ -43,6 +43,9 @@ class JobPublic(BaseModel):
     worker: str | None = Field(None, description="which worker ran it: 'slot K, pid P' "
                                                  "(local) or the Dask worker's address, "
                                                  "name and pid")
+    sweep: str | None = Field(None, description="the sweep this job is a point of (null for "
+                                                "a single job)")
+    sweep_index: int | None = Field(None, description="its point's index in that sweep")
     links: dict[str, str] = Field(default_factory=dict)
 
     @classmethod
@@ -58,6 +61,8 @@ class JobPublic(BaseModel):
             error, message = None, error  # stored by a lab before cancels stopped being errors
         links = {"self": base, "events": f"{base}/events", "cancel": f"{base}/cancel",
                  **{link: f"{base}/{link}" for link in kind.links}}
+        if row.get("sweep_id"):
+            links["sweep"] = f"/api/sweeps/{row['sweep_id']}"
         return cls(
             id=jid, kind=kind.name, status=row["status"], name=row["name"], seed=row["seed"],
             n=row["n"], dim=row["dim"], progress=row["progress"], created_at=row["created_at"],
@@ -66,7 +71,8 @@ class JobPublic(BaseModel):
             attempts=row["attempts"], checkpoint_at=row["checkpoint_at"],
             checkpoint_t=row["checkpoint_t"], origin=row["origin"], summary=summary,
             params=json.loads(row["params"]) if row.get("params") else None,
-            executor=row.get("executor"), worker=row.get("worker"), links=links,
+            executor=row.get("executor"), worker=row.get("worker"),
+            sweep=row.get("sweep_id"), sweep_index=row.get("sweep_index"), links=links,
         )
 
 

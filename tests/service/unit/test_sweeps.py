@@ -155,3 +155,16 @@ def test_openapi_documents_the_sweep_routes(client):
         assert p in paths, p
     body = paths["/api/sweeps"]["post"]["requestBody"]["content"]["application/json"]
     assert "grid" in body["example"] and "physics.epsilon" in body["example"]["grid"]
+
+
+def test_a_point_says_which_sweep_it_belongs_to(client):
+    sw = client.post("/api/sweeps", json=sweep_body({"seed": [1, 2]})).json()
+    for k, point in enumerate(sw["jobs"]):
+        job = client.get(f"/api/jobs/{point['job_id']}").json()
+        assert job["sweep"] == sw["id"] and job["sweep_index"] == k
+        assert job["links"]["sweep"] == f"/api/sweeps/{sw['id']}"
+    listed = {j["id"]: j for j in client.get("/api/jobs").json()["jobs"]}
+    assert {listed[p["job_id"]]["sweep"] for p in sw["jobs"]} == {sw["id"]}
+    single = client.post("/api/jobs", json=tiny_coarsening()).json()["id"]
+    job = client.get(f"/api/jobs/{single}").json()
+    assert job["sweep"] is None and "sweep" not in job["links"]

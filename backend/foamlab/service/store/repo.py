@@ -224,6 +224,11 @@ _SWEEP_COUNTS = (
       "MIN(j.started_at) AS first_started_at")
 
 
+# the sweep a job is a point of (NULL for a single job)
+_POINT_OF = "p.sweep_id AS sweep_id, p.idx AS sweep_index"
+_POINT_JOIN = "LEFT JOIN sweep_points p ON p.job_id=j.id"
+
+
 class Store(Database):
     """The data folder: its database (writes: :meth:`write` with the functions above) and
     files, and every read the routes, the manager and the archive make."""
@@ -279,22 +284,24 @@ class Store(Database):
 
     # -- reads ----------------------------------------------------------------------------------
     def job(self, job_id: str) -> dict | None:
-        rows = self.read("SELECT * FROM jobs WHERE id=?", (job_id,))
+        rows = self.read(f"SELECT j.*, {_POINT_OF} FROM jobs j {_POINT_JOIN} WHERE j.id=?",
+                         (job_id,))
         return dict(rows[0]) if rows else None
 
     def jobs(self, *, status: str | None = None, kind: str | None = None, limit: int = 100,
              offset: int = 0) -> list[dict]:
-        cols = ", ".join(c for c in JOB_COLUMNS if c != "scene")
+        cols = ", ".join(f"j.{c}" for c in JOB_COLUMNS if c != "scene")
         where, params = [], []
         if status:
-            where.append("status=?")
+            where.append("j.status=?")
             params.append(status)
         if kind:
-            where.append("kind=?")
+            where.append("j.kind=?")
             params.append(kind)
         cond = f"WHERE {' AND '.join(where)} " if where else ""
         limit, offset = min(limit, MAX_INT), min(offset, MAX_INT)
-        rows = self.read(f"SELECT {cols} FROM jobs {cond}ORDER BY seq DESC LIMIT ? OFFSET ?",
+        rows = self.read(f"SELECT {cols}, {_POINT_OF} FROM jobs j {_POINT_JOIN} {cond}"
+                         "ORDER BY j.seq DESC LIMIT ? OFFSET ?",
                          (*params, limit, offset))
         return [dict(r) for r in rows]
 

@@ -221,6 +221,17 @@ class Integrator:
         self.fx = None
         self.fv = None
 
+    def use_stage(self, k: int) -> None:
+        """The run enters stage ``k`` (one integrator for all stages: nothing to do)."""
+
+    def settle(self, dyn: StageDynamics, state: State) -> None:
+        """After a removal: forget the history (the quasistatic integrator re-equilibrates)."""
+        self.reset()
+
+    def summary_extra(self) -> dict:
+        """Method-specific entries of the run summary's ``integrator`` (none here)."""
+        return {}
+
     def _ensure_current(self, dyn: StageDynamics, state: State) -> None:
         """Evaluate f at the (accepted) current state if not known."""
         if self.fx is not None and self.fx.shape == state.x.shape:
@@ -525,9 +536,100 @@ class PC2(Integrator):
             self.fv_prev = np.array(d["pc2_fv_prev"])
 
 
-def make_integrator(cfg, r_in: float) -> Integrator:
-    """From the scene's validated ``integrator`` model (its fields, its defaults)."""
-    if cfg.method == "euler":
-        return Euler(r_in, cfg.dt)
-    return PC2(r_in, tol=cfg.tol, dt_initial=cfg.dt_initial, dt_min=cfg.dt_min,
-               dt_max=cfg.dt_max)
+
+
+def stage_methods(scene) -> list[str]:
+    """The integration method of each stage: the stage's own ``integrator.method`` if given,
+    else the scene's; under a scene-wide ``"quasistatic"`` a stage without gas exchange (a
+    compression, a relaxation) runs ``"pc2"`` with the scene's pc2 parameters."""
+    from .effects import REGISTRY
+
+    out = []
+    for st in scene.stages:
+        own = getattr(st, "integrator", None)
+        if own is not None and own.method is not None:
+            out.append(own.method)
+        elif scene.integrator.method == "quasistatic":
+            gas = any(REGISTRY[e].exchanges_gas for e in st.effects)
+            out.append("quasistatic" if gas else "pc2")
+        else:
+            out.append(scene.integrator.method)
+    return out
+
+
+class Staged:
+    """Integrators chosen per stage (:func:`stage_methods`), one per method, sharing one
+    :class:`StepStats`; :meth:`use_stage` selects the running stage's. Checkpoints hold
+    every member's state (a pc2 step size carries over a quasistatic stage)."""
+
+    def __init__(self, members: dict[str, Integrator], methods: list[str], method: str):
+        self.members = members
+        self.names = list(members)
+        self.methods = methods
+        self.method = method
+        self.stats = StepStats()
+        for m in members.values():
+            m.stats = self.stats
+        self.active = members[methods[0]] if methods else next(iter(members.values()))
+
+    def use_stage(self, k: int) -> None:
+        self.active = self.members[self.methods[k]]
+
+    @property
+    def energy(self) -> float:
+        return self.active.energy
+
+    def take_landed(self):
+        return self.active.take_landed()
+
+    def reset(self) -> None:
+        self.active.reset()
+
+    def settle(self, dyn, state) -> None:
+        self.active.settle(dyn, state)
+
+    def step(self, dyn, state, t_limit=math.inf, r_remove=0.0) -> float:
+        return self.active.step(dyn, state, t_limit, r_remove=r_remove)
+
+    def summary_extra(self) -> dict:
+        out = {"stage_methods": list(self.methods)}
+        for m in self.members.values():
+            out.update(m.summary_extra())
+        return out
+
+    def state_dict(self) -> dict:
+        d = {"int_stats": self.stats.to_array()}
+        for j, name in enumerate(self.names):
+            for key, val in self.members[name].state_dict().items():
+                d[f"staged{j}__{key}"] = val
+        return d
+
+    def load_state_dict(self, d: dict, state: State) -> None:
+        for j, name in enumerate(self.names):
+            prefix = f"staged{j}__"
+            sub = {k[len(prefix):]: v for k, v in d.items() if k.startswith(prefix)}
+            self.members[name].load_state_dict(sub, state)
+        self.stats.load_array(d["int_stats"])
+
+
+def make_integrator(cfg, r_in: float, scene=None, pairs=None):
+    """From the scene's validated ``integrator`` model (its fields, its defaults); with the
+    ``scene`` (and the run's pair list), per-stage methods (:func:`stage_methods`)."""
+    methods = stage_methods(scene) if scene is not None else [cfg.method]
+    wanted = list(dict.fromkeys(methods)) or [cfg.method if cfg.method != "quasistatic"
+                                              else "pc2"]
+    members = {}
+    for name in wanted:
+        if name == "euler":
+            members[name] = Euler(r_in, cfg.dt)
+        elif name == "quasistatic":
+            from .quasistatic import Quasistatic
+
+            members[name] = Quasistatic(r_in, pairs=pairs, f0=scene.physics.sigma0 * r_in,
+                                        epsilon=scene.physics.epsilon, cfg=cfg.quasistatic)
+        else:
+            members[name] = PC2(r_in, tol=cfg.tol, dt_initial=cfg.dt_initial,
+                                dt_min=cfg.dt_min, dt_max=cfg.dt_max)
+    if len(members) == 1:
+        return next(iter(members.values()))
+    return Staged(members, methods, cfg.method)

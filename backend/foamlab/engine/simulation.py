@@ -103,7 +103,8 @@ class Simulation:
         if scene.integrator.skin * self.r_in <= 0:
             raise ValueError("skin must be positive")
         self.pairs = PairList(scene.integrator.skin * self.r_in)
-        self.integrator = make_integrator(scene.integrator, self.r_in)
+        self.integrator = make_integrator(scene.integrator, self.r_in, scene=scene,
+                                          pairs=self.pairs)
         self.t_gas0: float | None = None  # when the first gas-exchanging stage began
         self.stage_index = 0
         self.clock: StageClock | None = None  # set when a stage starts
@@ -293,6 +294,7 @@ class Simulation:
             k = self.stage_index
             until = self.scene.stages[k].until
             dyn = self.dyn = self._make_dynamics(k)
+            self.integrator.use_stage(k)
             if self.clock is None:
                 yield from self._begin_stage(k, dyn)
             else:
@@ -316,7 +318,13 @@ class Simulation:
                                            self.integrator.take_landed())
                     if nrem:
                         self.removed += nrem
-                        self.integrator.reset()
+                        try:  # quasistatic: re-equilibrated at once
+                            self.integrator.settle(dyn, self.state)
+                        except IntegrationStopped as exc:
+                            self.ok, self.stop_reason = False, exc.stop_reason
+                            self.message = str(exc)
+                            reason = exc.stop_reason
+                            break
                 clock.step_taken(until, self.integrator.energy)
                 if on_step is not None and on_step(self._step_info(n_before)):
                     reason = self._cancel()
@@ -399,7 +407,8 @@ class Simulation:
             "n_final": self.state.n,
             "removed": self.removed,
             "r_in": self.r_in,
-            "integrator": {"method": self.integrator.method, **stats},
+            "integrator": {"method": self.integrator.method, **stats,
+                           **self.integrator.summary_extra()},
             "stages": self.stage_reports,
             "probes": {"requested": self.probes.targets,
                        "taken": self.probes.targets[: self.probes.taken]},

@@ -143,13 +143,57 @@ class Physics(Strict):
         return v
 
 
+class QuasistaticParams(Strict):
+    """Parameters of the quasistatic integrator (docs/engine.md "Quasistatic coarsening"):
+    bubbles held at mechanical equilibrium, volumes advanced in t* by an adaptive
+    AB2/trapezoid scheme."""
+
+    ftol: Float = Field(1e-8, ge=1e-13, le=1e-2, description="equilibrium: every state is "
+                        "relaxed until the largest net force is below ftol F0 (F0; 1e-13 to "
+                        "1e-2)")
+    tol: Float = Field(1e-6, ge=1e-12, le=1.0, description="error tolerance of a volume "
+                       "step: max |R_predicted - R_corrected| (<R_in>; 1e-12 to 1)")
+    dt_star_initial: Float = Field(1e-3, ge=1e-12, le=1e6, description="first step (t*; "
+                                   "1e-12 to 1e6)")
+    dt_star_min: Float = Field(1e-10, ge=1e-14, le=1.0, description="step floor (t*; "
+                               "1e-14 to 1): below it the run stops with 'step_floor'")
+    dt_star_max: Float = Field(0.1, ge=1e-12, le=1e6, description="largest step (t*; "
+                               "1e-12 to 1e6), above dt_star_min")
+    jump: Float = Field(0.2, gt=0, le=100.0, description="a step whose re-equilibration moves "
+                        "a bubble further than this is a rearrangement and is shrunk until it "
+                        "is shorter than dt_star_event (<R_in>; above 0, at most 100)")
+    avalanche_steps: Int = Field(1000, ge=1, le=10**8, description="a step whose two "
+                                 "equilibrations need more FIRE steps than this (after Newton "
+                                 "found no way down) follows an avalanche and is shrunk, like "
+                                 "a jump, to dt_star_event (FIRE steps; 1 to 1e8)")
+    dt_star_event: Float = Field(1e-4, ge=1e-14, le=1.0, description="resolution in t* to "
+                                 "which rearrangements are located (t*; 1e-14 to 1)")
+    newton_steps: Int = Field(8, ge=0, le=100, description="Newton iterations on the sparse "
+                              "Hessian tried first in each equilibration, while each lowers "
+                              "the largest force; FIRE finishes what they leave (0: FIRE "
+                              "only; 0 to 100)")
+    max_relax_steps: Int = Field(100_000, ge=10, le=10**8, description="FIRE steps allowed "
+                                 "per equilibration; a step whose equilibration needs more is "
+                                 "rejected and shrunk (steps; 10 to 1e8)")
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.dt_star_min >= self.dt_star_max:
+            raise ValueError("dt_star_min must be smaller than dt_star_max")
+        return self
+
+
 class Integrator(Strict):
     """Time integration (docs/model.md §3). Steps are in mechanical time (mu0/sigma0); a step below
     1e-15 (1e-12 for euler) is below the resolution of the clock at the times a run reaches
     and is refused; a step that still stops advancing the clock ends the run ("step_floor")."""
 
-    method: Literal["pc2", "euler"] = Field("pc2", description="integrator: 'pc2' (adaptive "
-                                            "predictor-corrector) or 'euler' (fixed step)")
+    method: Literal["pc2", "euler", "quasistatic"] = Field(
+        "pc2", description="integrator: 'pc2' (adaptive predictor-corrector), 'euler' (fixed "
+        "step) or 'quasistatic' (the epsilon -> 0 limit: gas stages with only elastic, "
+        "gas_film, gas_bulk held at mechanical equilibrium, volumes advanced in t*; stages "
+        "without gas exchange then run pc2); a stage may choose its own "
+        "(stages[k].integrator.method)")
     tol: Float = Field(1e-6, ge=1e-14, le=1.0, description="pc2 error tolerance per step "
                        "(<R_in>; 1e-14 to 1: below 1e-14 is round-off)")
     dt: Float | None = Field(None, ge=1e-12, description="euler's fixed step (mechanical time, "
@@ -162,6 +206,9 @@ class Integrator(Strict):
                           "must exceed dt_min")
     skin: Float = Field(0.5, ge=1e-3, le=10.0, description="Verlet skin of the pair list "
                         "(<R_in>; 1e-3 to 10; performance only)")
+    quasistatic: QuasistaticParams = Field(QuasistaticParams(), description="parameters of "
+                                           "the quasistatic method (used by the stages that "
+                                           "run it)")
 
     @model_validator(mode="after")
     def _method_params(self):
@@ -228,7 +275,19 @@ _effect_param_fields: dict[str, Any] = {
 }
 
 
+class StageIntegrator(Strict):
+    """A stage's own integration method; its parameters are the scene's ``integrator``
+    block."""
+
+    method: Literal["pc2", "euler", "quasistatic"] = Field(
+        description="this stage's integrator: 'pc2', 'euler' (needs integrator.dt) or "
+        "'quasistatic' (only for elastic with gas_film and/or gas_bulk)")
+
+
 class _StageBase(Strict):
+    integrator: StageIntegrator | None = Field(
+        None, description="this stage's integration method instead of the scene's "
+        "integrator.method, or null")
     effects: list[EffectName] = Field(  # type: ignore[valid-type]
         min_length=1, description="the effects this stage runs, distinct names (the others "
         "cost nothing)", json_schema_extra={"x-effects": EFFECT_DOCS})
@@ -400,6 +459,7 @@ class Scene(Strict):
             if len(self.initial.radii) != self.n:
                 raise ValueError(f"n is {self.n} but initial has {len(self.initial.radii)} radii")
         for k, st in enumerate(self.stages):
+            _check_stage_method(k, st, self)
             gas = any(getattr(REGISTRY[e], "exchanges_gas", False) for e in st.effects)
             if gas and self.physics.epsilon <= 0:
                 raise ValueError(f"stages[{k}]: gas exchange needs physics.epsilon > 0")
@@ -425,6 +485,29 @@ class Scene(Strict):
                 if phi is not None:
                     return phi
         return self.phi
+
+
+def _check_stage_method(k: int, st, scene) -> None:
+    """Can stage ``k`` run the method it gets (its own, or the scene's)?"""
+    from ..engine.quasistatic import quasistatic_refusal
+
+    own = st.integrator.method if st.integrator is not None else None
+    if own == "quasistatic":
+        why = quasistatic_refusal(st.effects)
+        if why:
+            raise ValueError(f"stages[{k}].integrator.method: 'quasistatic' cannot run this "
+                             f"stage: {why}")
+    elif own == "euler" and scene.integrator.dt is None:
+        raise ValueError(f"stages[{k}].integrator.method: 'euler' needs integrator.dt (a "
+                         "fixed step in mechanical time)")
+    elif own is None and scene.integrator.method == "quasistatic":
+        gas = any(REGISTRY[e].exchanges_gas for e in st.effects)
+        why = quasistatic_refusal(st.effects) if gas else None
+        if why:
+            listed = ", ".join(st.effects)
+            raise ValueError(
+                f"integrator.method: 'quasistatic' cannot run stages[{k}] ({listed}): {why}; "
+                'give that stage "integrator": {"method": "pc2"}')
 
 
 class SceneError(ValueError):

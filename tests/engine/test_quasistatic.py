@@ -1,0 +1,264 @@
+"""The quasistatic integrator (docs/engine.md "Quasistatic coarsening"): equilibrium at every
+accepted step, gas conservation, exactness where the equilibrium is known, the explicit runs'
+convergence towards it as epsilon falls, bit-identical resume, and the scenes it refuses."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from foamlab.engine.effects.elastic import elastic_forces
+from foamlab.engine.simulation import Simulation
+from foamlab.runner import stream
+from foamlab.scene import SceneError, load_scene
+
+from .helpers import explicit_scene, reference_contact_area
+
+
+def protocol(n=40, t_star=1.0, method="quasistatic", epsilon=1e-2, seed=3, phi=0.9, **qs):
+    """Place, compress, relax (pc2), then coarsen with ``method``."""
+    sc = {"n": n, "phi": phi, "seed": seed, "physics": {"epsilon": epsilon},
+          "integrator": {"method": "pc2", "tol": 1e-6, "quasistatic": qs},
+          "stages": [
+              {"effects": ["elastic", "compress"], "compress": {"phi_start": 0.5, "rate": 2}},
+              {"effects": ["elastic"], "until": {"relaxed": {"rtol": 1e-6, "window": 100}}},
+              {"effects": ["elastic", "gas_film"], "until": {"t_star": t_star},
+               "integrator": {"method": method}},
+          ],
+          "output": {"series_dt_star": 0.1, "snapshots": 3}}
+    return sc
+
+
+def max_force(sim):
+    st, pl = sim.state, sim.pairs
+    pl.ensure(st.x, st.rad, st.box, st.tilt)
+    r, d, s = pl.geometry(st.x, st.rad, st.box, st.tilt)
+    f = np.zeros_like(st.x)
+    elastic_forces(r, d, s, pl.pi, pl.pj, sim.consts.f0, f)
+    return float(np.sqrt((f ** 2).sum(1)).max()) / sim.consts.f0
+
+
+def test_equilibrium_gas_and_n_at_every_accepted_step():
+    sc = protocol(n=40, t_star=1.0, ftol=1e-9, tol=1e-5)
+    sim = Simulation(load_scene(sc))
+    gas0 = float(sim.state.vol.sum())
+    seen = {"steps": 0, "worst": 0.0, "drift": 0.0, "n": [], "removals": 0}
+
+    def on_step(info):
+        if info.stage != 2:
+            return False
+        seen["steps"] += 1
+        seen["worst"] = max(seen["worst"], max_force(sim))
+        seen["drift"] = max(seen["drift"], abs(float(sim.state.vol.sum()) - gas0) / gas0)
+        seen["n"].append(info.n)
+        seen["removals"] += info.n_before - info.n
+        return False
+
+    done = [f for f in sim.frames(on_step=on_step) if f.kind == "done"][0].data
+    assert done["ok"] and done["stop_reason"] == "completed", done["message"]
+    assert seen["steps"] > 10
+    assert seen["worst"] <= 1e-9, seen["worst"]  # ftol, after removals too
+    assert seen["drift"] <= 1e-10
+    assert all(a >= b for a, b in zip(seen["n"], seen["n"][1:], strict=False))
+    assert done["integrator"]["stage_methods"] == ["pc2", "pc2", "quasistatic"]
+    qs = done["integrator"]["quasistatic"]
+    assert qs["relaxations"] >= 2 * seen["steps"]
+    # t keeps t* = epsilon (t - t_gas): the stage spanned 1 t* = 100 in t
+    st = done["stages"][2]
+    assert st["t_end"] - st["t_start"] == pytest.approx(1.0 / 1e-2, rel=1e-12)
+
+
+def chain_scene(method="quasistatic", epsilon=1e-2, t_star=0.5, tol=1e-9, small=0.5, big=0.8):
+    """Four bubbles on a line through the periodic box, big-small-big-small at equal spacing:
+    by symmetry every bubble is at equilibrium (net force 0), so the exact quasistatic
+    trajectory is the ODE dV_big/dt = 2 K A(a, R_b, R_s) (1/R_s - 1/R_b) per big bubble."""
+    a = 1.0
+    box = [4 * a, 4.0]
+    pos = [[0.5 * a, 2.0], [1.5 * a, 2.0], [2.5 * a, 2.0], [3.5 * a, 2.0]]
+    radii = [big, small, big, small]
+    return explicit_scene(
+        box, pos, radii,
+        [{"effects": ["elastic", "gas_film"], "until": {"t_star": t_star}}],
+        physics={"epsilon": epsilon, "r_min": 0.05},
+        integrator={"method": method, "tol": 1e-8,
+                    "quasistatic": {"tol": tol, "ftol": 1e-12}},
+        output={"series_dt_star": 0.05, "snapshots": 2})
+
+
+def chain_reference(t_star):
+    r_in = 0.65
+    vb0, vs0 = math.pi * 0.8 ** 2, math.pi * 0.5 ** 2
+    total = vb0 + vs0  # per big-small couple
+
+    def rhs(_, y):
+        rb = math.sqrt(y[0] / math.pi)
+        rs = math.sqrt((total - y[0]) / math.pi)
+        area = reference_contact_area(1.0, rb, rs, 2)
+        return [2 * r_in ** 2 * area * (1 / rs - 1 / rb)]  # per unit t* (K = eps r_in^2)
+
+    sol = solve_ivp(rhs, (0, t_star), [vb0], rtol=1e-12, atol=1e-14, dense_output=True)
+    return lambda ts: math.sqrt(sol.sol(ts)[0] / math.pi)
+
+
+def test_chain_matches_the_ode_exactly():
+    out = [f for f in stream(chain_scene()) if f.kind in ("series", "done")]
+    done = out[-1].data
+    assert done["ok"], done["message"]
+    ref = chain_reference(0.5)
+    sim_rows = [f.data["row"] for f in out if f.kind == "series"]
+    assert len(sim_rows) > 5
+    worst = 0.0
+    for row in sim_rows:
+        # <R> = (R_b + R_s)/2, R_s from the conserved gas
+        rb = ref(row["t_star"])
+        rs = math.sqrt((math.pi * (0.8 ** 2 + 0.5 ** 2) - math.pi * rb ** 2) / math.pi)
+        worst = max(worst, abs(row["mean_R"] - 0.5 * (rb + rs)))
+    assert worst < 1e-6, worst
+    assert done["integrator"]["method"] == "quasistatic"
+
+
+def test_removal_then_equilibrium_again():
+    """The small bubbles of a big-small chain vanish (landed on the removal volume); the
+    state after the removal is at equilibrium again, the gas is in the big bubbles."""
+    sc = chain_scene(small=0.3, big=0.95, t_star=5.0)
+    sim = Simulation(load_scene(sc))
+    gas0 = float(sim.state.vol.sum())
+    after = []
+
+    def on_step(info):
+        if info.n < info.n_before:
+            after.append((info.n, max_force(sim), float(sim.state.vol.sum())))
+        return False
+
+    done = [f for f in sim.frames(on_step=on_step) if f.kind == "done"][0].data
+    assert done["ok"], done["message"]
+    assert done["n_final"] == 2 and done["removed"] == 2
+    assert after and after[0][0] == 2  # both at once (the same crossing time)
+    assert after[0][1] <= 1e-12
+    assert abs(after[0][2] - gas0) <= 1e-12 * gas0
+    assert np.allclose(sim.state.rad, math.sqrt(0.95 ** 2 + 0.3 ** 2), rtol=1e-12)
+
+
+def test_chain_errors_shrink_with_tol():
+    ref = chain_reference(0.5)
+    errs = []
+    for tol in (1e-4, 1e-7):
+        rows = [f.data["row"] for f in stream(chain_scene(tol=tol)) if f.kind == "series"]
+        last = rows[-1]
+        rb = ref(last["t_star"])
+        rs = math.sqrt(0.8 ** 2 + 0.5 ** 2 - rb ** 2)
+        errs.append(abs(last["mean_R"] - 0.5 * (rb + rs)))
+    assert errs[1] < errs[0] / 10, errs
+
+
+def test_explicit_runs_converge_towards_the_quasistatic_one():
+    """An uneven chain (four different bubbles, placed evenly, so not at equilibrium): the
+    explicit pc2 run lags the equilibrium by O(epsilon); its distance to the quasistatic run
+    at t* = 0.5 (<R> and the positions) falls in proportion to epsilon."""
+    def final(sc):
+        sim = Simulation(load_scene(sc))
+        rows = [f.data["row"] for f in sim.frames() if f.kind == "series"]
+        st = sim.state
+        order = np.argsort(st.ids)
+        return rows[-1], st.x[order] - st.x[order][0]
+
+    def scene(method, eps):
+        sc = chain_scene(method=method, epsilon=eps, t_star=0.5)
+        sc["initial"]["radii"] = [0.8, 0.5, 0.7, 0.45]
+        return sc
+
+    ref_row, ref_x = final(scene("quasistatic", 1e-2))
+    dist = []
+    for eps in (1e-1, 1e-2, 1e-3):
+        row, x = final(scene("pc2", eps))
+        assert row["t_star"] == pytest.approx(ref_row["t_star"], abs=1e-12)
+        dist.append((abs(row["mean_R"] - ref_row["mean_R"]) / ref_row["mean_R"],
+                     float(np.abs(x - ref_x).max())))
+    for a, b in zip(dist, dist[1:], strict=False):
+        assert b[0] < a[0] / 5 and b[1] < a[1] / 5, dist
+
+
+def test_resume_is_bit_identical():
+    sc = protocol(n=24, t_star=0.6, tol=1e-5)
+    full = [f for f in stream(sc, chunk_seconds=0.0) if f.kind != "progress"]
+    blobs = [f.data["blob"] for f in stream(sc, chunk_seconds=0.0, checkpoint_every=0.0)
+             if f.kind == "checkpoint"]
+    sim = Simulation(load_scene(sc), resume=blobs[-3])
+    assert sim.stage_index == 2  # resumed inside the quasistatic stage
+    resumed = [f for f in stream(sc, resume=blobs[-3], chunk_seconds=0.0)
+               if f.kind not in ("progress", "checkpoint")]
+    rows_full = [f.data for f in full if f.kind == "series"]
+    rows_res = [f.data for f in resumed if f.kind == "series"]
+    assert rows_res
+    assert rows_full[rows_res[0]["index"]:] == rows_res
+    done_full = full[-1].data
+    done_res = resumed[-1].data
+    for key in ("t_end", "n_final", "removed"):
+        assert done_full[key] == done_res[key]
+    assert done_full["integrator"]["accepted"] == done_res["integrator"]["accepted"]
+    last_full = [f for f in full if f.kind == "snapshot"][-1].data
+    last_res = [f for f in resumed if f.kind == "snapshot"][-1].data
+    assert np.array_equal(last_full["positions"], last_res["positions"])
+    assert np.array_equal(last_full["radii"], last_res["radii"])
+
+
+def test_scene_wide_quasistatic_runs_mechanical_stages_with_pc2():
+    sc = protocol(n=30, t_star=0.3)
+    sc["integrator"]["method"] = "quasistatic"
+    del sc["stages"][2]["integrator"]
+    done = [f for f in stream(sc) if f.kind == "done"][0].data
+    assert done["ok"], done["message"]
+    assert done["integrator"]["method"] == "quasistatic"
+    assert done["integrator"]["stage_methods"] == ["pc2", "pc2", "quasistatic"]
+
+
+def test_gas_only_stage_is_accepted_and_keeps_positions():
+    sc = chain_scene()
+    sc["stages"][0]["effects"] = ["gas_film"]
+    sim = Simulation(load_scene(sc))
+    x0 = sim.state.x.copy()
+    done = [f for f in sim.frames() if f.kind == "done"][0].data
+    assert done["ok"]
+    assert np.array_equal(sim.state.x, x0)
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda sc: sc["stages"][0].update(integrator={"method": "quasistatic"}),
+     "stages[0].integrator.method"),
+    (lambda sc: sc["stages"][1].update(integrator={"method": "quasistatic"}),
+     "stages[1].integrator.method"),
+    (lambda sc: (sc["stages"][2]["effects"].append("shear"),
+                 sc["stages"][2].update(integrator=None, shear={"rate": 1e-4}),
+                 sc["integrator"].update(method="quasistatic")),
+     "integrator.method"),
+    (lambda sc: sc["stages"][2].update(integrator={"method": "euler"}),
+     "stages[2].integrator.method"),
+    (lambda sc: sc["integrator"]["quasistatic"].update(ftol=0.0),
+     "integrator.quasistatic.ftol"),
+    (lambda sc: sc["integrator"]["quasistatic"].update(dt_star_min=1.0, dt_star_max=0.5),
+     "integrator.quasistatic"),
+    (lambda sc: sc["stages"][2].update(integrator={"method": "rk4"}),
+     "stages[2].integrator.method"),
+])
+def test_refused_combinations_name_the_field(mutate, field):
+    sc = protocol()
+    mutate(sc)
+    with pytest.raises(SceneError) as exc:
+        load_scene(sc)
+    locs = [loc for loc, _ in exc.value.errors]
+    assert any(loc == field or loc.startswith(field) for loc in locs), exc.value.errors
+
+
+def test_schema_publishes_the_method_and_its_parameters():
+    from foamlab.scene.schema import scene_schema
+
+    sch = scene_schema()
+    defs = sch["$defs"]
+    assert "quasistatic" in defs["Integrator"]["properties"]["method"]["enum"]
+    props = defs["QuasistaticParams"]["properties"]
+    for key in ("ftol", "tol", "dt_star_initial", "dt_star_min", "dt_star_max", "jump",
+                "dt_star_event", "newton_steps", "max_relax_steps", "avalanche_steps"):
+        assert props[key]["description"]
+        assert "default" in props[key]
+    assert "integrator" in defs["Stage"]["properties"]

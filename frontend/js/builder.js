@@ -132,6 +132,7 @@ export class Builder {
     sel.value = "quick" in this.presets ? "quick" : Object.keys(this.presets)[0];
     sel.addEventListener("change", () => this.load(structuredClone(
       sel.value === "" && this.runScene ? this.runScene : this.presets[sel.value])));
+    this.addIntegratorFields();
     this.applySchemaHints();
     this.form.addEventListener("input", (e) => this.onInput(e));
     this.form.addEventListener("change", (e) => this.onInput(e));
@@ -157,6 +158,41 @@ export class Builder {
     this.form.querySelector("#json-copy").addEventListener("click", () =>
       downloadText("scene.json", JSON.stringify(this.scene, null, 2), "application/json"));
     this.load(structuredClone(this.presets[sel.value]));
+  }
+
+  /** The integrator methods the schema offers (the page lists pc2 and euler; quasistatic and
+   *  any later one come from the schema), and the quasistatic parameters (integrator.quasistatic),
+   *  shown when the scene or a stage uses that method. */
+  addIntegratorFields() {
+    const sel = this.form.querySelector("#f-method");
+    const node = schemaAt("integrator.method");
+    if (!sel || !node || !node.enum) return;
+    const labels = Object.fromEntries([...sel.options].map((o) => [o.value, o.textContent]));
+    labels.quasistatic = labels.quasistatic || "quasistatic (ε → 0 limit)";
+    sel.replaceChildren(...node.enum.map((v) => el("option", { value: v, text: labels[v] || v })));
+    const qs = schemaAt("integrator.quasistatic");
+    if (!qs || !qs.properties || this.form.querySelector("#qs-fields")) return;
+    const grid = el("div", { class: "subgrid", id: "qs-fields", "data-show": "quasistatic",
+                             "data-path": "integrator.quasistatic" },
+      el("div", { class: "subhead", text: "quasistatic parameters" }),
+      el("span", { class: "field-error", "data-err-slot": "integrator.quasistatic" }));
+    for (const [key, sub] of Object.entries(qs.properties)) {
+      grid.append(this.genField(`integrator.quasistatic.${key}`, resolve(sub), key,
+                                "quasistatic", "integrator.quasistatic"));
+    }
+    sel.closest(".grid2").after(grid);
+  }
+
+  /** The methods in use: the scene's, the stages' own, and pc2 for the mechanical stages of a
+   *  quasistatic scene. */
+  methodsInUse() {
+    const m = getIn(this.scene, "integrator.method") || "pc2";
+    const out = new Set([m]);
+    if (m === "quasistatic") out.add("pc2");
+    for (const st of this.scene.stages || []) {
+      if (st.integrator && st.integrator.method) out.add(st.integrator.method);
+    }
+    return out;
   }
 
   /** Field titles/ranges from the schema (descriptions become tooltips). */
@@ -199,8 +235,8 @@ export class Builder {
       const v = getIn(s, inp.dataset.path);
       inp.value = inp.dataset.type === "floatlist" ? (v || []).map(fmt).join(", ") : fmt(v);
     }
-    const method = getIn(s, "integrator.method") || "pc2";
-    for (const f of this.form.querySelectorAll("[data-show]")) f.hidden = f.dataset.show !== method;
+    const methods = this.methodsInUse();
+    for (const f of this.form.querySelectorAll("[data-show]")) f.hidden = !methods.has(f.dataset.show);
     const gOn = !!getIn(s, "probes.gstar");
     this.form.querySelector("#f-gstar-on").checked = gOn;
     for (const inp of this.form.querySelectorAll("#gstar-fields input, #gstar-fields select")) {
@@ -274,8 +310,23 @@ export class Builder {
     const div = el("div", { class: "stage", "data-path": base }, head, effBox, summary);
     div.append(el("span", { class: "field-error", "data-err-slot": base }));
 
-    // parameter blocks of listed effects (compress, shear, ...)
+    // the stage's own integration method (empty: the scene's)
     const stageNode = schemaAt(base) || {};
+    const intNode = stageNode.properties && stageNode.properties.integrator
+      ? schemaAt(`${base}.integrator.method`) : null;
+    if (intNode && intNode.enum) {
+      const id = idp();
+      const cur = (st.integrator && st.integrator.method) || "";
+      const select = el("select", { id, "data-path": `${base}.integrator.method`, "data-type": "string",
+                                    "data-null-parent": `${base}.integrator` },
+        el("option", { value: "", text: "the scene's integrator" }),
+        ...intNode.enum.map((v) => el("option", { value: v, text: v })));
+      select.value = cur;
+      if (intNode.description) select.title = intNode.description;
+      div.append(el("div", { class: "field" }, el("label", { for: id, text: "integrator" }), select,
+        el("span", { class: "field-error", "data-err-slot": `${base}.integrator` })));
+    }
+    // parameter blocks of listed effects (compress, shear, ...)
     for (const name of on) {
       if (!stageNode.properties || !stageNode.properties[name]) continue;
       const node = resolve(stageNode.properties[name]);
@@ -388,7 +439,8 @@ export class Builder {
       if (msg) this.placeError(path, msg);
       setIn(this.scene, path, r.value);
     }
-    if (e.type === "change" && (path === "integrator.method" || path === "dim")) this.render();
+    if (e.type === "change" && (path === "integrator.method" || path === "dim" ||
+                                path.endsWith(".integrator.method"))) this.render();
     else this.syncJson();
   }
 

@@ -24,7 +24,7 @@ from ..studies.accuracy import (
 from .common import _fail, claim_out, scene_and_out
 
 OPTIONS = {"tols": "--tols", "dts": "--dts", "ref_tol": "--ref-tol", "epsilons": "--epsilons",
-           "prepare": "--prepare"}
+           "prepare": "--prepare", "epsilon_reference": "--epsilon-reference"}
 
 
 def _numbers(text: str | None, option: str) -> list[float] | None:
@@ -55,7 +55,7 @@ def params_from_args(args) -> StudyParams:
         raise ValueError("--ref-tol: give one value")
     data = {"tols": _numbers(args.tols, "--tols"), "dts": _numbers(args.dts, "--dts"),
             "ref_tol": ref[0], "epsilons": _numbers(args.epsilons, "--epsilons") or None,
-            "prepare": args.prepare}
+            "prepare": args.prepare, "epsilon_reference": args.epsilon_reference}
     try:
         return StudyParams.parse(data)
     except StudyParamsError as exc:
@@ -206,7 +206,12 @@ def register(subparsers) -> None:
                    help="euler step sizes (mechanical time), comma-separated; '' for none")
     a.add_argument("--ref-tol", default=f"{DEFAULT_REF_TOL:g}", help="reference pc2 tolerance")
     a.add_argument("--epsilons", default=None,
-                   help="coarsening rates to compare with the smallest (quasistatic error)")
+                   help="coarsening rates (at least two) compared with the quasistatic limit "
+                        "(a 'quasistatic' row; see --epsilon-reference)")
+    a.add_argument("--epsilon-reference", choices=("quasistatic", "smallest"),
+                   default="quasistatic",
+                   help="compare the --epsilons runs with the quasistatic run (default) or "
+                        "with the run at the smallest epsilon")
     a.add_argument("--prepare", choices=("shared", "each"), default="shared",
                    help="run the preparation stages once (default) or in every run")
     a.add_argument("--quiet", action="store_true")

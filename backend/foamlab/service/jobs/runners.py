@@ -85,7 +85,9 @@ def run_study(task: Task, emit: Emit, should_stop: ShouldStop = None) -> None:
     try:
         rows = accuracy_study(task.scene, p.get("tols", ()), p.get("dts", ()),
                               p.get("ref_tol"), p.get("epsilons"), progress,
-                              prepare=p.get("prepare", "shared"), should_stop=should_stop,
+                              prepare=p.get("prepare", "shared"),
+                              epsilon_reference=p.get("epsilon_reference", "quasistatic"),
+                              should_stop=should_stop,
                               on_row=on_row, run_progress=run_progress)
     except StudyCancelled:
         summary.update(ok=False, stop_reason="cancelled", message="cancelled by request",

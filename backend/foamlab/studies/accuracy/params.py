@@ -5,7 +5,8 @@ Ranges: tolerances (units of <R_in>) in (0, 1); euler steps (mechanical time mu0
 (0, 1000]; coarsening rates epsilon in (0, 1]; values of a list distinct; the reference
 tolerance tighter than every tolerance of the ladder (a reference looser than a compared run
 would measure the reference's error, not the run's); epsilons either absent or at least two
-(each is compared with the smallest). The list lengths are bounded so that one request cannot
+(compared with the quasistatic run, or with the smallest; two at least, for the observed
+order). The list lengths are bounded so that one request cannot
 queue hours of work by accident.
 """
 
@@ -86,9 +87,13 @@ class StudyParams(BaseModel):
                                                             "than every value of tols")
     epsilons: list[Epsilon] | None = Field(None, max_length=MAX_EPSILONS,
                                            description="coarsening rates compared with the "
-                                                       "smallest (quasistatic error); optional")
+                                                       "quasistatic limit; optional")
     prepare: Literal["shared", "each"] = Field("shared", description="run the preparation "
                                                "stages once ('shared') or in every run")
+    epsilon_reference: Literal["quasistatic", "smallest"] = Field(
+        "quasistatic", description="what the epsilon runs are compared with: the quasistatic "
+        "run (the epsilon -> 0 limit, integrator.method 'quasistatic' at the epsilon runs' "
+        "tolerance; a 'quasistatic' row) or the run at the smallest epsilon")
 
     @field_validator("tols", "dts", "epsilons")
     @classmethod

@@ -343,8 +343,35 @@ def _plan(params: StudyParams, eps_tol: float) -> list[tuple]:
     plan = [("pc2", params.ref_tol, None, None, "reference")]
     plan += [("pc2", t, None, None, "tol") for t in params.tols]
     plan += [("euler", None, d, None, "dt") for d in params.dts]
+    if params.epsilons and params.epsilon_reference == "quasistatic":
+        plan.append(("quasistatic", eps_tol, None, None, "epsilon"))
     plan += [("pc2", eps_tol, None, e, "epsilon") for e in sorted(params.epsilons or [])]
     return plan
+
+
+def _gas_stages_quasistatic(base: Scene, tol: float) -> Scene:
+    """``base`` (a study variant) with its gas-exchanging stages integrated quasistatically at
+    volume tolerance ``tol``."""
+    from ...engine.effects import REGISTRY
+    from ...scene.schema import StageIntegrator
+
+    stages = [st.model_copy(update={"integrator": StageIntegrator(method="quasistatic")})
+              if any(REGISTRY[e].exchanges_gas for e in st.effects) else st
+              for st in base.stages]
+    qs = base.integrator.quasistatic.model_copy(update={"tol": float(tol)})
+    integ = base.integrator.model_copy(update={"quasistatic": qs})
+    return load_scene(base.model_copy(update={"stages": stages, "integrator": integ})
+                      .model_dump())
+
+
+def observed_order(errs: list[tuple[float, float]]) -> list[float]:
+    """Slopes of log(error) against log(epsilon) between consecutive epsilons (NaN where an
+    error is zero or not finite): the observed order of the epsilon -> 0 convergence."""
+    out = [math.nan]
+    for (e0, a0), (e1, a1) in zip(errs, errs[1:], strict=False):
+        ok = all(math.isfinite(v) and v > 0 for v in (a0, a1)) and e0 != e1
+        out.append(math.log(a1 / a0) / math.log(e1 / e0) if ok else math.nan)
+    return out
 
 
 def _warm_up(base: Scene) -> None:
@@ -368,9 +395,13 @@ def run_study(scene, params: StudyParams | None = None, *,
     Runs: the reference (``pc2`` at ``ref_tol``, ``role = "reference"``, zero error by
     construction), ``pc2`` at each of ``tols``, ``euler`` at each of ``dts``, and, if
     ``epsilons`` is given, ``pc2`` at ``eps_tol`` (default: the smallest of ``tols`` and the
-    scene's tol) for each epsilon; the epsilon runs are compared with the run at the smallest
-    epsilon (the quasistatic proxy, ``role = "epsilon_reference"``) and show how far the
-    scene's epsilon is from the quasistatic limit. Errors (columns ``err_mean_R``, ``err_N``,
+    scene's tol) for each epsilon; the epsilon runs are compared with the quasistatic run
+    (``params.epsilon_reference = "quasistatic"``, the default: its gas stages with
+    ``integrator.method = "quasistatic"`` at volume tolerance ``eps_tol``, a row with method
+    ``quasistatic`` and ``role = "epsilon_reference"``) or with the run at the smallest
+    epsilon (``"smallest"``), and show how far each epsilon is from the quasistatic limit;
+    the notes of the epsilon rows give the observed order in epsilon of each error, between
+    consecutive epsilons. Errors (columns ``err_mean_R``, ``err_N``,
     ``err_z``) are the largest relative deviations over the common t* grid (module
     docstring); failed runs have NaN errors and a ``note``. ``wall_s`` is the run's wall time
     (the shared preparation excluded). ``progress`` receives ``{"done", "total", "label"}``
@@ -421,19 +452,21 @@ def run_study(scene, params: StudyParams | None = None, *,
     ref = None
     eps_runs: list[tuple[float, dict]] = []
     for k, (method, tol, dt, eps, role) in enumerate(plan):
-        label = (f"{method} tol={tol:g}" if method == "pc2" else f"euler dt={dt:g}")
+        label = (f"{method} tol={tol:g}" if method != "euler" else f"euler dt={dt:g}")
         if eps is not None:
             label += f" epsilon={eps:g}"
         if progress is not None:
             progress({"done": k, "total": total, "label": label})
-        integ = {"method": method, "tol": tol} if method == "pc2" else \
+        integ = {"method": "pc2", "tol": tol} if method != "euler" else \
             {"method": "euler", "dt": dt}
         dense = role == "reference" or (role == "epsilon" and not eps_runs)
         if poll is not None and poll():
             outcome.cancelled = True
             return outcome
-        r = _run(_variant(base, integ, eps), record_states=dense, should_stop=poll,
-                 run_progress=run_progress)
+        variant = _variant(base, integ, eps)
+        if method == "quasistatic":
+            variant = _gas_stages_quasistatic(variant, tol)
+        r = _run(variant, record_states=dense, should_stop=poll, run_progress=run_progress)
         if r["cancelled"]:
             outcome.cancelled = True
             return outcome
@@ -442,21 +475,35 @@ def run_study(scene, params: StudyParams | None = None, *,
                 raise RuntimeError(f"the reference run (pc2 tol={tol:g}) failed: {r['note']}")
             ref = r
         if role == "epsilon":
-            eps_runs.append((eps, r))
+            eps_runs.append((eps, r, method))
             continue
         errs = relative_errors(ref, r, dt_star) if r["ok"] else {}
         add(_row(method, tol, dt, epsilon0, role, r, errs))
     if eps_runs:
         eref = eps_runs[0][1]
-        for j, (eps, r) in enumerate(eps_runs):
+        qs_ref = eps_runs[0][2] == "quasistatic"
+        rows = []
+        for j, (eps, r, method) in enumerate(eps_runs):
             errs = {}
             if r["ok"] and eref["ok"]:
                 errs = relative_errors(eref, r, dt_star)
             role = "epsilon_reference" if j == 0 else "epsilon"
             if not eref["ok"] and j:
                 r = {**r, "note": (r["note"] + "; " if r["note"] else "") +
-                     "the smallest-epsilon run failed"}
-            add(_row("pc2", eps_tol, None, eps, role, r, errs))
+                     ("the quasistatic run failed" if qs_ref else
+                      "the smallest-epsilon run failed")}
+            rows.append(_row(method, eps_tol, None, eps, role, r, errs))
+        # the observed order in epsilon of each measure, between consecutive epsilons
+        # (largest first), in the notes
+        cmp = [row for row in rows if row["role"] == "epsilon"][::-1]
+        for col in ("err_mean_R", "err_N", "err_z"):
+            orders = observed_order([(row["epsilon"], row[col]) for row in cmp])
+            for row, p in zip(cmp, orders, strict=True):
+                if math.isfinite(p):
+                    row["note"] = (row["note"] + "; " if row["note"] else "") + \
+                        f"order in epsilon ({col}) {p:.2f}"
+        for row in rows:
+            add(row)
     if progress is not None:
         progress({"done": total, "total": total, "label": "done"})
     return outcome
@@ -467,6 +514,7 @@ def accuracy_study(scene, tols: Sequence[float] | None = None,
                    epsilons: Sequence[float] | None = None,
                    progress: Callable[[dict], None] | None = None, *,
                    prepare: str = "shared", eps_tol: float | None = None,
+                   epsilon_reference: str = "quasistatic",
                    should_stop: Callable[[], bool] | None = None,
                    on_row: Callable[[int, dict], None] | None = None,
                    run_progress: Callable[[dict], None] | None = None) -> list[dict]:
@@ -475,7 +523,8 @@ def accuracy_study(scene, tols: Sequence[float] | None = None,
     field); a cancelled study raises :class:`StudyCancelled` (the rows finished so far have
     gone to ``on_row``)."""
     given = {"tols": tols, "dts": dts, "ref_tol": ref_tol, "prepare": prepare,
-             "epsilons": list(epsilons) if epsilons else None}
+             "epsilons": list(epsilons) if epsilons else None,
+             "epsilon_reference": epsilon_reference}
     params = StudyParams.parse({k: (list(v) if isinstance(v, tuple) else v)
                                 for k, v in given.items() if v is not None})
     outcome = run_study(scene, params, progress=progress, eps_tol=eps_tol,

@@ -37,7 +37,11 @@ def base_scene() -> dict:
         "physics": {"epsilon": 0.01, "r_min": 0.1, "mu0": 1.0, "sigma0": 1.0,
                     "gas_bulk_ratio": 0.1},
         "integrator": {"method": "pc2", "tol": 1e-5, "dt_initial": 1e-2, "dt_min": 1e-10,
-                       "dt_max": 1e6, "skin": 0.5},
+                       "dt_max": 1e6, "skin": 0.5,
+                       "quasistatic": {"ftol": 1e-8, "tol": 1e-5, "dt_star_initial": 1e-3,
+                                       "dt_star_min": 1e-10, "dt_star_max": 0.1, "jump": 0.2,
+                                       "avalanche_steps": 1000, "dt_star_event": 1e-4,
+                                       "newton_steps": 8, "max_relax_steps": 10000}},
         "stages": [
             {"effects": ["elastic", "compress"],
              "compress": {"phi_start": 0.5, "phi_target": 0.9, "rate": 1.0},
@@ -47,7 +51,8 @@ def base_scene() -> dict:
             {"effects": ["elastic", "shear"], "shear": {"rate": 1e-3},
              "until": {"t": 5.0, "steps": 10}},
             {"effects": ["elastic", "gas_film", "gas_bulk"],
-             "until": {"t_star": 1.0, "n_below": 2, "steps": 15}},
+             "until": {"t_star": 1.0, "n_below": 2, "steps": 15},
+             "integrator": {"method": "quasistatic"}},
         ],
         "probes": {"gstar": {"at_t_star": [0, 0.01], "damping": "contact",
                              "omega": {"min": 1e-3, "max": 1.0, "points": 8},
@@ -72,6 +77,7 @@ def euler_scene() -> dict:
     s = base_scene()
     s["integrator"] = {"method": "euler", "dt": 0.1, "skin": 0.5}
     s["stages"] = s["stages"][2:]
+    del s["stages"][-1]["integrator"]  # euler in the gas stage too
     return s
 
 

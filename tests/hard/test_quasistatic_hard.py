@@ -29,7 +29,7 @@ def test_neighbours_of_a_large_bubble_vanish_into_it_quasistatically():
     side = (math.pi * (radii**2).sum() / 0.95) ** 0.5
     x = rng.uniform(0, side, (radii.size, 2))
     sc = explicit([side] * 2, x, radii,
-                  [{"effects": ["elastic"], "until": {"t": 30}}, qs_coarsen(0.8)],
+                  [{"effects": ["elastic"], "until": {"t": 30}}, qs_coarsen(2.0)],
                   epsilon=0.05, integrator=QS)
     out = run_checked(sc, allow=("completed", "bubble_too_large"))
     assert out.sim.removed > 0

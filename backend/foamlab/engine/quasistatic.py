@@ -196,6 +196,9 @@ class Equilibrium:
         self.newton_total = 0  # Newton iterations taken over the run
         self.reg = 1e-9 * self.f0 / r_in  # 1e-9 sigma0
         self.newton_cap = 0.1 * r_in  # Newton steps are scaled to move no bubble further
+        self._lu = None  # the kept factorisation of the Hessian, and its matrix
+        self._h = None
+        self.factorizations = 0
         self.rounds = 20  # Newton rounds, FIRE in between (then FIRE to the end)
         self.fire_round = 300  # FIRE steps at most between two Newton rounds
 
@@ -207,43 +210,65 @@ class Equilibrium:
         energy = elastic_forces(r, d, s, pl.pi, pl.pj, self.f0, f)
         return _max_norm(f) / self.f0, energy, (r, d, s)
 
+    def _factor(self, x, rad, box, tilt, r, d, s) -> bool:
+        """Factor the Hessian at ``x`` (kept for later equilibrations); False if singular."""
+        n, dim = x.shape
+        pl = self.pairs
+        cap = 4 * dim * dim * pl.n_pairs
+        rows = np.empty(cap, np.int64)
+        cols = np.empty(cap, np.int64)
+        vals = np.empty(cap)
+        c = _hessian_coo(r, d, s, pl.pi, pl.pj, self.f0, rows, cols, vals)
+        h = sp.csc_matrix((vals[:c], (rows[:c], cols[:c])), shape=(n * dim, n * dim))
+        h = (h + sp.identity(n * dim, format="csc") * self.reg).tocsc()
+        return self._set_factor(h)
+
+    def _set_factor(self, h) -> bool:
+        try:
+            self._lu = spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                 options={"SymmetricMode": True})
+        except RuntimeError:  # singular factor
+            self._lu, self._h = None, None
+            return False
+        self._h = h
+        self.factorizations += 1
+        return True
+
     def _newton(self, x, rad, box, tilt) -> tuple[bool, float, float]:
         """Newton iterations on the sparse Hessian (regularised by ``1e-9 sigma0`` for rattlers
         and zero modes), each step scaled to move no bubble more than ``newton_cap`` and
-        halved (up to 6 times) until it lowers the largest force; returns ``(converged,
-        max force / F0, energy)`` with ``x`` at the best iterate."""
+        halved (up to 12 times) until it passes an Armijo test on the energy; returns
+        ``(converged, max force / F0, energy)`` with ``x`` at the best iterate.
+
+        The factorisation is kept and reused by later equilibrations (the Hessian changes
+        little from one step to the next: a chord iteration), and refactored at the current
+        point when the kept one fails to give a descent step or to divide the largest force
+        by 3."""
         n, dim = x.shape
         f = np.zeros_like(x)
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
         x_old = np.empty_like(x)
+        fresh = False
         for _ in range(self.newton_steps):
             if fmax < self.ftol:
                 return True, fmax, energy
-            pl = self.pairs
-            cap = 4 * dim * dim * pl.n_pairs
-            rows = np.empty(cap, np.int64)
-            cols = np.empty(cap, np.int64)
-            vals = np.empty(cap)
-            c = _hessian_coo(r, d, s, pl.pi, pl.pj, self.f0, rows, cols, vals)
-            h = sp.csc_matrix((vals[:c], (rows[:c], cols[:c])), shape=(n * dim, n * dim))
-            h = h + sp.identity(n * dim, format="csc") * self.reg
-            try:
-                lu = spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                               options={"SymmetricMode": True})
-                dx = lu.solve(f.reshape(-1)).reshape(n, dim)
-            except RuntimeError:  # singular factor
-                break
+            if self._lu is None or self._h.shape[0] != n * dim:
+                if not self._factor(x, rad, box, tilt, r, d, s):
+                    break
+                fresh = True
+            dx = self._lu.solve(f.reshape(-1)).reshape(n, dim)
             big = float(np.abs(dx).max()) if dx.size else 0.0
-            if not math.isfinite(big):
-                break
             slope = float(np.vdot(dx, f))  # -dE/dalpha at alpha = 0
-            if not slope > 0.0:
-                break  # not a descent direction (negative curvature): leave it to FIRE
+            if not (math.isfinite(big) and slope > 0.0):
+                if fresh:
+                    break  # not a descent direction (negative curvature): leave it to FIRE
+                self._lu = None  # the kept factor is stale: refactor here
+                continue
             alpha = min(1.0, self.newton_cap / big) if big > 0.0 else 1.0
             x_old[:] = x
             self.newton_total += 1
             e_ok = energy + 1e-13 * abs(energy)
-            for _ in range(12):
+            for _ in range(12 if fresh else 1):
                 x[:] = x_old + alpha * dx
                 fmax_new, energy_new, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 # Armijo on the energy, or (where energy differences are round-off) a lower
@@ -255,9 +280,32 @@ class Equilibrium:
             else:
                 x[:] = x_old
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
-                break
+                if fresh:
+                    break
+                self._lu = None
+                continue
+            if not fresh and not fmax_new < fmax / 3.0:
+                self._lu = None  # slow chord convergence: refactor at the next iteration
             fmax, energy = fmax_new, energy_new
         return fmax < self.ftol, fmax, energy
+
+    def state_dict(self) -> dict:
+        """The kept factorisation's matrix (refactored on load: splu is deterministic)."""
+        if self._lu is None:
+            return {}
+        h = self._h
+        return {"eq_h_data": h.data, "eq_h_indices": h.indices, "eq_h_indptr": h.indptr,
+                "eq_h_shape": np.array(h.shape), "eq_counts": np.array(
+                    [self.factorizations])}
+
+    def load_state_dict(self, d: dict) -> None:
+        self._lu = self._h = None
+        if "eq_h_data" in d:
+            shape = tuple(int(v) for v in d["eq_h_shape"])
+            h = sp.csc_matrix((np.array(d["eq_h_data"]), np.array(d["eq_h_indices"]),
+                               np.array(d["eq_h_indptr"])), shape=shape)
+            self._set_factor(h)
+            self.factorizations = int(d["eq_counts"][0])
 
     def relax(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, FIRE steps, max force / F0, energy)``.
@@ -535,6 +583,7 @@ class Quasistatic(Integrator):
                                     self.eq.total_steps, self.eq.calls, self.eq.newton_total])
         if self.fv_prev is not None:
             d["qs_fv_prev"] = self.fv_prev
+        d.update(self.eq.state_dict())
         return d
 
     def load_state_dict(self, d: dict, state: State) -> None:
@@ -544,11 +593,13 @@ class Quasistatic(Integrator):
         self.events, self.eq.total_steps, self.eq.calls = int(a[3]), int(a[4]), int(a[5])
         self.eq.newton_total = int(a[6])
         self.fv_prev = np.array(d["qs_fv_prev"]) if "qs_fv_prev" in d else None
+        self.eq.load_state_dict(d)
 
     def summary_extra(self) -> dict:
         """The summary's ``integrator.quasistatic``: equilibrations, FIRE steps, steps that
         took a rearrangement, the current largest force (F0)."""
         return {"quasistatic": {"relaxations": self.eq.calls,
                                 "newton_steps": self.eq.newton_total,
+                                "factorizations": self.eq.factorizations,
                                 "fire_steps": self.eq.total_steps,
                                 "events": self.events, "max_force": self.fmax}}

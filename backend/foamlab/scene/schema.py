@@ -169,9 +169,10 @@ class QuasistaticParams(Strict):
     dt_star_event: Float = Field(1e-4, ge=1e-14, le=1.0, description="resolution in t* to "
                                  "which rearrangements are located (t*; 1e-14 to 1)")
     newton_steps: Int = Field(8, ge=0, le=100, description="Newton iterations on the sparse "
-                              "Hessian tried first in each equilibration, while each lowers "
-                              "the largest force; FIRE finishes what they leave (0: FIRE "
-                              "only; 0 to 100)")
+                              "Hessian tried first in each equilibration, while each passes "
+                              "an Armijo test on the energy and lowers "
+                              "the largest force; FIRE finishes what they leave (steps; 0: "
+                              "FIRE only; 0 to 100)")
     max_relax_steps: Int = Field(100_000, ge=10, le=10**8, description="FIRE steps allowed "
                                  "per equilibration; a step whose equilibration needs more is "
                                  "rejected and shrunk (steps; 10 to 1e8)")

@@ -1,0 +1,93 @@
+"""Cost of coarsening per unit t*: explicit pc2 at several epsilon against the quasistatic
+integrator, measured in one process, interleaved (docs/benchmarks.md "Quasistatic").
+
+The paper's protocol (2D, phi 0.9, radii mean 0.006 cv 0.21) is prepared once (compress,
+relax with pc2); every run starts from that state and coarsens over the same t* window. Each
+round runs every method once, in turn; the figure is the median over rounds of wall time /
+t* window. Also printed: steps, rejected steps, and for the quasistatic run the
+equilibrations, Newton and FIRE steps. Run:
+``python benchmarks/bench_quasistatic.py [--n 300] [--window 0.1] [--rounds 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+EPSILONS = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4)
+
+
+def prepared(n: int, phi: float, seed: int):
+    from foamlab.scene.presets import paper_scene
+    from foamlab.studies.accuracy.study import prepare_study_scene
+
+    sc = paper_scene(phi, n=n, seed=seed)
+    sc["probes"] = {}
+    sc["output"] = {"series_dt_star": 0.1, "snapshots": 0}
+    base, _ = prepare_study_scene(sc)
+    return base
+
+
+def variant(base, method: str, epsilon: float, window: float, qs: dict):
+    from foamlab.scene import load_scene
+
+    d = base.model_dump()
+    d["stages"][0]["until"] = {"t_star": window}
+    if method == "quasistatic":
+        d["stages"][0]["integrator"] = {"method": "quasistatic"}
+        d["integrator"]["quasistatic"].update(qs)
+    else:
+        d["physics"]["epsilon"] = epsilon
+    return load_scene(d)
+
+
+def run(scene) -> dict:
+    from foamlab.engine.simulation import Simulation
+
+    sim = Simulation(scene)
+    t0 = time.perf_counter()
+    done = [f for f in sim.frames() if f.kind == "done"][0].data
+    done["bench_wall"] = time.perf_counter() - t0
+    return done
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--n", type=int, default=300)
+    ap.add_argument("--phi", type=float, default=0.9)
+    ap.add_argument("--window", type=float, default=0.1, help="t* coarsened per run")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--epsilons", default=",".join(f"{e:g}" for e in EPSILONS))
+    ap.add_argument("--qs-tol", type=float, default=1e-6)
+    ap.add_argument("--qs-ftol", type=float, default=1e-8)
+    args = ap.parse_args(argv)
+    eps = [float(e) for e in args.epsilons.split(",") if e]
+    base = prepared(args.n, args.phi, 1)
+    qs = {"tol": args.qs_tol, "ftol": args.qs_ftol}
+    methods = [("pc2", e) for e in eps] + [("quasistatic", None)]
+    run(variant(base, "quasistatic", 1e-3, 0.01, qs))  # compile the kernels
+    walls: dict = {m: [] for m in methods}
+    last: dict = {}
+    for _ in range(args.rounds):
+        for m in methods:
+            d = run(variant(base, m[0], m[1] or 1e-3, args.window, qs))
+            walls[m].append(d["bench_wall"] / args.window)
+            last[m] = d
+    print(f"N = {base.n}, phi = {args.phi}, t* window {args.window}, {args.rounds} rounds")
+    print(f"{'method':<12}{'epsilon':>9}{'s per t*':>11}{'steps':>8}{'rejected':>9}  notes")
+    for m in methods:
+        d = last[m]
+        note = ""
+        if m[0] == "quasistatic":
+            q = d["integrator"].get("quasistatic", {})
+            note = (f"equilibrations {q.get('relaxations')}, Newton {q.get('newton_steps')}, "
+                    f"FIRE {q.get('fire_steps')}, events {q.get('events')}")
+        st = d["stages"][-1]
+        print(f"{m[0]:<12}{(m[1] if m[1] else float('nan')):>9.0e}"
+              f"{statistics.median(walls[m]):>11.2f}{st['steps_accepted']:>8}"
+              f"{st['steps_rejected']:>9}  {d['stop_reason']} {note}")
+
+
+if __name__ == "__main__":
+    main()

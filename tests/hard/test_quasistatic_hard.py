@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from .cases import R0, compress_relax, explicit, generated, run_checked
+from .cases import compress_relax, explicit, generated, run_checked
 
 QS = {"method": "pc2", "tol": 1e-6, "quasistatic": {"tol": 1e-5, "ftol": 1e-9}}
 
@@ -18,23 +18,21 @@ def qs_coarsen(t_star):
             "integrator": {"method": "quasistatic"}}
 
 
-@pytest.mark.slow
-def test_neighbours_of_a_large_bubble_vanish_into_it_quasistatically():
-    """A wet-to-dry packing (phi 0.95) with one bubble three times the others: bubbles next to
-    it shrink and are removed (landed on the removal volume, then re-equilibrated); the
-    large bubble grows, and every state is at equilibrium."""
-    rng = np.random.default_rng(7)
-    radii = rng.normal(R0, 0.3 * R0, 80).clip(0.4 * R0)
-    radii[0] = 3 * R0
-    side = (math.pi * (radii**2).sum() / 0.95) ** 0.5
-    x = rng.uniform(0, side, (radii.size, 2))
-    sc = explicit([side] * 2, x, radii,
-                  [{"effects": ["elastic"], "until": {"t": 30}}, qs_coarsen(2.0)],
-                  epsilon=0.05, integrator=QS)
-    out = run_checked(sc, allow=("completed", "bubble_too_large"))
-    assert out.sim.removed > 0
-    big = np.flatnonzero(out.state.ids == 0)
-    assert big.size == 1 and out.state.rad[big[0]] > radii[0]
+def test_small_bubble_vanishes_beside_large_ones_quasistatically():
+    """Big-small-big-small through the periodic box (radii 0.98 and 0.1: a 1:10 ratio), at
+    equal spacing, so at equilibrium by symmetry: the small bubbles shrink beside the big ones
+    (dR/dt diverging as they vanish), are landed on their removal volume, removed, and the
+    gas ends in the big bubbles; the step size does not collapse on the way."""
+    box = [4.0, 4.0]
+    pos = [[0.5, 2.0], [1.5, 2.0], [2.5, 2.0], [3.5, 2.0]]
+    radii = [0.98, 0.1, 0.98, 0.1]
+    sc = explicit(box, pos, radii, [qs_coarsen(20.0)], epsilon=0.05, integrator=QS)
+    sc["physics"]["r_min"] = 0.05
+    out = run_checked(sc)
+    assert out.sim.removed == 2 and out.state.n == 2
+    assert np.allclose(out.state.rad, math.sqrt(0.98**2 + 0.1**2), rtol=1e-12)
+    st = out.summary["stages"][0]
+    assert st["steps_accepted"] < 500, st  # no collapse of the step as dR/dt diverges
     assert out.summary["integrator"]["quasistatic"]["max_force"] <= 1e-9
 
 

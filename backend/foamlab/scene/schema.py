@@ -301,6 +301,12 @@ class GStarProbe(Strict):
         "elastic energy) to force balance before linearising; the run continues unchanged")
     relax_ftol: Float = Field(1e-10, ge=1e-14, description="relaxation ends when the largest "
                               "net force is below relax_ftol * F0 (F0; at least 1e-14)")
+    stability_check: bool = Field(
+        True, description="check that the linearisation point is a stable minimum (smallest "
+        "eigenvalue of the projected Hessian >= 0) and push off saddles along the unstable "
+        "mode; false: force balance only")
+    max_pushes: Int = Field(4, ge=0, le=20, description="at most this many push-offs from a "
+                            "saddle before the spectrum is marked unconverged (0 to 20)")
 
 
 class Probes(Strict):

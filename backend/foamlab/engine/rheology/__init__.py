@@ -35,10 +35,11 @@ from .contacts import LoadBearingContacts, find_contacts, load_bearing_contacts
 from .matrices import DAMPING_MODELS, ResponseMatrices, response_matrices
 from .oscillatory import fit_oscillatory_moduli
 from .solvers import complex_modulus
-from .spectrum import GStarSpectrum, crossing_time, gstar_spectrum
+from .spectrum import G0_ZERO, GStarSpectrum, crossing_time, genuine_crossing_time, gstar_spectrum
 
 __all__ = [
     "DAMPING_MODELS",
+    "G0_ZERO",
     "GStarSpectrum",
     "LoadBearingContacts",
     "ResponseMatrices",
@@ -46,6 +47,7 @@ __all__ = [
     "crossing_time",
     "find_contacts",
     "fit_oscillatory_moduli",
+    "genuine_crossing_time",
     "gstar_spectrum",
     "load_bearing_contacts",
     "response_matrices",

@@ -25,8 +25,10 @@ class GStarSpectrum:
 
     ``omega [k]`` in 1/(mechanical time); ``g_prime``, ``g_double_prime`` [k]; ``g0`` static
     modulus ``G'(omega -> 0)``; ``g_aff = K_gg/V`` affine modulus; ``tau_r`` = 1/omega_x at the
-    lowest-frequency crossing ``G' = G''`` (``None`` if the grid has none); ``n_rattlers``,
-    ``n_contacts`` (among non-rattlers); ``damping``. Moduli in f0/length^(dim-1).
+    genuine crossing ``G' = G''`` (:func:`genuine_crossing_time`; ``None`` if there is none);
+    ``n_rattlers``, ``n_contacts`` (among non-rattlers); ``damping``; ``unjammed``: no rigid
+    backbone (no non-rattler left, or ``|G0| <= G0_ZERO * G_aff``: G = 0 is the answer).
+    Moduli in f0/length^(dim-1).
     """
 
     omega: np.ndarray
@@ -38,6 +40,7 @@ class GStarSpectrum:
     n_rattlers: int
     n_contacts: int
     damping: str
+    unjammed: bool = False
 
     def to_dict(self, t=None, t_star=None, epsilon=None) -> dict:
         """The docs/model.md §6 ``gstar.json`` record (plain floats and lists).
@@ -58,7 +61,40 @@ class GStarSpectrum:
             "tau_r": None if self.tau_r is None else float(self.tau_r),
             "n_rattlers": int(self.n_rattlers),
             "damping": self.damping,
+            "unjammed": bool(self.unjammed),
         }
+
+
+# |G0| at most this fraction of G_aff counts as G0 = 0 (no rigid backbone); also the noise level
+# of G' - G'' below which a sign change is not a crossing.
+G0_ZERO = 1e-8
+
+
+def genuine_crossing_time(omega, g_prime, g_double_prime, g0, g_aff, tol=G0_ZERO):
+    """``tau_r`` of docs/rheology.md's rule, or ``None``: the spectrum is solid-like
+    (``G0 > tol G_aff``), the lowest grid frequency has ``G' > G''`` (the plateau is on the
+    grid), and ``G' - G''`` changes sign from ``+`` to ``-`` between two grid points where
+    ``|G' - G''| > tol G_aff`` and both ``G'`` are positive; the lowest such crossing
+    (:func:`crossing_time` interpolation). Convergence of the relaxation is the caller's part
+    (the probe nulls ``tau_r`` of an unconverged state)."""
+    noise = tol * abs(float(g_aff))
+    if not g0 > noise:
+        return None
+    omega = np.asarray(omega, dtype=np.float64)
+    order = np.argsort(omega)
+    w = omega[order]
+    g1 = np.asarray(g_prime, dtype=np.float64)[order]
+    g2 = np.asarray(g_double_prime, dtype=np.float64)[order]
+    pos = w > 0
+    w, g1, g2 = w[pos], g1[pos], g2[pos]
+    diff = g1 - g2
+    if len(w) < 2 or not diff[0] > noise:
+        return None
+    big = np.flatnonzero(np.abs(diff) > noise)
+    for a, b in zip(big[:-1], big[1:], strict=True):
+        if diff[a] > 0.0 > diff[b] and g1[a] > 0.0 and g1[b] > 0.0:
+            return crossing_time(w[a:b + 1], g1[a:b + 1], g2[a:b + 1])
+    return None
 
 
 def crossing_time(omega, g_prime, g_double_prime):
@@ -118,7 +154,7 @@ def gstar_spectrum(
     Returns a ``GStarSpectrum``. Solves ``(K + i omega B) q = sigma V e_gamma`` via the Schur
     complement ``G* = (A_gg - A_gp A_pp^-1 A_pg)/V``, after removing rattlers and projecting
     out rigid translations; see Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303.
-    An unjammed packing (no non-rattlers) gives ``G* = 0`` exactly.
+    An unjammed packing (no non-rattlers) gives ``G* = 0`` exactly and ``unjammed`` true.
     """
     mats = response_matrices(
         positions, radii, box, f0=f0, damping=damping, tilt=tilt, mu0=mu0, pairs=pairs, rij=rij
@@ -129,14 +165,17 @@ def gstar_spectrum(
         g0 = static_schur(mats) / mats.volume
     g1 = gstar.real.copy()
     g2 = gstar.imag.copy()
+    g_aff = float(mats.kgg / mats.volume)
+    unjammed = len(mats.active) == 0 or abs(float(g0)) <= G0_ZERO * abs(g_aff)
     return GStarSpectrum(
         omega=omega,
         g_prime=g1,
         g_double_prime=g2,
         g0=float(g0),
-        g_aff=float(mats.kgg / mats.volume),
-        tau_r=crossing_time(omega, g1, g2),
+        g_aff=g_aff,
+        tau_r=None if unjammed else genuine_crossing_time(omega, g1, g2, float(g0), g_aff),
         n_rattlers=mats.n_rattlers,
         n_contacts=mats.n_contacts,
         damping=damping,
+        unjammed=bool(unjammed),
     )

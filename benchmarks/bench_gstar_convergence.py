@@ -89,6 +89,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--states", type=Path, default=None,
                     help="cache of the states (pickle): read if it exists, else written")
+    ap.add_argument("--only-states", action="store_true", help="make (and cache) the states")
     args = ap.parse_args(argv)
     cache = {}
     if args.states is not None and args.states.exists():
@@ -109,6 +110,8 @@ def main(argv=None):
                 args.states.write_bytes(pickle.dumps(cache))
         states = cache[key]
         print(f"# phi {phi}: states in {time.perf_counter() - t0:.0f} s", flush=True)
+        if args.only_states:
+            continue
         for target, st, f0 in states:
             cells = []
             for key in ("old", "new"):

@@ -436,6 +436,10 @@ export class Live {
     this.root.dataset.status = r ? r.status : "";
     this.root.dataset.seriesCount = String(r ? r.rows : 0);
     this.root.dataset.gstarCount = String(r ? r.gstar.length : 0);
+    // spectra marked untrusted (not converged, or G0 < 0) and unjammed ones (docs/model.md §4)
+    this.root.dataset.gstarUntrusted = String(r ? r.gstar.filter(
+      (s) => s.converged === false || s.shear_stable === false).length : 0);
+    this.root.dataset.gstarUnjammed = String(r ? r.gstar.filter((s) => s.unjammed).length : 0);
     this.root.dataset.snapshot = this.snap ? String(this.snap.index) : "";
     this.$("live-name").textContent = r ? `${r.name || r.id.slice(0, 8)} · ${r.id.slice(0, 8)}` : "No run open";
     const badge = this.$("live-status");

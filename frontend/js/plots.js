@@ -289,33 +289,65 @@
 
   // ---------------------------------------------------------------------------------------
   // G*(omega)
-  /** spectra: [{t_star, omega, omega_t_star, g_prime, g_double_prime, g0, tau_r}];
-   *  opts.units 'mech' (omega in sigma0/mu0) or 'tstar' (omega in 1/t*). */
+  /** Is a gstar record trusted? Records say so (docs/model.md §4): `converged` false or
+   *  `shear_stable` false mark it; records from before those fields count as trusted. */
+  function gstarTrusted(s) {
+    return s.converged !== false && s.shear_stable !== false;
+  }
+
+  /** spectra: [{t_star, omega, omega_t_star, g_prime, g_double_prime, g0, tau_r, converged,
+   *  shear_stable, unjammed, reason}]; opts.units 'mech' (omega in sigma0/mu0) or 'tstar'
+   *  (omega in 1/t*). An untrusted spectrum (not converged, or G0 < 0) is drawn grey and dotted
+   *  with its reason on hover; an unjammed one (G = 0, nothing to draw on log axes) gets a
+   *  legend entry and a note. */
   function gstar(div, spectra, opts) {
     const o = opts || {};
     const list = spectra || [];
     let units = o.units || "mech";
     if (units === "tstar" && list.some((s) => !s.omega_t_star)) units = "mech";
     const traces = [];
+    const notes = [];
+    const esc = (t) => String(t).replace(/&/g, "&amp;").replace(/</g, "&lt;");
     list.forEach((s, k) => {
-      const color = o.colors ? o.colors[k] : PALETTE[k % PALETTE.length];
+      const trusted = gstarTrusted(s);
+      const color = !trusted ? "#9a9a9a" : o.colors ? o.colors[k] : PALETTE[k % PALETTE.length];
       const x = units === "tstar" ? s.omega_t_star : s.omega;
-      const age = s.label || `t* = ${fmt(s.t_star)}`;
+      let age = s.label || `t* = ${fmt(s.t_star)}`;
+      if (s.unjammed) age += " · unjammed (G = 0)";
+      else if (!trusted) age += s.converged === false ? " · not converged" : " · G0 < 0";
+      const why = s.reason ? `<br>${esc(s.reason)}` : "";
+      const meta = { converged: s.converged !== false, trusted, unjammed: !!s.unjammed,
+                     reason: s.reason || null };
       const clean = (arr) => arr.map((v) => (v > 0 ? v : null));
+      const faint = trusted ? 1 : 0.7;
       traces.push({ type: "scatter", mode: "lines+markers", x, y: clean(s.g_prime),
-                    name: age, legendgroup: String(k),
-                    line: { color, width: 2 }, marker: { size: 4 },
-                    hovertemplate: "ω = %{x:.3g}<br>G′ = %{y:.3g}<extra>" + age + "</extra>" });
+                    name: age, legendgroup: String(k), meta, opacity: faint,
+                    line: { color, width: trusted ? 2 : 1.5, dash: trusted ? "solid" : "dot" },
+                    marker: { size: 4 },
+                    hovertemplate: "ω = %{x:.3g}<br>G′ = %{y:.3g}" + why + "<extra>" + age +
+                                   "</extra>" });
       traces.push({ type: "scatter", mode: "lines+markers", x, y: clean(s.g_double_prime),
-                    name: `G″ · ${age}`, legendgroup: String(k), showlegend: false,
-                    line: { color, width: 1.6, dash: "dash" }, marker: { size: 4, symbol: "x" },
-                    hovertemplate: "ω = %{x:.3g}<br>G″ = %{y:.3g}<extra>" + age + "</extra>" });
+                    name: `G″ · ${age}`, legendgroup: String(k), showlegend: false, meta,
+                    opacity: faint,
+                    line: { color, width: trusted ? 1.6 : 1.2, dash: trusted ? "dash" : "dashdot" },
+                    marker: { size: 4, symbol: "x" },
+                    hovertemplate: "ω = %{x:.3g}<br>G″ = %{y:.3g}" + why + "<extra>" + age +
+                                   "</extra>" });
+      if (s.unjammed) notes.push(`t* = ${fmt(s.t_star)}: unjammed, G = 0`);
+      else if (!trusted) notes.push(`t* = ${fmt(s.t_star)}: ${s.converged === false ? "not converged" : "G0 < 0"} (grey)`);
     });
     const xTitle = units === "tstar" ? "ω (1/t* units: ω/ε)" : "ω (σ<sub>0</sub>/μ<sub>0</sub>)";
+    const annotations = list.length ? [] : emptyNote("no G* spectrum yet (probes.gstar)");
+    if (notes.length) {
+      annotations.push({ text: notes.map(esc).join("<br>"), xref: "paper", yref: "paper",
+                         x: 0.99, y: 0.01, xanchor: "right", yanchor: "bottom",
+                         showarrow: false, align: "right", font: { size: 10, color: "#666" } });
+    }
     const lay = baseLayout(xTitle, "G′, G″ (σ<sub>0</sub>/box length)", {
       xaxis: { type: "log" }, yaxis: { type: "log" },
-      annotations: list.length ? [] : emptyNote("no G* spectrum yet (probes.gstar)"),
-      legend: { x: 0.01, xanchor: "left", y: 0.99, title: { text: "solid G′, dashed G″" } },
+      annotations,
+      legend: { x: 0.01, xanchor: "left", y: 0.99,
+                title: { text: "solid G′, dashed G″; grey dotted: not trusted" } },
       showlegend: list.length > 0, uirevision: `${o.uirevision || "g"}-${units}`,
     });
     return draw(div, traces, lay);
@@ -366,6 +398,6 @@
              ids: d.ids ? dec(d.ids, Int32Array) : null, encoding: "decoded" };
   }
 
-  window.FoamPlots = { bubbles, series, pdf, gstar, accuracy, decodeSnapshot, fmt,
+  window.FoamPlots = { bubbles, series, pdf, gstar, gstarTrusted, accuracy, decodeSnapshot, fmt,
                        SERIES, XMODES, PALETTE, seriesXY };
 })();

@@ -49,14 +49,15 @@ def _max_norm(f):
 
 
 def fire_relax(x, rad, box, f0, *, ftol=1e-10, dt=0.1, dt_max=1.0, max_steps=200_000,
-               skin=None, tilt=0.0, stall_steps=None):
+               skin=None, tilt=0.0, stall_steps=None, stall_below=math.inf):
     """Relax positions ``x`` in place until the largest net force is below ``ftol * f0``.
 
     Returns ``(steps, max_force / f0, energy)``. Forces are the Durian elastic forces
     (docs/model.md §1); time units are those of unit mass and drag-free motion (FIRE's own).
     ``stall_steps``: also stop when the smallest largest-force seen has not halved within that
-    many steps (FIRE has stalled; :mod:`foamlab.engine.relax` then takes Newton steps);
-    ``None`` (default) runs to ``ftol`` or ``max_steps``.
+    many steps while the largest force is below ``stall_below * f0`` (FIRE has stalled close
+    to a minimum; :mod:`foamlab.engine.relax` then takes Newton steps); ``None`` (default) runs
+    to ``ftol`` or ``max_steps``.
     """
     rad = np.asarray(rad, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
@@ -77,7 +78,7 @@ def fire_relax(x, rad, box, f0, *, ftol=1e-10, dt=0.1, dt_max=1.0, max_steps=200
         if stall_steps is not None:
             if fmax < 0.5 * best:
                 best, best_step = fmax, step
-            elif step - best_step >= stall_steps:
+            elif step - best_step >= stall_steps and fmax < stall_below:
                 return step, fmax, energy
         if _fire_mix(v, f, alpha) > 0.0:
             n_pos += 1

@@ -7,10 +7,11 @@ Hessian that is positive semi-definite on the non-rattler subspace orthogonal to
 translations. :func:`relax_to_minimum` gets there in three steps:
 
 1. **FIRE** (:func:`foamlab.engine.minimize.fire_relax`) until the largest net force is below
-   ``ftol * F0``, or until it stalls (its best largest force has not halved in
-   ``stall_steps`` steps).
-2. **Newton** (damped, Levenberg–Marquardt) on the sparse Hessian of all bubbles at the current
-   contact network, ``(H + mu I) dx = F``, with a backtracking line search on the energy; the
+   ``ftol * F0``, or until it stalls close to a minimum (below ``newton_below`` F0, its best
+   largest force has not halved in ``stall_steps`` steps).
+2. **Newton** (damped, Levenberg–Marquardt, with a trust radius) on the sparse Hessian of
+   all bubbles at the current contact network, ``(H + mu I) dx = F``, with a backtracking
+   line search on the energy (a round that does not lower the largest force is undone); the
    pair list is re-checked at every trial point, so contacts that open or close are handled,
    and the Hessian is re-assembled from the new contacts at the next step.
 3. **Stability**: the smallest eigenvalue ``lambda_min`` of the Hessian of the bubbles that
@@ -153,16 +154,22 @@ def _pair_hessian(n, dim, i, j, r, d, s, f0):
 
 def newton_relax(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=60, energy=None):
     """Damped Newton steps (module doc, step 2) on ``x`` in place until the largest force is
-    below ``ftol * f0``; returns ``(steps, max_force / f0, energy)``. Stops early when no
-    step lowers the energy (or, at round-off level, the largest force)."""
+    below ``ftol * f0``; returns ``(steps, max_force / f0, energy)``.
+
+    Each step solves ``(H + mu k I) dx = F`` (``mu`` grows tenfold while the step is not a
+    descent direction), caps the largest bubble displacement at a trust radius (from
+    ``0.01 <R>``: doubled after a full step, quartered after a failed line search) and
+    backtracks on the energy (Armijo; at round-off level a lower largest force is accepted).
+    Stops early when no step is accepted."""
     ev = energy if energy is not None else _Energy(rad, box, f0, tilt)
-    x_work = x
-    e, f, fmax = ev(x_work)
-    kbar = float(f0) / (2.0 * float(np.mean(rad)))
-    mu = 1e-8
+    e, f, fmax = ev(x)
+    mean_r = float(np.mean(rad))
+    kbar = float(f0) / (2.0 * mean_r)
+    trust = 0.01 * mean_r
+    mu = 1e-10
     steps = 0
     while steps < max_steps and fmax >= ftol:
-        h = ev.hessian(x_work)
+        h = ev.hessian(x)
         eye = sp.identity(h.shape[0], format="csc")
         fr = f.ravel()
         accepted = False
@@ -175,21 +182,35 @@ def newton_relax(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=60, energy=
             if dx is None or not np.all(np.isfinite(dx)) or fr @ dx <= 0.0:
                 mu *= 10.0
                 continue
+            dx = dx.reshape(x.shape)
+            big = float(np.sqrt((dx**2).sum(axis=1)).max())
+            capped = big > trust
+            if capped:
+                dx *= trust / big
+            slope = float(fr @ dx.ravel())
             t = 1.0
-            for _ in range(12):
-                trial = x_work + t * dx.reshape(x_work.shape)
+            for _ in range(8):
+                trial = x + t * dx
                 e1, f1, fmax1 = ev(trial)
-                if (e1 <= e - 1e-4 * t * (fr @ dx)
+                if (e1 <= e - 1e-4 * t * slope
                         or (e1 <= e + 1e-12 * abs(e) and fmax1 < fmax)):
                     accepted = True
                     break
                 t *= 0.5
-            if not accepted:
-                mu *= 10.0
+            if accepted:
+                if t == 1.0:
+                    trust = max(trust, 2.0 * min(big, trust))
+                else:
+                    trust *= 0.5
+            else:
+                trust *= 0.25
+                if trust < 1e-12 * mean_r:
+                    mu *= 10.0
+                    trust = 1e-3 * mean_r
         steps += 1
         if not accepted:
             break
-        x_work[:] = trial
+        x[:] = trial
         e, f, fmax = e1, f1, fmax1
         mu = max(mu * 0.1, 1e-12)
     return steps, float(fmax), float(e)
@@ -315,15 +336,19 @@ def _push(x, ev: _Energy, stab: Stability, amplitude):
 
 
 def relax_to_minimum(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=200_000,
-                     stall_steps=10_000, newton_steps=60, check_stability=True, max_pushes=4,
-                     eig_tol=EIG_TOL) -> RelaxReport:
+                     stall_steps=10_000, newton_below=1e-5, newton_steps=60,
+                     check_stability=True, max_pushes=4, eig_tol=EIG_TOL) -> RelaxReport:
     """Relax ``x`` [n, dim] in place to a local energy minimum at frozen radii ``rad`` and fixed
     box/tilt (module doc); returns a :class:`RelaxReport`.
 
     ``ftol`` force target (F0); ``max_steps`` FIRE steps in all; ``stall_steps`` FIRE's stall
-    window; ``newton_steps`` Newton steps per round; ``check_stability`` computes the projected
-    Hessian's smallest eigenvalue and pushes off saddles (at most ``max_pushes`` times);
-    ``eig_tol``: saddle when ``lambda_min < -eig_tol k``.
+    window, counted once the largest force is below ``newton_below`` F0 (far from a minimum
+    FIRE keeps going: Newton steps there are small and many); ``newton_steps`` Newton steps
+    per round (kept only if it lowers the largest force); ``check_stability`` computes the
+    projected Hessian's smallest eigenvalue and pushes off saddles (at most ``max_pushes``
+    times);
+    ``eig_tol``: saddle when ``lambda_min < -eig_tol k``. With ``max_steps=0`` and
+    ``newton_steps=0`` nothing moves: the report describes ``x`` as given.
     """
     rad = np.asarray(rad, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
@@ -333,17 +358,25 @@ def relax_to_minimum(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=200_000
     amplitude = 1e-3 * float(rad.mean())
     fmax, energy = math.inf, 0.0
     while True:
-        for _ in range(3):  # FIRE (until stalled) then Newton; again if Newton gets stuck
+        for rnd in range(2):  # FIRE until stalled, Newton; then FIRE to the budget, Newton
             budget = max_steps - fire_total
             if budget > 0:
-                s, fmax, energy = fire_relax(x, rad, box, f0, ftol=ftol, tilt=tilt,
-                                             max_steps=budget, stall_steps=stall_steps)
+                s, fmax, energy = fire_relax(
+                    x, rad, box, f0, ftol=ftol, tilt=tilt, max_steps=budget,
+                    stall_steps=stall_steps if rnd == 0 else None, stall_below=newton_below)
                 fire_total += s
-            if fmax < ftol:
+            if fmax < ftol or newton_steps <= 0:
+                if fmax >= ftol and budget > 0 and rnd == 0:
+                    continue
                 break
-            s, fmax, energy = newton_relax(x, rad, box, f0, ftol=ftol, tilt=tilt,
-                                           max_steps=newton_steps, energy=ev)
+            before = x.copy()
+            s, fmax_n, energy_n = newton_relax(x, rad, box, f0, ftol=ftol, tilt=tilt,
+                                               max_steps=newton_steps, energy=ev)
             newton_total += s
+            if fmax_n < fmax:
+                fmax, energy = fmax_n, energy_n
+            else:  # Newton did not help here: back to where FIRE left it
+                x[:] = before
             if fmax < ftol or budget <= 0:
                 break
         if not check_stability:
@@ -357,6 +390,7 @@ def relax_to_minimum(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=200_000
         _push(x, ev, stab, amplitude)
         pushes += 1
         amplitude *= 3.0
+    energy, _, fmax = ev(x)  # of the positions returned, whichever step left them
     forces_ok = fmax < ftol
     unjammed = stab is not None and stab.n_active == 0
     lam = None if stab is None else stab.min_eigenvalue

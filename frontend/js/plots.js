@@ -307,7 +307,8 @@
     if (units === "tstar" && list.some((s) => !s.omega_t_star)) units = "mech";
     const traces = [];
     const notes = [];
-    const esc = (t) => String(t).replace(/&/g, "&amp;").replace(/</g, "&lt;");
+    // (no "<" right before "/" in this file: `foamlab report` inlines it in a <script>)
+    const esc = (t) => String(t).split("&").join("&amp;").split("<").join("&lt;");
     list.forEach((s, k) => {
       const trusted = gstarTrusted(s);
       const color = !trusted ? "#9a9a9a" : o.colors ? o.colors[k] : PALETTE[k % PALETTE.length];

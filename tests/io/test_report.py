@@ -103,3 +103,42 @@ def test_report_renders_without_console_errors(report):
         pg.select_option("#snap-pick", index=0)
         pg.wait_for_timeout(200)
     assert errors == []
+
+
+@pytest.fixture(scope="module")
+def unrelaxed_run(tmp_path_factory):
+    """A run whose G* probes linearise about unrelaxed states: every spectrum is marked."""
+    scene = get_preset("quick")
+    scene.update(n=120, name="unrelaxed report")
+    scene["stages"][2]["until"]["n_below"] = 80
+    scene["probes"]["gstar"].update(relax=False, at_t_star=[1])
+    scene["probes"]["gstar"]["omega"]["points"] = 10
+    d = tmp_path_factory.mktemp("report_unrelaxed")
+    (d / "scene.json").write_text(json.dumps(scene))
+    out = d / "run"
+    res = subprocess.run([FOAMLAB, "run", str(d / "scene.json"), "--out", str(out), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert main(["report", str(out), "--quiet"]) == 0
+    return out / "report.html"
+
+
+def test_report_marks_unconverged_spectra(unrelaxed_run):
+    page = unrelaxed_run.read_text()
+    (g,) = embedded(page)["gstar"]
+    assert g["converged"] is False and g["tau_r"] is None and "largest force" in g["reason"]
+    assert "1 taken, 1 not trusted" in page
+
+
+@pytest.mark.browser
+@pytest.mark.timeout(120)
+def test_report_draws_unconverged_spectra_grey_with_the_reason(unrelaxed_run):
+    errors = []
+    with offline_page(unrelaxed_run, errors) as pg:
+        traces = pg.evaluate("""document.getElementById('plot-gstar').data.map(t => (
+            {color: t.line.color, dash: t.line.dash, hover: t.hovertemplate, name: t.name}))""")
+        assert len(traces) == 2
+        assert all(t["color"] == "#9a9a9a" and t["dash"] in ("dot", "dashdot") for t in traces)
+        assert all("largest force" in t["hover"] for t in traces)
+        assert "not converged" in traces[0]["name"]
+    assert errors == []

@@ -113,6 +113,13 @@ def summary_rows(data: dict) -> list[tuple[str, str]]:
                        + (f", dt {_fmt(integ.get('dt'))}" if integ.get("dt") else "")),
         ("stages", html.escape(stages) or "none"),
     ]
+    spectra = data.get("gstar") or []
+    if spectra:
+        untrusted = sum(1 for g in spectra
+                        if g.get("converged") is False or g.get("shear_stable") is False)
+        unjammed = sum(1 for g in spectra if g.get("unjammed"))
+        rows.append(("G* spectra", f"{len(spectra)} taken, {untrusted} not trusted "
+                     f"(not converged or G0 < 0: grey, dotted), {unjammed} unjammed (G = 0)"))
     if sm:
         rows += [
             ("result", f"{_fmt(sm.get('stop_reason'))}"
@@ -150,7 +157,8 @@ BODY = """<table aria-label="run summary"><tbody>{rows}</tbody></table>
 <figure><div id="plot-pdf" class="plotdiv"></div>
 <figcaption>Radius PDF of R/⟨R⟩</figcaption></figure>
 <figure><div id="plot-gstar" class="plotdiv"></div>
-<figcaption>G′(ω) (solid), G″(ω) (dashed) per age</figcaption></figure>
+<figcaption>G′(ω) (solid), G″(ω) (dashed) per age; grey dotted: not converged or G0 &lt; 0
+(the reason on hover)</figcaption></figure>
 </div>"""
 
 SCRIPT = """  const pick = $("snap-pick");

@@ -241,7 +241,10 @@ class Client:
             return {key: z[key] for key in z.files}
 
     def gstar(self, job_id: str) -> list[dict]:
-        """G*(omega) spectra; list values become numpy arrays."""
+        """G*(omega) spectra (docs/model.md §4 records); list values become numpy arrays, the
+        rest is as recorded: ``converged``, ``max_force``, ``min_eigenvalue``, ``stable``,
+        ``fire_steps``, ``newton_steps``, ``pushes``, ``unjammed``, ``shear_stable`` and
+        ``reason`` say whether a spectrum can be trusted (``tau_r`` is None when not)."""
         out = []
         for s in self._json("GET", f"/api/jobs/{job_id}/gstar"):
             out.append({k: np.array(v, dtype=float) if isinstance(v, list) else v

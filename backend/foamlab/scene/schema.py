@@ -297,8 +297,9 @@ class GStarProbe(Strict):
     omega: OmegaGrid = Field(OmegaGrid(), description="the frequency grid "
                              "(1/mechanical time)")
     relax: bool = Field(
-        True, description="relax a copy of the sampled state at frozen radii (FIRE on the "
-        "elastic energy) to force balance before linearising; the run continues unchanged")
+        True, description="relax a copy of the sampled state at frozen radii to a stable "
+        "energy minimum (FIRE, Newton where FIRE stalls, saddle push-off) before linearising; "
+        "the run continues unchanged")
     relax_ftol: Float = Field(1e-10, ge=1e-14, description="relaxation ends when the largest "
                               "net force is below relax_ftol * F0 (F0; at least 1e-14)")
     stability_check: bool = Field(

@@ -307,7 +307,8 @@ class GStarProbe(Strict):
         "eigenvalue of the projected Hessian >= 0) and push off saddles along the unstable "
         "mode; false: force balance only")
     max_pushes: Int = Field(4, ge=0, le=20, description="at most this many push-offs from a "
-                            "saddle before the spectrum is marked unconverged (0 to 20)")
+                            "saddle before the spectrum is marked unconverged (number of "
+                            "pushes, 0 to 20)")
 
 
 class Probes(Strict):

@@ -49,6 +49,8 @@ from .neighbors import PairList
 # Saddle threshold on lambda_min / k (a stable minimum relaxed to 1e-10 F0 has eigenvalues
 # within ~1e-10 k of its exact Hessian's; floppy modes then read ~1e-13).
 EIG_TOL = 1e-8
+# Newton gives up after this many steps without halving the largest force.
+_NEWTON_PATIENCE = 8
 # Largest system (dofs) whose projected Hessian is diagonalised densely.
 _DENSE_MAX = 400
 
@@ -160,14 +162,16 @@ def newton_relax(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=60, energy=
     descent direction), caps the largest bubble displacement at a trust radius (from
     ``0.01 <R>``: doubled after a full step, quartered after a failed line search) and
     backtracks on the energy (Armijo; at round-off level a lower largest force is accepted).
-    Stops early when no step is accepted."""
+    Stops early when no step is accepted, or when 8 steps in a row have not halved the
+    largest force (the state is not in Newton's basin yet)."""
     ev = energy if energy is not None else _Energy(rad, box, f0, tilt)
     e, f, fmax = ev(x)
     mean_r = float(np.mean(rad))
     kbar = float(f0) / (2.0 * mean_r)
     trust = 0.01 * mean_r
     mu = 1e-10
-    steps = 0
+    steps = since = 0
+    best = fmax
     while steps < max_steps and fmax >= ftol:
         h = ev.hessian(x)
         eye = sp.identity(h.shape[0], format="csc")
@@ -213,6 +217,12 @@ def newton_relax(x, rad, box, f0, *, ftol=1e-10, tilt=0.0, max_steps=60, energy=
         x[:] = trial
         e, f, fmax = e1, f1, fmax1
         mu = max(mu * 0.1, 1e-12)
+        if fmax < 0.5 * best:
+            best, since = fmax, 0
+        else:
+            since += 1
+            if since >= _NEWTON_PATIENCE:  # not in Newton's basin: leave it to FIRE
+                break
     return steps, float(fmax), float(e)
 
 

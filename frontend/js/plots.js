@@ -316,7 +316,8 @@
       let age = s.label || `t* = ${fmt(s.t_star)}`;
       if (s.unjammed) age += " · unjammed (G = 0)";
       else if (!trusted) age += s.converged === false ? " · not converged" : " · G0 < 0";
-      const why = s.reason ? `<br>${esc(s.reason)}` : "";
+      // the reason on hover, one clause a line (hover boxes do not wrap)
+      const why = s.reason ? `<br>${s.reason.split("; ").map(esc).join("<br>")}` : "";
       const meta = { converged: s.converged !== false, trusted, unjammed: !!s.unjammed,
                      reason: s.reason || null };
       const clean = (arr) => arr.map((v) => (v > 0 ? v : null));

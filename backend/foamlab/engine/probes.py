@@ -68,8 +68,8 @@ def record_flags(rep, spec) -> dict:
     reasons = [] if rep.reason is None else [rep.reason]
     shear_stable = unjammed or spec.g0 >= -1e-8 * abs(spec.g_aff)
     if not shear_stable:
-        reasons.append(f"G0 = {spec.g0:.3g} < 0: a minimum at fixed strain that is unstable "
-                       "to shear (its relaxed energy is concave in the strain)")
+        reasons.append(f"G0 = {spec.g0:.3g} < 0: unstable to shear (relaxed energy concave "
+                       "in the strain)")
     out = {
         "converged": converged,
         "max_force": float(rep.max_force),

@@ -48,6 +48,7 @@ def test_unconverged_spectrum_is_grey_dotted_with_its_reason(page, lab):
     page.wait_for_timeout(200)
     assert "largest force" in page.evaluate(
         "document.querySelector('#plot-gstar .hoverlayer').textContent")
+    page.locator("#plot-gstar").scroll_into_view_if_needed()
     shot(page, "gstar-unconverged")
     assert page.console.errors == []
 

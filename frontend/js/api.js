@@ -70,11 +70,16 @@ export function downloadText(name, text, type) {
 
 /** G* spectra as a long CSV: one row per (spectrum, omega). */
 export function gstarCsv(spectra) {
-  const lines = ["t,t_star,omega,omega_t_star,g_prime,g_double_prime,g0,g_aff,tau_r,damping"];
+  const lines = ["t,t_star,omega,omega_t_star,g_prime,g_double_prime,g0,g_aff,tau_r,damping," +
+                 "converged,unjammed,max_force,min_eigenvalue,reason"];
+  const text = (v) => (v === null || v === undefined) ? "" :
+    /[",\r\n]/.test(String(v)) ? `"${String(v).replaceAll('"', '""')}"` : String(v);
   for (const s of spectra) {
     s.omega.forEach((w, i) => {
       lines.push([s.t, s.t_star, w, s.omega_t_star ? s.omega_t_star[i] : "", s.g_prime[i],
-                  s.g_double_prime[i], s.g0, s.g_aff, s.tau_r ?? "", s.damping].join(","));
+                  s.g_double_prime[i], s.g0, s.g_aff, s.tau_r ?? "", s.damping,
+                  text(s.converged), text(s.unjammed), text(s.max_force),
+                  text(s.min_eigenvalue), text(s.reason)].join(","));
     });
   }
   return lines.join("\n") + "\n";

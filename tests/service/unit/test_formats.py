@@ -74,3 +74,20 @@ def test_client_snapshot_asks_the_lab_with_the_same_index(client, done):
         assert len(snap["radii"]) == 27 and int(snap["index"]) == 3
         assert np.asarray(lab.snapshot(done, 0)["radii"]).shape == (30,)
     assert asked == [f"/api/jobs/{done}/snapshots/-1", f"/api/jobs/{done}/snapshots/0"]
+
+
+def test_gstar_csv_carries_the_trust_fields_of_each_spectrum():
+    from foamlab.service.api.routes.jobs import gstar_csv
+
+    spec = {"index": 0, "t": 1.0, "t_star": 1.0, "omega": [0.1, 1.0], "g_prime": [1.0, 2.0],
+            "g_double_prime": [0.5, 0.4], "g0": 0.9, "g_aff": 3.0, "tau_r": None,
+            "converged": False, "unjammed": False, "shear_stable": True, "max_force": 5.7e-9,
+            "min_eigenvalue": None, "fire_steps": 200000, "newton_steps": 0, "pushes": 0,
+            "reason": 'not converged: largest force 5.7e-09 F0, above "relax_ftol"'}
+    rows = list(csv.DictReader(io.StringIO(gstar_csv([spec]))))
+    assert len(rows) == 2
+    for row in rows:
+        assert row["converged"] == "false" and row["unjammed"] == "false"
+        assert float(row["max_force"]) == 5.7e-9 and row["min_eigenvalue"] == "nan"
+        assert row["fire_steps"] == "200000" and row["reason"] == spec["reason"]
+        assert row["tau_r"] == "nan"

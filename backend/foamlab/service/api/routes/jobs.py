@@ -179,14 +179,25 @@ def job_snapshot(job: JobDep, store: StoreDep,
 
 
 GSTAR_CSV_COLUMNS = ("index", "t", "t_star", "t_star_target", "omega", "omega_t_star", "g_prime",
-                     "g_double_prime", "g0", "g_aff", "tau_r", "n_rattlers", "damping")
+                     "g_double_prime", "g0", "g_aff", "tau_r", "n_rattlers", "damping",
+                     "converged", "unjammed", "shear_stable", "max_force", "min_eigenvalue",
+                     "fire_steps", "newton_steps", "pushes", "reason")
+
+
+def _csv_text(v: str) -> str:
+    """A text cell: quoted when it holds a comma, a quote or a line break (RFC 4180)."""
+    if any(ch in v for ch in ',"\r\n'):
+        return '"' + v.replace('"', '""') + '"'
+    return v
 
 
 def gstar_csv(spectra: list[dict]) -> str:
     """Spectra as one long table: a row per (spectrum, frequency); the per-spectrum values
     (``index``, ``t``, ``t_star``, ``g0``, ``g_aff``, ``tau_r``, ``n_rattlers``,
-    ``damping``) repeat on each of its rows; ``nan`` where a value is absent (no crossing:
-    ``tau_r``; no epsilon: ``omega_t_star``), as in ``series.csv``."""
+    ``damping`` and the trust fields ``converged`` … ``reason``) repeat on each of its rows;
+    ``nan`` where a value is absent (no crossing: ``tau_r``; no epsilon: ``omega_t_star``;
+    no stability check: ``min_eigenvalue``), as in ``series.csv``; booleans as ``true`` /
+    ``false``; ``reason`` quoted."""
     out = io.StringIO()
     out.write(",".join(GSTAR_CSV_COLUMNS) + "\r\n")
     for i, s in enumerate(spectra):
@@ -197,7 +208,8 @@ def gstar_csv(spectra: list[dict]) -> str:
                 v = i if c == "index" and s.get("index") is None else s.get(c)
                 if isinstance(v, list):
                     v = v[j] if j < len(v) else None
-                cells.append("nan" if v is None else v if isinstance(v, str)
+                cells.append("nan" if v is None else _csv_text(v) if isinstance(v, str)
+                             else ("true" if v else "false") if isinstance(v, bool)
                              else format_value(v))
             out.write(",".join(cells) + "\r\n")
     return out.getvalue()

@@ -357,10 +357,18 @@ class GStarProbe(Strict):
     omega: OmegaGrid = Field(OmegaGrid(), description="the frequency grid "
                              "(1/mechanical time)")
     relax: bool = Field(
-        True, description="relax a copy of the sampled state at frozen radii (FIRE on the "
-        "elastic energy) to force balance before linearising; the run continues unchanged")
+        True, description="relax a copy of the sampled state at frozen radii to a stable "
+        "energy minimum (FIRE, Newton where FIRE stalls, saddle push-off) before linearising; "
+        "the run continues unchanged")
     relax_ftol: Float = Field(1e-10, ge=1e-14, description="relaxation ends when the largest "
                               "net force is below relax_ftol * F0 (F0; at least 1e-14)")
+    stability_check: bool = Field(
+        True, description="check that the linearisation point is a stable minimum (smallest "
+        "eigenvalue of the projected Hessian >= 0) and push off saddles along the unstable "
+        "mode; false: force balance only")
+    max_pushes: Int = Field(4, ge=0, le=20, description="at most this many push-offs from a "
+                            "saddle before the spectrum is marked unconverged (number of "
+                            "pushes, 0 to 20)")
 
 
 class Probes(Strict):

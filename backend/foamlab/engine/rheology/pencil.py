@@ -10,10 +10,13 @@ strain columns ``[m]``. Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.1
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from .direct import SymmetricPencil, symmetric_backend
 from .matrices import ResponseMatrices
 
 
@@ -29,17 +32,51 @@ def reduced_blocks(mats: ResponseMatrices, remove_translation: bool):
     return kpp, mats.kpg[idx], bpp, mats.bpg[idx]
 
 
-def static_schur(mats: ResponseMatrices) -> float:
-    """``(K_gg - K_gp K_pp^+ K_pg)`` with translations fixed; the finite limit if singular."""
+#: ``V G0`` found as a by-product of the real Krylov solver's ``sigma = 0`` pole, by ``id`` of
+#: the matrices object (the entry is dropped when that object is collected).
+STATIC_CACHE: dict[int, float] = {}
+
+
+def remember_static(mats: ResponseMatrices, value: float) -> None:
+    """Record ``V G0`` of ``mats`` for :func:`static_schur` (module doc)."""
+    key = id(mats)
+    if key not in STATIC_CACHE:
+        STATIC_CACHE[key] = float(value)
+        weakref.finalize(mats, STATIC_CACHE.pop, key, None)
+
+
+def static_schur(mats: ResponseMatrices, backend: str | None = None) -> float:
+    """``(K_gg - K_gp K_pp^+ K_pg)`` with translations fixed; the finite limit if singular.
+
+    Reuses the value found by the real Krylov solver's ``sigma = 0`` pole for the same
+    matrices object (:data:`STATIC_CACHE`); otherwise factors ``K_pp`` with the
+    symmetric backend (:mod:`.direct`: PARDISO's LDL^T where available, else SuperLU), and
+    solves a singular system (floppy modes) by the minimum-norm solution.
+    """
     if mats.n_dofs == 0:
         return mats.kgg
-    kpp, kpg, _, _ = reduced_blocks(mats, remove_translation=True)
+    cached = STATIC_CACHE.get(id(mats))
+    if cached is not None:
+        return cached
+    kpp, kpg, bpp, _ = reduced_blocks(mats, remove_translation=True)
     if kpp.shape[0] == 0:
         return mats.kgg
     rhs_norm = np.linalg.norm(kpg)
     if rhs_norm == 0.0:
         return mats.kgg
     x = None
+    if symmetric_backend(backend) == "pardiso":
+        pencil = SymmetricPencil(kpp, bpp, backend="pardiso")
+        try:
+            x = pencil.factor(0.0).solve(kpg)
+            if not np.all(np.isfinite(x)) or pencil.residual(0.0, kpg, x) > 1e-9:
+                x = None
+        except RuntimeError:  # PARDISO refused the matrix: the paths below decide
+            x = None
+        finally:
+            pencil.close()
+        if x is not None:
+            return float(mats.kgg - kpg @ x)
     try:
         lu = spla.splu(kpp, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1)
         x = lu.solve(kpg)

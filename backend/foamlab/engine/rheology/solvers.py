@@ -4,8 +4,11 @@ All methods solve ``(K + i omega B) q = sigma V e_gamma`` through the Schur comp
 ``G*(omega) = (A_gg - A_gp A_pp^-1 A_pg) / V``, ``A = K + i omega B`` complex symmetric
 (Tighe, PRL 107, 158303 (2011), doi:10.1103/PhysRevLett.107.158303), and are exact to
 round-off: one sparse LU per frequency (the reference), dense modal decomposition (small
-systems), adaptive rational Krylov (:mod:`.krylov`, large grids). ``omega`` ``[k]`` in
-1/(mechanical time); the particle blocks are reduced by :func:`.pencil.reduced_blocks`.
+systems), real-pole rational Krylov (:mod:`.realkrylov`, large grids; real symmetric
+factorisations by PARDISO or SuperLU, :mod:`.direct`) and the earlier complex-pole rational
+Krylov (:mod:`.krylov`). ``omega`` ``[k]`` in 1/(mechanical time); the particle blocks are
+reduced by :func:`.pencil.reduced_blocks`. docs/rheology.md "Solvers" describes the methods,
+their error control and the backends.
 """
 
 from __future__ import annotations
@@ -17,6 +20,12 @@ from .blas import serial_blas
 from .krylov import schur_rational_krylov
 from .matrices import ResponseMatrices
 from .pencil import PencilLU, reduced_blocks, static_schur
+from .realkrylov import schur_real_krylov
+
+__all__ = ["METHODS", "complex_modulus", "schur_lu", "schur_modal", "static_schur"]
+
+#: Accepted ``method`` values of :func:`complex_modulus`.
+METHODS = ("auto", "lu", "krylov", "krylov_complex", "modal")
 
 # Below this many particle degrees of freedom the dense generalised eigen-decomposition (modal)
 # path is the cheapest for more than a handful of frequencies.
@@ -66,21 +75,34 @@ def schur_modal(mats: ResponseMatrices, omega: np.ndarray) -> np.ndarray:
     return out
 
 
-def complex_modulus(mats: ResponseMatrices, omega, method="auto") -> np.ndarray:
+def complex_modulus(mats: ResponseMatrices, omega, method="auto", backend=None,
+                    info=None) -> np.ndarray:
     """``G*(omega)`` [len(omega)] complex, from assembled matrices; all methods are exact.
 
     ``method``:
 
     - ``"lu"``: one sparse complex LU of ``A_pp(omega)`` per frequency (the reference);
-    - ``"krylov"``: adaptive rational Krylov projection, a few LUs for the whole grid, certified
-      by the true residual at every grid frequency (relative residual < 1e-10);
+    - ``"krylov"``: real-pole rational Krylov projection (:mod:`.realkrylov`): a few real
+      symmetric factorisations for the whole grid, certified by the true residual at every
+      grid frequency, uncertified frequencies solved by complex LU;
+    - ``"krylov_complex"``: the complex-pole rational Krylov solver (:mod:`.krylov`), a few
+      complex LUs for the whole grid (the default before the real-pole solver);
     - ``"modal"``: dense generalised eigen-decomposition ``K_pp v = lambda B_pp v``, O(m^3) once
       and O(m) per frequency (small systems);
     - ``"auto"``: modal for small systems, LU for a handful of frequencies, else Krylov.
+
+    ``backend`` (``"krylov"`` only): ``"auto"``/``None`` (``$FOAMLAB_GSTAR_BACKEND``, else
+    PARDISO where the ``mkl`` package is installed, else SuperLU), ``"pardiso"`` or ``"scipy"``
+    (:mod:`.direct`). ``info``: a dict, filled with ``method`` (the one used) and ``backend``
+    (``"pardiso"``, ``"scipy"`` for SuperLU, ``"lapack"`` for the dense modal solver), and for
+    ``"krylov"`` the poles, basis size, count of frequencies solved directly and the largest
+    backward error (:func:`.realkrylov.schur_real_krylov`).
     """
     omega = np.atleast_1d(np.asarray(omega, dtype=np.float64))
     if np.any(omega < 0) or not np.all(np.isfinite(omega)):
         raise ValueError("omega must be finite and non-negative")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "auto":
         if mats.n_dofs <= _MODAL_MAX_DOFS and len(omega) > _LU_MAX_OMEGAS:
             method = "modal"
@@ -88,14 +110,20 @@ def complex_modulus(mats: ResponseMatrices, omega, method="auto") -> np.ndarray:
             method = "lu"
         else:
             method = "krylov"
+    info = {} if info is None else info
+    info.clear()
     if method == "modal":  # dense O(m^3) eigen-decomposition: threads help here
         vg = schur_modal(mats, omega)
+        info.update(method="modal", backend="lapack")
     elif method == "lu":
         with serial_blas():
             vg = schur_lu(mats, omega)
+        info.update(method="lu", backend="scipy")
     elif method == "krylov":
         with serial_blas():
-            vg = schur_rational_krylov(mats, omega)
+            vg = schur_real_krylov(mats, omega, backend=backend, info=info)
     else:
-        raise ValueError(f"method must be 'auto', 'lu', 'krylov' or 'modal', got {method!r}")
+        with serial_blas():
+            vg = schur_rational_krylov(mats, omega)
+        info.update(method="krylov_complex", backend="scipy")
     return vg / mats.volume

@@ -1,0 +1,308 @@
+"""Sparse direct factorisations of real symmetric matrices ``K + sigma B`` on one fixed pattern.
+
+The G* solvers (:mod:`.realkrylov`, :func:`.pencil.static_schur`) factor the real symmetric
+(in general indefinite) matrices ``K_pp + sigma B_pp`` for a few real ``sigma >= 0``. Two
+interchangeable backends, chosen at run time (:func:`symmetric_backend`):
+
+- ``"pardiso"``: Intel MKL PARDISO (real symmetric indefinite, ``mtype = -2``: Bunch–Kaufman
+  LDL^T on a METIS nested-dissection ordering), called through ``ctypes`` on ``libmkl_rt`` from
+  the ``mkl`` wheel (``pip install foamlab[fast]``). One symbolic analysis serves every
+  ``sigma``; MKL's sequential threading layer makes every factorisation and solve
+  bit-reproducible.
+- ``"scipy"``: SuperLU (always available): LU of the real matrix with symmetric-mode diagonal
+  pivots on a minimum-degree ordering of ``A^T + A`` chosen once, threshold pivoting where the
+  residual asks for it.
+
+``FOAMLAB_GSTAR_BACKEND`` (``auto`` (default), ``pardiso``, ``scipy``) overrides the choice;
+``pardiso`` where MKL is not importable is an error. Shapes: ``m`` dofs, CSC/CSR ``[m, m]``
+inputs, right-hand sides ``[m]`` or ``[m, k]``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import importlib.metadata
+import os
+import threading
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+BACKENDS = ("pardiso", "scipy")
+ENV_VAR = "FOAMLAB_GSTAR_BACKEND"
+
+#: Relative residual above which a factorisation is not trusted (``solve`` callers check it).
+RESIDUAL_TOL = 1e-10
+
+
+@functools.lru_cache(maxsize=1)
+def _mkl():
+    """``libmkl_rt`` from the installed ``mkl`` wheel, set to LP64 and sequential, or ``None``."""
+    try:
+        dist = importlib.metadata.distribution("mkl")
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    paths = sorted(str(dist.locate_file(f)) for f in (dist.files or [])
+                   if f.name.startswith("libmkl_rt.so"))
+    for path in paths:
+        try:
+            lib = ctypes.CDLL(path)
+            lib.MKL_Set_Interface_Layer.argtypes = [ctypes.c_int]
+            lib.MKL_Set_Interface_Layer(0)  # LP64: 32-bit integers
+            lib.MKL_Set_Threading_Layer.argtypes = [ctypes.c_int]
+            lib.MKL_Set_Threading_Layer(1)  # MKL_THREADING_SEQUENTIAL: reproducible, no OpenMP
+            lib.pardisoinit.restype = None
+            lib.pardiso.restype = None
+            return lib
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+def pardiso_available() -> bool:
+    """Whether MKL PARDISO can be loaded (the ``mkl`` wheel is installed)."""
+    return _mkl() is not None
+
+
+def symmetric_backend(requested: str | None = None) -> str:
+    """The backend to use: ``requested``, else ``$FOAMLAB_GSTAR_BACKEND``, else ``"auto"``
+    (PARDISO where available, SuperLU otherwise)."""
+    name = (requested or os.environ.get(ENV_VAR, "") or "auto").strip().lower()
+    if name == "auto":
+        return "pardiso" if pardiso_available() else "scipy"
+    if name not in BACKENDS:
+        raise ValueError(f"{ENV_VAR} / backend must be 'auto', 'pardiso' or 'scipy', "
+                         f"got {name!r}")
+    if name == "pardiso" and not pardiso_available():
+        raise ValueError("backend 'pardiso' needs the mkl package (pip install foamlab[fast])")
+    return name
+
+
+def _as_csr(a):
+    """A symmetric sparse matrix as CSR; a CSC one is reinterpreted (its transpose), not
+    converted."""
+    if sp.issparse(a) and a.format == "csc":
+        return sp.csr_matrix((a.data, a.indices, a.indptr), shape=a.shape)
+    return sp.csr_matrix(a)
+
+
+def symmetric_pattern(kmat, bmat):
+    """``(indptr, indices, kdata, bdata)`` of the upper triangle (CSR, sorted, with the full
+    diagonal stored) of the union pattern of the symmetric ``kmat`` and ``bmat``."""
+    m = kmat.shape[0]
+    both = (_as_csr(kmat).astype(np.complex128) + 1j * _as_csr(bmat)).tocsr()
+    both.sum_duplicates()
+    both.sort_indices()
+    rows = np.repeat(np.arange(m), np.diff(both.indptr))
+    upper = both.indices >= rows
+    has_diag = np.zeros(m, dtype=bool)
+    has_diag[rows[both.indices == rows]] = True
+    if not has_diag.all():  # PARDISO needs every diagonal entry stored, zero or not
+        both = (both + sp.diags(np.where(has_diag, 0.0, 1.0)).astype(np.complex128)).tocsr()
+        both.data[np.repeat(~has_diag, np.diff(both.indptr))
+                  & (both.indices == np.repeat(np.arange(m), np.diff(both.indptr)))] = 0.0
+        both.sort_indices()
+        rows = np.repeat(np.arange(m), np.diff(both.indptr))
+        upper = both.indices >= rows
+    counts = np.bincount(rows[upper], minlength=m)
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    data = both.data[upper]
+    return indptr, both.indices[upper], data.real.copy(), data.imag.copy()
+
+
+class SymmetricPencil:
+    """Factorisations of ``K + sigma B`` (real symmetric, one pattern) for real ``sigma``.
+
+    ``factor(sigma)`` returns an object with ``solve(rhs)`` (``[m]`` or ``[m, k]``, real) and
+    ``residual(rhs, x)``; the backend is fixed at construction (:func:`symmetric_backend`).
+    The full symmetric matrices ``k``, ``b`` (CSR) are kept for products.
+    """
+
+    def __init__(self, kmat, bmat, backend: str | None = None):
+        self.backend = symmetric_backend(backend)
+        self.m = kmat.shape[0]
+        self.k = _as_csr(kmat)
+        self.b = _as_csr(bmat)
+        self._impl = None
+        if self.backend == "pardiso":
+            self._impl = _PardisoPattern(*symmetric_pattern(kmat, bmat), self.m)
+        else:
+            self._impl = _SuperLUPattern(self.k, self.b)
+
+    def factor(self, sigma: float):
+        return self._impl.factor(float(sigma))
+
+    def matrix(self, sigma: float):
+        return (self.k + sigma * self.b).tocsr()
+
+    def residual(self, sigma, rhs, x) -> float:
+        """``|A x - rhs| / |rhs|`` (Frobenius over columns) for ``A = K + sigma B``."""
+        r = self.k @ x + sigma * (self.b @ x) - rhs
+        return float(np.linalg.norm(r) / max(np.linalg.norm(rhs), 1e-300))
+
+    def close(self):
+        if self._impl is not None:
+            self._impl.close()
+            self._impl = None
+
+
+class _SuperLUPattern:
+    """SuperLU on a minimum-degree ordering chosen at the first factorisation."""
+
+    def __init__(self, kmat, bmat):
+        both = (kmat.astype(np.complex128) + 1j * bmat).tocsc()
+        both.sort_indices()
+        self._orig = both
+        self._order = None
+
+    def factor(self, sigma):
+        opts = {"permc_spec": "NATURAL", "diag_pivot_thresh": 0.0,
+                "options": {"SymmetricMode": True}}
+        orig = self._orig
+        a0 = sp.csc_matrix((orig.data.real + sigma * orig.data.imag, orig.indices,
+                            orig.indptr), orig.shape)
+        if self._order is None:
+            lu = spla.splu(a0, **{**opts, "permc_spec": "MMD_AT_PLUS_A"})
+            self._order = np.argsort(lu.perm_c)
+            c = orig[self._order][:, self._order].tocsc()
+            c.sort_indices()
+            self._perm = (c.indices, c.indptr, c.data.real.copy(), c.data.imag.copy())
+            self._inverse = np.argsort(self._order)
+            fac = _SuperLUFactor(lu, None, None)
+        else:
+            ind, ptr, kd, bd = self._perm
+            a = sp.csc_matrix((kd + sigma * bd, ind, ptr), orig.shape)
+            try:
+                fac = _SuperLUFactor(spla.splu(a, **opts), self._order, self._inverse)
+            except RuntimeError:  # exactly singular pivot: threshold pivoting below
+                fac = None
+        # diagonal pivots on an indefinite matrix can be unstable: check, redo with pivoting
+        probe = np.ones(orig.shape[0])
+        ok = fac is not None
+        if ok:
+            x = fac.solve(probe)
+            r = a0 @ x - probe
+            ok = bool(np.all(np.isfinite(x))) and np.linalg.norm(r) <= RESIDUAL_TOL * (
+                np.linalg.norm(probe) + abs(a0).max() * np.linalg.norm(x))
+        if not ok:
+            fac = _SuperLUFactor(spla.splu(a0, permc_spec="MMD_AT_PLUS_A",
+                                           diag_pivot_thresh=1.0), None, None)
+        return fac
+
+    def close(self):
+        pass
+
+
+class _SuperLUFactor:
+    def __init__(self, lu, order, inverse):
+        self.lu, self.order, self.inverse = lu, order, inverse
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs, dtype=np.float64)
+        if self.order is None:
+            return self.lu.solve(np.ascontiguousarray(rhs))
+        return self.lu.solve(np.ascontiguousarray(rhs[self.order]))[self.inverse]
+
+
+_INT = ctypes.c_int32
+_PTR = ctypes.c_void_p
+
+
+def _ref(value):
+    return ctypes.byref(_INT(value))
+
+
+class _PardisoPattern:
+    """One PARDISO handle: symbolic analysis once, numerical factorisation per ``sigma``.
+
+    Solves go through the handle's current factorisation; ``factor`` returns a view bound to
+    that factorisation (a later ``factor`` replaces it, which the solvers never need to undo).
+    """
+
+    MTYPE = -2  # real symmetric indefinite
+
+    def __init__(self, indptr, indices, kdata, bdata, m):
+        lib = _mkl()
+        self._lib = lib
+        self.m = m
+        self._ia = np.ascontiguousarray(indptr, dtype=np.int32)
+        self._ja = np.ascontiguousarray(indices, dtype=np.int32)
+        self._kd, self._bd = kdata, bdata
+        self._a = np.ascontiguousarray(kdata, dtype=np.float64).copy()
+        self._pt = np.zeros(64, dtype=np.int64)
+        self._iparm = np.zeros(64, dtype=np.int32)
+        lib.pardisoinit(self._pt.ctypes.data_as(_PTR), _ref(self.MTYPE),
+                        self._iparm.ctypes.data_as(_PTR))
+        ip = self._iparm
+        ip[0] = 1    # iparm set by the caller
+        ip[1] = 2    # METIS nested dissection
+        ip[7] = 2    # up to two steps of iterative refinement where pivots were perturbed
+        ip[9] = 13   # pivot perturbation 1e-13
+        ip[10] = 0   # no scaling (symmetric indefinite: scaling only with weighted matching)
+        ip[12] = 0   # no weighted matching
+        ip[20] = 1   # Bunch–Kaufman 1x1 / 2x2 pivoting
+        ip[26] = 0   # no matrix checker
+        ip[34] = 1   # zero-based indices
+        self._lock = threading.Lock()
+        self._factored = None
+        self._alive = True
+        self._call(11)
+
+    def _call(self, phase, b=None, nrhs=1):
+        err = _INT(0)
+        if b is None:
+            b = np.zeros(1)
+            x = np.zeros(1)
+        else:
+            x = np.zeros_like(b)
+        perm = np.zeros(1, dtype=np.int32)
+        self._lib.pardiso(
+            self._pt.ctypes.data_as(_PTR), _ref(1), _ref(1), _ref(self.MTYPE), _ref(phase),
+            _ref(self.m), self._a.ctypes.data_as(_PTR), self._ia.ctypes.data_as(_PTR),
+            self._ja.ctypes.data_as(_PTR), perm.ctypes.data_as(_PTR), _ref(nrhs),
+            self._iparm.ctypes.data_as(_PTR), _ref(0), b.ctypes.data_as(_PTR),
+            x.ctypes.data_as(_PTR), ctypes.byref(err))
+        if err.value != 0:
+            raise RuntimeError(f"PARDISO phase {phase} failed with error {err.value}")
+        return x
+
+    def factor(self, sigma):
+        with self._lock:
+            self._a[:] = self._kd + sigma * self._bd
+            self._call(22)
+            self._factored = sigma
+        return _PardisoFactor(self, sigma)
+
+    def solve(self, sigma, rhs):
+        rhs = np.asarray(rhs, dtype=np.float64)
+        one = rhs.ndim == 1
+        b = np.asfortranarray(rhs.reshape(self.m, -1))
+        with self._lock:
+            if self._factored != sigma:
+                self._a[:] = self._kd + sigma * self._bd
+                self._call(22)
+                self._factored = sigma
+            x = self._call(33, b, nrhs=b.shape[1])
+        return x[:, 0] if one else x
+
+    def close(self):
+        if self._alive:
+            self._alive = False
+            with self._lock:
+                self._call(-1)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+class _PardisoFactor:
+    def __init__(self, pattern, sigma):
+        self._pattern, self.sigma = pattern, sigma
+
+    def solve(self, rhs):
+        return self._pattern.solve(self.sigma, rhs)

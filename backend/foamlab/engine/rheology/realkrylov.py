@@ -48,7 +48,7 @@ def _orthonormal_columns(basis, new):
 
     Classical Gram–Schmidt, repeated once where a column lost more than half its norm
     ("twice is enough"), then a QR of the block; columns that fall below 1e-10 of their
-    original norm (already in the span) are dropped.
+    original norm (already in the span) are dropped (and the rest re-projected).
     """
     norm0 = np.linalg.norm(new, axis=0)
     if basis.shape[1]:
@@ -57,75 +57,123 @@ def _orthonormal_columns(basis, new):
             new = new - basis @ (basis.T @ new)
     q, r = np.linalg.qr(new)
     keep = np.abs(np.diag(r)) > 1e-10 * max(float(norm0.max()), 1e-300)
-    q = q[:, keep]
-    if q.shape[1] and basis.shape[1]:  # the dropped directions may leave round-off behind
-        q = q - basis @ (basis.T @ q)
-        q /= np.linalg.norm(q, axis=0)
+    if not keep.all():
+        q = q[:, keep]
+        if q.shape[1] and basis.shape[1]:
+            q = q - basis @ (basis.T @ q)
+            q, _ = np.linalg.qr(q)
     return q
 
 
 class _Projection:
-    """The growing basis ``W`` with ``K W``, ``B W`` and the projected G* on the grid."""
+    """The growing orthonormal basis ``W`` [m, k] and its projections, updated per block.
+
+    Keeps ``K W``, ``B W``, the projected pencil ``W^T K W``, ``W^T B W`` and the Gram
+    matrices of ``[K W, B W]`` (so the residual norm at every frequency costs O(k^2), not
+    O(k m)); every update is O(k m) per added block.
+    """
 
     def __init__(self, kmat, bmat, kg, bg, w):
         self.kmat, self.bmat, self.kg, self.bg, self.w = kmat, bmat, kg, bg, w
         self.m = kmat.shape[0]
         self.size = 0
-        self._buf = [np.zeros((self.m, 0), order="F") for _ in range(3)]
-        self.a_norm = np.sqrt(np.dot(kg, kg) + (w * np.linalg.norm(bg)) ** 2)
+        self.cap = 0
+        self._cols = [np.zeros((self.m, 0), order="F") for _ in range(3)]  # W, KW, BW
+        # [cap, cap]: W^T K W, W^T B W, (KW)^T KW, (KW)^T BW, (BW)^T BW
+        self._sq = [np.zeros((0, 0)) for _ in range(5)]
+        # [cap]: W^T kg, W^T bg, (KW)^T kg, (KW)^T bg, (BW)^T kg, (BW)^T bg
+        self._vec = [np.zeros(0) for _ in range(6)]
+        self.a_norm2 = np.dot(kg, kg) + w**2 * np.dot(bg, bg)
+        self.a_norm = np.sqrt(self.a_norm2)
         self.k_norm = float(spla.norm(kmat, 1))
         self.b_norm = float(spla.norm(bmat, 1))
 
     @property
     def basis(self):
-        return self._buf[0][:, : self.size]
+        return self._cols[0][:, : self.size]
 
-    @property
-    def kw(self):
-        return self._buf[1][:, : self.size]
-
-    @property
-    def bw(self):
-        return self._buf[2][:, : self.size]
+    def _grow(self, need):
+        cap = max(2 * self.cap, need, 32)
+        k = self.size
+        for i, old in enumerate(self._cols):
+            grown = np.zeros((self.m, cap), order="F")
+            grown[:, :k] = old[:, :k]
+            self._cols[i] = grown
+        for i, old in enumerate(self._sq):
+            grown = np.zeros((cap, cap))
+            grown[:k, :k] = old[:k, :k]
+            self._sq[i] = grown
+        for i, old in enumerate(self._vec):
+            grown = np.zeros(cap)
+            grown[:k] = old[:k]
+            self._vec[i] = grown
+        self.cap = cap
 
     def add(self, q):
         """Append the orthonormal columns ``q``; returns ``B q`` (the next block's input)."""
         k, n = self.size, q.shape[1]
-        if k + n > self._buf[0].shape[1]:
-            cap = max(2 * self._buf[0].shape[1], k + n, 32)
-            for i, old in enumerate(self._buf):
-                grown = np.zeros((self.m, cap), order="F")
-                grown[:, :k] = old[:, :k]
-                self._buf[i] = grown
+        if k + n > self.cap:
+            self._grow(k + n)
+        kq = self.kmat @ q
         bq = self.bmat @ q
-        self._buf[0][:, k:k + n] = q
-        self._buf[1][:, k:k + n] = self.kmat @ q
-        self._buf[2][:, k:k + n] = bq
-        self.size = k + n
+        wm, kwm, bwm = self._cols
+        wm[:, k:k + n] = q
+        kwm[:, k:k + n] = kq
+        bwm[:, k:k + n] = bq
+        e = k + n
+        both = np.hstack([kq, bq])
+        pw = wm[:, :e].T @ both  # W^T K q, W^T B q
+        pk = kwm[:, :e].T @ both  # (KW)^T K q, (KW)^T B q
+        pb = bwm[:, :e].T @ both  # (BW)^T K q, (BW)^T B q
+        kr, br, gkk, gkb, gbb = self._sq
+        for mat, col in ((kr, pw[:, :n]), (br, pw[:, n:]), (gkk, pk[:, :n]),
+                         (gbb, pb[:, n:])):  # symmetric
+            mat[:e, k:e] = col
+            mat[k:e, :e] = col.T
+        gkb[:e, k:e] = pk[:, n:]  # (KW)^T B q
+        gkb[k:e, :k] = pb[:k, :n].T  # (K q)^T BW = ((BW)^T K q)^T
+        for i, (left, right) in enumerate(((q, self.kg), (q, self.bg), (kq, self.kg),
+                                          (kq, self.bg), (bq, self.kg), (bq, self.bg))):
+            self._vec[i][k:e] = left.T @ right
+        self.size = e
         return bq
 
     def solve(self):
-        """``(s [k], coef, z)``: ``s = a^T x`` from the projected pencil at every frequency."""
-        kr = self.basis.T @ self.kw
-        br = self.basis.T @ self.bw
+        """``(s [k], coef, z, lam)``: ``s = a^T x`` from the projected pencil at every frequency;
+        ``coef [k, size]`` the solutions in the eigenvector basis ``z`` of the pencil."""
+        e = self.size
+        kr = self._sq[0][:e, :e]
+        br = self._sq[1][:e, :e]
         lam, z = scipy.linalg.eigh(0.5 * (kr + kr.T), 0.5 * (br + br.T), check_finite=False)
-        c = z.T @ (self.basis.T @ self.kg)
-        d = z.T @ (self.basis.T @ self.bg)
+        c = z.T @ self._vec[0][:e]
+        d = z.T @ self._vec[1][:e]
         iw = 1j * self.w[:, None]
         num = c[None, :] + iw * d[None, :]
         coef = num / (lam[None, :] + iw)
         return (num * coef).sum(axis=1), coef, z
 
     def backward_error(self, coef, z):
-        """``eta [k]``: normwise backward error of the projected solution (true residual)."""
-        yr = coef.real @ z.T
-        yi = coef.imag @ z.T
-        wcol = self.w[:, None]
-        res_re = self.kg[None, :] - yr @ self.kw.T + wcol * (yi @ self.bw.T)
-        res_im = wcol * self.bg[None, :] - yi @ self.kw.T - wcol * (yr @ self.bw.T)
-        res = np.sqrt((res_re**2).sum(axis=1) + (res_im**2).sum(axis=1))
-        x_norm = np.sqrt((yr**2).sum(axis=1) + (yi**2).sum(axis=1))
-        return res / ((self.k_norm + self.w * self.b_norm) * x_norm + self.a_norm)
+        """``eta [k]``: normwise backward error ``|r| / ((|K| + w |B|) |x| + |a|)`` of the
+        projected solution, ``r = a - (K + i w B) W y``, from the Gram matrices:
+        ``|r|^2 = |a|^2 - 2 Re(a^H A W y) + y^H (A W)^H (A W) y`` (accurate while
+        ``|r| / |a|`` is above ~1e-8; the acceptance threshold is far above that)."""
+        e = self.size
+        _, _, gkk, gkb, gbb = (m[:e, :e] for m in self._sq)
+        _, _, kwkg, kwbg, bwkg, bwbg = (v[:e] for v in self._vec)
+        w = self.w[:, None]
+        zkk, zbb, zkb = z.T @ gkk @ z, z.T @ gbb @ z, z.T @ gkb @ z
+        # a^H (A W z) = (kg - i w bg)^T (KW + i w BW) z
+        p = (z.T @ kwkg)[None, :] + w**2 * (z.T @ bwbg)[None, :] + 1j * w * (
+            (z.T @ bwkg)[None, :] - (z.T @ kwbg)[None, :])
+        cross = np.real((p * coef).sum(axis=1))
+        # y^H M y, M = Zkk + w^2 Zbb + i w (Zkb - Zkb^T) (Hermitian)
+        quad = (np.real(np.einsum("fi,ij,fj->f", coef.conj(), zkk, coef))
+                + self.w**2 * np.real(np.einsum("fi,ij,fj->f", coef.conj(), zbb, coef))
+                + np.real(1j * self.w * np.einsum("fi,ij,fj->f", coef.conj(), zkb - zkb.T,
+                                                  coef)))
+        res2 = np.maximum(self.a_norm2 - 2.0 * cross + quad, 0.0)
+        x_norm = np.linalg.norm(coef @ z.T, axis=1)
+        return np.sqrt(res2) / ((self.k_norm + self.w * self.b_norm) * x_norm + self.a_norm)
 
 
 def schur_real_krylov(

@@ -1,0 +1,127 @@
+"""Old vs new G* solver, interleaved in one run (docs/rheology.md "Solvers", docs/benchmarks.md).
+
+One spectrum = what ``gstar_spectrum`` solves: ``V G*`` at 60 log-spaced frequencies
+(1e-5..10) plus the static modulus G0. Per packing, in turn and repeated ``--repeat`` times:
+
+- ``old``: the complex-pole rational Krylov solver (``method="krylov_complex"``, complex
+  SuperLU) and G0 by a real SuperLU of ``K_pp`` (the solver before the real-pole one);
+- ``new/pardiso``: the real-pole rational Krylov solver on MKL PARDISO (needs the ``mkl``
+  package: ``pip install foamlab[fast]``), G0 from its ``sigma = 0`` pole;
+- ``new/scipy``: the same solver on SuperLU (the fallback that always works).
+
+Wall time and process CPU time are both reported (a loaded machine inflates the wall time);
+``rel_diff`` is the largest relative difference of G* from ``old`` over the grid, and of G0.
+
+    .venv/bin/python benchmarks/bench_gstar_speed.py                 # 3D 3000, 2D 3000/1e4/1e5
+    .venv/bin/python benchmarks/bench_gstar_speed.py --quick         # the N = 3000 rows only
+    .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed --cases 3:3000
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+try:
+    from bench_gstar import OMEGA, lattice_packing, relaxed_packing
+except ImportError:  # imported as benchmarks.bench_gstar_speed
+    from benchmarks.bench_gstar import OMEGA, lattice_packing, relaxed_packing
+
+try:
+    from foamlab.engine import rheology
+except ImportError:  # running from a source checkout that is not installed
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "backend"))
+    from foamlab.engine import rheology
+
+from foamlab.engine.rheology.blas import serial_blas
+from foamlab.engine.rheology.direct import pardiso_available
+from foamlab.engine.rheology.pencil import STATIC_CACHE, static_schur
+
+DEFAULT_CASES = ((3, 3000), (2, 3000), (2, 10000), (2, 100000))
+
+
+def machine() -> str:
+    cpu = "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"{datetime.date.today().isoformat()}")
+
+
+def one_spectrum(mats, variant):
+    """``(gstar [60], g0, info, wall_s, cpu_s)`` for one solver variant."""
+    STATIC_CACHE.pop(id(mats), None)
+    info = {}
+    c0, t0 = time.process_time(), time.perf_counter()
+    if variant == "old":
+        g = rheology.complex_modulus(mats, OMEGA, method="krylov_complex", info=info)
+        with serial_blas():
+            g0 = static_schur(mats, backend="scipy") / mats.volume
+    else:
+        backend = variant.split("/")[1]
+        g = rheology.complex_modulus(mats, OMEGA, method="krylov", backend=backend, info=info)
+        with serial_blas():
+            g0 = static_schur(mats, backend=backend) / mats.volume
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    STATIC_CACHE.pop(id(mats), None)
+    return g, g0, info, wall, cpu
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="only the N = 3000 rows")
+    parser.add_argument("--repeat", type=int, default=2, help="interleaved rounds per case")
+    parser.add_argument("--packing", choices=("lattice", "relaxed"), default="lattice")
+    parser.add_argument("--cases", nargs="*", default=None, help="dim:N ... (default: all)")
+    parser.add_argument("--damping", default="contact", choices=rheology.DAMPING_MODELS)
+    parser.add_argument("--no-old-above", type=int, default=200000,
+                        help="skip the old solver above this many bubbles")
+    args = parser.parse_args(argv)
+    cases = ([tuple(int(v) for v in c.split(":")) for c in args.cases] if args.cases
+             else [c for c in DEFAULT_CASES if not args.quick or c[1] <= 3000])
+    variants = ["old", "new/scipy"] + (["new/pardiso"] if pardiso_available() else [])
+    print(f"machine: {machine()}")
+    print(f"G* at {len(OMEGA)} frequencies {OMEGA[0]:g}..{OMEGA[-1]:g} + G0, damping "
+          f"{args.damping}, packing {args.packing}; pardiso available: {pardiso_available()}")
+    print(f"{'dim':>3} {'N':>7} {'dofs':>7} {'variant':>12} {'wall_s':>8} {'cpu_s':>8} "
+          f"{'poles':>5} {'basis':>5} {'direct':>6} {'rel_diff':>8} {'g0_diff':>8}")
+    rows = []
+    for dim, n in cases:
+        x, radii, box = (relaxed_packing(n, dim) if args.packing == "relaxed"
+                         else lattice_packing(n, dim))
+        mats = rheology.response_matrices(x, radii, box, f0=1.0, damping=args.damping)
+        ref = None
+        todo = [v for v in variants if v != "old" or n <= args.no_old_above]
+        for _ in range(args.repeat):
+            for variant in todo:
+                g, g0, info, wall, cpu = one_spectrum(mats, variant)
+                if variant == todo[0]:
+                    ref = ref or (g, g0)
+                diff = float(np.max(np.abs(g - ref[0]) / np.abs(ref[0])))
+                g0_diff = abs(g0 - ref[1]) / max(abs(ref[1]), 1e-300)
+                row = {"dim": dim, "n": len(radii), "dofs": mats.n_dofs, "variant": variant,
+                       "wall_s": wall, "cpu_s": cpu, "poles": len(info.get("poles", [])),
+                       "basis": info.get("basis_size", 0),
+                       "direct": info.get("direct_solves", 0), "rel_diff": diff,
+                       "g0_diff": g0_diff}
+                rows.append(row)
+                print(f"{dim:>3} {row['n']:>7} {row['dofs']:>7} {variant:>12} {wall:>8.3f} "
+                      f"{cpu:>8.3f} {row['poles']:>5} {row['basis']:>5} {row['direct']:>6} "
+                      f"{diff:>8.1e} {g0_diff:>8.1e}", flush=True)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -15,6 +15,7 @@ Wall time and process CPU time are both reported (a loaded machine inflates the 
     .venv/bin/python benchmarks/bench_gstar_speed.py                 # 3D 3000, 2D 3000/1e4/1e5
     .venv/bin/python benchmarks/bench_gstar_speed.py --quick         # the N = 3000 rows only
     .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed --cases 3:3000
+    .venv/bin/python benchmarks/bench_gstar_speed.py --npz packing.npz   # positions, radii, box
 """
 
 from __future__ import annotations
@@ -85,6 +86,8 @@ def main(argv=None):
     parser.add_argument("--repeat", type=int, default=2, help="interleaved rounds per case")
     parser.add_argument("--packing", choices=("lattice", "relaxed"), default="lattice")
     parser.add_argument("--cases", nargs="*", default=None, help="dim:N ... (default: all)")
+    parser.add_argument("--npz", nargs="*", default=None,
+                        help="packings saved as .npz (positions, radii, box) instead of --cases")
     parser.add_argument("--damping", default="contact", choices=rheology.DAMPING_MODELS)
     parser.add_argument("--no-old-above", type=int, default=200000,
                         help="skip the old solver above this many bubbles")
@@ -98,9 +101,16 @@ def main(argv=None):
     print(f"{'dim':>3} {'N':>7} {'dofs':>7} {'variant':>12} {'wall_s':>8} {'cpu_s':>8} "
           f"{'poles':>5} {'basis':>5} {'direct':>6} {'rel_diff':>8} {'g0_diff':>8}")
     rows = []
+    if args.npz:
+        cases = [(None, path) for path in args.npz]
     for dim, n in cases:
-        x, radii, box = (relaxed_packing(n, dim) if args.packing == "relaxed"
-                         else lattice_packing(n, dim))
+        if dim is None:  # a saved packing
+            with np.load(n) as f:
+                x, radii, box = f["positions"], f["radii"], f["box"]
+            dim, n = x.shape[1], len(radii)
+        else:
+            x, radii, box = (relaxed_packing(n, dim) if args.packing == "relaxed"
+                             else lattice_packing(n, dim))
         mats = rheology.response_matrices(x, radii, box, f0=1.0, damping=args.damping)
         ref = None
         todo = [v for v in variants if v != "old" or n <= args.no_old_above]

@@ -127,7 +127,7 @@ class SymmetricPencil:
         self.b = _as_csr(bmat)
         self._impl = None
         if self.backend == "pardiso":
-            self._impl = _PardisoPattern(*symmetric_pattern(kmat, bmat), self.m)
+            self._impl = _PardisoAuto(*symmetric_pattern(kmat, bmat), self.m)
         else:
             self._impl = _SuperLUPattern(self.k, self.b)
 
@@ -221,9 +221,8 @@ class _PardisoPattern:
     that factorisation (a later ``factor`` replaces it, which the solvers never need to undo).
     """
 
-    MTYPE = -2  # real symmetric indefinite
-
-    def __init__(self, indptr, indices, kdata, bdata, m):
+    def __init__(self, indptr, indices, kdata, bdata, m, mtype):
+        self.MTYPE = mtype  # 2: symmetric positive definite, -2: symmetric indefinite
         lib = _mkl()
         self._lib = lib
         self.m = m
@@ -298,6 +297,31 @@ class _PardisoPattern:
             self.close()
         except Exception:  # noqa: BLE001 - interpreter shutdown
             pass
+
+
+class _PardisoAuto:
+    """Cholesky (``mtype = 2``) while the matrices are positive definite (a relaxed packing,
+    ``sigma > 0`` or translations fixed), Bunch–Kaufman LDL^T (``mtype = -2``) from the first
+    one that is not (PARDISO reports a non-positive pivot), for every later ``sigma``."""
+
+    def __init__(self, indptr, indices, kdata, bdata, m):
+        self._args = (indptr, indices, kdata, bdata, m)
+        self._spd = _PardisoPattern(*self._args, 2)
+        self._indef = None
+
+    def factor(self, sigma):
+        if self._indef is None:
+            try:
+                return self._spd.factor(sigma)
+            except RuntimeError:  # not positive definite
+                self._spd.close()
+                self._indef = _PardisoPattern(*self._args, -2)
+        return self._indef.factor(sigma)
+
+    def close(self):
+        for impl in (self._spd, self._indef):
+            if impl is not None:
+                impl.close()
 
 
 class _PardisoFactor:

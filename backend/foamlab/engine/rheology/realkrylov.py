@@ -190,14 +190,15 @@ def schur_real_krylov(
     ``omega [k] >= 0``; returns ``V G*`` ``[k]`` complex. ``backend``: the factorisation backend
     (:func:`.direct.symmetric_backend`). ``info``, if given, is filled with ``backend``,
     ``poles`` (list of sigma), ``basis_size``, ``direct_solves`` (frequencies solved by complex
-    LU because the projection did not certify them) and ``max_eta``.
+    LU because the projection did not certify them), ``max_eta`` and ``trace`` (per pole:
+    sigma, basis size, largest eta, largest change).
     """
     contact = mats.damping == "contact"
     kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=contact)
     m = kpp.shape[0]
     info = {} if info is None else info
     info.update(method="krylov", backend=None, poles=[], basis_size=0, direct_solves=0,
-                max_eta=0.0)
+                max_eta=0.0, trace=[])
     if m == 0 or not (np.any(kpg) or np.any(bpg)):
         return mats.kgg + 1j * omega * mats.bgg
     pos = omega > 0
@@ -268,6 +269,8 @@ def schur_real_krylov(
             elif not np.isfinite(eta).all() or change.max() >= tol:
                 eta = proj.backward_error(coef, z)
             converged = eta.max() < eta_tol and change.max() < tol
+            info["trace"].append((float(sigma), int(proj.size), float(eta.max()),
+                                  float(change.max())))
             if converged or proj.size >= m or len(used) >= budget:
                 break
             if not queue:

@@ -4,9 +4,10 @@ The G* solvers (:mod:`.realkrylov`, :func:`.pencil.static_schur`) factor the rea
 (in general indefinite) matrices ``K_pp + sigma B_pp`` for a few real ``sigma >= 0``. Two
 interchangeable backends, chosen at run time (:func:`symmetric_backend`):
 
-- ``"pardiso"``: Intel MKL PARDISO (real symmetric indefinite, ``mtype = -2``: Bunch–Kaufman
-  LDL^T on a METIS nested-dissection ordering), called through ``ctypes`` on ``libmkl_rt`` from
-  the ``mkl`` wheel (``pip install foamlab[fast]``). One symbolic analysis serves every
+- ``"pardiso"``: Intel MKL PARDISO (Cholesky, ``mtype = 2``, while the matrices are positive
+  definite; Bunch–Kaufman LDL^T, ``mtype = -2``, from the first one that is not; METIS
+  nested-dissection ordering), called through ``ctypes`` on ``libmkl_rt`` from the ``mkl``
+  wheel (``pip install foamlab[fast]``). One symbolic analysis serves every
   ``sigma``; MKL's sequential threading layer makes every factorisation and solve
   bit-reproducible.
 - ``"scipy"``: SuperLU (always available): LU of the real matrix with symmetric-mode diagonal

@@ -1,4 +1,5 @@
-# foamlab lab image: `foamlab serve` on 0.0.0.0:8000, data on a volume, numba cache warm.
+# foamlab lab image: `foamlab serve` on 0.0.0.0:8000, data on a volume, numba cache warm;
+# with MKL PARDISO for G* (the `fast` extra) and the Dask executor (`dask`).
 #   docker build -t foamlab .
 #   docker run -p 8000:8000 -v foamlab-data:/data -e FOAMLAB_TOKEN=change-me foamlab
 FROM python:3.11-slim
@@ -13,7 +14,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY backend ./backend
 COPY frontend ./frontend
-RUN pip install . \
+RUN pip install '.[fast,dask]' \
     && mkdir -p /opt/numba-cache /data \
     # compile every numba kernel once, at build time, into NUMBA_CACHE_DIR
     && python -c "from foamlab.service.jobs.worker import warm_up; print('warm-up', warm_up(), 's')" \

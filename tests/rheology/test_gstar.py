@@ -264,9 +264,13 @@ def test_to_dict_has_the_gstar_json_keys(packing):
     spec = _spectrum(packing, omega)
     d = spec.to_dict(t=12.0, t_star=0.3, epsilon=1e-3)
     assert set(d) == {"t", "t_star", "omega", "omega_t_star", "g_prime", "g_double_prime",
-                      "g0", "g_aff", "tau_r", "n_rattlers", "damping", "unjammed"}
+                      "g0", "g_aff", "tau_r", "n_rattlers", "damping", "unjammed",
+                      "solver"}
     assert d["unjammed"] is False  # jammed: a rigid backbone with G0 > 0
     assert np.allclose(d["omega_t_star"], omega / 1e-3)
     assert d["damping"] == "contact" and d["n_rattlers"] == spec.n_rattlers
+    method, backend = d["solver"].split("/")  # the solver that computed it
+    assert method in ("lu", "modal", "krylov", "krylov_complex")
+    assert backend in ("pardiso", "scipy", "lapack")
     json.dumps(d)
     assert spec.to_dict()["omega_t_star"] is None

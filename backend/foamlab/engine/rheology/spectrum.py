@@ -27,7 +27,8 @@ class GStarSpectrum:
     modulus ``G'(omega -> 0)``; ``g_aff = K_gg/V`` affine modulus; ``tau_r`` = 1/omega_x at the
     genuine crossing ``G' = G''`` (:func:`genuine_crossing_time`; ``None`` if there is none);
     ``n_rattlers``, ``n_contacts`` (among non-rattlers); ``damping``; ``unjammed``: no rigid
-    backbone (no non-rattler left, or ``|G0| <= G0_ZERO * G_aff``: G = 0 is the answer).
+    backbone (no non-rattler left, or ``|G0| <= G0_ZERO * G_aff``: G = 0 is the answer);
+    ``solver``: ``"<method>/<backend>"`` used (:func:`~.solvers.complex_modulus`).
     Moduli in f0/length^(dim-1).
     """
 
@@ -41,6 +42,7 @@ class GStarSpectrum:
     n_contacts: int
     damping: str
     unjammed: bool = False
+    solver: str = ""  # "<method>/<backend>" that computed it, e.g. "krylov/pardiso"
 
     def to_dict(self, t=None, t_star=None, epsilon=None) -> dict:
         """The docs/model.md §6 ``gstar.json`` record (plain floats and lists).
@@ -62,6 +64,7 @@ class GStarSpectrum:
             "n_rattlers": int(self.n_rattlers),
             "damping": self.damping,
             "unjammed": bool(self.unjammed),
+            "solver": self.solver,
         }
 
 
@@ -160,7 +163,8 @@ def gstar_spectrum(
         positions, radii, box, f0=f0, damping=damping, tilt=tilt, mu0=mu0, pairs=pairs, rij=rij
     )
     omega = np.atleast_1d(np.asarray(omega, dtype=np.float64)).copy()
-    gstar = complex_modulus(mats, omega, method=method)
+    info: dict = {}
+    gstar = complex_modulus(mats, omega, method=method, info=info)
     with serial_blas():
         g0 = static_schur(mats) / mats.volume
     g1 = gstar.real.copy()
@@ -178,4 +182,5 @@ def gstar_spectrum(
         n_contacts=mats.n_contacts,
         damping=damping,
         unjammed=bool(unjammed),
+        solver=f"{info.get('method', method)}/{info.get('backend', '')}",
     )

@@ -56,7 +56,7 @@ def base_scene() -> dict:
         ],
         "probes": {"gstar": {"at_t_star": [0, 0.01], "damping": "contact",
                              "omega": {"min": 1e-3, "max": 1.0, "points": 8},
-                             "relax": True, "relax_ftol": 1e-8}},
+                             "relax": True, "relax_ftol": 1e-8, "max_pushes": 2}},
         "output": {"series_dt_star": 0.01, "series_dt": 0.5, "snapshots": 3,
                    "radius_pdf": {"bins": 10}},
         "limits": {"wall_s": 20.0},

@@ -122,6 +122,16 @@ def _first_after(order, lo, hi, i):
 
 
 @njit(cache=True)
+def _cell_gaps(si, c, nc, length):
+    """Squared distances from fractional coordinate si (in cell c of nc) to the cells below
+    and above along an axis of the given length, each shrunk by 1e-9 of the length (a lower
+    bound despite round-off in the cell assignment)."""
+    lo = (si - c / nc) * length - 1e-9 * length
+    hi = ((c + 1) / nc - si) * length - 1e-9 * length
+    return (lo * lo if lo > 0.0 else 0.0), (hi * hi if hi > 0.0 else 0.0)
+
+
+@njit(cache=True)
 def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, order,
                  pi, pj, m, count, lo_cap, hi_cap):
     """Append the pairs (i, j > i) of bubble i to pi, pj, m from position ``count`` (kept
@@ -158,7 +168,22 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
     nox = 3 if wx else 1
     noy = 3 if wy else 1
     noz = 3 if wz else 1
+    # squared gaps from x_i to the neighbour cells along each axis (orthogonal box): a cell
+    # whose nearest point is beyond R_i + R_max + skin holds no pair of i (shrunk by a
+    # relative 1e-9 of the box against round-off in the cell assignment)
+    skip_far = tilt == 0.0
+    gxl = gxh = gyl = gyh = gzl = gzh = 0.0
+    if skip_far:
+        if wx:
+            gxl, gxh = _cell_gaps(s[i, 0], cx, ncx, lx)
+        if wy:
+            gyl, gyh = _cell_gaps(s[i, 1], cy, ncy, ly)
+        if wz:
+            gzl, gzh = _cell_gaps(s[i, 2], cz, ncz, lz)
     for iz in range(noz):
+        gz = gzl if iz == 0 else (0.0 if iz == 1 else gzh)
+        if not wz:
+            gz = 0.0
         kzc = 0.0
         nz = cz
         if wz:
@@ -170,6 +195,9 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                 nz -= ncz
                 kzc = 1.0
         for iy in range(noy):
+            gy = gyl if iy == 0 else (0.0 if iy == 1 else gyh)
+            if not wy:
+                gy = 0.0
             kyc = 0.0
             ny = cy
             if wy:
@@ -181,6 +209,9 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     ny -= ncy
                     kyc = 1.0
             for ix in range(nox):
+                gx = gxl if ix == 0 else (0.0 if ix == 1 else gxh)
+                if not wx:
+                    gx = 0.0
                 kxc = 0.0
                 nx = cx
                 if wx:
@@ -191,6 +222,8 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     elif nx >= ncx:
                         nx -= ncx
                         kxc = 1.0
+                if skip_far and gz + gy + gx >= cmax2:
+                    continue  # the whole cell is beyond R_i + R_max + skin
                 nc = nx + ncx * (ny + ncy * nz)
                 q0 = _first_after(order, start[nc], start[nc + 1], i)
                 for q in range(q0, start[nc + 1]):
@@ -198,8 +231,6 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     ky = kyc if wy else -np.rint(s[j, 1] - s[i, 1])
                     kx = kxc if wx else -np.rint(s[j, 0] - s[i, 0])
                     dx = x[j, 0] - xi0 + kx * lx + ky * tilt * ly
-                    if dx * dx >= cmax2:
-                        continue
                     dy = x[j, 1] - xi1 + ky * ly
                     d2 = dx * dx + dy * dy
                     kz = 0.0
@@ -208,16 +239,18 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                         dz = x[j, 2] - xi2 + kz * lz
                         d2 += dz * dz
                     cut = ri + rad[j] + skin
-                    if d2 < cut * cut:
-                        if lo_cap + count < hi_cap:
-                            w = lo_cap + count
-                            pi[w] = i
-                            pj[w] = j
-                            m[w, 0] = np.int32(kx)
-                            m[w, 1] = np.int32(ky)
-                            if dim == 3:
-                                m[w, 2] = np.int32(kz)
-                        count += 1
+                    # branch-free compaction: every candidate is written at the next free
+                    # place, which only advances when it is a pair (measured faster than a
+                    # branch on the distance, which the CPU cannot predict)
+                    w = lo_cap + count
+                    if w < hi_cap:
+                        pi[w] = i
+                        pj[w] = j
+                        m[w, 0] = np.int32(kx)
+                        m[w, 1] = np.int32(ky)
+                        if dim == 3:
+                            m[w, 2] = np.int32(kz)
+                    count += 1 if d2 < cut * cut else 0
     return count
 
 

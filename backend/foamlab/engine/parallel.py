@@ -47,3 +47,33 @@ def threaded(size: int, minimum: int) -> bool:
     """Use the threaded kernel for a loop of ``size`` items? (more than one thread allowed and
     the loop long enough; the result is the same either way)."""
     return size >= minimum and numba.get_num_threads() > 1
+
+
+def max_threads() -> int:
+    """The most threads a run may ask for in this process (``NUMBA_NUM_THREADS``, by default
+    the machine's cores)."""
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+class use_threads:  # noqa: N801 - used like a function: ``with use_threads(k): ...``
+    """Run the engine's kernels on ``k`` threads inside the block (numba's setting is per
+    calling thread), restoring the previous count after. ``k`` above :func:`max_threads`
+    raises ValueError naming the limit."""
+
+    def __init__(self, k: int):
+        k = int(k)
+        if not 1 <= k <= max_threads():
+            raise ValueError(f"resources.threads: at most {max_threads()} here (the cores, or "
+                             f"NUMBA_NUM_THREADS), at least 1; got {k}")
+        self.k = k
+        self.prev: int | None = None
+
+    def __enter__(self):
+        self.prev = numba.get_num_threads()
+        numba.set_num_threads(self.k)
+        return self
+
+    def __exit__(self, *exc):
+        if self.prev is not None:
+            numba.set_num_threads(self.prev)
+        return False

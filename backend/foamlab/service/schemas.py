@@ -104,6 +104,11 @@ class Health(BaseModel):
     ready: int
     busy: int
     worker_pids: list[int] = Field(default_factory=list)
+    threads_total: int | None = Field(None, description="the thread budget: the most threads "
+                                      "the lab's running jobs use together (the cores), and "
+                                      "the most one job may ask for (resources.threads); null "
+                                      "when the executor sets no bound")
+    threads_busy: int | None = Field(None, description="threads held by running jobs now")
     auth_required: bool
 
 

@@ -11,7 +11,9 @@ added without touching the routes or the store::
         def submit(self, task) -> bool: ...  # False: no free worker now (try later)
         def cancel(self, job_id): ...        # stop within cancel_grace seconds
         def idle(self) -> int: ...           # ready workers without a task
-        def info(self) -> dict: ...          # executor, workers, ready, busy, pids (health)
+        def free_threads(self) -> int: ...   # thread slots not held by running tasks
+        def info(self) -> dict: ...          # executor, workers, ready, busy, pids,
+                                             # threads_total, threads_busy (health)
         def shutdown(self): ...
 
 Messages are those of :func:`~foamlab.service.jobs.worker.run_task`, and every submitted task ends
@@ -28,6 +30,12 @@ has threads), each warm (numba cache loaded once), each with a duplex pipe and o
 here that feeds it tasks and forwards its messages. Cancellation is cooperative (a ``cancel``
 message, polled by the engine every ~0.25 s); if a worker has not ended its task after
 ``cancel_grace`` seconds (e.g. inside a long G* solve), its process is killed and replaced.
+
+Threads: a task holds ``task.threads`` thread slots (its scene's ``resources.threads``) while
+it runs, and the executor never runs more threads than ``threads`` (default: the cores) in
+total: :meth:`LocalProcessExecutor.submit` refuses a task whose slots are not free (the
+manager keeps it queued, first in line, until enough are), and the worker processes are
+started with ``NUMBA_NUM_THREADS`` = ``threads`` so each can run any admissible task.
 """
 
 from __future__ import annotations
@@ -70,6 +78,7 @@ class _Slot:
         self.conn = None
         self.ready = False
         self.job_id: str | None = None
+        self.threads = 0  # thread slots held by the task it runs
         self.cancel_at: float | None = None
         self.tasks: queue.Queue[Task | None] = queue.Queue(maxsize=1)
         self.info: dict = {}
@@ -180,8 +189,12 @@ class LocalProcessExecutor:
 
     name = "local"
 
-    def __init__(self, workers: int, *, cancel_grace: float = 1.2, warm: bool = True):
+    def __init__(self, workers: int, *, cancel_grace: float = 1.2, warm: bool = True,
+                 threads: int | None = None):
         self.workers, self.cancel_grace, self.warm = workers, cancel_grace, warm
+        self.threads = int(threads or os.cpu_count() or 1)
+        # the workers (spawned: they read the environment at start) may use them all
+        os.environ["NUMBA_NUM_THREADS"] = str(self.threads)
         self.stopping = False
         self.slots = [_Slot(self, i) for i in range(workers)]
         self._lock = threading.Lock()
@@ -193,11 +206,21 @@ class LocalProcessExecutor:
         for s in self.slots:
             s.thread.start()
 
+    def _threads_busy(self) -> int:
+        return sum(s.threads for s in self.slots if s.job_id is not None)
+
+    def free_threads(self) -> int:
+        with self._lock:
+            return self.threads - self._threads_busy()
+
     def submit(self, task: Task) -> bool:
         with self._lock:
+            if self._threads_busy() + task.threads > self.threads:
+                return False
             for s in self.slots:
                 if s.ready and s.job_id is None:
                     s.job_id, s.cancel_at = task.job_id, None
+                    s.threads = task.threads
                     s.tasks.put(task)
                     return True
         return False
@@ -219,7 +242,8 @@ class LocalProcessExecutor:
         return {"executor": self.name, "workers": self.workers,
                 "ready": sum(1 for s in self.slots if s.ready),
                 "busy": sum(1 for s in self.slots if s.job_id is not None),
-                "pids": [s.info.get("pid") for s in self.slots if s.ready]}
+                "pids": [s.info.get("pid") for s in self.slots if s.ready],
+                "threads_total": self.threads, "threads_busy": self._threads_busy()}
 
     def shutdown(self) -> None:
         self.stopping = True
@@ -236,7 +260,8 @@ class LocalProcessExecutor:
 
 EXECUTORS: dict[str, Callable[..., Executor]] = {
     "local": lambda settings: LocalProcessExecutor(
-        settings.workers, cancel_grace=settings.cancel_grace, warm=settings.warm_up),
+        settings.workers, cancel_grace=settings.cancel_grace, warm=settings.warm_up,
+        threads=getattr(settings, "threads", None)),
 }
 
 

@@ -6,7 +6,8 @@ database or the web process. Messages: ``("frame", kind, data)`` for engine fram
 arrays in snapshot data, ``bytes`` in checkpoint data), then exactly one
 ``("end", error_text_or_None)``.
 :func:`process_main` is the loop of a local worker process: it warms numba up once, then
-takes tasks from its pipe until told to stop; a ``"cancel"`` message on the pipe is picked up
+takes tasks from its pipe until told to stop (each on its ``threads``:
+:func:`limit_threads`); a ``"cancel"`` message on the pipe is picked up
 by the engine's ``should_stop`` poll (every ~0.25 s of work).
 """
 
@@ -32,6 +33,24 @@ class Task:
     attempt: int = 1
     kind: str = "run"  # a key of kinds.KINDS
     params: dict | None = None  # the kind's parameters (accuracy: tols, dts, ref_tol, ...)
+    threads: int = 1  # the scene's resources.threads: thread slots the task holds
+
+
+def scene_threads(scene: dict) -> int:
+    """``resources.threads`` of a (validated) scene dict, 1 when absent."""
+    res = scene.get("resources") if isinstance(scene, dict) else None
+    return int(res.get("threads", 1)) if isinstance(res, dict) else 1
+
+
+def limit_threads(k: int) -> int:
+    """Let this process's engine kernels use at most ``k`` threads (numba's count, within
+    ``NUMBA_NUM_THREADS``, which the local executor sets to the cores); returns the count set.
+    The run itself sets its scene's count too (:func:`foamlab.engine.parallel.use_threads`)."""
+    import numba
+
+    k = max(1, min(int(k), int(numba.config.NUMBA_NUM_THREADS)))
+    numba.set_num_threads(k)
+    return k
 
 
 def warm_up() -> float:
@@ -93,6 +112,7 @@ def process_main(conn, ppid: int, warm: bool) -> None:
             if msg == "stop" or msg is None:
                 return
             cancelled = False
+            limit_threads(getattr(msg, "threads", 1))
             run_task(msg, conn.send, should_stop)
     except (EOFError, BrokenPipeError, ConnectionResetError, KeyboardInterrupt):
         return

@@ -5,7 +5,7 @@ The paper's protocol (2D, phi 0.9, radii mean 0.006 cv 0.21) is prepared once (c
 relax with pc2); every run starts from that state and coarsens over the same t* window. Each
 round runs every method once, in turn; the figure is the median over rounds of wall time /
 t* window. Also printed: steps, rejected steps, and for the quasistatic run the
-equilibrations, Newton and FIRE steps. Run:
+equilibrations, Newton iterations, gradient flows and their steps, factorisations. Run:
 ``python benchmarks/bench_quasistatic.py [--n 300] [--window 0.1] [--rounds 2]``.
 """
 
@@ -82,7 +82,8 @@ def main(argv=None) -> None:
         if m[0] == "quasistatic":
             q = d["integrator"].get("quasistatic", {})
             note = (f"equilibrations {q.get('relaxations')}, Newton {q.get('newton_steps')}, "
-                    f"FIRE {q.get('fire_steps')}, events {q.get('events')}")
+                    f"flows {q.get('flows')}, flow steps {q.get('flow_steps')}, "
+                    f"factorisations {q.get('factorizations')}, events {q.get('events')}")
         st = d["stages"][-1]
         print(f"{m[0]:<12}{(m[1] if m[1] else float('nan')):>9.0e}"
               f"{statistics.median(walls[m]):>11.2f}{st['steps_accepted']:>8}"

@@ -258,7 +258,52 @@ def test_schema_publishes_the_method_and_its_parameters():
     assert "quasistatic" in defs["Integrator"]["properties"]["method"]["enum"]
     props = defs["QuasistaticParams"]["properties"]
     for key in ("ftol", "tol", "dt_star_initial", "dt_star_min", "dt_star_max", "jump",
-                "dt_star_event", "newton_steps", "max_relax_steps", "avalanche_steps"):
+                "dt_star_event", "newton_steps", "max_relax_steps", "avalanche_steps", "flow_step"):
         assert props[key]["description"]
         assert "default" in props[key]
     assert "integrator" in defs["Stage"]["properties"]
+
+
+def hessian_min_eigenvalue(sim):
+    """The lowest eigenvalue of the elastic Hessian at the current state, assembled densely
+    here from the pair law (docs/model.md §1: ``U = F0 (s - d)^2 / (2 s)`` per touching pair;
+    independent of the integrator's own sparse Hessian), in sigma0 = F0 / <R>.
+
+    (Central differences of the forces are no check here: the limit leaves bubbles that lost
+    a contact at exactly touching distance, where a difference step opens a spurious one.)"""
+    st, pl = sim.state, sim.pairs
+    n, dim = st.x.shape
+    pl.ensure(st.x, st.rad, st.box, st.tilt)
+    r, d, s = pl.geometry(st.x, st.rad, st.box, st.tilt)
+    f0 = sim.consts.f0
+    h = np.zeros((n * dim, n * dim))
+    for q in np.where(d < s)[0]:
+        i, j = int(pl.pi[q]), int(pl.pj[q])
+        nq = r[q] / d[q]
+        k = f0 / s[q]
+        block = k * np.outer(nq, nq) - k * (s[q] - d[q]) / d[q] * (np.eye(dim) - np.outer(nq, nq))
+        for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            h[a * dim:(a + 1) * dim, b * dim:(b + 1) * dim] += sign * block
+    sigma0 = f0 / float(st.rad.mean())
+    return float(np.linalg.eigvalsh(h)[0]) / sigma0
+
+
+def test_every_accepted_state_is_a_minimum_not_a_saddle():
+    """The limit holds the foam in a minimum of the elastic energy: a state where the force
+    vanishes but the energy curves down (a bubble left between two contacts as a third one
+    opens) is left along the gradient flow, as overdamped dynamics leaves it. Newton alone
+    converges to such saddles."""
+    sc = protocol(n=30, t_star=0.6, ftol=1e-9, tol=1e-5, seed=5)
+    sim = Simulation(load_scene(sc))
+    worst = [0.0, 0]
+
+    def on_step(info):
+        if info.stage == 2:
+            worst[0] = min(worst[0], hessian_min_eigenvalue(sim))
+            worst[1] += 1
+        return False
+
+    done = [f for f in sim.frames(on_step=on_step) if f.kind == "done"][0].data
+    assert done["ok"], done["message"]
+    assert worst[1] > 5
+    assert worst[0] > -1e-5, worst  # marginal curvatures (above -1e-6 sigma0) allowed

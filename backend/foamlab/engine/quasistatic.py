@@ -52,8 +52,8 @@ from .effects.elastic import elastic_forces
 from .errors import StateOutOfRange, StepSizeFloor
 from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
-from .minimize import _fire_mix, _max_norm
-from .neighbors import PairList, max_shift, pair_geometry
+from .minimize import _max_norm
+from .neighbors import PairList
 from .state import State
 
 #: the effects a quasistatic stage may list: elastic forces (relaxed to equilibrium) and gas
@@ -76,131 +76,105 @@ def quasistatic_refusal(effects) -> str | None:
 
 
 @njit(cache=True)
-def _fire_burst(x, v, f, rad, pi, pj, m, box, tilt, f0, ftol, st, x_ref, rad_ref, budget,
-                max_steps, r, d, s):
-    """FIRE iterations at frozen radii (Bitzek et al. 2006; the constants of
-    :func:`foamlab.engine.minimize.fire_relax`) until the largest net force is below
-    ``ftol * f0`` (returns 1), ``max_steps`` in all (0), or a bubble moved half the pair
-    list's budget from its build position (2: rebuild and call again).
-
-    ``st`` = [dt, dt_max, alpha, n_pos, steps, fmax, energy] is read and written back."""
-    dt = st[0]
-    dt_max = st[1]
-    alpha = st[2]
-    n_pos = int(st[3])
-    steps = int(st[4])
-    fmax = math.inf
-    energy = 0.0
-    status = 0
-    while True:
-        pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s)
-        f[:] = 0.0
-        energy = elastic_forces(r, d, s, pi, pj, f0, f)
-        fmax = _max_norm(f) / f0
-        if fmax < ftol:
-            status = 1
-            break
-        if steps >= max_steps:
-            break
-        if _fire_mix(v, f, alpha) > 0.0:
-            n_pos += 1
-            if n_pos > 5:
-                dt = min(dt * 1.1, dt_max)
-                alpha *= 0.99
-        else:
-            v[:] = 0.0
-            dt *= 0.5
-            alpha = 0.1
-            n_pos = 0
-        vf = v.reshape(-1)
-        ff = f.reshape(-1)
-        xf = x.reshape(-1)
-        for k in range(vf.shape[0]):
-            vf[k] += dt * ff[k]
-            xf[k] += dt * vf[k]
-        steps += 1
-        if 2.0 * max_shift(x, x_ref, rad, rad_ref) >= budget:
-            status = 2
-            break
-    st[0] = dt
-    st[1] = dt_max
-    st[2] = alpha
-    st[3] = n_pos
-    st[4] = steps
-    st[5] = fmax
-    st[6] = energy
-    return status
-
-
-@njit(cache=True)
-def _hessian_coo(r, d, s, pi, pj, f0, rows, cols, vals):
-    """COO entries of the Hessian of the harmonic elastic energy over touching listed pairs
-    (pair law of docs/model.md §1: ``U = F0 (s - d)^2 / (2 s)``, so ``U'' = F0/s`` along the
-    normal and ``U'/d = -F0 (s - d) / (s d)`` across it); returns the count written."""
+def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
+    """The Hessian of the harmonic elastic energy over touching listed pairs (pair law of
+    docs/model.md §1: ``U = F0 (s - d)^2 / (2 s)``, so ``U'' = F0/s`` along the normal and
+    ``U'/d = -F0 (s - d) / (s d)`` across it), plus ``shift`` on the diagonal, as CSC arrays
+    ``(data, indices, indptr)`` written directly (per bubble: its own block, then one block per
+    touching pair; a pair listed twice through two images gives duplicate rows, summed by the
+    factorisation's canonical format)."""
     dim = r.shape[1]
-    c = 0
-    for q in range(pi.shape[0]):
+    npair = pi.shape[0]
+    deg = np.zeros(n, np.int64)
+    for q in range(npair):
+        if d[q] < s[q] and d[q] > 1e-14 * s[q]:
+            deg[pi[q]] += 1
+            deg[pj[q]] += 1
+    indptr = np.zeros(n * dim + 1, np.int32)
+    for i in range(n):
+        for a in range(dim):
+            indptr[i * dim + a + 1] = indptr[i * dim + a] + dim * (1 + deg[i])
+    nnz = indptr[n * dim]
+    indices = np.empty(nnz, np.int32)
+    data = np.zeros(nnz)
+    for i in range(n):
+        for a in range(dim):
+            start = indptr[i * dim + a]
+            for b in range(dim):
+                indices[start + b] = i * dim + b
+            data[start + a] += shift
+    slot = np.ones(n, np.int64)
+    kab = np.empty((dim, dim))
+    for q in range(npair):
         dq = d[q]
         sq = s[q]
         if dq >= sq or dq <= 1e-14 * sq:
             continue
         k = f0 / sq
         t = -k * (sq - dq) / dq
-        i = pi[q]
-        j = pj[q]
         for a in range(dim):
             na = r[q, a] / dq
             for b in range(dim):
                 nb = r[q, b] / dq
-                val = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
-                ia = i * dim + a
-                ja = j * dim + a
-                ib = i * dim + b
-                jb = j * dim + b
-                rows[c] = ia
-                cols[c] = ib
-                vals[c] = val
-                rows[c + 1] = ja
-                cols[c + 1] = jb
-                vals[c + 1] = val
-                rows[c + 2] = ia
-                cols[c + 2] = jb
-                vals[c + 2] = -val
-                rows[c + 3] = ja
-                cols[c + 3] = ib
-                vals[c + 3] = -val
-                c += 4
-    return c
+                kab[a, b] = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
+        i = pi[q]
+        j = pj[q]
+        ki = slot[i]
+        kj = slot[j]
+        slot[i] += 1
+        slot[j] += 1
+        for a in range(dim):
+            si = indptr[i * dim + a]
+            sj = indptr[j * dim + a]
+            for b in range(dim):
+                v = kab[b, a]
+                data[si + b] += v
+                indices[si + dim * ki + b] = j * dim + b
+                data[si + dim * ki + b] = -v
+                data[sj + b] += v
+                indices[sj + dim * kj + b] = i * dim + b
+                data[sj + dim * kj + b] = -v
+    return data, indices, indptr
 
 
 class Equilibrium:
-    """Mechanical equilibrium at frozen radii on the run's shared pair list: FIRE warm-started
-    from the positions given (relaxed in place, not wrapped), to ``max |F_i| < ftol F0``.
+    """Mechanical equilibrium at frozen radii on the run's shared pair list: the minimum the
+    overdamped elastic dynamics reaches from the positions given (relaxed in place, not
+    wrapped), to ``max |F_i| < ftol F0``.
 
-    FIRE's time unit is ``sqrt(m / sigma0)`` with unit mass (contact stiffness ~ sigma0/2), so
-    ``dt_max = 1`` sits below the stability limit whatever sigma0 is."""
+    The epsilon -> 0 limit of overdamped coarsening is the gradient flow of the elastic energy
+    at frozen radii, started from the previous equilibrium. Where the minimum has moved a
+    little (the usual case) that flow ends in the nearest minimum, which Newton continuation
+    finds (:meth:`_newton`: a handful of iterations from the previous equilibrium, the kept
+    factorisation reused). Where it has disappeared (a rearrangement), Newton's answer is not
+    the flow's, and the flow itself is followed (:meth:`_flow`): linearly implicit Euler in
+    pseudo-time ``tau`` (``(H + I/tau) dx = F``, L-stable, so the stiff contact modes relax as
+    they do in the flow), each step moving no bubble further than ``flow_step`` ``<R_in>``,
+    ``tau`` growing while the steps stay short: near the minimum it becomes Newton."""
 
     def __init__(self, pairs: PairList, f0: float, r_in: float, *, ftol: float,
-                 max_steps: int, newton_steps: int = 8, dt: float = 0.1,
-                 dt_max: float = 1.0):
+                 max_steps: int, newton_steps: int = 8, reach: float = 0.2,
+                 flow_step: float = 0.05):
         self.pairs = pairs
         self.f0 = float(f0)
         self.ftol = float(ftol)
         self.max_steps = int(max_steps)
-        unit = 1.0 / math.sqrt(self.f0 / r_in)  # sqrt(m / sigma0)
-        self.dt0 = dt * unit
-        self.dt_max = dt_max * unit
-        self.total_steps = 0  # FIRE steps over the run (statistics)
+        self.sigma = self.f0 / r_in  # sigma0: the contact stiffness scale
+        self.total_steps = 0  # gradient-flow steps over the run (statistics)
         self.calls = 0
         self.newton_steps = int(newton_steps)
         self.newton_total = 0  # Newton iterations taken over the run
-        self.reg = 1e-9 * self.f0 / r_in  # 1e-9 sigma0
+        self.reg = 1e-9 * self.sigma  # for rattlers and zero modes
+        self.marginal = 1e-6 * self.sigma  # weaker negative curvature: a marginal minimum
         self.newton_cap = 0.1 * r_in  # Newton steps are scaled to move no bubble further
+        self.reach = float(reach) * r_in  # Newton may not move a bubble further than this
+        self.flow_dx = float(flow_step) * r_in
         self._lu = None  # the kept factorisation of the Hessian, and its matrix
         self._h = None
+        self._sig = None  # the contact set the kept factorisation was made on
+        self._curvature = None  # the most negative pivot Newton met (the flow's first shift)
         self.factorizations = 0
-        self.rounds = 20  # Newton rounds, FIRE in between (then FIRE to the end)
-        self.fire_round = 300  # FIRE steps at most between two Newton rounds
+        self.flows = 0  # equilibrations that followed the gradient flow
 
     def _forces(self, x, rad, box, tilt, f):
         pl = self.pairs
@@ -210,50 +184,123 @@ class Equilibrium:
         energy = elastic_forces(r, d, s, pl.pi, pl.pj, self.f0, f)
         return _max_norm(f) / self.f0, energy, (r, d, s)
 
-    def _factor(self, x, rad, box, tilt, r, d, s) -> bool:
-        """Factor the Hessian at ``x`` (kept for later equilibrations); False if singular."""
+    def _matrix(self, x, r, d, s, shift):
         n, dim = x.shape
         pl = self.pairs
-        cap = 4 * dim * dim * pl.n_pairs
-        rows = np.empty(cap, np.int64)
-        cols = np.empty(cap, np.int64)
-        vals = np.empty(cap)
-        c = _hessian_coo(r, d, s, pl.pi, pl.pj, self.f0, rows, cols, vals)
-        h = sp.csc_matrix((vals[:c], (rows[:c], cols[:c])), shape=(n * dim, n * dim))
-        h = (h + sp.identity(n * dim, format="csc") * self.reg).tocsc()
-        return self._set_factor(h)
+        data, indices, indptr = _hessian_csc(r, d, s, pl.pi, pl.pj, n, self.f0,
+                                             self.reg + shift)
+        h = sp.csc_matrix((data, indices, indptr), shape=(n * dim, n * dim))
+        h.sum_duplicates()
+        return h
 
-    def _set_factor(self, h) -> bool:
+    @staticmethod
+    def _lu_of(h):
         try:
-            self._lu = spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                 options={"SymmetricMode": True})
+            return spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                             options={"SymmetricMode": True})
         except RuntimeError:  # singular factor
-            self._lu, self._h = None, None
-            return False
-        self._h = h
+            return None
+
+    def _definite(self, lu) -> bool:
+        """Whether the factored symmetric matrix has no curvature below ``-marginal``: with
+        diagonal pivots (the same row and column order) the signs of U's diagonal are its
+        inertia (Sylvester). Curvatures in (-marginal, 0] (``1e-6 sigma0``: a bubble barely
+        touching two others; escaping it takes an overdamped foam ~2e7 mu0/sigma0, longer
+        than any run at epsilon above 1e-5 lasts) are taken as marginal minima."""
+        if not np.array_equal(lu.perm_r, lu.perm_c):
+            return True  # pivots left the diagonal: no inertia to read (rare; assume so)
+        return bool((lu.U.diagonal() > -self.marginal).all())
+
+    def _factor(self, x, r, d, s, f) -> int:
+        """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite
+        (or indefinite only along directions the force ``f`` has no component on: a saddle
+        held by symmetry), 0 if singular, -1 if indefinite (not a minimum: left to the
+        flow)."""
+        h = self._matrix(x, r, d, s, 0.0)
+        lu = self._lu_of(h)
         self.factorizations += 1
-        return True
+        if lu is None or not (self._definite(lu) or self._negative_direction(lu, f) is None):
+            self._lu, self._h = None, None
+            if lu is not None:
+                self._curvature = float(lu.U.diagonal().min())
+            return 0 if lu is None else -1
+        self._lu, self._h = lu, h
+        self._sig = self._signature(d, s)
+        return 1
+
+    def _signature(self, d, s):
+        """The contact set: the touching listed pairs (i, j, image)."""
+        pl = self.pairs
+        touch = d < s
+        return np.concatenate([pl.pi[touch].astype(np.int64), pl.pj[touch].astype(np.int64),
+                               pl.m[touch].reshape(-1).astype(np.int64)])
+
+    def _same_contacts(self, d, s) -> bool:
+        return self._sig is not None and np.array_equal(self._sig, self._signature(d, s))
+
+    def _negative_direction(self, lu, f):
+        """A direction of negative curvature from the factor of an indefinite Hessian
+        ``P H P^T = L D L^T`` (U = D L^T): ``z = L^-T e_k`` for the most negative pivot
+        ``D_kk`` has ``z^T L D L^T z = D_kk < 0``, scaled to move no bubble more than a fifth
+        of ``flow_dx``, its sign the one that lowers the energy to first order. None where
+        the force has no component along it (exactly: a saddle held by symmetry, which the
+        overdamped flow does not leave either)."""
+        u = lu.U.tocsr()
+        dg = u.diagonal()
+        k = int(np.argmin(dg))
+        e = np.zeros(dg.shape[0])
+        e[k] = dg[k]
+        z = spla.spsolve_triangular(u, e, lower=False)
+        w = np.empty_like(z)
+        w[lu.perm_c] = z  # Pr H Pc = L U with Pr = Pc^T
+        w = w.reshape(f.shape)
+        big = float(np.abs(w).max())
+        if not (big > 0.0 and math.isfinite(big)):
+            return None
+        w *= 0.2 * self.flow_dx / big
+        slope = float(np.vdot(w, f))
+        if slope == 0.0:
+            return None  # no force along it (a saddle by symmetry): the flow stays there
+        return w if slope > 0.0 else -w
+
+    def _set_factor(self, h) -> None:
+        self._lu = self._lu_of(h)
+        self._h = h if self._lu is not None else None
+        self.factorizations += 1
 
     def _newton(self, x, rad, box, tilt) -> tuple[bool, float, float]:
-        """Newton iterations on the sparse Hessian (regularised by ``1e-9 sigma0`` for rattlers
-        and zero modes), each step scaled to move no bubble more than ``newton_cap`` and
-        halved (up to 12 times) until it passes an Armijo test on the energy; returns
-        ``(converged, max force / F0, energy)`` with ``x`` at the best iterate.
+        """Newton continuation: iterations on the sparse Hessian (regularised by ``1e-9
+        sigma0`` for rattlers and zero modes), each step scaled to move no bubble more than
+        ``newton_cap`` and halved (up to 12 times) until it passes an Armijo test on the
+        energy; returns ``(converged, max force / F0, energy)``. It gives up (for the flow)
+        where the Hessian is not positive definite, no descent step is found, or a bubble
+        would move further than ``reach`` from where it started.
 
         The factorisation is kept and reused by later equilibrations (the Hessian changes
-        little from one step to the next: a chord iteration), and refactored at the current
-        point when the kept one fails to give a descent step or to divide the largest force
-        by 3."""
+        little from one step to the next: a chord iteration, whose first step from the
+        previous equilibrium is the tangent predictor ``dx = H^-1 (dF/dR) dR``), and
+        refactored at the current point when the kept one fails to give a descent step or to
+        divide the largest force by 3."""
         n, dim = x.shape
         f = np.zeros_like(x)
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+        x0 = x.copy()
         x_old = np.empty_like(x)
         fresh = False
-        for _ in range(self.newton_steps):
+        for _ in range(self.newton_steps + 1):
             if fmax < self.ftol:
+                if self._same_contacts(d, s):
+                    return True, fmax, energy
+                # converged on a factor made on another contact set (a contact opened or
+                # closed since): is this still a minimum (a bubble left with two contacts is
+                # a saddle)?
+                if self._factor(x, r, d, s, f) <= 0:
+                    return False, fmax, energy
                 return True, fmax, energy
+            if _ == self.newton_steps:
+                break
             if self._lu is None or self._h.shape[0] != n * dim:
-                if not self._factor(x, rad, box, tilt, r, d, s):
+                if self._factor(x, r, d, s, f) <= 0:
                     break
                 fresh = True
             dx = self._lu.solve(f.reshape(-1)).reshape(n, dim)
@@ -261,7 +308,7 @@ class Equilibrium:
             slope = float(np.vdot(dx, f))  # -dE/dalpha at alpha = 0
             if not (math.isfinite(big) and slope > 0.0):
                 if fresh:
-                    break  # not a descent direction (negative curvature): leave it to FIRE
+                    break  # not a descent direction: leave it to the flow
                 self._lu = None  # the kept factor is stale: refactor here
                 continue
             alpha = min(1.0, self.newton_cap / big) if big > 0.0 else 1.0
@@ -284,71 +331,131 @@ class Equilibrium:
                     break
                 self._lu = None
                 continue
+            if float(np.abs(x - x0).max()) > self.reach:
+                break  # moving far: a rearrangement, whose outcome the flow decides
             if not fresh and not fmax_new < fmax / 3.0:
                 self._lu = None  # slow chord convergence: refactor at the next iteration
             fmax, energy = fmax_new, energy_new
         return fmax < self.ftol, fmax, energy
 
+    def _flow(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
+        """Follow the gradient flow ``dx/dtau = F(x)`` at frozen radii from ``x`` to a minimum
+        by linearly implicit Euler, ``(H + I/tau) dx = F``: a step is retaken with 4x the
+        shift ``1/tau`` if the shifted matrix is not positive definite, if it would move a
+        bubble further than ``flow_dx`` or if it raises the energy; after an accepted step the
+        shift is halved (quartered after a step below a quarter of ``flow_dx``). Returns
+        ``(converged, steps, max force / F0, energy)``."""
+        n, dim = x.shape
+        f = np.zeros_like(x)
+        # the first shift: 4x the negative curvature Newton met (a small rearrangement is
+        # then taken in few steps), else sigma0 (about the contact stiffness)
+        c = self._curvature
+        shift = self.sigma if c is None else min(self.sigma, max(-4.0 * c, 1e-3 * self.sigma))
+        self._curvature = None
+        self.flows += 1
+        steps = 0
+        fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+        lu = None
+        done = False
+        while steps < self.max_steps:
+            steps += 1
+            if fmax < self.ftol:
+                # stationary: a minimum if the Hessian is positive definite, else a saddle
+                # (e.g. a bubble left between two contacts) that the flow leaves along a
+                # direction of negative curvature
+                h = self._matrix(x, r, d, s, 0.0)
+                lu = self._lu_of(h)
+                self.factorizations += 1
+                if lu is None or self._definite(lu):
+                    done = True
+                    break
+                w = self._negative_direction(lu, f)
+                lu = None
+                if w is None:
+                    done = True
+                    break
+                x += w
+                fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                shift = max(shift, 1e-3 * self.sigma)
+                continue
+            h = self._matrix(x, r, d, s, shift)
+            lu = self._lu_of(h)
+            self.factorizations += 1
+            if lu is None or not self._definite(lu):
+                shift = 4.0 * shift + self.sigma * 1e-6
+                lu = None
+                continue
+            dx = lu.solve(f.reshape(-1)).reshape(n, dim)
+            big = float(np.abs(dx).max()) if dx.size else 0.0
+            if not math.isfinite(big) or big > self.flow_dx:
+                # too long a step: the step shrinks about as 1/shift
+                grow = 2.0 * big / self.flow_dx if math.isfinite(big) else 4.0
+                shift = min(max(grow, 2.0), 16.0) * shift + self.sigma * 1e-6
+                continue
+            x_old = x.copy()
+            x += dx
+            fmax_new, energy_new, (r2, d2, s2) = self._forces(x, rad, box, tilt, f)
+            if energy_new > energy + 1e-13 * abs(energy) and not fmax_new < fmax:
+                x[:] = x_old
+                fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                shift = 4.0 * shift + self.sigma * 1e-6
+                continue
+            # switched evolution relaxation: the shift follows the largest force down (the
+            # flow's step grows as it settles; Newton's quadratic convergence at the end)
+            ratio = fmax_new / fmax if fmax > 0.0 else 0.0
+            fmax, energy, (r, d, s) = fmax_new, energy_new, (r2, d2, s2)
+            # and, while the steps stay short of flow_dx, in proportion to their length
+            # (the step scales as 1/shift while the shift dominates the curvature)
+            shift *= min(0.5, max(min(ratio, 2.0 * big / self.flow_dx), 1e-3))
+            if shift < 1e-12 * self.sigma:
+                shift = 0.0
+        if done and lu is not None:
+            self._lu, self._h = lu, h  # the Hessian at the minimum: keep it
+            self._sig = self._signature(d, s)
+        else:
+            self._lu = self._h = None
+        self.total_steps += steps
+        return done and fmax < self.ftol, steps, fmax, energy
+
     def state_dict(self) -> dict:
         """The kept factorisation's matrix (refactored on load: splu is deterministic)."""
+        counts = {"eq_counts": np.array([self.factorizations, self.flows])}
         if self._lu is None:
-            return {}
+            return counts
         h = self._h
-        return {"eq_h_data": h.data, "eq_h_indices": h.indices, "eq_h_indptr": h.indptr,
-                "eq_h_shape": np.array(h.shape), "eq_counts": np.array(
-                    [self.factorizations])}
+        out = {**counts, "eq_h_data": h.data, "eq_h_indices": h.indices, "eq_h_indptr": h.indptr,
+               "eq_h_shape": np.array(h.shape)}
+        if self._sig is not None:
+            out["eq_contacts"] = self._sig
+        return out
 
     def load_state_dict(self, d: dict) -> None:
-        self._lu = self._h = None
+        self._lu = self._h = self._sig = None
+        self._curvature = None
         if "eq_h_data" in d:
             shape = tuple(int(v) for v in d["eq_h_shape"])
             h = sp.csc_matrix((np.array(d["eq_h_data"]), np.array(d["eq_h_indices"]),
                                np.array(d["eq_h_indptr"])), shape=shape)
             self._set_factor(h)
-            self.factorizations = int(d["eq_counts"][0])
+            self._sig = np.array(d["eq_contacts"]) if "eq_contacts" in d else None
+        if "eq_counts" in d:
+            self.factorizations, self.flows = (int(v) for v in d["eq_counts"][:2])
 
     def relax(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
-        """Relax ``x`` in place; returns ``(converged, FIRE steps, max force / F0, energy)``.
-        Rounds of Newton (:meth:`_newton`) and ``fire_round`` FIRE steps alternate until
-        ``ftol`` is met or ``max_steps`` FIRE steps are spent. Raises
-        :class:`StateOutOfRange` if the positions leave what the pair list holds."""
-        pl = self.pairs
+        """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
+        energy)``: Newton continuation first (:meth:`_newton`); if it gives up, the gradient
+        flow from the starting positions (:meth:`_flow`). Raises :class:`StateOutOfRange` if
+        the positions leave what the pair list holds."""
         box = np.asarray(box, dtype=np.float64)
         self.calls += 1
-        v = np.zeros_like(x)
-        f = np.zeros_like(x)
-        steps = 0
-        fmax, energy = math.inf, 0.0
-        rounds = self.rounds if self.newton_steps else 1
-        for rnd in range(rounds):
-            if self.newton_steps:
-                ok, fmax, energy = self._newton(x, rad, box, tilt)
-                if ok:
-                    self.total_steps += steps
-                    return True, steps, fmax, energy
-            # FIRE: the whole way, or (before another Newton round) for fire_round steps
-            # at most, or to 1e-2 of where Newton stopped
-            last = rnd == rounds - 1
-            ftol = self.ftol if last else max(self.ftol, 1e-2 * fmax)
-            limit = self.max_steps if last else min(self.max_steps, steps + self.fire_round)
-            v[:] = 0.0
-            st = np.array([self.dt0, self.dt_max, 0.1, 0.0, float(steps), math.inf, 0.0])
-            while True:
-                pl.ensure(x, rad, box, tilt)
-                if not (np.array_equal(box, pl._box_ref) and tilt == pl._tilt_ref):
-                    pl.build(x, rad, box, tilt)  # the burst's test assumes the build's box
-                r, d, s = pl.geometry(x, rad, box, tilt)
-                status = _fire_burst(x, v, f, rad, pl.pi, pl.pj, pl.m, box, float(tilt),
-                                     self.f0, ftol, st, pl._x_ref, pl._rad_ref, pl.skin,
-                                     limit, r, d, s)
-                if status != 2:
-                    break
-            steps = int(st[4])
-            fmax, energy = float(st[5]), float(st[6])
-            if (status == 1 and fmax < self.ftol) or steps >= self.max_steps:
-                break
-        self.total_steps += steps
-        return fmax < self.ftol, steps, fmax, energy
+        if self.newton_steps:
+            x0 = x.copy()
+            ok, fmax, energy = self._newton(x, rad, box, tilt)
+            if ok:
+                return True, 0, fmax, energy
+            x[:] = x0
+            self._lu = self._h = None
+        return self._flow(x, rad, box, tilt)
 
 
 class Quasistatic(Integrator):
@@ -369,11 +476,12 @@ class Quasistatic(Integrator):
         self.h_event = float(cfg.dt_star_event) / eps
         self.jump = float(cfg.jump) * r_in
         self.avalanche = int(cfg.avalanche_steps)
-        self._fire_used = 0
+        self._flow_used = 0
         self.ftol = float(cfg.ftol)
         self.f0 = float(f0)
         self.eq = Equilibrium(pairs, f0, r_in, ftol=cfg.ftol, max_steps=cfg.max_relax_steps,
-                              newton_steps=cfg.newton_steps)
+                              newton_steps=cfg.newton_steps, reach=cfg.jump,
+                              flow_step=cfg.flow_step)
         self.fv_prev = None
         self.fmax = 0.0  # largest net force / F0 of the current state
         self.events = 0  # accepted steps that took a rearrangement (a jump beyond `jump`)
@@ -404,7 +512,7 @@ class Quasistatic(Integrator):
         if not dyn.moves_positions:
             return True
         ok, steps, _, _ = self.eq.relax(x, rad, box, tilt)
-        self._fire_used += steps
+        self._flow_used += steps
         return ok
 
     def _ensure_current(self, dyn: StageDynamics, state: State) -> None:
@@ -453,15 +561,15 @@ class Quasistatic(Integrator):
             return math.inf, "negative"
         radii_from_volumes(vp, state.dim, rp)
         xp[:] = x
-        self._fire_used = 0
+        self._flow_used = 0
         try:
             if not self._equilibrate(dyn, xp, rp, state.box, state.tilt):
                 return math.inf, "relax"
             dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
         except StateOutOfRange:
             return math.inf, "relax"
-        if self._fire_used > self.avalanche and h > self.h_event:
-            return math.inf, "jump"  # the predictor already followed an avalanche
+        if self._flow_used > self.avalanche and h > self.h_event:
+            return math.inf, "jump"  # the predictor already followed a rearrangement
         vmin, err = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp, vc, rc,
                                               state.dim)
         if vmin < 0.0:
@@ -479,8 +587,8 @@ class Quasistatic(Integrator):
             return math.inf, "relax"
         if dyn.moves_positions and h > self.h_event:
             # a rearrangement: a bubble moved far, or the equilibrations had to follow a
-            # slow avalanche (FIRE, after Newton found no descent)
-            if (self._fire_used > self.avalanche
+            # rearrangement (the gradient flow, after Newton continuation gave up)
+            if (self._flow_used > self.avalanche
                     or float(np.sqrt(((xc - x) ** 2).sum(axis=1)).max()) > self.jump):
                 return err, "jump"
         return err, ""
@@ -536,8 +644,8 @@ class Quasistatic(Integrator):
             if why == "jump":  # the event is taken at a step of dt_star_event
                 self.h = min(self.h, self.h_event * (1.0 - 1e-12))
             if self.h < self.dt_min:
-                what = {"relax": "the equilibration failed (FIRE did not reach ftol within "
-                                 "integrator.quasistatic.max_relax_steps)",
+                what = {"relax": "the equilibration failed (the gradient flow did not "
+                                 "reach ftol within integrator.quasistatic.max_relax_steps)",
                         "negative": "a volume would turn negative",
                         "": f"error {err:.3g} > tol {self.tol:g}"}.get(why, why)
                 raise StepSizeFloor(
@@ -557,7 +665,7 @@ class Quasistatic(Integrator):
         shortened = landed is not None and h < min(self.h, self.dt_max)
         event = False
         if dyn.moves_positions:
-            event = (self._fire_used > self.avalanche or float(np.sqrt(
+            event = (self._flow_used > self.avalanche or float(np.sqrt(
                 ((self._xc - state.x) ** 2).sum(axis=1)).max()) > self.jump)
             self.events += int(event)
             state.x[:] = self._xc
@@ -569,7 +677,7 @@ class Quasistatic(Integrator):
         spare = self.fv_prev if self.fv_prev is not None else np.zeros_like(state.vol)
         self.fv_prev, self.fv = self.fv, spare
         self._refresh(dyn, state)
-        if event:
+        if event or self._flow_used:
             self.fv_prev = None  # the rates jumped: restart the history (Euler predictor)
         if not (clipped or shortened):
             self.h = h * (2.0 if err == 0.0 else
@@ -596,10 +704,12 @@ class Quasistatic(Integrator):
         self.eq.load_state_dict(d)
 
     def summary_extra(self) -> dict:
-        """The summary's ``integrator.quasistatic``: equilibrations, FIRE steps, steps that
+        """The summary's ``integrator.quasistatic``: equilibrations, Newton iterations,
+        factorisations, gradient-flow steps, steps that
         took a rearrangement, the current largest force (F0)."""
         return {"quasistatic": {"relaxations": self.eq.calls,
                                 "newton_steps": self.eq.newton_total,
                                 "factorizations": self.eq.factorizations,
-                                "fire_steps": self.eq.total_steps,
+                                "flows": self.eq.flows,
+                                "flow_steps": self.eq.total_steps,
                                 "events": self.events, "max_force": self.fmax}}

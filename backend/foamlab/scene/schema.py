@@ -161,21 +161,29 @@ class QuasistaticParams(Strict):
                                "1e-12 to 1e6), above dt_star_min")
     jump: Float = Field(0.2, gt=0, le=100.0, description="a step whose re-equilibration moves "
                         "a bubble further than this is a rearrangement and is shrunk until it "
-                        "is shorter than dt_star_event (<R_in>; above 0, at most 100)")
-    avalanche_steps: Int = Field(1000, ge=1, le=10**8, description="a step whose two "
-                                 "equilibrations need more FIRE steps than this (after Newton "
-                                 "found no way down) follows an avalanche and is shrunk, like "
-                                 "a jump, to dt_star_event (FIRE steps; 1 to 1e8)")
+                        "is shorter than dt_star_event; Newton continuation that would move a "
+                        "bubble further leaves the equilibration to the gradient flow "
+                        "(<R_in>; above 0, at most 100)")
+    avalanche_steps: Int = Field(100, ge=0, le=10**8, description="a step whose two "
+                                 "equilibrations need more gradient-flow steps than this "
+                                 "(Newton continuation gave up: the minimum disappeared) "
+                                 "takes a rearrangement and is shrunk, like a jump, to "
+                                 "dt_star_event (steps; 0 to 1e8)")
     dt_star_event: Float = Field(1e-4, ge=1e-14, le=1.0, description="resolution in t* to "
                                  "which rearrangements are located (t*; 1e-14 to 1)")
-    newton_steps: Int = Field(8, ge=0, le=100, description="Newton iterations on the sparse "
-                              "Hessian tried first in each equilibration, while each passes "
-                              "an Armijo test on the energy and lowers "
-                              "the largest force; FIRE finishes what they leave (steps; 0: "
-                              "FIRE only; 0 to 100)")
-    max_relax_steps: Int = Field(100_000, ge=10, le=10**8, description="FIRE steps allowed "
-                                 "per equilibration; a step whose equilibration needs more is "
-                                 "rejected and shrunk (steps; 10 to 1e8)")
+    newton_steps: Int = Field(8, ge=0, le=100, description="Newton continuation: iterations "
+                              "on the sparse Hessian tried first in each equilibration, while "
+                              "the Hessian is positive definite and each passes an Armijo "
+                              "test on the energy; if they do not reach ftol the gradient "
+                              "flow is followed from the same start (steps; 0: gradient flow "
+                              "only; 0 to 100)")
+    flow_step: Float = Field(0.05, ge=1e-6, le=1.0, description="gradient flow at frozen radii "
+                             "(where a minimum disappeared): no bubble moves further than "
+                             "this in one linearly implicit Euler step, which resolves the "
+                             "path the overdamped dynamics takes (<R_in>; 1e-6 to 1)")
+    max_relax_steps: Int = Field(5000, ge=10, le=10**8, description="gradient-flow steps "
+                                 "allowed per equilibration; a step whose equilibration needs "
+                                 "more is rejected and shrunk (steps; 10 to 1e8)")
 
     @model_validator(mode="after")
     def _order(self):

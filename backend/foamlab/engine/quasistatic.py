@@ -404,9 +404,11 @@ class Equilibrium:
             # flow's step grows as it settles; Newton's quadratic convergence at the end)
             ratio = fmax_new / fmax if fmax > 0.0 else 0.0
             fmax, energy, (r, d, s) = fmax_new, energy_new, (r2, d2, s2)
-            # and, while the steps stay short of flow_dx, in proportion to their length
-            # (the step scales as 1/shift while the shift dominates the curvature)
-            shift *= min(0.5, max(min(ratio, 2.0 * big / self.flow_dx), 1e-3))
+            # and, while the steps stay short of flow_dx, in proportion to their length (the
+            # step scales as 1/shift while the shift dominates the curvature), but not so far
+            # that the next step would be predicted beyond flow_dx
+            cut = min(ratio, 2.0 * big / self.flow_dx)
+            shift *= min(1.0, max(cut, 1.25 * big / self.flow_dx, 1e-3))
             if shift < 1e-12 * self.sigma:
                 shift = 0.0
         if done and lu is not None:

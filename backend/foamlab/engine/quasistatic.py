@@ -8,8 +8,9 @@ evolve, ``dV/dt = f_V(x*(V), V)``, with the film fluxes evaluated at that equili
 :class:`Quasistatic` integrates that ODE with the same adaptive second-order scheme as
 :class:`~foamlab.engine.integrators.PC2` (AB2 predictor, trapezoidal corrector, error
 ``max |R_p - R_c|`` in units of ``<R_in>``, step factor ``0.9 (tol/err)^(1/3)`` in [0.2, 2]);
-each stage of the step re-equilibrates the positions (:class:`Equilibrium`: FIRE, warm
-started from the previous equilibrium) before the fluxes are evaluated:
+each stage of the step re-equilibrates the positions (:class:`Equilibrium`: the minimum the
+overdamped flow at frozen radii reaches from the previous equilibrium: Newton continuation,
+else the flow itself) before the fluxes are evaluated:
 
 1. predict ``V_p`` (AB2), equilibrate ``x_p`` at ``R(V_p)`` starting from ``x_n``, evaluate
    ``f_p = f_V(x_p, V_p)``;
@@ -23,10 +24,12 @@ What makes the right-hand side non-smooth is handled by step control:
   the kink and shrinks the step over it (as for any adaptive step over a discontinuity);
 - a rearrangement (the minimum the foam sits in disappears: an avalanche) moves bubbles far
   in one equilibration. A step whose equilibrium moves any bubble by more than ``jump``
-  ``<R_in>`` is rejected and shrunk (factor 1/4) until it is shorter than ``dt_star_event``
-  (t*): the avalanche is then taken, located in t* to within that resolution;
-- an equilibration that does not reach ``ftol`` within ``max_relax_steps`` FIRE steps rejects
-  the step (shrunk by 1/4);
+  ``<R_in>``, or whose equilibrations follow the flow for more than ``avalanche_steps`` steps,
+  is rejected and shrunk (factor 1/4) until it is shorter than ``dt_star_event`` (t*): the
+  avalanche is then taken, located in t* to within that resolution; a smaller rearrangement
+  is accepted where the error estimate allows (it bounds the jump's misplacement in t*);
+- an equilibration that does not reach ``ftol`` within ``max_relax_steps`` gradient-flow
+  steps rejects the step (shrunk by 1/4);
 - removals: a step that takes a bubble below the removal volume is landed on the crossing
   exactly as pc2 does (the trapezoid's quadratic in V); after the removal the state is
   re-equilibrated at once (:meth:`Quasistatic.settle`), so every state a run reports in such

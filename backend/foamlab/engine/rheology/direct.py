@@ -238,7 +238,10 @@ class _PardisoPattern:
         ip = self._iparm
         ip[0] = 1    # iparm set by the caller
         ip[1] = 2    # METIS nested dissection
-        ip[7] = 2    # up to two steps of iterative refinement where pivots were perturbed
+        # iterative refinement: none on an exact factorisation (Cholesky, or LDL^T without
+        # perturbed pivots), two steps where pivots were perturbed (0 = MKL's automatic
+        # choice; a positive value refines every solve, which measured 2.6x slower solves)
+        ip[7] = 0
         ip[9] = 13   # pivot perturbation 1e-13
         ip[10] = 0   # no scaling (symmetric indefinite: scaling only with weighted matching)
         ip[12] = 0   # no weighted matching

@@ -40,8 +40,12 @@ from .pencil import PencilLU, reduced_blocks, remember_static, static_schur
 #: were the fastest (one real factorisation costs about as much as 12 block steps); every
 #: depth from 12 to 32 agreed with the complex-pole solver to < 1e-12.
 DEPTH = 20
-#: Checkpoints (projected solve and change test) every this many block steps.
-CHECK_EVERY = 4
+#: Checkpoints (projected solve and change test) every this many block steps; the change is
+#: measured against each of the last :data:`CHANGE_SPAN` checkpoints (so over at least
+#: ``CHECK_EVERY * CHANGE_SPAN`` block steps within a pole). A checkpoint costs O(k^3 + k^2 n_omega)
+#: (the projected pencil), negligible next to a block step at the sizes where Krylov is used.
+CHECK_EVERY = 2
+CHANGE_SPAN = 2
 
 def _orthonormal_columns(basis, new):
     """Columns of ``new`` orthonormalised against ``basis`` and each other.
@@ -223,11 +227,17 @@ def schur_real_krylov(
         used = []
         evaluated = 0  # basis size at the last evaluation of s
 
+        history = []  # s at the last CHANGE_SPAN checkpoints
+
         def evaluate():
             nonlocal s, change, eta, evaluated
             s_new, coef, z = proj.solve()
-            change = np.abs(s_new - s) / np.maximum(
-                np.abs(mats.kgg + 1j * w * mats.bgg - s_new), 1e-300)
+            scale = np.maximum(np.abs(mats.kgg + 1j * w * mats.bgg - s_new), 1e-300)
+            change = np.full(len(w), np.inf)
+            if len(history) == CHANGE_SPAN:
+                change = np.max([np.abs(s_new - old) for old in history], axis=0) / scale
+            history.append(s_new)
+            del history[:-CHANGE_SPAN]
             s = s_new
             evaluated = proj.size
             return coef, z

@@ -12,8 +12,16 @@ One spectrum = what ``gstar_spectrum`` solves: ``V G*`` at 60 log-spaced frequen
 Wall time and process CPU time are both reported (a loaded machine inflates the wall time);
 ``rel_diff`` is the largest relative difference of G* from ``old`` over the grid, and of G0.
 
-    .venv/bin/python benchmarks/bench_gstar_speed.py                 # 3D 3000, 2D 3000/1e4/1e5
+The cases (``--cases``) run on jittered lattices (``--packing lattice``, instant) or on relaxed
+packings (``--packing relaxed``). After them comes one relaxed 2D N = 10^5 packing (``--skip-large``
+leaves it out): random placement at phi = 0.9, FIRE to a largest force of 1e-6 F0 in three
+stages, damped Newton (:func:`foamlab.engine.relax.newton_relax`) and FIRE to 1e-8 F0 (not the
+probes' 1e-10: making it costs minutes, and the solver's cost does not depend on the last
+digits). Relaxed packings are cached as ``.npz`` in ``--cache`` (made when absent).
+
+    .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed   # 3D 3000, 2D 3000/1e4/1e5
     .venv/bin/python benchmarks/bench_gstar_speed.py --quick         # the N = 3000 rows only
+    .venv/bin/python benchmarks/bench_gstar_speed.py --skip-large    # without the 2D 1e5 row
     .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed --cases 3:3000
     .venv/bin/python benchmarks/bench_gstar_speed.py --npz packing.npz   # positions, radii, box
 """
@@ -45,7 +53,46 @@ from foamlab.engine.rheology.blas import serial_blas
 from foamlab.engine.rheology.direct import pardiso_available
 from foamlab.engine.rheology.pencil import STATIC_CACHE, static_schur
 
-DEFAULT_CASES = ((3, 3000), (2, 3000), (2, 10000), (2, 100000))
+DEFAULT_CASES = ((3, 3000), (2, 3000), (2, 10000))
+#: The relaxed large packing: 2D, this many bubbles, largest force below LARGE_FTOL F0.
+LARGE_N = 100_000
+LARGE_FTOL = 1e-8
+
+
+def large_relaxed_packing(n=LARGE_N, ftol=LARGE_FTOL, seed=0):
+    """A relaxed 2D packing made cheaply (module doc); ``(positions, radii, box, max_force)``."""
+    from foamlab.engine.minimize import fire_relax
+    from foamlab.engine.prepare import generated_state
+    from foamlab.engine.relax import newton_relax
+
+    st = generated_state(seed, 2, n, 0.006, 0.21, 0.1, 0.9)
+    f0 = float(st.rad.mean())
+    for stage_tol in (1e-3, 1e-5, 1e-6):
+        fire_relax(st.x, st.rad, st.box, f0, ftol=stage_tol, max_steps=20000)
+    newton_relax(st.x, st.rad, st.box, f0, ftol=ftol, max_steps=40)
+    _, fmax, _ = fire_relax(st.x, st.rad, st.box, f0, ftol=ftol, max_steps=20000)
+    return st.x, st.rad, st.box, fmax
+
+
+def cached_packing(cache, dim, n, packing):
+    """``(positions, radii, box)``: lattices made at once; relaxed packings loaded from
+    ``cache`` or made (:func:`bench_gstar.relaxed_packing`, or :func:`large_relaxed_packing`
+    for the large 2D case) and saved there."""
+    if packing == "lattice":
+        return lattice_packing(n, dim)
+    path = Path(cache) / f"relaxed_{dim}d_{n}.npz"
+    if path.exists():
+        with np.load(path) as f:
+            return f["positions"], f["radii"], f["box"]
+    if dim == 2 and n >= LARGE_N:
+        x, radii, box, fmax = large_relaxed_packing(n)
+    else:
+        x, radii, box = relaxed_packing(n, dim)
+        fmax = None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, positions=x, radii=radii, box=box,
+             max_force=np.nan if fmax is None else fmax)
+    return x, radii, box
 
 
 def machine() -> str:
@@ -91,6 +138,10 @@ def main(argv=None):
     parser.add_argument("--damping", default="contact", choices=rheology.DAMPING_MODELS)
     parser.add_argument("--no-old-above", type=int, default=200000,
                         help="skip the old solver above this many bubbles")
+    parser.add_argument("--skip-large", action="store_true",
+                        help="leave out the relaxed 2D N = 1e5 packing")
+    parser.add_argument("--cache", default="/tmp/foamlab_bench",
+                        help="folder of cached relaxed packings (.npz)")
     args = parser.parse_args(argv)
     cases = ([tuple(int(v) for v in c.split(":")) for c in args.cases] if args.cases
              else [c for c in DEFAULT_CASES if not args.quick or c[1] <= 3000])
@@ -98,19 +149,23 @@ def main(argv=None):
     print(f"machine: {machine()}")
     print(f"G* at {len(OMEGA)} frequencies {OMEGA[0]:g}..{OMEGA[-1]:g} + G0, damping "
           f"{args.damping}, packing {args.packing}; pardiso available: {pardiso_available()}")
-    print(f"{'dim':>3} {'N':>7} {'dofs':>7} {'variant':>12} {'wall_s':>8} {'cpu_s':>8} "
+    print(f"{'dim':>3} {'N':>7} {'packing':>8} {'dofs':>7} {'variant':>12} {'wall_s':>8} "
+          f"{'cpu_s':>8} "
           f"{'poles':>5} {'basis':>5} {'direct':>6} {'rel_diff':>8} {'g0_diff':>8}")
     rows = []
+    cases = [(d, n, args.packing) for d, n in cases]
     if args.npz:
-        cases = [(None, path) for path in args.npz]
-    for dim, n in cases:
+        cases = [(None, path, "npz") for path in args.npz]
+    if (not args.skip_large and not args.quick and not args.npz
+            and (2, LARGE_N, "relaxed") not in cases):
+        cases.append((2, LARGE_N, "relaxed"))
+    for dim, n, packing in cases:
         if dim is None:  # a saved packing
             with np.load(n) as f:
                 x, radii, box = f["positions"], f["radii"], f["box"]
             dim, n = x.shape[1], len(radii)
         else:
-            x, radii, box = (relaxed_packing(n, dim) if args.packing == "relaxed"
-                             else lattice_packing(n, dim))
+            x, radii, box = cached_packing(args.cache, dim, n, packing)
         mats = rheology.response_matrices(x, radii, box, f0=1.0, damping=args.damping)
         ref = None
         todo = [v for v in variants if v != "old" or n <= args.no_old_above]
@@ -121,13 +176,15 @@ def main(argv=None):
                     ref = ref or (g, g0)
                 diff = float(np.max(np.abs(g - ref[0]) / np.abs(ref[0])))
                 g0_diff = abs(g0 - ref[1]) / max(abs(ref[1]), 1e-300)
-                row = {"dim": dim, "n": len(radii), "dofs": mats.n_dofs, "variant": variant,
+                row = {"dim": dim, "n": len(radii), "packing": packing, "dofs": mats.n_dofs,
+                       "variant": variant,
                        "wall_s": wall, "cpu_s": cpu, "poles": len(info.get("poles", [])),
                        "basis": info.get("basis_size", 0),
                        "direct": info.get("direct_solves", 0), "rel_diff": diff,
                        "g0_diff": g0_diff}
                 rows.append(row)
-                print(f"{dim:>3} {row['n']:>7} {row['dofs']:>7} {variant:>12} {wall:>8.3f} "
+                print(f"{dim:>3} {row['n']:>7} {packing:>8} {row['dofs']:>7} {variant:>12} "
+                      f"{wall:>8.3f} "
                       f"{cpu:>8.3f} {row['poles']:>5} {row['basis']:>5} {row['direct']:>6} "
                       f"{diff:>8.1e} {g0_diff:>8.1e}", flush=True)
     return rows

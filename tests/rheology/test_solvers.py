@@ -193,3 +193,22 @@ def test_symmetric_pattern_stores_every_diagonal_entry():
     assert set(rows[indices == rows]) == {0, 1, 2}
     assert np.array_equal(sp.csr_matrix((bd, indices, indptr), shape=(3, 3)).toarray(),
                           np.triu(b.toarray()))
+
+
+@pytest.mark.skipif(not pardiso_available(), reason="PARDISO needs the mkl package")
+def test_pardiso_solves_without_refinement_on_an_exact_cholesky(relaxed_3d):
+    """A Cholesky solve is exact to round-off: PARDISO must not refine it (refining every
+    solve, iparm[7] > 0, made each solve 2.6x slower), and the solve stays accurate."""
+    from foamlab.engine.rheology.pencil import reduced_blocks
+
+    kpp, kpg, bpp, bpg = reduced_blocks(_mats(relaxed_3d), remove_translation=True)
+    pencil = SymmetricPencil(kpp, bpp, backend="pardiso")
+    try:
+        rhs = np.stack([kpg, bpg], axis=1)
+        for sigma in (0.0, 1.0):
+            x = pencil.factor(sigma).solve(rhs)
+            assert pencil.residual(sigma, rhs, x) < 1e-12
+            impl = pencil._impl._spd  # still positive definite: the Cholesky handle
+            assert impl._iparm[6] == 0  # refinement steps performed by the last solve
+    finally:
+        pencil.close()

@@ -17,7 +17,8 @@ packings (``--packing relaxed``). After them comes one relaxed 2D N = 10^5 packi
 leaves it out): random placement at phi = 0.9, FIRE to a largest force of 1e-6 F0 in three
 stages, damped Newton (:func:`foamlab.engine.relax.newton_relax`) and FIRE to 1e-8 F0 (not the
 probes' 1e-10: making it costs minutes, and the solver's cost does not depend on the last
-digits). Relaxed packings are cached as ``.npz`` in ``--cache`` (made when absent).
+digits). Relaxed packings are cached as ``.npz`` in ``--cache`` (made when absent; the figures in
+docs/benchmarks.md used a 2D N = 10^5 packing that stopped after the FIRE stages, at 3.7e-5 F0).
 
     .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed   # 3D 3000, 2D 3000/1e4/1e5
     .venv/bin/python benchmarks/bench_gstar_speed.py --quick         # the N = 3000 rows only

@@ -54,7 +54,7 @@ from .dynamics import StageDynamics
 from .effects.elastic import elastic_forces
 from .errors import StateOutOfRange, StepSizeFloor
 from .geometry import radii_from_volumes, volume_prefactor
-from .integrators import Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
+from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
 from .neighbors import PairList
 from .state import State
@@ -502,15 +502,7 @@ class Quasistatic(Integrator):
         elif self.fv_prev is not None:
             self.fv_prev = self.fv_prev[perm]
 
-    def _prepare(self, state: State) -> None:
-        self._xp = np.empty_like(state.x)
-        self._vp = np.empty_like(state.vol)
-        self._rp = np.empty_like(state.rad)
-        self._fxp = np.zeros_like(state.x)
-        self._fvp = np.zeros_like(state.vol)
-        self._xc = np.empty_like(state.x)
-        self._vc = np.empty_like(state.vol)
-        self._rc = np.empty_like(state.rad)
+    _prepare = PC2._prepare  # the same predictor–corrector work arrays
 
     # -- equilibrium ---------------------------------------------------------------------
     def _equilibrate(self, dyn: StageDynamics, x, rad, box, tilt) -> bool:

@@ -66,7 +66,8 @@ def limit_threads(n: int) -> dict:
 
         limit = numba.config.NUMBA_NUM_THREADS
         out["numba"] = min(n, limit)
-        numba.set_num_threads(out["numba"])  # also back up after a job that used fewer
+        if out["numba"] != limit:
+            numba.set_num_threads(out["numba"])
     from foamlab.engine.rheology.blas import openblas_thread_controls
 
     for _, set_threads in openblas_thread_controls():

@@ -18,7 +18,8 @@ export class ApiError extends Error {
   }
 }
 
-async function request(method, url, body, headers) {
+/** One API call: JSON in and out; a non-2xx answer throws ApiError with the lab's detail. */
+export async function request(method, url, body, headers) {
   const opts = { method, headers: { Accept: "application/json", ...(headers || {}) } };
   if (body !== undefined) {
     if (body instanceof Blob || body instanceof ArrayBuffer) {

@@ -3,22 +3,9 @@
 // every finished point coloured by a swept field, plot a summary quantity against a swept
 // field, open a point in the live view, cancel or delete the sweep.
 
-import { ApiError, TERMINAL } from "./api.js";
+import { ApiError, TERMINAL, request as call } from "./api.js";
 
 const $ = (id) => document.getElementById(id);
-
-async function call(method, url, body) {
-  const opts = { method, headers: { Accept: "application/json" } };
-  if (body !== undefined) {
-    opts.body = JSON.stringify(body);
-    opts.headers["Content-Type"] = "application/json";
-  }
-  const r = await fetch(url, opts);
-  const ctype = r.headers.get("content-type") || "";
-  const data = ctype.includes("json") ? await r.json() : await r.text();
-  if (!r.ok) throw new ApiError(r.status, data && data.detail !== undefined ? data.detail : data);
-  return data;
-}
 
 /** "0.86, 0.9, 1e-3, true, pc2" -> [0.86, 0.9, 0.001, true, "pc2"] (JSON where it parses). */
 export function parseValues(text) {

@@ -109,14 +109,7 @@ def _series_rows(folder: Path) -> list[dict]:
 
 def cmd_sweep(args) -> int:
     from ..scene import SceneError
-    from ..studies.sweep import (
-        GridError,
-        csv_text,
-        expand_scenes,
-        point_row,
-        sweep_columns,
-        sweep_document,
-    )
+    from ..studies.sweep import GridError, expand_scenes
 
     try:
         base = read_scene_arg(args.scene, args.preset)
@@ -162,16 +155,38 @@ def cmd_sweep(args) -> int:
         say(f"[{len(summaries) + len(errors)}/{len(scenes)}] {p.folder}: {status}")
 
     try:
-        if args.scheduler:
-            rc = _run_dask(args.scheduler, scenes, out, done)
-        else:
-            rc = _run_local(args.workers or os.cpu_count() or 1, scenes, out, done)
+        rc = run_points(scenes, out, done, workers=args.workers, scheduler=args.scheduler)
     except KeyboardInterrupt:
         return _fail("interrupted; finished points are in " + str(out / "points"), 130)
     if rc:
         return rc
 
-    fields = list(points[0][0].values) if points else []
+    rows = write_sweep_table(out, base_doc, grid, scenes, summaries, errors)
+    failed = [r for r in rows if r["status"] != "completed"]
+    if not args.quiet:
+        print(f"sweep: {len(rows)} points, {len(rows) - len(failed)} completed; results in "
+              f"{out}")
+    return 1 if failed else 0
+
+
+def run_points(scenes, out: Path, done, *, workers: int | None = None,
+               scheduler: str | None = None) -> int:
+    """Run the points ``scenes`` (``(Point, scene JSON)`` pairs) into ``out/points/<folder>``
+    on ``workers`` local processes (default: the machine's cores) or on the Dask cluster at
+    ``scheduler``; ``done(point, summary, error)`` is called as each one ends. Returns 0, or
+    the exit code of a scheduler that cannot be reached (the message printed)."""
+    if scheduler:
+        return _run_dask(scheduler, scenes, out, done)
+    return _run_local(workers or os.cpu_count() or 1, scenes, out, done)
+
+
+def write_sweep_table(out: Path, base_doc: dict, grid: dict, scenes, summaries: dict,
+                      errors: dict) -> list[dict]:
+    """Write ``out/sweep.json`` and ``out/sweep.csv`` for the points ``scenes`` from their
+    ``summaries`` and ``errors`` (by point index) and their run folders; returns the rows."""
+    from ..studies.sweep import csv_text, point_row, sweep_columns, sweep_document
+
+    fields = list(scenes[0][0].values) if scenes else []
     rows = []
     for p, _ in scenes:
         folder = out / "points" / p.folder
@@ -188,11 +203,7 @@ def cmd_sweep(args) -> int:
         base_doc, grid, columns, rows, errors={str(k): v for k, v in errors.items()}),
         indent=1))
     (out / "sweep.csv").write_text(csv_text(columns, rows), newline="")
-    failed = [r for r in rows if r["status"] != "completed"]
-    if not args.quiet:
-        print(f"sweep: {len(rows)} points, {len(rows) - len(failed)} completed; results in "
-              f"{out}")
-    return 1 if failed else 0
+    return rows
 
 
 def _run_local(workers: int, scenes, out: Path, done) -> int:

@@ -1,0 +1,374 @@
+"""The claims table of ``foamlab reproduce``: each claim of the paper (Khakalo et al., Phys.
+Rev. E 98, 012607, 2018) beside what the study measured (docs/reproduction.md, "Claims").
+
+A claim is ``{"id", "claim", "paper", "ours", "agree", "criterion", "source", "note"}``:
+``paper`` the paper's value (a number, or text where it states no number), ``ours`` the
+measured value (``{"value", "stderr", ...}``, or a list of them per φ), ``agree`` true/false,
+or null where the claim cannot be decided from this study (``note`` says why), and
+``criterion`` the rule ``agree`` applies. A numeric claim agrees when
+``|ours − paper| ≤ max(2 σ, tol)`` with σ our standard error (0 if unknown) and ``tol`` the
+precision of the paper's own statement (stated per claim).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+ALPHA_PAPER = 0.45
+ALPHA_DRY = 0.5
+PHI_C_PAPER = 0.873
+COLLAPSE_PAPER = 0.55
+
+
+def _v(d, *keys):
+    for k in keys:
+        if not isinstance(d, dict):
+            return None
+        d = d.get(k)
+    return d
+
+
+def _num(x) -> float | None:
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def within(value, stderr, paper: float, tol: float) -> bool | None:
+    v = _num(value)
+    if v is None:
+        return None
+    s = _num(stderr) or 0.0
+    return bool(abs(v - paper) <= max(2 * s, tol))
+
+
+def _rule(tol: float) -> str:
+    return f"|ours − paper| ≤ max(2σ, {tol:g})"
+
+
+def claim(cid, text, paper, ours, agree, criterion, source, note=None) -> dict:
+    return {"id": cid, "claim": text, "paper": paper, "ours": ours, "agree": agree,
+            "criterion": criterion, "source": source, "note": note}
+
+
+def _groups(an: dict | None) -> dict[float, dict]:
+    return {float(g["key"]): g for g in (an or {}).get("groups", [])
+            if isinstance(g.get("key"), int | float)}
+
+
+def _per_phi(groups: dict[float, dict], pick, phis) -> list[dict]:
+    out = []
+    for phi in phis:
+        q = pick(groups[phi])
+        out.append({"phi": phi, "value": _v(q, "value"), "stderr": _v(q, "stderr"),
+                    "n": _v(q, "n")})
+    return out
+
+
+def _all(flags: list) -> bool | None:
+    known = [f for f in flags if f is not None]
+    if not known:
+        return None
+    return all(known)
+
+
+def _ratio(g: dict, key: str) -> dict:
+    a, b = _v(g, key, "value"), _v(g, "alpha", "value")
+    if a is None or not b:
+        return {"value": None, "stderr": None}
+    sa, sb = _v(g, key, "stderr") or 0.0, _v(g, "alpha", "stderr") or 0.0
+    r = a / b
+    return {"value": r, "stderr": math.hypot(sa / b, r * sb / b), "n": _v(g, "alpha", "n")}
+
+
+def _log_slope(xs, ys) -> dict | None:
+    x, y = np.asarray(xs, float), np.asarray(ys, float)
+    ok = (x > 0) & (y > 0) & np.isfinite(x) & np.isfinite(y)
+    x, y = np.log(x[ok]), np.log(y[ok])
+    if x.size < 3:
+        return None
+    A = np.vstack([x, np.ones_like(x)]).T
+    coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
+    dof = x.size - 2
+    s2 = float(res[0]) / dof if res.size and dof > 0 else 0.0
+    se = math.sqrt(s2 / float(np.sum((x - x.mean()) ** 2)))
+    return {"value": float(coef[0]), "stderr": se, "n_points": int(x.size)}
+
+
+def _trusted(rec: dict) -> bool:
+    return bool(rec.get("converged") is not False and not rec.get("unjammed")
+                and rec.get("shear_stable") is not False and rec.get("g_prime"))
+
+
+def gstar_shape(runs: list[dict], phi: float) -> dict:
+    """From the spectra of the runs at ``phi`` (trusted ones only): the end slopes of G′
+    (plateaus: slope → 0), G′ at the ends against G0 and G_aff, the slope of G′ where
+    G′ = √(G0 G_aff) (the crossover: ½ near φc), and how G0 and G″ change with age (the
+    slopes of ln G0 and ln G″ at the middle frequency against ln t*)."""
+    recs = [g for r in runs if abs(r["phi"] - phi) < 1e-9 for g in r["gstar"] if _trusted(g)]
+    if not recs:
+        return {"reason": f"no trusted G* spectrum at φ = {phi}", "n_spectra": 0}
+    lo, hi, mid, ratio_lo, ratio_hi = [], [], [], [], []
+    ages, g0s, gdd = [], [], []
+    for g in recs:
+        w = np.asarray(g["omega"], float)
+        gp = np.asarray(g["g_prime"], float)
+        gpp = np.asarray(g["g_double_prime"], float)
+        lw, lg = np.log(w), np.log(np.maximum(gp, 1e-300))
+        s = np.gradient(lg, lw)
+        lo.append(float(s[:3].mean()))
+        hi.append(float(s[-3:].mean()))
+        g0, ga = _num(g.get("g0")), _num(g.get("g_aff"))
+        if g0 and ga and g0 > 0:
+            ratio_lo.append(float(gp[0] / g0))
+            ratio_hi.append(float(gp[-1] / ga))
+            target = math.log(math.sqrt(g0 * ga))
+            k = int(np.argmin(np.abs(lg - target)))
+            mid.append(float(s[k]))
+            ages.append(float(g["t_star"]))
+            g0s.append(g0)
+            gdd.append(float(gpp[len(gpp) // 2]))
+
+    def ms(v):
+        return {"value": float(np.mean(v)) if v else None,
+                "stderr": float(np.std(v, ddof=1) / math.sqrt(len(v))) if len(v) > 1 else None,
+                "n": len(v)}
+
+    return {"phi": phi, "n_spectra": len(recs), "slope_low": ms(lo), "slope_high": ms(hi),
+            "g_low_over_g0": ms(ratio_lo), "g_high_over_g_aff": ms(ratio_hi),
+            "slope_crossover": ms(mid), "g0_age_slope": _log_slope(ages, g0s),
+            "g2_age_slope": _log_slope(ages, gdd), "reason": None}
+
+
+def _nearest(phis, target):
+    return min(phis, key=lambda p: abs(p - target)) if phis else None
+
+
+def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: str) -> list[dict]:
+    """The claims table from the sweeps' analyses (``analyses``: name -> analyse_runs
+    output; ``main``, and in full mode ``fine``, ``all_phi``, ``mechanics``), the study's
+    runs (:func:`.figures.collect_runs`) and the jamming summary."""
+    main = _groups(analyses.get("main"))
+    fine = _groups(analyses.get("fine"))
+    mech = analyses.get("mechanics") or analyses.get("main")
+    div_an = analyses.get("all_phi") or analyses.get("main")
+    phis = sorted(main)
+    out = []
+
+    # induction period
+    ind = []
+    for phi in phis:
+        rs = [r for r in runs if r["sweep"] == "main" and r["phi"] == phi]
+        r1 = []
+        for r in rs:
+            t = np.asarray(r["series"].get("t_star", []))
+            y = np.asarray(r["series"].get("mean_R_over_R_in", []))
+            if t.size and t[-1] >= 1:
+                r1.append(float(np.interp(1.0, t, y)))
+        starts = [_v(a, "alpha", "window") for a in (analyses.get("main") or {}).get("runs", [])
+                  if a.get("phi") == phi and _v(a, "alpha", "window")]
+        ind.append({"phi": phi, "R_over_R_in_at_t1": float(np.mean(r1)) if r1 else None,
+                    "window_start": float(np.mean([w[0] for w in starts])) if starts else None})
+    flags = [(d["R_over_R_in_at_t1"] < 1.2 and (d["window_start"] is None
+                                                 or d["window_start"] >= 1.0))
+             if d["R_over_R_in_at_t1"] is not None else None for d in ind]
+    out.append(claim("induction", "An induction period: ⟨R⟩ stays about constant (while the PDF "
+                     "broadens) before the scaling state", "qualitative (Fig. 2a, 3a)", ind,
+                     _all(flags), "at every φ: ⟨R⟩/R_in < 1.2 at t* = 1 and the scaling window "
+                     "(α fit) starts at t* ≥ 1", "main"))
+    # α near jamming and well above
+    near = [p for p in phis if 0.875 < p <= 0.905]
+    if near:
+        per = _per_phi(main, lambda g: g["alpha"], near)
+        out.append(claim("alpha_near_jamming", "⟨R⟩ ∝ t*^α with α ≈ 0.45 near jamming (the φ "
+                         "that reach the scaling state)", ALPHA_PAPER, per,
+                         _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.05) for d in per]),
+                         _rule(0.05) + " at each φ in (0.875, 0.905]", "main"))
+    far = [p for p in phis if p >= 0.94]
+    if far:
+        per = _per_phi(main, lambda g: g["alpha"], far)
+        trend = None
+        if near and per[0]["value"] is not None:
+            a_near = [d["value"] for d in _per_phi(main, lambda g: g["alpha"], near)
+                      if d["value"] is not None]
+            trend = bool(a_near) and per[0]["value"] > max(a_near)
+        agree = _all([within(d["value"], d["stderr"], ALPHA_DRY, 0.05) for d in per])
+        out.append(claim("alpha_trend", "α grows towards the dry value ½ well above jamming "
+                         "(≈ 0.5 at φ = 0.95)", ALPHA_DRY, per, agree, _rule(0.05) +
+                         " at φ ≥ 0.94", "main",
+                         note=None if trend is None else f"α(φ = {far[0]}) > α near jamming: "
+                         f"{str(trend).lower()}"))
+    # consistency exponents
+    for cid, key, text in (("N_scaling", "alpha_N", "N ∝ t*^(−Dα) (D = 2: −2α)"),
+                           ("A_scaling", "alpha_A", "⟨A⟩ ∝ t*^α")):
+        per = [{"phi": p, **_ratio(main[p], key)} for p in phis]
+        per = [d for d in per if d["value"] is not None]
+        out.append(claim(cid, text, 1.0, per, _all([within(d["value"], d["stderr"], 1.0, 0.1)
+                                                   for d in per]),
+                         "the exponent over α's window divided by α: " + _rule(0.1) +
+                         " at each φ with a scaling window", "main",
+                         note=None if per else "no φ reached a scaling window"))
+    # φc and β from τc
+    div = _v(div_an, "across", "tau_c_divergence") or {}
+    r2 = div.get("R2") or {}
+    pc = dict(r2.get("phi_c") or {"value": None, "stderr": None})
+    boot = _v(r2, "bootstrap", "phi_c_stderr")
+    if pc.get("value") is not None and boot is not None:
+        pc["stderr"] = max(pc.get("stderr") or 0.0, boot)
+        pc["stderr_rule"] = "the larger of the fit's and the seed bootstrap's"
+    out.append(claim("phi_c", "φc ≈ 0.873 from τc ∝ (φ − φc)^(−β)", PHI_C_PAPER, pc,
+                     within(pc.get("value"), pc.get("stderr"), PHI_C_PAPER, 0.002),
+                     _rule(0.002) + " (τc by ⟨R⟩/R_in = 2)", "all_phi" if
+                     "all_phi" in analyses else "main", note=r2.get("reason")))
+    for crit, label in (("R2", "⟨R⟩/R_in = 2"), ("N_half", "N = N0/2")):
+        f = div.get(crit) or {}
+        b = dict(f.get("beta") or {"value": None, "stderr": None})
+        bs = _v(f, "bootstrap", "beta_stderr")
+        if b.get("value") is not None and bs is not None:
+            b["stderr"] = max(b.get("stderr") or 0.0, bs)
+        out.append(claim(f"beta_{crit}", f"τc ∝ Δφ^(−0.45), τc by {label}", ALPHA_PAPER, b,
+                         within(b.get("value"), b.get("stderr"), ALPHA_PAPER, 0.1),
+                         _rule(0.1) + " (the paper: \"reasonably fit\", deviations at small Δφ)",
+                         "all_phi" if "all_phi" in analyses else "main", note=f.get("reason")))
+    # z against z_c
+    g87 = main.get(_nearest([p for p in phis if p <= 0.872], 0.87) or -1)
+    if g87:
+        fb = _v(g87, "z", "first_below")
+        out.append(claim("z_0.87", "At φ = 0.87, z dips below z_c = 4 about half way through "
+                         "the run (t* ≈ 50 of 100)", 50.0, {"phi": g87["key"], **(fb or {}),
+                                                           "runs_below": _v(g87, "z", "runs_below"),
+                                                           "n_runs": g87["n_runs"]},
+                         None if _v(fb, "value") is None else bool(25 <= fb["value"] <= 75),
+                         "first t* with z < z_c (mean over seeds) in [25, 75]", "main",
+                         note=None if _v(fb, "value") is not None else
+                         "z never fell below z_c in these runs"))
+    above = [p for p in phis if p >= 0.88]
+    if above:
+        per = [{"phi": p, "runs_below": _v(main[p], "z", "runs_below"),
+                "n_runs": main[p]["n_runs"], "z_min": _v(main[p], "z", "z_min", "value")}
+               for p in above]
+        out.append(claim("z_above", "For φ ≥ 0.88, z > z_c for the entire run", "all runs",
+                         per, all(d["runs_below"] == 0 for d in per),
+                         "no run at φ ≥ 0.88 has a row with z < z_c", "main"))
+    fine_note = None if fine else "needs the fine scan 0.870–0.880 to t* = 1000 (full mode)"
+    fl = [p for p in sorted(fine) if p <= 0.8725]
+    fh = [p for p in sorted(fine) if p >= 0.8765]
+    fm = [p for p in sorted(fine) if 0.8725 < p < 0.8765]
+
+    def zrow(p):
+        return {"phi": p, "runs_below": _v(fine[p], "z", "runs_below"),
+                "runs_returning": _v(fine[p], "z", "runs_returning"),
+                "n_runs": fine[p]["n_runs"],
+                "first_below": _v(fine[p], "z", "first_below", "value")}
+
+    out.append(claim("z_fine_below", "φ ≤ 0.872: z drops below z_c within t* = 1000",
+                     "all runs", [zrow(p) for p in fl],
+                     all(zrow(p)["runs_below"] == zrow(p)["n_runs"] for p in fl) if fl else None,
+                     "every run at φ ≤ 0.872 has z < z_c at some t* ≤ 1000", "fine", fine_note))
+    out.append(claim("z_fine_above", "φ ≥ 0.877: z stays above z_c to t* = 1000", "all runs",
+                     [zrow(p) for p in fh],
+                     all(zrow(p)["runs_below"] == 0 for p in fh) if fh else None,
+                     "no run at φ ≥ 0.877 has a row with z < z_c", "fine", fine_note))
+    out.append(claim("z_fine_between", "0.873 ≤ φ ≤ 0.876: z fluctuates on either side of z_c",
+                     "fluctuates", [zrow(p) for p in fm],
+                     all((zrow(p)["runs_returning"] or 0) > 0 for p in fm) if fm else None,
+                     "at each φ in [0.873, 0.876] some run goes below z_c and back above",
+                     "fine", fine_note))
+    # the radius PDF
+    per = _per_phi(main, lambda g: g.get("ks"), phis)
+    per = [d for d in per if d["value"] is not None]
+    out.append(claim("pdf_self_similar", "The radius PDF of R/⟨R⟩ stops evolving in the scaling "
+                     "state", "self-similar", per,
+                     _all([d["value"] < 0.15 for d in per]) if per else None,
+                     "largest two-sample KS distance between snapshot ages inside the scaling "
+                     "window < 0.15 (mean over seeds) at each φ with a window", "main",
+                     None if per else "no φ reached a scaling window"))
+    per = _per_phi(main, lambda g: g.get("small_fraction"), phis)
+    out.append(claim("pdf_small_bubbles", "Many small bubbles (rattlers) of size ≈ 0.1 R_max in "
+                     "the scaling state", "qualitative (no number)", per, None,
+                     "reported: the fraction of bubbles with R < 0.1 R_max inside the scaling "
+                     "window", "main", "the paper gives no number to compare"))
+    # G*
+    probed = sorted({r["phi"] for r in runs if r["gstar"] and r["method"] == "pc2"})
+    gphi = _nearest(probed, 0.878)
+    shape = gstar_shape([r for r in runs if r["method"] == "pc2"], gphi) if gphi else \
+        {"reason": "no G* spectra"}
+    if gphi is not None:
+        lo, hi = _v(shape, "slope_low", "value"), _v(shape, "slope_high", "value")
+        out.append(claim("gstar_plateaus", f"G′ has a low-frequency plateau G0 and a "
+                         f"high-frequency plateau G_aff (φ = 0.878; here φ = {gphi})",
+                         "two plateaus", {k: shape.get(k) for k in
+                                          ("slope_low", "slope_high", "g_low_over_g0",
+                                           "g_high_over_g_aff", "n_spectra")},
+                         None if lo is None else bool(abs(lo) < 0.1 and abs(hi) < 0.1),
+                         "mean d ln G′/d ln ω over the 3 lowest and the 3 highest frequencies "
+                         "both below 0.1 in size", "mechanics"))
+        sc = shape.get("slope_crossover") or {}
+        out.append(claim("gstar_sqrt", "G′ ∼ G″ ∼ ω^½ in the crossover near φc", 0.5, sc,
+                         within(sc.get("value"), sc.get("stderr"), 0.5, 0.1),
+                         "d ln G′/d ln ω where G′ = √(G0 G_aff): " + _rule(0.1), "mechanics"))
+        g0s, g2s = shape.get("g0_age_slope"), shape.get("g2_age_slope")
+        agree = None
+        if g0s and g2s:
+            agree = bool(g0s["value"] + 2 * g0s["stderr"] < 0
+                         and abs(g2s["value"]) < abs(g0s["value"]) / 2)
+        out.append(claim("gstar_age", "G′ falls with age (σ_el ∝ t*^(−α)); G″ does not "
+                         "(σ_visc ∝ t*^0)", {"G0_slope": -ALPHA_PAPER, "G2_slope": 0.0},
+                         {"G0_slope": g0s, "G2_slope": g2s}, agree,
+                         "slope of ln G0 against ln t* below 0 by 2σ, and |slope of ln G″ "
+                         "(fixed ω) against ln t*| below half of G0's", "mechanics"))
+    # τr
+    mg = _groups(mech)
+    per = []
+    for p in sorted(mg):
+        ex = [_v(a, "tau_r", "age_exponent") for a in (mech or {}).get("runs", [])
+              if a.get("phi") == p]
+        vals = [e["value"] for e in ex if _v(e, "value") is not None]
+        if vals:
+            per.append({"phi": p, "value": float(np.mean(vals)),
+                        "stderr": float(np.std(vals, ddof=1) / math.sqrt(len(vals)))
+                        if len(vals) > 1 else _v(ex[0], "stderr"), "n": len(vals)})
+    out.append(claim("tau_r_age", "τr grows with age as t*^α", ALPHA_PAPER, per,
+                     _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.1) for d in per])
+                     if per else None, "slope of ln τr against ln t* (per run, mean over seeds): "
+                     + _rule(0.1) + " at each φ", "mechanics",
+                     "the paper's text also derives ω_r = 1/τr ∝ t*^α, which would make τr "
+                     "fall with age: its Fig. 6a and its words say τr grows; we test growth "
+                     "as t*^α" + ("" if per else "; no φ had 3 trusted τr")))
+    col = _v(mech, "across", "tau_r_collapse") or {}
+    out.append(claim("tau_r_collapse", "τr Δφ^a against t* Δφ^a collapses, best a ≈ 0.55",
+                     COLLAPSE_PAPER, {k: col.get(k) for k in ("value", "stderr", "phi_c",
+                                                                "n_groups", "n_points")},
+                     within(col.get("value"), col.get("stderr"), COLLAPSE_PAPER, 0.1),
+                     _rule(0.1) + " (the paper: 0.45 also collapses φ < 0.95)", "mechanics",
+                     col.get("reason")))
+    out += jamming_claims(jamming)
+    return out
+
+
+def jamming_claims(jam: dict | None) -> list[dict]:
+    """The jamming study's claims: its own ``claims`` list when it gives one, else one row
+    saying why there is none."""
+    if not isinstance(jam, dict):
+        return [claim("jamming", "Jamming without coarsening (2D, 3D): φ_J, z − z_c ∝ Δφ^½, "
+                      "p ∝ Δφ, G0 ∝ Δφ^½", "literature", None, None, "-", "jamming",
+                      "no jamming summary")]
+    rows = jam.get("claims")
+    if isinstance(rows, list) and rows:
+        out = []
+        for r in rows:
+            if isinstance(r, dict):
+                out.append({**claim(f"jamming.{r.get('id', len(out))}", r.get("claim"),
+                                    r.get("paper", r.get("literature")), r.get("ours"),
+                                    r.get("agree"), r.get("criterion"), "jamming",
+                                    r.get("note")), **{k: v for k, v in r.items() if k not in
+                                                       ("id", "claim", "paper", "ours", "agree",
+                                                        "criterion", "note")}})
+        return out
+    return [claim("jamming", "Jamming without coarsening (2D, 3D)", "literature",
+                  None, None, "-", "jamming", jam.get("reason") or jam.get("skipped")
+                  or "the jamming summary has no claims list")]

@@ -1,0 +1,161 @@
+"""``DIR/summary.json`` of ``foamlab reproduce`` and its figures, from the finished sweeps:
+the analyses (:func:`foamlab.analysis.analyse_runs` per sweep), the jamming study, the
+claims (:mod:`.claims`) and the run parameters (docs/reproduction.md lists every key)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .claims import build_claims
+from .figures import collect_runs, figure_specs, render
+
+SCHEMA = 1
+
+
+def _points(folder: Path, method: str | None = None) -> list[Path]:
+    import json
+
+    out = []
+    for p in sorted((folder / "points").glob("*")):
+        if not (p / "summary.json").is_file():
+            continue
+        if method is not None:
+            scene = json.loads((p / "scene.json").read_text())
+            if (scene.get("integrator") or {}).get("method", "pc2") != method:
+                continue
+        out.append(p)
+    return out
+
+
+def _analyse(paths: list[Path], by: str = "phi") -> dict:
+    if not paths:
+        return {"value": None, "reason": "no finished point"}
+    try:
+        from foamlab.analysis import analyse_runs
+    except ImportError as exc:  # pragma: no cover - the package ships foamlab.analysis
+        return {"value": None, "reason": f"foamlab.analysis not available ({exc})"}
+    try:
+        return analyse_runs(paths, by=by)
+    except Exception as exc:  # noqa: BLE001 - one sweep's analysis failing is its entry's
+        return {"value": None, "reason": f"analysis failed: {type(exc).__name__}: {exc}"}
+
+
+def analyses_of(out: Path, plan) -> dict:
+    """Analyses by name: one per sweep (``quasistatic`` one per method), and combined ones:
+    ``all_phi`` (main + fine: the τc divergence over every φ) and ``mechanics`` (main +
+    gstar: G*, τr and its collapse) where those sweeps exist."""
+    names = {s.name for s in plan}
+    sw = {s.name: out / "sweeps" / s.name for s in plan}
+    res: dict = {}
+    for s in plan:
+        if s.name == "quasistatic":
+            for m in s.grid.get("integrator.method", []):
+                res[f"quasistatic.{m}"] = _analyse(_points(sw[s.name], m))
+        else:
+            res[s.name] = _analyse(_points(sw[s.name]))
+    if "fine" in names:
+        res["all_phi"] = _analyse(_points(sw["main"]) + _points(sw["fine"]))
+    if "gstar" in names:
+        res["mechanics"] = _analyse(_points(sw["main"]) + _points(sw["gstar"]))
+    return res
+
+
+def _jamming(out: Path, mode: str, workers, scheduler, say) -> dict:
+    if mode == "tiny":
+        return {"skipped": "the tiny test study runs no jamming study"}
+    try:
+        from foamlab.studies.jamming import jamming_study
+    except ImportError as exc:
+        return {"skipped": f"the jamming study is not available ({exc})"}
+    say("jamming study" + (" (quick)" if mode == "quick" else ""))
+    t0 = time.perf_counter()
+    try:
+        res = jamming_study(out / "jamming", quick=mode != "full", workers=workers,
+                            scheduler=scheduler)
+    except Exception as exc:  # noqa: BLE001 - reported in the summary, the rest still written
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    if isinstance(res, dict):
+        res.setdefault("wall_s", time.perf_counter() - t0)
+    return res
+
+
+def parameters(plan, mode: str, workers, scheduler) -> dict:
+    from foamlab.provenance import provenance
+
+    sweeps = []
+    for s in plan:
+        b = s.base
+        until = b["stages"][-1].get("until") or {}
+        sweeps.append({
+            "name": s.name, "purpose": s.purpose, "grid": s.grid,
+            "points": _count(s.grid), "n": b["n"], "dim": b["dim"],
+            "epsilon": b["physics"]["epsilon"], "integrator": b["integrator"],
+            "phi": s.grid.get("phi"), "seeds": s.grid.get("seed", [b["seed"]]),
+            "until": until, "gstar_ages": ((b.get("probes") or {}).get("gstar") or {}).get(
+                "at_t_star"), "protocol": [st.get("effects") for st in b["stages"]],
+            "compress": b["stages"][0].get("compress"), "radius": b["radius"]})
+    return {"mode": mode, "sweeps": sweeps, "workers": workers, "scheduler": scheduler,
+            "versions": provenance()}
+
+
+def _count(grid: dict) -> int:
+    from foamlab.studies.sweep import count_points
+
+    return count_points(grid)
+
+
+def _timing(tables: dict, extra: dict) -> dict:
+    out = dict(extra)
+    per = {}
+    for name, rows in tables.items():
+        walls = [r.get("wall_s") for r in rows if isinstance(r.get("wall_s"), int | float)]
+        per[name] = {"points": len(rows), "wall_s_total": sum(walls),
+                     "wall_s_mean": sum(walls) / len(walls) if walls else None,
+                     "wall_s_max": max(walls) if walls else None}
+    out["per_sweep"] = per
+    return out
+
+
+def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, scheduler=None,
+                  say=lambda m: None, timing: dict | None = None, png: bool = True) -> dict:
+    """Analyse, run the jamming study, build the claims and figures, and write
+    ``out/summary.json``; returns the summary."""
+    from foamlab.io.rundir import dumps
+
+    t0 = time.perf_counter()
+    say("analysis")
+    analyses = analyses_of(out, plan)
+    t_an = time.perf_counter() - t0
+    jam = _jamming(out, mode, workers, scheduler, say)
+    runs = collect_runs({s.name: out / "sweeps" / s.name for s in plan})
+    claims = build_claims(analyses, runs, jam, mode)
+    say("figures")
+    t1 = time.perf_counter()
+    fig_an = analyses.get("mechanics") or analyses.get("main") or {}
+    specs = figure_specs(runs, fig_an if isinstance(fig_an, dict) else {})
+    figs = render(specs, out / "figures", png=png, png_prefix="reproduce-")
+    if figs.get("png_note"):
+        say(figs["png_note"])
+    t_fig = time.perf_counter() - t1
+    sweeps = {}
+    for s in plan:
+        rows = tables.get(s.name, [])
+        sweeps[s.name] = {"folder": f"sweeps/{s.name}", "points": len(rows),
+                          "completed": sum(r["status"] == "completed" for r in rows),
+                          "failed": [r["label"] for r in rows if r["status"] != "completed"]}
+    summary = {
+        "schema": SCHEMA, "kind": "reproduce", "mode": mode,
+        "paper": "Khakalo, Baumgarten, Tighe, Puisto: Coarsening and mechanics in the bubble "
+                 "model for wet foams, Phys. Rev. E 98, 012607 (2018)",
+        "parameters": parameters(plan, mode, workers, scheduler),
+        "sweeps": sweeps, "analysis": analyses, "jamming": jam, "claims": claims,
+        "claims_agree": {"true": sum(c["agree"] is True for c in claims),
+                         "false": sum(c["agree"] is False for c in claims),
+                         "null": sum(c["agree"] is None for c in claims)},
+        "figures": {**figs, "folder": "figures"},
+        "timing": _timing(tables, {**(timing or {}), "analysis_wall_s": t_an,
+                                   "figures_wall_s": t_fig}),
+    }
+    (out / "summary.json").write_text(dumps(summary, indent=1))
+    return summary

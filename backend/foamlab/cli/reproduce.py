@@ -158,7 +158,7 @@ def cmd_reproduce(args) -> int:
                      f"continue ({out})", 130)
     sweeps_wall = time.perf_counter() - t0
     summary = write_results(out, mode, plan, tables, workers=args.workers,
-                            scheduler=args.scheduler, say=say,
+                            scheduler=args.scheduler, say=say, png=not args.no_png,
                             timing={"sweeps_wall_s": sweeps_wall})
     failed = [f"{name}/{r['label']}" for name, rows in tables.items() for r in rows
               if r["status"] != "completed"]
@@ -190,5 +190,7 @@ def register(sub) -> None:
                    help="seeds per φ (default 3; 2 with --quick)")
     r.add_argument("--force", action="store_true",
                    help="start again: remove the study's files in --out first")
+    r.add_argument("--no-png", action="store_true",
+                   help="HTML figures only (PNG needs Chromium and playwright)")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
     r.set_defaults(func=cmd_reproduce)

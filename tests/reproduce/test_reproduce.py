@@ -1,0 +1,178 @@
+"""``foamlab reproduce``: bad arguments exit 2 naming the option; a tiny variant of the study
+(``--tiny``, tests only) runs end to end into summary.json, the claims and the figures; a
+rerun resumes (finished points are not run again, an unfinished one is)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from foamlab.cli.main import main
+from foamlab.studies.reproduce import claims as C
+from foamlab.studies.reproduce import figures, study_plan
+
+SUMMARY_KEYS = {"schema", "kind", "mode", "paper", "parameters", "sweeps", "analysis",
+                "jamming", "claims", "claims_agree", "figures", "timing"}
+CLAIM_KEYS = {"id", "claim", "paper", "ours", "agree", "criterion", "source", "note"}
+FIGURE_NAMES = {"radius", "number", "area", "coordination", "tau_c", "radius_pdf", "gstar",
+                "tau_r", "tau_r_collapse"}
+
+
+def reproduce(out, *extra) -> int:
+    return main(["reproduce", "--tiny", "--out", str(out), "--workers", "2", "--no-png",
+                 *extra])
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce") / "study"
+    rc = reproduce(out)
+    return out, rc
+
+
+def test_bad_arguments_exit_2_naming_the_option(tmp_path, capsys):
+    assert reproduce(tmp_path / "a", "--workers", "0") == 2
+    assert "--workers" in capsys.readouterr().err
+    assert reproduce(tmp_path / "b", "--seeds", "0") == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert reproduce(tmp_path / "c", "--seeds", "51") == 2
+    assert "--seeds" in capsys.readouterr().err
+    assert main(["reproduce", "--out", str(tmp_path / "d"), "--scheduler", " "]) == 2
+    assert "--scheduler" in capsys.readouterr().err
+    assert main(["reproduce", "--out", str(tmp_path / "e"), "--workers", "2", "--scheduler",
+                 "tcp://127.0.0.1:1"]) == 2
+    assert "--workers and --scheduler" in capsys.readouterr().err
+    assert main(["reproduce", "--quick"]) == 2  # --out is required (argparse)
+    afile = tmp_path / "file"
+    afile.write_text("x")
+    assert reproduce(afile) == 2
+    assert "not a folder" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "mine.txt").write_text("keep")
+    assert reproduce(other) == 2
+    assert "reproduce.json" in capsys.readouterr().err
+    assert (other / "mine.txt").read_text() == "keep"
+    assert not any((tmp_path / n).exists() for n in "abcde")  # nothing was written
+
+
+def test_unreachable_scheduler_exits_2(tmp_path, capsys):
+    rc = main(["reproduce", "--tiny", "--out", str(tmp_path / "s"), "--scheduler",
+               "tcp://127.0.0.1:1", "--no-png", "--quiet"])
+    assert rc == 2
+    assert "--scheduler" in capsys.readouterr().err
+
+
+def test_the_tiny_study_writes_summary_claims_and_figures(tiny):
+    out, rc = tiny
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(s)
+    assert s["mode"] == "tiny"
+    sw = s["parameters"]["sweeps"][0]
+    assert (sw["n"], sw["epsilon"], sw["phi"], sw["seeds"]) == (60, 0.01, [0.88, 0.95], [1, 2])
+    assert s["parameters"]["versions"]["foamlab"]
+    assert s["sweeps"]["main"] == {"folder": "sweeps/main", "points": 4, "completed": 4,
+                                   "failed": []}
+    main_an = s["analysis"]["main"]
+    assert main_an["kind"] == "runs" and main_an["n_runs"] == 4
+    assert [g["key"] for g in main_an["groups"]] == [0.88, 0.95]
+    ids = [c["id"] for c in s["claims"]]
+    assert {"induction", "alpha_near_jamming", "alpha_trend", "phi_c", "beta_R2",
+            "beta_N_half", "z_above", "pdf_self_similar", "gstar_plateaus", "gstar_sqrt",
+            "tau_r_age", "tau_r_collapse"} <= set(ids)
+    for c in s["claims"]:
+        assert CLAIM_KEYS <= set(c), c
+        assert c["agree"] in (True, False, None)
+    # the fine scan is full mode only: those claims are undecided and say why
+    fine = next(c for c in s["claims"] if c["id"] == "z_fine_below")
+    assert fine["agree"] is None and "full mode" in fine["note"]
+    assert s["claims_agree"]["true"] + s["claims_agree"]["false"] + \
+        s["claims_agree"]["null"] == len(s["claims"])
+    assert s["jamming"] == {"skipped": "the tiny test study runs no jamming study"}
+    figs = out / "figures"
+    assert {f"{n}.html" for n in FIGURE_NAMES} <= set(s["figures"]["html"])
+    assert (figs / "plotly.min.js").stat().st_size > 1_000_000  # the package's bundled copy
+    page = (figs / "radius.html").read_text()
+    assert 'src="plotly.min.js"' in page and "cdn" not in page.lower()
+    spec = json.loads((figs / "data" / "radius.json").read_text())
+    assert {t["name"] for t in spec["traces"]} >= {"φ = 0.88", "φ = 0.95"}
+    assert s["figures"]["png"] == [] and s["figures"]["png_note"] == "PNG not asked for"
+    table = json.loads((out / "sweeps" / "main" / "sweep.json").read_text())
+    assert [r["status"] for r in table["points"]] == ["completed"] * 4
+
+
+def test_a_rerun_skips_finished_points_and_runs_an_unfinished_one(tiny, capsys):
+    out, _ = tiny
+    points = sorted((out / "sweeps" / "main" / "points").iterdir())
+    before = {p.name: os.stat(p / "summary.json").st_mtime_ns for p in points}
+    capsys.readouterr()
+    assert reproduce(out) == 0
+    assert "4 points, 4 already done, 0 to run" in capsys.readouterr().err
+    assert {p.name: os.stat(p / "summary.json").st_mtime_ns for p in points} == before
+    # an interrupted point (no summary.json: a run writes it last) runs again, alone
+    (points[1] / "summary.json").unlink()
+    assert reproduce(out) == 0
+    err = capsys.readouterr().err
+    assert "4 points, 3 already done, 1 to run" in err and points[1].name in err
+    after = {p.name: os.stat(p / "summary.json").st_mtime_ns for p in points}
+    assert {k: v for k, v in after.items() if k != points[1].name} == \
+        {k: v for k, v in before.items() if k != points[1].name}
+    # another plan in the same folder is refused, naming the options; --force starts again
+    assert reproduce(out, "--seeds", "1") == 2
+    assert "another plan" in capsys.readouterr().err
+    assert (points[0] / "summary.json").is_file()
+
+
+def test_plan_sizes():
+    full = {s.name: s for s in study_plan("full")}
+    assert list(full) == ["main", "fine", "gstar", "quasistatic"]
+    assert full["main"].grid == {"phi": [0.86, 0.87, 0.88, 0.9, 0.95], "seed": [1, 2, 3]}
+    assert full["main"].base["n"] == 3000 and full["main"].base["physics"]["epsilon"] == 1e-3
+    assert full["main"].base["stages"][2]["until"] == {"n_below": 300, "t_star": 100}
+    assert full["fine"].grid["phi"] == [0.87, 0.871, 0.872, 0.873, 0.874, 0.875, 0.876,
+                                        0.877, 0.878, 0.879, 0.88]
+    assert full["fine"].base["stages"][2]["until"]["t_star"] == 1000
+    assert 0.878 in full["gstar"].grid["phi"]
+    assert full["quasistatic"].grid["integrator.method"] == ["pc2", "quasistatic"]
+    quick = study_plan("quick")
+    assert [s.name for s in quick] == ["main"] and quick[0].grid["seed"] == [1, 2]
+    with pytest.raises(ValueError, match="--seeds"):
+        study_plan("full", 0)
+
+
+def test_claim_agreement_rule():
+    assert C.within(0.46, 0.01, 0.45, 0.05) is True
+    assert C.within(0.60, 0.01, 0.45, 0.05) is False
+    assert C.within(0.60, 0.08, 0.45, 0.05) is True   # 2σ covers it
+    assert C.within(None, None, 0.45, 0.05) is None
+    an = {"groups": [{"key": 0.9, "n_runs": 3, "alpha": {"value": 0.30, "stderr": 0.01, "n": 3},
+                      "alpha_A": {"value": 0.3, "stderr": 0.01},
+                      "alpha_N": {"value": 0.3, "stderr": 0.01},
+                      "z": {"runs_below": 0}}]}
+    rows = C.build_claims({"main": an}, [], None, "quick")
+    near = next(c for c in rows if c["id"] == "alpha_near_jamming")
+    assert near["agree"] is False and near["ours"][0]["value"] == 0.30
+    assert next(c for c in rows if c["id"] == "N_scaling")["agree"] is True
+    jam = C.jamming_claims({"claims": [{"id": "phi_J_2d", "claim": "φ_J ≈ 0.84 in 2D",
+                                         "paper": 0.84, "ours": {"value": 0.841},
+                                         "agree": True, "criterion": "±0.01"}]})
+    assert jam[0]["id"] == "jamming.phi_J_2d" and jam[0]["agree"] is True
+    assert C.jamming_claims(None)[0]["agree"] is None
+
+
+def test_figures_redraw_from_data_files_with_png(tmp_path):
+    if figures.chromium() is None:
+        pytest.skip("no Chromium: PNG is optional (the HTML figures are tested above)")
+    spec = {"name": "radius", "title": "t", "caption": "", "x": {"title": "t*", "log": True},
+            "y": {"title": "R", "log": True},
+            "traces": [{"name": "a", "x": [1, 10], "y": [1, 3], "mode": "lines"}]}
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "radius.json").write_text(json.dumps(spec))
+    assert figures.main([str(tmp_path / "data"), "--out", str(tmp_path / "f"),
+                         "--png-prefix", "reproduce-"]) == 0
+    png = tmp_path / "f" / "reproduce-radius.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
+    assert figures.main([str(tmp_path / "empty"), "--out", str(tmp_path / "g")]) == 2

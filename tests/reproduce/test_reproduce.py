@@ -176,3 +176,21 @@ def test_figures_redraw_from_data_files_with_png(tmp_path):
     png = tmp_path / "f" / "reproduce-radius.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
     assert figures.main([str(tmp_path / "empty"), "--out", str(tmp_path / "g")]) == 2
+
+
+def test_jamming_claims_from_the_jamming_summary():
+    jam = {"dims": {"2": {"phi_j": {"pressure": {"value": 0.842, "stderr": 0.002, "n_seeds": 3},
+                                    "z": {"value": 0.80, "stderr": 0.001}},
+                          "exponents": {"pressure": {"value": 1.05, "stderr": 0.02},
+                                        "z_excess": {"value": 0.9, "stderr": 0.05},
+                                        "g0": {"value": None, "stderr": None,
+                                               "reason": "no trusted G0"}},
+                          "literature": {"phi_j": 0.84, "pressure": 1.0, "z_excess": 0.5,
+                                         "g0": 0.5}}}}
+    rows = {c["id"]: c for c in C.jamming_claims(jam)}
+    assert rows["jamming.phi_j_2d_pressure"]["agree"] is True
+    assert rows["jamming.phi_j_2d_z"]["agree"] is False
+    assert rows["jamming.pressure_2d"]["agree"] is True
+    assert rows["jamming.z_excess_2d"]["agree"] is False
+    assert rows["jamming.g0_2d"]["agree"] is None
+    assert rows["jamming.g0_2d"]["note"] == "no trusted G0"

@@ -350,6 +350,42 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     return out
 
 
+JAMMING_LITERATURE = {"phi_j": {"2": 0.84, "3": 0.64}, "pressure": 1.0, "z_excess": 0.5,
+                      "g0": 0.5}
+PHI_J_TOL = 0.01
+JAMMING_EXP_TOL = 0.1
+
+
+def _jamming_dims(jam: dict) -> list[dict]:
+    """Claims from the jamming study's per-dimension results (``dims``: φ_J by pressure and
+    by z, the exponents of p, z − z_c and G0 against φ − φ_J)."""
+    out = []
+    for d, res in sorted((jam.get("dims") or {}).items()):
+        if not isinstance(res, dict):
+            continue
+        lit = res.get("literature") or {}
+        src = lit.get("source")
+        ref = _num(lit.get("phi_j")) or JAMMING_LITERATURE["phi_j"].get(str(d))
+        for crit in ("pressure", "z"):
+            q = _v(res, "phi_j", crit) or {}
+            out.append(claim(f"jamming.phi_j_{d}d_{crit}", f"φ_J ≈ {ref} in {d}D (from "
+                             f"{'p(φ)' if crit == 'pressure' else 'z(φ)'})", ref,
+                             {k: q.get(k) for k in ("value", "stderr", "n_seeds")},
+                             within(q.get("value"), q.get("stderr"), ref, PHI_J_TOL),
+                             _rule(PHI_J_TOL) + " (the literature's value is for a 50:50 "
+                             "1:1.4 bidisperse packing; ours is the model's Gaussian radii)",
+                             "jamming", src))
+        for key, text in (("z_excess", "z − z_c ∝ Δφ^½"), ("pressure", "p ∝ Δφ"),
+                          ("g0", "G0 ∝ Δφ^½")):
+            q = _v(res, "exponents", key) or {}
+            ref = _num(lit.get(key)) or JAMMING_LITERATURE[key]
+            out.append(claim(f"jamming.{key}_{d}d", f"{text} in {d}D", ref,
+                             {k: q.get(k) for k in ("value", "stderr", "n_points", "window")},
+                             within(q.get("value"), q.get("stderr"), ref, JAMMING_EXP_TOL),
+                             _rule(JAMMING_EXP_TOL), "jamming", q.get("reason") or src))
+    return out
+
+
 def jamming_claims(jam: dict | None) -> list[dict]:
     """The jamming study's claims: its own ``claims`` list when it gives one, else one row
     saying why there is none."""
@@ -369,6 +405,8 @@ def jamming_claims(jam: dict | None) -> list[dict]:
                                                        ("id", "claim", "paper", "ours", "agree",
                                                         "criterion", "note")}})
         return out
+    if isinstance(jam.get("dims"), dict) and jam["dims"]:
+        return _jamming_dims(jam)
     return [claim("jamming", "Jamming without coarsening (2D, 3D)", "literature",
                   None, None, "-", "jamming", jam.get("reason") or jam.get("skipped")
                   or "the jamming summary has no claims list")]

@@ -171,13 +171,19 @@ def crossing_time(t, y, level: float, *, rising: bool) -> float | None:
     return None
 
 
-def _profile(phi: np.ndarray, ltau: np.ndarray, w: np.ndarray, phic: float):
-    x = np.log(phi - phic)
-    sw = np.sqrt(w)
-    a = np.column_stack([np.ones_like(x), -x]) * sw[:, None]
-    coef, *_ = np.linalg.lstsq(a, ltau * sw, rcond=None)
-    res = (ltau - (coef[0] - coef[1] * x)) * sw
-    return float((res ** 2).sum()), coef
+def _profile(phi: np.ndarray, ltau: np.ndarray, w: np.ndarray, grid: np.ndarray):
+    """Weighted linear least squares of ln tau on −ln(phi − phi_c) at every phi_c of
+    ``grid`` at once: (residual sums of squares, intercepts, slopes beta)."""
+    x = -np.log(phi[None, :] - grid[:, None])
+    sw = w.sum()
+    mx = (x * w).sum(axis=1) / sw
+    my = float((ltau * w).sum() / sw)
+    dx = x - mx[:, None]
+    sxx = (w * dx ** 2).sum(axis=1)
+    beta = (w * dx * (ltau - my)).sum(axis=1) / sxx
+    icpt = my - beta * mx
+    res = ltau[None, :] - (icpt[:, None] + beta[:, None] * x)
+    return (w * res ** 2).sum(axis=1), icpt, beta
 
 
 def fit_divergence(phi: Sequence[float], tau: Sequence[float],
@@ -214,11 +220,11 @@ def fit_divergence(phi: Sequence[float], tau: Sequence[float],
     span = float(phi.max() - phi.min())
     pmin = float(phi.min())
     grid = pmin - span * np.geomspace(1e-4, 3.0, 400)
-    prof = [(_profile(phi, ltau, w, pc)[0], pc) for pc in grid]
-    k = int(np.argmin([p[0] for p in prof]))
+    ssr, icpts, betas = _profile(phi, ltau, w, grid)
+    k = int(np.argmin(ssr))
     edge = k in (0, len(grid) - 1)
     pc0 = float(grid[k])
-    _, coef = _profile(phi, ltau, w, pc0)
+    coef = (float(icpts[k]), float(betas[k]))
 
     def model(p, lna, beta, pc):
         return lna - beta * np.log(np.maximum(p - pc, 1e-300))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import accuracy, presets, report, run, schema, sweep
+from . import accuracy, analyse, presets, report, run, schema, sweep
 
 
 def _register_serve(sub) -> None:
@@ -21,7 +21,7 @@ def _register_serve(sub) -> None:
 
 # the order of ``foamlab --help``
 COMMANDS = (run.register, presets.register, schema.register, _register_serve,
-            accuracy.register, sweep.register, report.register)
+            accuracy.register, sweep.register, report.register, analyse.register)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -332,6 +332,17 @@ class Client:
                         for k, v in s.items()})
         return out
 
+    def analysis(self, job_id: str) -> dict:
+        """The analysis of a finished run job (docs/analysis.md: α with its window, τc, z
+        against z_c, the radius PDF's collapse, τr); :class:`LabError` 409 while it runs."""
+        return self._json("GET", f"/api/jobs/{job_id}/analysis")
+
+    def sweep_analysis(self, sweep_id: str) -> dict:
+        """The analysis of a finished sweep: per group (φ) the seeds combined, and the fits
+        across groups (φc, β, the τr collapse exponent); :class:`LabError` 409 until every
+        point has ended."""
+        return self._json("GET", f"/api/sweeps/{sweep_id}/analysis")
+
     def archive(self, job_id: str, path: str | Path) -> Path:
         """Save the job's archive (zip of its run folder) to ``path``."""
         path = Path(path)

@@ -17,7 +17,7 @@ from .api.body import BodyLimit
 from .api.crosssite import CrossSiteGuard
 from .api.docs import add_docs_routes
 from .api.failures import add_failure_handlers
-from .api.routes import accuracy, events, health, jobs, presets, sweeps
+from .api.routes import accuracy, analysis, events, health, jobs, presets, sweeps
 from .core.config import Settings, effective_allowed_hosts
 from .dashboard import FALLBACK_PAGE, add_dashboard_routes, frontend_dir
 from .jobs.executor import Executor
@@ -61,7 +61,7 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
     add_docs_routes(app)  # /docs and /redoc from local assets: they work offline
     add_failure_handlers(app)
     for r in (health.router, jobs.router, accuracy.router, events.router, presets.router,
-              sweeps.router):
+              sweeps.router, analysis.router):
         app.include_router(r, prefix="/api")
 
     hosts = effective_allowed_hosts(settings)

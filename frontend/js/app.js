@@ -3,6 +3,7 @@
 
 import { api } from "./api.js";
 import { Accuracy } from "./accuracy.js";
+import { Analysis } from "./analysis.js";
 import { Builder } from "./builder.js";
 import { Live } from "./live.js";
 import { Runs } from "./runs.js";
@@ -63,8 +64,9 @@ function healthSoon() {
   for (const t of healthTimers) clearTimeout(t);
   healthTimers = [100, 1000, 2500].map((ms) => setTimeout(health, ms));
 }
-const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); },
-                                   onStatus: () => { healthSoon(); runs.refresh(); } });
+const analysis = new Analysis();
+const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); analysis.job(run.id, run.status); },
+                                   onStatus: (st) => { healthSoon(); runs.refresh(); if (live.run) analysis.job(live.run.id, st); } });
 // Open (or Follow) in the Runs tab: the live view follows the run and the builder shows its
 // scene, ready to edit and run again
 let builderReady = Promise.resolve();
@@ -87,7 +89,7 @@ async function openRun(id) {
 const runs = new Runs({ onOpen: (id) => { openRun(id); },
                         onStatusChange: () => healthSoon(),
                         onOpenStudy: (id) => { accuracy.open(id); selectTab("accuracy"); },
-                        onDeleted: (id) => { live.deleted(id); accuracy.deleted(id); },
+                        onDeleted: (id) => { live.deleted(id); accuracy.deleted(id); if ($("an-job").dataset.jobId === id) analysis.job(null); },
                         isActive: () => active === "runs" });
 const builder = new Builder($("scene-form"), {
   onSubmitted: (job) => { live.open(job.id); showLive(); runs.refresh(); healthSoon(); },
@@ -103,6 +105,7 @@ const sweeps = new Sweeps({
   onOpen: (id) => { openRun(id); },
   onSubmitted: () => { runs.refresh(); healthSoon(); },
   onSceneErrors: (errs) => builder.showErrors(errs),
+  onReload: (sw) => analysis.sweep(sw),
 });
 
 if (window.__plotlyMissing || !window.Plotly) {
@@ -142,4 +145,4 @@ sweeps.restore();
 runs.refresh();
 const hash = location.hash.replace(/^#\/?/, "");
 selectTab(TABS.includes(hash) ? hash : "live");
-window.foamlab = { live, runs, builder, accuracy, sweeps, selectTab };
+window.foamlab = { live, runs, builder, accuracy, sweeps, analysis, selectTab };

@@ -25,8 +25,9 @@ function viridis(u) {
 }
 
 export class Sweeps {
-  constructor({ getScene, onOpen, onSubmitted, onSceneErrors }) {
+  constructor({ getScene, onOpen, onSubmitted, onSceneErrors, onReload }) {
     this.getScene = getScene;
+    this.onReload = onReload || (() => {});
     this.onOpen = onOpen;
     this.onSubmitted = onSubmitted || (() => {});
     this.onSceneErrors = onSceneErrors || (() => {});
@@ -169,6 +170,7 @@ export class Sweeps {
     $("sw-cancel").disabled = $("sw-delete").disabled = true;
     $("sw-downloads").replaceChildren();
     if (window.Plotly) { window.Plotly.purge($("plot-sw-overlay")); window.Plotly.purge($("plot-sw-summary")); }
+    this.onReload(null);
   }
 
   async open(id) {
@@ -223,6 +225,7 @@ export class Sweeps {
     }
     this.drawOverlay();
     this.drawSummary();
+    this.onReload(sw);
     if (TERMINAL.has(sw.status)) this.refreshList();
   }
 

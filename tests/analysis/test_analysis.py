@@ -93,6 +93,13 @@ def test_window_ends_before_n_floor():
     assert a["alpha"]["range"][1] <= t_floor
 
 
+def test_foam_below_n_floor_from_the_start_gives_a_reason():
+    a = analyse_run(synthetic(n0=30))
+    assert a["alpha"]["value"] is None and "n_floor" in a["alpha"]["reason"]
+    assert analyse_run(synthetic(n0=30), n_floor=1)["alpha"]["value"] == \
+        pytest.approx(ALPHA, abs=1e-9)
+
+
 def test_unknown_option_is_refused():
     with pytest.raises(ValueError, match="unknown analysis option"):
         analyse_run(synthetic(), bandwidth=3)
@@ -295,3 +302,14 @@ def test_analyse_folder_sweep_and_neither(tmp_path):
     assert g["key"] == 0.9 and g["alpha"]["n"] == 2
     assert g["alpha"]["stderr"] == 0.0  # the same run twice
     assert a["across"]["tau_c_divergence"]["R2"]["phi_c"]["value"] is None
+
+
+def test_empty_and_short_runs_give_reasons_not_errors():
+    empty = RunData(path=None, scene={"dim": 2}, series={})
+    a = analyse_run(empty)
+    assert a["alpha"]["value"] is None and a["alpha"]["reason"]
+    assert a["tau_c"]["R2"]["value"] is None and a["z"]["reason"]
+    json.dumps(a)  # JSON-able
+    short = synthetic(t_end=0.3)
+    b = analyse_run(short)
+    assert b["alpha"]["value"] is None and "fewer than 5" in b["alpha"]["reason"]

@@ -56,6 +56,10 @@ def _alpha(rows: dict, dim: int, o: dict) -> tuple[dict, dict, dict]:
     t_lo = float(t[pos[0]])
     below = np.flatnonzero((n < o["n_floor"]) & (t > 0))
     t_hi = float(t[below[0] - 1]) if below.size else float(t[pos[-1]])
+    if not t_hi > t_lo:
+        why = (f"N is below n_floor = {o['n_floor']} from t* = {t_lo:.3g} on: no rows left "
+               "for a fit (a smaller foam needs a smaller n_floor)")
+        return nofit(why, rule=RULE, n_floor=o["n_floor"]), {"reason": why}, empty
     base = {"rule": RULE, "n_floor": o["n_floor"], "band": o["band"],
             "slope_min": o["slope_min"], "min_span_dec": o["min_span_dec"],
             "half_width_dec": o["half_width_dec"], "range": [t_lo, t_hi]}

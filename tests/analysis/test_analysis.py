@@ -191,6 +191,7 @@ def test_analyse_runs_combines_seeds_and_fits_phi_c():
     assert [g["key"] for g in a["groups"]] == phis
     g = a["groups"][0]
     assert g["n_runs"] == 3 and g["seeds"] == [1, 2, 3]
+    assert g["differs_in"] == []  # only the seeds differ within a group
     taus = [r["tau_c"]["R2"]["value"] for r in a["runs"][:3]]
     assert g["tau_c"]["R2"]["value"] == pytest.approx(np.mean(taus))
     assert g["tau_c"]["R2"]["stderr"] == pytest.approx(np.std(taus, ddof=1) / math.sqrt(3))
@@ -202,6 +203,13 @@ def test_analyse_runs_combines_seeds_and_fits_phi_c():
     # the N = N0/2 criterion: τc ∝ the same divergence (tau 2^(1/(Dα)))
     assert a["across"]["tau_c_divergence"]["N_half"]["phi_c"]["value"] == \
         pytest.approx(PHI_C, abs=5e-4)
+
+
+def test_groups_say_what_else_differs():
+    runs = [synthetic(seed=1), synthetic(seed=2)]
+    runs[1].scene["physics"]["epsilon"] = 0.02
+    g = analyse_runs(runs)["groups"][0]
+    assert g["differs_in"] == ["physics.epsilon"]
 
 
 def test_collapse_exponent_recovers_a():

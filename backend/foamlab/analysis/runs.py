@@ -51,6 +51,28 @@ def _val(d: dict | None, *keys):
     return d
 
 
+def _flat(d, prefix: str = "") -> dict:
+    out = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+    elif isinstance(d, list):
+        for i, v in enumerate(d):
+            out.update(_flat(v, f"{prefix[:-1]}[{i}]."))
+    else:
+        out[prefix[:-1]] = d
+    return out
+
+
+def differs_in(scenes: list[dict], ignore: tuple[str, ...]) -> list[str]:
+    """The scene fields (dotted) whose values differ among ``scenes``, except ``ignore``
+    and ``name``: what a group mixes besides its seeds."""
+    flats = [_flat(s) for s in scenes]
+    keys = set().union(*flats) if flats else set()
+    return sorted(k for k in keys if k not in (*ignore, "name")
+                  and len({json.dumps(f.get(k), sort_keys=True) for f in flats}) > 1)
+
+
 def _bootstrap_divergence(groups: list[dict], crit: str, rng) -> dict | None:
     """Resample the seeds of each group (with replacement), refit; the standard deviation
     of φc and β over the resamples that fit. None unless every group has ≥ 2 seeds."""
@@ -95,7 +117,8 @@ def analyse_runs(runs_or_paths, by: str = "phi", *, phi_c: float | None = None,
         members = groups[key]
         an = [a for _, a in members]
         g = {"key": key, by: key, "n_runs": len(members),
-             "seeds": [a["seed"] for a in an], "runs": [a["path"] or a["name"] for a in an]}
+             "seeds": [a["seed"] for a in an], "runs": [a["path"] or a["name"] for a in an],
+             "differs_in": differs_in([r.scene for r, _ in members], ("seed", by))}
         g["alpha"] = seed_mean([_val(a, "alpha", "value") for a in an],
                                [_val(a, "alpha", "stderr") for a in an])
         g["alpha_A"] = seed_mean([_val(a, "consistency", "alpha_A", "value") for a in an],

@@ -63,6 +63,10 @@ def _runs_text(a: dict) -> list[str]:
                      f"{_pm(g['tau_c']['R2'], '.4g'):>18}  "
                      f"{_pm(g['tau_c']['N_half'], '.4g'):>18}  "
                      f"{g['z']['runs_below']}/{g['n_runs']}")
+    mixed = sorted({f for g in a["groups"] for f in g.get("differs_in", [])})
+    if mixed:
+        lines.append(f"  note: runs within a group also differ in {', '.join(mixed)} "
+                     f"(combined as if seeds; --by picks another field)")
     ac = a["across"]
     for crit, f in (ac.get("tau_c_divergence") or {}).items():
         if f["phi_c"]["value"] is None:

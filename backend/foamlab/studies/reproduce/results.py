@@ -68,6 +68,18 @@ def _jamming(out: Path, mode: str, workers, scheduler, say) -> dict:
         from foamlab.studies.jamming import jamming_study
     except ImportError as exc:
         return {"skipped": f"the jamming study is not available ({exc})"}
+    done = out / "jamming" / "summary.json"
+    if done.is_file():  # a finished jamming study of this plan (--force removes it): reuse
+        import json
+
+        try:
+            prev = json.loads(done.read_text())
+        except ValueError:
+            prev = None
+        if isinstance(prev, dict) and prev.get("quick") == (mode != "full") and prev.get("dims"):
+            say("jamming study: already done (jamming/summary.json)")
+            prev["reused"] = True
+            return prev
     say("jamming study" + (" (quick)" if mode == "quick" else ""))
     t0 = time.perf_counter()
     try:

@@ -147,6 +147,7 @@ def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False
     assert C.within(0.60, 0.08, 0.45, 0.05) is True   # 2σ covers it
+    assert C.within(0.60, 0.2, 0.45, 0.05) is None    # 2σ > 4 tol: cannot decide
     assert C.within(None, None, 0.45, 0.05) is None
     an = {"groups": [{"key": 0.9, "n_runs": 3, "alpha": {"value": 0.30, "stderr": 0.01, "n": 3},
                       "alpha_A": {"value": 0.3, "stderr": 0.01},

@@ -38,16 +38,24 @@ def _num(x) -> float | None:
     return f if math.isfinite(f) else None
 
 
+UNDECIDED = 4  # 2σ above UNDECIDED × tol: the measurement cannot decide (agree null)
+
+
 def within(value, stderr, paper: float, tol: float) -> bool | None:
+    """``|value − paper| ≤ max(2σ, tol)``; None when there is no value or when 2σ exceeds
+    :data:`UNDECIDED` × tol (an error bar that wide agrees with anything)."""
     v = _num(value)
     if v is None:
         return None
     s = _num(stderr) or 0.0
+    if 2 * s > UNDECIDED * tol:
+        return None
     return bool(abs(v - paper) <= max(2 * s, tol))
 
 
 def _rule(tol: float) -> str:
-    return f"|ours − paper| ≤ max(2σ, {tol:g})"
+    return (f"|ours − paper| ≤ max(2σ, {tol:g}); undecided (null) when 2σ > "
+            f"{UNDECIDED * tol:g}")
 
 
 def claim(cid, text, paper, ours, agree, criterion, source, note=None) -> dict:
@@ -215,6 +223,10 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     # φc and β from τc
     div = _v(div_an, "across", "tau_c_divergence") or {}
     r2 = div.get("R2") or {}
+    crit_used = "⟨R⟩/R_in = 2"
+    if _v(r2, "phi_c", "value") is None and _v(div, "N_half", "phi_c", "value") is not None:
+        r2, crit_used = div["N_half"], "N = N0/2 (the ⟨R⟩/R_in = 2 fit failed: " + \
+            str(r2.get("reason")) + ")"
     pc = dict(r2.get("phi_c") or {"value": None, "stderr": None})
     boot = _v(r2, "bootstrap", "phi_c_stderr")
     if pc.get("value") is not None and boot is not None:
@@ -222,7 +234,7 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
         pc["stderr_rule"] = "the larger of the fit's and the seed bootstrap's"
     out.append(claim("phi_c", "φc ≈ 0.873 from τc ∝ (φ − φc)^(−β)", PHI_C_PAPER, pc,
                      within(pc.get("value"), pc.get("stderr"), PHI_C_PAPER, 0.002),
-                     _rule(0.002) + " (τc by ⟨R⟩/R_in = 2)", "all_phi" if
+                     _rule(0.002) + f" (τc by {crit_used})", "all_phi" if
                      "all_phi" in analyses else "main", note=r2.get("reason")))
     for crit, label in (("R2", "⟨R⟩/R_in = 2"), ("N_half", "N = N0/2")):
         f = div.get(crit) or {}

@@ -174,26 +174,31 @@ def figure_specs(runs: list[dict], analysis: dict | None = None) -> list[dict]:
         specs.append(f)
     # τc against φ − φc
     across = analysis.get("across") or {}
-    fit = (across.get("tau_c_divergence") or {}).get("R2") or {}
-    phic = ((fit or {}).get("phi_c") or {}).get("value")
+    div = across.get("tau_c_divergence") or {}
+    fits_ok = {c: div[c] for c in ("R2", "N_half")
+               if ((div.get(c) or {}).get("phi_c") or {}).get("value") is not None}
+    first = fits_ok.get("R2") or fits_ok.get("N_half")
+    phic = first["phi_c"]["value"] if first else None
     x0 = phic if phic is not None else PAPER_PHI_C
     pts = _tau_points([r for r in runs if r["sweep"] in ("main", "fine") and r["method"] == "pc2"])
     traces = []
-    for k, label, sym in ((2, "⟨R⟩/R_in = 2", "circle"), (3, "N = N0/2", "square")):
-        xs = [p[0] - x0 for p in pts if p[k] is not None and p[0] > x0]
-        ys = [p[k] for p in pts if p[k] is not None and p[0] > x0]
+    for k, crit, label, sym, col in ((2, "R2", "⟨R⟩/R_in = 2", "circle", PALETTE[0]),
+                                     (3, "N_half", "N = N0/2", "square", PALETTE[1])):
+        f = fits_ok.get(crit)
+        pc = f["phi_c"]["value"] if f else x0  # each criterion against its own φc
+        xs = [p[0] - pc for p in pts if p[k] is not None and p[0] > pc]
+        ys = [p[k] for p in pts if p[k] is not None and p[0] > pc]
         traces.append({"name": f"τc by {label}", "x": xs, "y": ys, "mode": "markers",
-                       "symbol": sym, "legend": True})
-    if fit and phic is not None and ((fit.get("beta") or {}).get("value")) is not None:
-        beta, amp = fit["beta"]["value"], fit.get("amplitude")
-        xs = [p[0] - x0 for p in pts if p[0] > x0]
-        if amp and xs:
+                       "symbol": sym, "color": col, "legend": True})
+        beta, amp = ((f or {}).get("beta") or {}).get("value"), (f or {}).get("amplitude")
+        if f and beta is not None and amp and xs:
             d = np.geomspace(min(xs), max(xs), 30)
-            traces.append({"name": f"fit: φc = {phic:.4f}, β = {beta:.2f}", "x": d.tolist(),
-                           "y": (amp * d ** (-beta)).tolist(), "mode": "lines",
-                           "dash": "dash", "color": "#000", "legend": True})
-    specs.append({"name": "tau_c", "title": f"τc against φ − φc (φc = {x0:.4f}"
-                  + (" fitted)" if phic is not None else ", the paper's: no fit available)"),
+            traces.append({"name": f"fit ({label}): φc = {pc:.4f}, β = {beta:.2f}",
+                           "x": d.tolist(), "y": (amp * d ** (-beta)).tolist(),
+                           "mode": "lines", "dash": "dash", "color": col, "legend": True})
+    specs.append({"name": "tau_c", "title": "τc against φ − φc" + (
+                  " (φc of each criterion's fit)" if fits_ok else
+                  f" (φc = {x0:.4f}, the paper's: no fit available)"),
                   "caption": "Points: each run; both criteria of the paper.",
                   "x": {"title": "φ − φc", "log": True}, "y": {"title": "τc (t*)", "log": True},
                   "traces": traces})

@@ -28,7 +28,7 @@ def _points(folder: Path, method: str | None = None) -> list[Path]:
     return out
 
 
-def _analyse(paths: list[Path], by: str = "phi") -> dict:
+def _analyse(paths: list[Path], by: str = "phi", phi_c: float | None = None) -> dict:
     if not paths:
         return {"value": None, "reason": "no finished point"}
     try:
@@ -36,7 +36,7 @@ def _analyse(paths: list[Path], by: str = "phi") -> dict:
     except ImportError as exc:  # pragma: no cover - the package ships foamlab.analysis
         return {"value": None, "reason": f"foamlab.analysis not available ({exc})"}
     try:
-        return analyse_runs(paths, by=by)
+        return analyse_runs(paths, by=by, phi_c=phi_c)
     except Exception as exc:  # noqa: BLE001 - one sweep's analysis failing is its entry's
         return {"value": None, "reason": f"analysis failed: {type(exc).__name__}: {exc}"}
 
@@ -58,7 +58,38 @@ def analyses_of(out: Path, plan) -> dict:
         res["all_phi"] = _analyse(_points(sw["main"]) + _points(sw["fine"]))
     if "gstar" in names:
         res["mechanics"] = _analyse(_points(sw["main"]) + _points(sw["gstar"]))
+    _collapse_phi_c(res, sw)
     return res
+
+
+def _phi_c(an: dict) -> tuple[float | None, str | None]:
+    div = ((an or {}).get("across") or {}).get("tau_c_divergence") or {}
+    for crit, label in (("R2", "<R>/R_in = 2"), ("N_half", "N = N0/2")):
+        v = ((div.get(crit) or {}).get("phi_c") or {}).get("value")
+        if v is not None:
+            return v, label
+    return None, None
+
+
+def _collapse_phi_c(res: dict, sw: dict) -> None:
+    """The τr collapse takes Δφ = φ − φc with the φc of the τc fit over the most φ
+    (``all_phi`` where it exists, else ``main``; the ⟨R⟩/R_in = 2 criterion, else N = N0/2
+    when that one has no fit): the collapse's analysis is redone with that φc when its own
+    differs or is missing, and ``across.tau_r_collapse.phi_c_source`` says which."""
+    div_key = "all_phi" if "all_phi" in res else "main"
+    col_key = "mechanics" if "mechanics" in res else "main"
+    pc, label = _phi_c(res.get(div_key))
+    if pc is None:
+        return
+    own, own_label = _phi_c(res.get(col_key))
+    if div_key == col_key and own_label == "<R>/R_in = 2":
+        return  # the collapse already used this φc
+    paths = _points(sw["main"]) + (_points(sw["gstar"]) if col_key == "mechanics" else [])
+    redone = _analyse(paths, phi_c=pc)
+    col = (redone.get("across") or {}).get("tau_r_collapse")
+    if isinstance(col, dict):
+        col["phi_c_source"] = f"the τc fit of the {div_key!r} analysis ({label} criterion)"
+        res[col_key] = redone
 
 
 def _jamming(out: Path, mode: str, workers, scheduler, say) -> dict:
@@ -144,8 +175,11 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
     claims = build_claims(analyses, runs, jam, mode)
     say("figures")
     t1 = time.perf_counter()
-    fig_an = analyses.get("mechanics") or analyses.get("main") or {}
-    specs = figure_specs(runs, fig_an if isinstance(fig_an, dict) else {})
+    fig_an = dict(analyses.get("mechanics") or analyses.get("main") or {})
+    div_an = analyses.get("all_phi") or analyses.get("main") or {}
+    fig_an["across"] = {**(fig_an.get("across") or {}), "tau_c_divergence":
+                        (div_an.get("across") or {}).get("tau_c_divergence")}
+    specs = figure_specs(runs, fig_an)
     figs = render(specs, out / "figures", png=png, png_prefix="reproduce-")
     if figs.get("png_note"):
         say(figs["png_note"])

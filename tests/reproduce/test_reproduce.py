@@ -100,6 +100,8 @@ def test_the_tiny_study_writes_summary_claims_and_figures(tiny):
     spec = json.loads((figs / "data" / "radius.json").read_text())
     assert {t["name"] for t in spec["traces"]} >= {"φ = 0.88", "φ = 0.95"}
     assert s["figures"]["png"] == [] and s["figures"]["png_note"] == "PNG not asked for"
+    small = json.loads((out / "claims.json").read_text())
+    assert small["claims"] == s["claims"] and small["mode"] == "tiny"
     table = json.loads((out / "sweeps" / "main" / "sweep.json").read_text())
     assert [r["status"] for r in table["points"]] == ["completed"] * 4
 

@@ -9,6 +9,7 @@ Output::
                                       sweep.csv)
     DIR/jamming/                      the jamming study without coarsening (quick and full)
     DIR/summary.json                  fitted quantities, run parameters, jamming, claims
+    DIR/claims.json                   the claims, run parameters and timing alone (small)
     DIR/figures/*.html, *.png, data/  the figures (offline HTML; PNG where Chromium is found)
 
 Points run on ``--workers`` local processes or on the Dask cluster at ``--scheduler``, through
@@ -29,7 +30,7 @@ from .common import _fail
 from .sweep import run_points, write_sweep_table
 
 PLAN_JSON = "reproduce.json"
-OWNED = (PLAN_JSON, "summary.json")
+OWNED = (PLAN_JSON, "summary.json", "claims.json")
 OWNED_DIRS = ("sweeps", "figures", "jamming")
 
 

@@ -6,7 +6,7 @@ written once beside the pages) and PNG where a headless Chromium is found (playw
 
 Redraw from data files alone (e.g. the committed ones of the quick run)::
 
-    python -m foamlab.studies.reproduce.figures DATA_DIR --out OUT_DIR [--png-prefix P]
+    python -m foamlab.studies.reproduce.redraw DATA_DIR --out OUT_DIR [--png-prefix P]
 
 A spec is ``{"name", "title", "caption", "x": {"title", "log"}, "y": {...}, "traces": [{"name",
 "x", "y", "mode", "dash", "color", "group", "legend"}]}``.
@@ -351,22 +351,27 @@ def render(specs: list[dict], out: Path, *, png: bool = True, png_prefix: str = 
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m foamlab.studies.reproduce.figures",
+    ap = argparse.ArgumentParser(prog="python -m foamlab.studies.reproduce.redraw",
                                  description="Redraw the figures from their data files.")
     ap.add_argument("data", help="folder of figure data files (<name>.json)")
     ap.add_argument("--out", required=True, help="where to write the HTML and PNG files")
     ap.add_argument("--png-prefix", default="", help="prefix of the PNG file names")
     ap.add_argument("--no-png", action="store_true")
     args = ap.parse_args(argv)
-    files = sorted(Path(args.data).glob("*.json"))
-    if not files:
-        print(f"error: no figure data (*.json) in {args.data}", file=sys.stderr)
+    specs = []
+    for f in sorted(Path(args.data).glob("*.json")):
+        try:
+            doc = json.loads(f.read_text())
+        except ValueError:
+            continue
+        if isinstance(doc, dict) and "traces" in doc and "name" in doc:
+            specs.append(doc)  # other JSON files (claims.json) are not figures
+    if not specs:
+        print(f"error: no figure data (<name>.json with traces) in {args.data}",
+              file=sys.stderr)
         return 2
-    specs = [json.loads(f.read_text()) for f in files]
     res = render(specs, Path(args.out), png=not args.no_png, png_prefix=args.png_prefix)
     print(json.dumps(res, indent=1))
     return 0
 
 
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

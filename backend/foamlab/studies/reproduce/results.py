@@ -204,4 +204,16 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
                                    "figures_wall_s": t_fig}),
     }
     (out / "summary.json").write_text(dumps(summary, indent=1))
+    (out / "claims.json").write_text(dumps(claims_document(summary), indent=1))
     return summary
+
+
+def claims_document(summary: dict) -> dict:
+    """``claims.json``: the small part of the summary (the claims, their counts, the run
+    parameters without the grids' base scenes, the timing), for reports and the docs."""
+    params = {k: v for k, v in summary["parameters"].items()}
+    return {"schema": SCHEMA, "kind": "reproduce-claims", "mode": summary["mode"],
+            "paper": summary["paper"], "claims": summary["claims"],
+            "claims_agree": summary["claims_agree"], "parameters": params,
+            "sweeps": summary["sweeps"], "timing": summary["timing"],
+            "jamming_wall_s": (summary.get("jamming") or {}).get("wall_s")}

@@ -77,11 +77,16 @@ def _per_phi(groups: dict[float, dict], pick, phis) -> list[dict]:
     return out
 
 
-def _all(flags: list) -> bool | None:
-    known = [f for f in flags if f is not None]
-    if not known:
-        return None
-    return all(known)
+def _all(flags: list, per: list[dict] | None = None) -> bool | None:
+    """A claim over several φ: false if any φ disagrees, true if every φ agrees, else null
+    (some φ undecided). Each entry of ``per`` gets its own ``agree``."""
+    for d, f in zip(per or [], flags, strict=False):
+        d["agree"] = f
+    if any(f is False for f in flags):
+        return False
+    if flags and all(f is True for f in flags):
+        return True
+    return None
 
 
 def _ratio(g: dict, key: str) -> dict:
@@ -186,15 +191,16 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
              if d["R_over_R_in_at_t1"] is not None else None for d in ind]
     out.append(claim("induction", "An induction period: ⟨R⟩ stays about constant (while the PDF "
                      "broadens) before the scaling state", "qualitative (Fig. 2a, 3a)", ind,
-                     _all(flags), "at every φ: ⟨R⟩/R_in < 1.2 at t* = 1 and the scaling window "
-                     "(α fit) starts at t* ≥ 1", "main"))
+                     _all(flags, ind), "at every φ: ⟨R⟩/R_in < 1.2 at t* = 1 and the scaling "
+                     "window (α fit) starts at t* ≥ 1", "main"))
     # α near jamming and well above
     near = [p for p in phis if 0.875 < p <= 0.905]
     if near:
         per = _per_phi(main, lambda g: g["alpha"], near)
         out.append(claim("alpha_near_jamming", "⟨R⟩ ∝ t*^α with α ≈ 0.45 near jamming (the φ "
                          "that reach the scaling state)", ALPHA_PAPER, per,
-                         _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.05) for d in per]),
+                         _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.05) for d in per],
+                              per),
                          _rule(0.05) + " at each φ in (0.875, 0.905]", "main"))
     far = [p for p in phis if p >= 0.94]
     if far:
@@ -204,7 +210,7 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
             a_near = [d["value"] for d in _per_phi(main, lambda g: g["alpha"], near)
                       if d["value"] is not None]
             trend = bool(a_near) and per[0]["value"] > max(a_near)
-        agree = _all([within(d["value"], d["stderr"], ALPHA_DRY, 0.05) for d in per])
+        agree = _all([within(d["value"], d["stderr"], ALPHA_DRY, 0.05) for d in per], per)
         out.append(claim("alpha_trend", "α grows towards the dry value ½ well above jamming "
                          "(≈ 0.5 at φ = 0.95)", ALPHA_DRY, per, agree, _rule(0.05) +
                          " at φ ≥ 0.94", "main",
@@ -216,7 +222,7 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
         per = [{"phi": p, **_ratio(main[p], key)} for p in phis]
         per = [d for d in per if d["value"] is not None]
         out.append(claim(cid, text, 1.0, per, _all([within(d["value"], d["stderr"], 1.0, 0.1)
-                                                   for d in per]),
+                                                   for d in per], per),
                          "the exponent over α's window divided by α: " + _rule(0.1) +
                          " at each φ with a scaling window", "main",
                          note=None if per else "no φ reached a scaling window"))
@@ -295,7 +301,7 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     per = [d for d in per if d["value"] is not None]
     out.append(claim("pdf_self_similar", "The radius PDF of R/⟨R⟩ stops evolving in the scaling "
                      "state", "self-similar", per,
-                     _all([d["value"] < 0.15 for d in per]) if per else None,
+                     _all([d["value"] < 0.15 for d in per], per) if per else None,
                      "largest two-sample KS distance between snapshot ages inside the scaling "
                      "window < 0.15 (mean over seeds) at each φ with a window", "main",
                      None if per else "no φ reached a scaling window"))
@@ -345,7 +351,7 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
                         "stderr": float(np.std(vals, ddof=1) / math.sqrt(len(vals)))
                         if len(vals) > 1 else _v(ex[0], "stderr"), "n": len(vals)})
     out.append(claim("tau_r_age", "τr grows with age as t*^α", ALPHA_PAPER, per,
-                     _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.1) for d in per])
+                     _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.1) for d in per], per)
                      if per else None, "slope of ln τr against ln t* (per run, mean over seeds): "
                      + _rule(0.1) + " at each φ", "mechanics",
                      "the paper's text also derives ω_r = 1/τr ∝ t*^α, which would make τr "

@@ -197,3 +197,21 @@ def test_jamming_claims_from_the_jamming_summary():
     assert rows["jamming.z_excess_2d"]["agree"] is False
     assert rows["jamming.g0_2d"]["agree"] is None
     assert rows["jamming.g0_2d"]["note"] == "no trusted G0"
+
+
+def test_on_a_dask_cluster_the_points_are_bit_identical_to_local_ones(tiny, tmp_path):
+    from distributed import LocalCluster
+
+    out, _ = tiny
+    with LocalCluster(processes=True, n_workers=2, threads_per_worker=1,
+                      dashboard_address=":0") as cluster:
+        rc = main(["reproduce", "--tiny", "--out", str(tmp_path / "dask"), "--scheduler",
+                   cluster.scheduler_address, "--no-png", "--quiet"])
+    assert rc == 0
+    local = sorted((out / "sweeps" / "main" / "points").iterdir())
+    remote = sorted((tmp_path / "dask" / "sweeps" / "main" / "points").iterdir())
+    assert [p.name for p in local] == [p.name for p in remote]
+    for a, b in zip(local, remote, strict=True):
+        assert (a / "series.csv").read_bytes() == (b / "series.csv").read_bytes(), a.name
+    s = json.loads((tmp_path / "dask" / "summary.json").read_text())
+    assert s["parameters"]["scheduler"] == cluster.scheduler_address

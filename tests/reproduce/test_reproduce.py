@@ -143,6 +143,17 @@ def test_plan_sizes():
     assert [s.name for s in quick] == ["main"] and quick[0].grid["seed"] == [1, 2]
     with pytest.raises(ValueError, match="--seeds"):
         study_plan("full", 0)
+    # every point of every mode is a valid scene (what the command runs)
+    from foamlab.studies.sweep import expand_scenes
+
+    counts = {(m, s.name): len(expand_scenes(s.base, s.grid))
+              for m in ("full", "quick", "tiny") for s in study_plan(m)}
+    assert counts == {("full", "main"): 15, ("full", "fine"): 33, ("full", "gstar"): 6,
+                      ("full", "quasistatic"): 4, ("quick", "main"): 8, ("tiny", "main"): 4}
+    qs = expand_scenes(full["quasistatic"].base, full["quasistatic"].grid)
+    assert [s.integrator.method for _, s in qs] == ["pc2", "quasistatic"] * 2
+    assert all(s.n == 300 for _, s in qs)
+    assert expand_scenes(full["fine"].base, full["fine"].grid)[0][1].probes.gstar is None
 
 
 def test_claim_agreement_rule():

@@ -59,13 +59,13 @@ def _base(n: int, *, n_below: int, t_star: float, ages: list | None, epsilon: fl
     if ages:
         s["probes"]["gstar"]["at_t_star"] = list(ages)
     else:
-        s["probes"] = None
+        s.pop("probes", None)
     if fast:  # tests only: the quick preset's compression and tolerances
         s["stages"][0]["compress"]["rate"] = 1.0
         s["stages"][1]["until"] = {"relaxed": {"rtol": 1e-5, "window": 200}}
         s["integrator"]["tol"] = 1e-5
         s["output"] = {"series_dt_star": 0.1, "snapshots": 10, "radius_pdf": {"bins": 20}}
-        if s["probes"]:
+        if s.get("probes"):
             s["probes"]["gstar"]["omega"] = {"min": 1e-3, "max": 10, "points": 12}
     return s
 

@@ -14,7 +14,8 @@ from foamlab.studies.reproduce import claims as C
 from foamlab.studies.reproduce import figures, study_plan
 
 SUMMARY_KEYS = {"schema", "kind", "mode", "paper", "parameters", "sweeps", "analysis",
-                "jamming", "claims", "claims_agree", "figures", "timing"}
+                "jamming", "claims", "claims_agree", "quasistatic_comparison", "figures",
+                "timing"}
 CLAIM_KEYS = {"id", "claim", "paper", "ours", "agree", "criterion", "source", "note"}
 FIGURE_NAMES = {"radius", "number", "area", "coordination", "tau_c", "radius_pdf", "gstar",
                 "tau_r", "tau_r_collapse"}
@@ -226,3 +227,25 @@ def test_on_a_dask_cluster_the_points_are_bit_identical_to_local_ones(tiny, tmp_
         assert (a / "series.csv").read_bytes() == (b / "series.csv").read_bytes(), a.name
     s = json.loads((tmp_path / "dask" / "summary.json").read_text())
     assert s["parameters"]["scheduler"] == cluster.scheduler_address
+
+
+def test_quasistatic_comparison_sets_the_two_integrators_side_by_side():
+    import numpy as np
+
+    from foamlab.studies.reproduce.results import quasistatic_comparison
+
+    def group(alpha):
+        return {"key": 0.88, "alpha": {"value": alpha, "stderr": 0.01},
+                "tau_c": {"N_half": {"value": 5.0}},
+                "z": {"z_min": {"value": 4.1}, "first_below": {"value": None}}}
+
+    an = {"quasistatic.pc2": {"groups": [group(0.40)]},
+          "quasistatic.quasistatic": {"groups": [group(0.42)]}}
+    runs = [{"sweep": "quasistatic", "phi": 0.88, "method": m,
+             "series": {"t_star": np.array([0.0, 20.0]), "mean_R_over_R_in": np.array([1, v]),
+                        "N": np.array([300.0, 100.0])}}
+            for m, v in (("pc2", 1.5), ("quasistatic", 1.2))]
+    row = quasistatic_comparison(an, runs)["rows"][0]
+    assert row["explicit"]["alpha"] == 0.40 and row["quasistatic"]["alpha"] == 0.42
+    assert row["R_end_ratio"] == pytest.approx(1.25)
+    assert quasistatic_comparison({}, [])["value"] is None

@@ -160,6 +160,42 @@ def _timing(tables: dict, extra: dict) -> dict:
     return out
 
 
+def quasistatic_comparison(analyses: dict, runs: list[dict]) -> dict:
+    """The ε = 1e-3 runs beside the quasistatic limit at the same N and seed, per φ: α,
+    τc (N = N0/2), the smallest z and when z first falls below z_c, and ⟨R⟩/R_in and N at
+    the end; null where the sweep is not part of the plan (quick mode)."""
+    import math
+
+    if "quasistatic.pc2" not in analyses:
+        return {"value": None, "reason": "the quasistatic sweep runs in full mode only"}
+    out: dict = {"rows": []}
+    by = {}
+    for method in ("pc2", "quasistatic"):
+        for g in (analyses.get(f"quasistatic.{method}") or {}).get("groups", []):
+            by.setdefault(g["key"], {})[method] = {
+                "alpha": g["alpha"].get("value"), "alpha_stderr": g["alpha"].get("stderr"),
+                "tau_c_N_half": (g["tau_c"].get("N_half") or {}).get("value"),
+                "z_min": (g["z"].get("z_min") or {}).get("value"),
+                "z_first_below": (g["z"].get("first_below") or {}).get("value")}
+    for r in runs:
+        if r["sweep"] != "quasistatic":
+            continue
+        s = r["series"]
+        row = by.setdefault(r["phi"], {}).setdefault(r["method"], {})
+        if len(s.get("t_star", [])):
+            row["t_star_end"] = float(s["t_star"][-1])
+            row["R_over_R_in_end"] = float(s["mean_R_over_R_in"][-1])
+            row["N_end"] = float(s["N"][-1])
+    for phi in sorted(by):
+        a, b = by[phi].get("pc2", {}), by[phi].get("quasistatic", {})
+        ra, rb = a.get("R_over_R_in_end"), b.get("R_over_R_in_end")
+        out["rows"].append({"phi": phi, "explicit": a, "quasistatic": b,
+                            "R_end_ratio": ra / rb if ra and rb and math.isfinite(ra / rb)
+                            else None})
+    out["reason"] = None
+    return out
+
+
 def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, scheduler=None,
                   say=lambda m: None, timing: dict | None = None, png: bool = True) -> dict:
     """Analyse, run the jamming study, build the claims and figures, and write
@@ -196,6 +232,7 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
                  "model for wet foams, Phys. Rev. E 98, 012607 (2018)",
         "parameters": parameters(plan, mode, workers, scheduler),
         "sweeps": sweeps, "analysis": analyses, "jamming": jam, "claims": claims,
+        "quasistatic_comparison": quasistatic_comparison(analyses, runs),
         "claims_agree": {"true": sum(c["agree"] is True for c in claims),
                          "false": sum(c["agree"] is False for c in claims),
                          "null": sum(c["agree"] is None for c in claims)},

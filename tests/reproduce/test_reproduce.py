@@ -75,6 +75,8 @@ def test_the_tiny_study_writes_summary_claims_and_figures(tiny):
     sw = s["parameters"]["sweeps"][0]
     assert (sw["n"], sw["epsilon"], sw["phi"], sw["seeds"]) == (60, 0.01, [0.88, 0.95], [1, 2])
     assert s["parameters"]["versions"]["foamlab"]
+    assert s["timing"]["points_run"] == {"main": 4}
+    assert s["timing"]["per_sweep"]["main"]["points"] == 4
     assert s["sweeps"]["main"] == {"folder": "sweeps/main", "points": 4, "completed": 4,
                                    "failed": []}
     main_an = s["analysis"]["main"]
@@ -114,6 +116,7 @@ def test_a_rerun_skips_finished_points_and_runs_an_unfinished_one(tiny, capsys):
     capsys.readouterr()
     assert reproduce(out) == 0
     assert "4 points, 4 already done, 0 to run" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text())["timing"]["points_run"] == {"main": 0}
     assert {p.name: os.stat(p / "summary.json").st_mtime_ns for p in points} == before
     # an interrupted point (no summary.json: a run writes it last) runs again, alone
     (points[1] / "summary.json").unlink()

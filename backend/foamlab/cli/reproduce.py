@@ -75,9 +75,12 @@ def _claim(out: Path, plan_doc: dict, force: bool) -> str | None:
     return None
 
 
-def run_sweep(spec, sweep_dir: Path, *, workers, scheduler, say) -> tuple[list[dict], int]:
+def run_sweep(spec, sweep_dir: Path, *, workers, scheduler, say,
+              ran: dict | None = None) -> tuple[list[dict], int]:
     """Run the points of ``spec`` not finished yet into ``sweep_dir`` and write its table;
-    returns the rows and an exit code (non-zero: the scheduler could not be reached)."""
+    returns the rows and an exit code (non-zero: the scheduler could not be reached);
+    ``ran[spec.name]`` gets the number of points this call ran."""
+    ran = {} if ran is None else ran
     from ..scene import load_scene
     from ..studies.sweep import expand_scenes
 
@@ -114,6 +117,7 @@ def run_sweep(spec, sweep_dir: Path, *, workers, scheduler, say) -> tuple[list[d
     rc = run_points(todo, sweep_dir, done, workers=workers, scheduler=scheduler) if todo else 0
     if rc:
         return [], rc
+    ran[spec.name] = len(todo)
     return write_sweep_table(sweep_dir, base_doc, spec.grid, scenes, summaries, errors), 0
 
 
@@ -146,11 +150,12 @@ def cmd_reproduce(args) -> int:
     (out / PLAN_JSON).write_text(dumps(plan_doc, indent=1))
     say = (lambda *a: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     t0 = time.perf_counter()
-    tables = {}
+    tables: dict = {}
+    ran: dict = {}
     try:
         for spec in plan:
             rows, rc = run_sweep(spec, out / "sweeps" / spec.name, workers=args.workers,
-                                 scheduler=args.scheduler, say=say)
+                                 scheduler=args.scheduler, say=say, ran=ran)
             if rc:
                 return rc
             tables[spec.name] = rows
@@ -160,7 +165,7 @@ def cmd_reproduce(args) -> int:
     sweeps_wall = time.perf_counter() - t0
     summary = write_results(out, mode, plan, tables, workers=args.workers,
                             scheduler=args.scheduler, say=say, png=not args.no_png,
-                            timing={"sweeps_wall_s": sweeps_wall})
+                            timing={"sweeps_wall_s": sweeps_wall, "points_run": ran})
     failed = [f"{name}/{r['label']}" for name, rows in tables.items() for r in rows
               if r["status"] != "completed"]
     if not args.quiet:

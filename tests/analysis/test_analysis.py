@@ -283,6 +283,23 @@ def test_committed_run_alpha_matches_an_independent_fit():
     # the PDF statistic on the snapshots in the window
     ks = a["radius_pdf"]["ks"]
     assert ks["n_ages"] >= 2 and 0 <= ks["value"] <= 1
+    # in the scaling state the PDF of R/<R> does not change: no pair differs at the 5 % level
+    assert ks["self_similar"] is True
+    assert all(p["D"] < p["D_crit"] for p in ks["pairs"])
+
+
+def test_ks_tells_a_changing_pdf_from_a_steady_one():
+    rng = np.random.default_rng(2)
+    run = synthetic()
+    ts = [10.0, 20.0, 40.0]
+    run.snapshots = [{"t": 0.0, "t_star": t, "radii": rng.gamma(4.0, 1.0, 2000) * t}
+                     for t in ts]
+    steady = analyse_run(run)["radius_pdf"]["ks"]
+    assert steady["self_similar"] is True and steady["n_ages"] == 3
+    run.snapshots = [{"t": 0.0, "t_star": t, "radii": rng.gamma(k, 1.0, 2000)}
+                     for t, k in zip(ts, (8.0, 4.0, 2.0), strict=True)]  # broadening
+    broad = analyse_run(run)["radius_pdf"]["ks"]
+    assert broad["self_similar"] is False and broad["value"] > 0.1
 
 
 def test_load_run_reads_every_file():

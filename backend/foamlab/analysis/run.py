@@ -20,6 +20,7 @@ from .rundata import RunData, as_run
 SCHEMA = 1
 KS_MAX_AGES = 6          # ages of the PDF compared pairwise
 SMALL_FRACTION = 0.1     # bubbles below 0.1 R_max
+KS_C05 = 1.358           # two-sample KS: D_crit = 1.358 sqrt((n + m)/(n m)) at the 5 % level
 
 
 def coarsening_rows(series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -200,11 +201,13 @@ def _radius_pdf(run: RunData, window: list | None) -> dict:
             a = inw[i]["radii"] / inw[i]["radii"].mean()
             b = inw[j]["radii"] / inw[j]["radii"].mean()
             r = ks_2samp(a, b)
+            crit = KS_C05 * math.sqrt((a.size + b.size) / (a.size * b.size))
             pairs.append({"t_star": [float(inw[i]["t_star"]), float(inw[j]["t_star"])],
-                          "D": float(r.statistic), "p": float(r.pvalue)})
+                          "D": float(r.statistic), "p": float(r.pvalue), "D_crit": crit})
     ds = np.array([p["D"] for p in pairs])
     out["ks"] = {"value": float(ds.max()), "stderr": None, "median": float(np.median(ds)),
                  "min_p": float(min(p["p"] for p in pairs)), "n_ages": len(inw),
+                 "self_similar": bool(all(p["D"] < p["D_crit"] for p in pairs)),
                  "pairs": pairs, "reason": None}
     sm = [a["small_fraction"] for a in ages if t0 <= a["t_star"] <= t1]
     out["small_fraction_window"] = {"value": float(np.mean(sm)),

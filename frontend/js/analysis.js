@@ -23,7 +23,9 @@ function layout(x, y, extra) {
            legend: { font: { size: 11 }, bgcolor: "rgba(255,255,255,0.7)" },
            xaxis: { title: { text: x }, exponentformat: "power", automargin: true, ...(extra?.xaxis || {}) },
            yaxis: { title: { text: y }, exponentformat: "power", automargin: true, ...(extra?.yaxis || {}) },
-           shapes: extra?.shapes || [] };
+           shapes: extra?.shapes || [],
+           annotations: extra?.empty ? [{ text: extra.empty, xref: "paper", yref: "paper", x: 0.5, y: 0.5,
+                                           showarrow: false, font: { size: 13, color: "#666" } }] : [] };
 }
 
 function rows(table, entries) {
@@ -206,13 +208,15 @@ export class Analysis {
       }
     }
     const tdiv = $("plot-an-tauc");
-    window.Plotly.react(tdiv, traces, layout(by, "τc (t*)", { yaxis: { type: "log" } }), CONFIG);
+    const anyTau = traces.some((t) => t.x.length);
+    window.Plotly.react(tdiv, traces, layout(by, "τc (t*)", { yaxis: { type: "log" },
+      empty: anyTau ? "" : "no group reached τc (⟨R⟩/R_in = 2 or N = N0/2)" }), CONFIG);
     tdiv.dataset.traces = String(traces.length);
     const ga = num.filter((g) => g.alpha.value !== null);
     const adiv = $("plot-an-alpha");
     window.Plotly.react(adiv, [{ x: ga.map((g) => g.key), y: ga.map((g) => g.alpha.value), mode: "markers+lines",
       name: "α", marker: { size: 8 }, error_y: { type: "data", array: ga.map((g) => g.alpha.stderr || 0), visible: true } }],
-    layout(by, "α"), CONFIG);
+    layout(by, "α", { empty: ga.length ? "" : "α not fitted in any group (see the table)" }), CONFIG);
     adiv.dataset.points = String(ga.length);
   }
 }

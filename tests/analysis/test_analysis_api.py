@@ -169,3 +169,16 @@ def test_sweep_analysis_fits_phi_c_beta_and_the_collapse(tmp_path):
     assert col["n_groups"] == 5 and col["n_points"] == 75
     assert col["value"] == pytest.approx(A_COLLAPSE, abs=0.05)
     assert col["stderr"] is not None
+
+
+def test_an_ended_jobs_analysis_is_computed_once(client, monkeypatch):
+    from foamlab.service.api.routes import analysis as route
+
+    jid = client.post("/api/jobs/import", content=zipped_run(),
+                      headers={"Content-Type": "application/zip"}).json()["id"]
+    calls = []
+    real = route.analyse_run
+    monkeypatch.setattr(route, "analyse_run", lambda run: calls.append(1) or real(run))
+    first = client.get(f"/api/jobs/{jid}/analysis").json()
+    second = client.get(f"/api/jobs/{jid}/analysis").json()
+    assert first == second and len(calls) == 1

@@ -9,6 +9,8 @@ analysed as far as it got. The work runs in a thread, never on the event loop.""
 from __future__ import annotations
 
 import json
+import threading
+from collections import OrderedDict
 
 import numpy as np
 from fastapi import APIRouter, HTTPException
@@ -25,6 +27,43 @@ from .sweeps import SweepDep
 router = APIRouter(tags=["analysis"])
 
 ENDED = ("completed", "failed", "cancelled")
+CACHE_SIZE = 64  # analyses of ended jobs kept in memory (an ended job's results never change)
+
+
+class _Cache:
+    """The last analyses of ended jobs, keyed by (lab data folder, job id, status,
+    finished_at): a job that ends again (resumed, re-imported) gets a new key."""
+
+    def __init__(self, size: int):
+        self.size, self.items, self.lock = size, OrderedDict(), threading.Lock()
+
+    def get(self, key):
+        with self.lock:
+            if key in self.items:
+                self.items.move_to_end(key)
+                return self.items[key]
+        return None
+
+    def put(self, key, value) -> None:
+        with self.lock:
+            self.items[key] = value
+            self.items.move_to_end(key)
+            while len(self.items) > self.size:
+                self.items.popitem(last=False)
+
+
+_cache = _Cache(CACHE_SIZE)
+
+
+def job_analysis_cached(store, job: dict) -> dict:
+    """:func:`analyse_run` of an ended job, from the cache when it was computed before."""
+    key = (str(store.data_dir), job["id"], job["status"],
+           job.get("finished_at"))
+    got = _cache.get(key)
+    if got is None:
+        got = analyse_run(run_data(store, job))
+        _cache.put(key, got)
+    return got
 
 
 def run_data(store, job: dict) -> RunData:
@@ -65,7 +104,7 @@ async def job_analysis(job: JobDep, store: StoreDep) -> Response:
                                  "available once it has finished")
 
     def work():
-        a = analyse_run(run_data(store, job))
+        a = dict(job_analysis_cached(store, job))
         a["job_id"] = job["id"]
         a["status"] = job["status"]
         return a

@@ -51,6 +51,9 @@ def test_exact_synthetic_data_recover_phi_j_and_exponents():
     assert ex["pressure"]["value"] == pytest.approx(1.0, abs=1e-9)
     assert ex["z_excess"]["value"] == pytest.approx(0.5, abs=1e-9)
     assert ex["g0"]["value"] == pytest.approx(0.5, abs=1e-9)
+    # p = 0.4 dphi, p_hat = 2 p: against p_hat the same exponents, no phi_J needed
+    assert ex["z_excess_vs_p"]["value"] == pytest.approx(0.5, abs=1e-9)
+    assert ex["g0_vs_p"]["value"] == pytest.approx(0.5, abs=1e-9)
     assert ex["pressure"]["n_points"] == 21  # 7 jammed points per seed, all in the window
     assert res["n_jammed"] == 21 and res["n_points"] == 27
     json.dumps(res)  # JSON-able

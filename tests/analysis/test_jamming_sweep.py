@@ -1,6 +1,7 @@
 """A tiny real jamming sweep (2D, N = 100, through ``foamlab sweep``): p ≈ 0 below jamming, p
 increasing with φ above, z near or above 2D there, G0 > 0 well above; the measured minimum is
-the one the G* probe linearised about; the study writes its summary."""
+a converged, stable minimum; G0 there equals a G* probe's of the same state; the study
+writes its summary."""
 
 from __future__ import annotations
 
@@ -38,10 +39,9 @@ def test_pressure_is_zero_below_and_grows_above_jamming(sweep):
     assert high[-1]["z"] > high[0]["z"] > 4.0
 
 
-def test_measured_minimum_is_the_probes_and_g0_is_positive_above(sweep):
+def test_measured_minimum_is_a_converged_minimum_and_g0_is_positive_above(sweep):
     for p in sweep:
-        assert p["relaxed"] and p["same_state"] is True, p
-        assert p["gstar_converged"], p
+        assert p["relaxed"] and p["converged"] and p["gstar_converged"], p
         assert p["max_force"] < 1e-10
     assert sweep[0]["gstar_unjammed"] and sweep[0]["g0"] == 0.0
     for p in sweep[2:]:
@@ -65,3 +65,23 @@ def test_bad_arguments_name_the_field(tmp_path):
         jamming_study(tmp_path, dims=(4,))
     with pytest.raises(ValueError, match="seeds"):
         jamming_study(tmp_path, seeds=[])
+
+
+def test_g0_is_what_a_gstar_probe_of_the_same_placement_gives(tmp_path):
+    """A run with a relaxed G* probe at t* = 0 and no stage linearises about the same minimum
+    (the same relaxation, deterministic): the same G0 and trust fields, bit for bit."""
+    import foamlab
+    from foamlab.studies.jamming import measure_state
+
+    scene = point_scene(2, 100, phi=0.86, seed=4)
+    scene["probes"] = {"gstar": {"at_t_star": [0], "omega": {"min": 1e-4, "max": 1.0,
+                                                              "points": 2}}}
+    res = foamlab.run(scene)
+    rec = res.gstar[0]
+    snap = res.snapshots[-1]
+    m = measure_state(snap["positions"], snap["radii"], snap["box"], res.summary["r_in"])
+    assert rec["converged"] and m["converged"]
+    for k in ("g0", "g_aff", "n_rattlers", "max_force", "fire_steps", "unjammed",
+              "shear_stable"):
+        assert m[k] == rec[k], k
+    assert m["z"] > 4.0 and m["p_hat"] > 1e-4

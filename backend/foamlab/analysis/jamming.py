@@ -18,6 +18,8 @@ Every fitted quantity is a dict ``{"value", "stderr", ...}`` plus what it was fi
 
 The fit rules (stated, not chosen by eye):
 
+* **unconverged** points (the relaxation did not reach a stable minimum with largest force
+  below ``ftol``: ``converged`` false) are left out of every fit and listed.
 * **jammed**: the relaxed packing keeps a rigid backbone (non-rattlers left, G* record not
   ``unjammed``) and ``p_hat`` > :data:`P_HAT_JAMMED` (far above the residual pressure of a
   packing relaxed to 1e-10 F0, far below that of the smallest Δφ swept).
@@ -36,6 +38,9 @@ The fit rules (stated, not chosen by eye):
   trusted records only: ``converged``, ``shear_stable``, not ``unjammed``; the others are
   counted in ``excluded``). ``stderr`` is the larger of the least-squares standard error and
   the bootstrap over seeds (seeds resampled with replacement, refitted, standard deviation).
+* **Against the pressure** (``z_excess_vs_p``, ``g0_vs_p``): the same line of log(z − z_c)
+  and log G0 on log ``p_hat`` for :data:`PHAT_FIT` (2e-4 ≤ p_hat ≤ 4e-2, about the Δφ window):
+  no φ_J estimate enters, so an error of φ_J cannot bias these (expected ½ each, as p ∝ Δφ).
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ P_HAT_JAMMED = 1e-7
 P_WINDOW = 0.04
 FIT_DMIN = 5e-4
 FIT_DMAX = 0.1
+PHAT_FIT = (2e-4, 4e-2)
 N_BOOT = 200
 LITERATURE = {
     "phi_j": {2: 0.84, 3: 0.64},
@@ -105,7 +111,13 @@ def _point_from_folder(folder: Path, row: dict | None = None) -> dict:
     g = []
     if (folder / "gstar.json").is_file():
         g = json.loads((folder / "gstar.json").read_text())
-    if g:
+    if meas and "g0" in meas:  # the study's own record of the measured minimum
+        rec.update({"g0": _f(meas.get("g0")), "g_aff": _f(meas.get("g_aff")),
+                    "gstar_converged": bool(meas.get("converged")),
+                    "gstar_unjammed": bool(meas.get("unjammed")),
+                    "gstar_shear_stable": bool(meas.get("shear_stable", True)),
+                    "gstar_reason": meas.get("reason")})
+    elif g:
         r = g[-1]
         rec.update({"g0": _f(r.get("g0")), "g_aff": _f(r.get("g_aff")),
                     "gstar_converged": bool(r.get("converged")),
@@ -275,9 +287,12 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
                     dmin: float = FIT_DMIN, dmax: float = FIT_DMAX) -> dict:
     """The whole analysis of one dimension's points (module doc): φ_J by p and by z per seed
     and combined, the exponents of p, z − z_c and G0, the points with their Δφ."""
-    pts = [dict(p) for p in points if int(p["dim"]) == dim]
-    if not pts:
+    allp = [dict(p) for p in points if int(p["dim"]) == dim]
+    if not allp:
         return {"dim": dim, "reason": "no points", "points": []}
+    # a point whose relaxation did not reach a stable minimum is not used at all (counted)
+    unconv = [p for p in allp if p.get("converged") is False]
+    pts = [p for p in allp if p.get("converged") is not False]
     seeds = sorted({int(p["seed"]) for p in pts})
     zc = 2.0 * dim
     per_seed = {}
@@ -323,11 +338,24 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
         "no_record": sum(1 for p in jam if p.get("g0") is None),
     }
     exps["g0"] = g0fit
+    # against the pressure instead of Δφ: no φ_J estimate enters (z − z_c ∝ p^½, G0 ∝ p^½)
+    alljam = [p for p in pts if p["jammed"]]
+    exps["z_excess_vs_p"] = fit_power_law(
+        [p["p_hat"] for p in alljam], [p["z"] - zc for p in alljam],
+        [int(p["seed"]) for p in alljam], xmin=PHAT_FIT[0], xmax=PHAT_FIT[1])
+    tr_all = [p for p in alljam if p.get("g0") is not None and p.get("gstar_converged")
+              and p.get("gstar_shear_stable") and not p.get("gstar_unjammed")]
+    exps["g0_vs_p"] = fit_power_law(
+        [p["p_hat"] for p in tr_all], [p["g0"] for p in tr_all],
+        [int(p["seed"]) for p in tr_all], xmin=PHAT_FIT[0], xmax=PHAT_FIT[1])
     exps["z_excess_from_z_fit"] = b_z
     # the fit's parameters per seed, keyed by seed as text (JSON)
     return {
         "dim": dim, "z_c": zc, "n": sorted({int(p["n"]) for p in pts}), "seeds": seeds,
         "n_points": len(pts), "n_jammed": sum(1 for p in pts if p["jammed"]),
+        "n_unconverged": len(unconv),
+        "unconverged": [{k: p.get(k) for k in ("seed", "phi", "max_force", "reason")}
+                        for p in unconv],
         "phi_j": {"pressure": pj_p, "z": pj_z},
         "exponents": exps,
         "per_seed": {str(s): per_seed[s] for s in seeds},
@@ -337,13 +365,13 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
                             f"p_hat > {P_HAT_JAMMED:g}",
                   "window": window, "dphi_fit": [dmin, dmax]},
         "points": [{k: p.get(k) for k in POINT_FIELDS} for p in
-                   sorted(pts, key=lambda q: (q["seed"], q["phi"]))],
+                   sorted(pts + unconv, key=lambda q: (q["seed"], q["phi"]))],
     }
 
 
-POINT_FIELDS = ("dim", "n", "seed", "phi", "dphi", "jammed", "z", "pressure", "p_hat",
-                "rattler_fraction", "energy", "g0", "g_aff", "gstar_converged",
-                "gstar_unjammed", "gstar_shear_stable", "max_force", "relaxed", "same_state")
+POINT_FIELDS = ("dim", "n", "seed", "phi", "dphi", "jammed", "converged", "z", "pressure",
+                "p_hat", "rattler_fraction", "energy", "g0", "g_aff", "gstar_unjammed",
+                "gstar_shear_stable", "max_force", "fire_steps", "newton_steps", "ftol")
 
 
 def points_csv(points: list[dict]) -> str:

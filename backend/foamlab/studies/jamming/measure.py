@@ -1,14 +1,19 @@
-"""The measures of one jamming point at its relaxed minimum: contact number of the
-non-rattlers, rattler fraction, virial pressure and energy (docs/model.md §2 definitions).
+"""The measures of one jamming point at its relaxed minimum (docs/jamming.md).
 
-A point's run (:func:`foamlab.studies.jamming.point_scene`) places the bubbles and takes one
-G* probe, which relaxes a copy of the state to a stable minimum (FIRE, Newton, saddle check:
-``foamlab.engine.relax.relax_to_minimum``) and linearises about it; the run's own series row
-is of the unrelaxed placement. :func:`measure_point` repeats that relaxation on the run's
-snapshot with the probe's settings (deterministic: the same input gives the same bits, so it
-is the same minimum; ``same_state`` checks the largest force and energy against the G*
-record) and writes what the series would show there to ``jamming.json`` in the point's
-folder."""
+A point's run (:func:`foamlab.studies.jamming.point_scene`) only places the bubbles: its
+snapshot is the random placement at φ. :func:`measure_state` then does what a G* probe of that
+state does — relax it at frozen radii to a stable minimum with the probe's function and
+defaults (``foamlab.engine.relax.relax_to_minimum``: FIRE, Newton, saddle check and push-off;
+largest force < ``ftol`` F0), take the spectrum there (``foamlab.engine.rheology.gstar_spectrum``)
+and the record's trust fields (``foamlab.engine.probes.record_flags``: ``converged``,
+``unjammed``, ``shear_stable``, ``reason``) — and adds what the series would show at that
+minimum (docs/model.md §2 definitions): the contact number ``z`` of the non-rattlers, the
+rattler fraction, the virial pressure and the energy. One relaxation serves both, so z, p and
+G0 are measured on the same state (a probe in the scene would relax a copy the run never
+writes out, and the series row is of the unrelaxed placement).
+
+:func:`measure_point` does this for a point's run folder and writes ``jamming.json`` there.
+"""
 
 from __future__ import annotations
 
@@ -19,15 +24,19 @@ import numpy as np
 
 from ...engine.neighbors import PairList
 from ...engine.observables import contact_statistics, rattler_analysis
+from ...engine.probes import record_flags
 from ...engine.relax import relax_to_minimum
+from ...engine.rheology import gstar_spectrum
 
 MEASURE_JSON = "jamming.json"
+OMEGA = (1e-4, 1.0)  # the spectrum's grid (only G0 and G_aff are used)
 
 
 def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, check_stability=True,
-                  max_pushes=4) -> dict:
-    """Relax ``x`` (in place) and measure the minimum (module doc); ``f0`` = σ0 <R_in>."""
-    x = np.ascontiguousarray(x, dtype=np.float64)
+                  max_pushes=4, mu0=1.0) -> dict:
+    """Relax a copy of ``x`` and measure the minimum (module doc); ``f0`` = σ0 <R_in>.
+    Returns a JSON-able dict (keys: docs/jamming.md, "Per-point measures")."""
+    x = np.array(x, dtype=np.float64, order="C")
     rad = np.asarray(rad, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
     dim = x.shape[1]
@@ -41,20 +50,21 @@ def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, check_stability=True
     keep, z, rf = rattler_analysis(n, pl.pi[mask], pl.pj[mask], dim)
     vbox = float(np.prod(box))
     pressure = float(vtr / (dim * vbox))
-    r_mean = float(rad.mean())
     vol = np.pi * rad**2 if dim == 2 else 4.0 / 3.0 * np.pi * rad**3
+    spec = gstar_spectrum(x, rad, box, f0=f0, omega=np.array(OMEGA), damping="contact",
+                          tilt=tilt, mu0=mu0)
+    flags = record_flags(rep, spec)
     return {"z": float(z), "rattler_fraction": float(rf), "n_non_rattlers": int(keep.sum()),
             "contacts": int(mask.sum()), "pressure": pressure,
-            "p_hat": pressure * (2.0 * r_mean) ** (dim - 1) / f0,
+            "p_hat": pressure * (2.0 * float(rad.mean())) ** (dim - 1) / f0,
             "energy": float(energy), "phi_measured": float(vol.sum() / vbox),
-            "backbone": bool(keep.any()), "max_force": float(rep.max_force),
-            "converged": bool(rep.converged), "min_eigenvalue": rep.min_eigenvalue,
-            "fire_steps": int(rep.fire_steps), "newton_steps": int(rep.newton_steps),
-            "pushes": int(rep.pushes), "relax_energy": float(rep.energy), "reason": rep.reason}
+            "backbone": bool(keep.any()), "ftol": float(ftol),
+            "g0": float(spec.g0), "g_aff": float(spec.g_aff), "n_rattlers": int(spec.n_rattlers),
+            "solver": spec.solver, **flags}
 
 
-def measure_point(folder) -> dict:
-    """Measure one point's run folder (module doc), write ``jamming.json``, return it."""
+def point_input(folder) -> tuple[dict, dict]:
+    """``(arrays, options)`` of a point's run folder for :func:`measure_state`."""
     folder = Path(folder)
     scene = json.loads((folder / "scene.json").read_text())
     summary = json.loads((folder / "summary.json").read_text())
@@ -62,20 +72,21 @@ def measure_point(folder) -> dict:
     if not snaps:
         raise ValueError(f"{folder}: no snapshot to measure")
     with np.load(snaps[-1]) as z:
-        x, rad, box = z["positions"].copy(), z["radii"].copy(), z["box"].copy()
+        arrays = {"x": z["positions"].copy(), "rad": z["radii"].copy(), "box": z["box"].copy()}
         tilt = float(z["tilt"]) if "tilt" in z else 0.0
-    f0 = float(scene.get("physics", {}).get("sigma0", 1.0)) * float(summary["r_in"])
-    probe = (scene.get("probes") or {}).get("gstar") or {}
-    out = measure_state(x, rad, box, f0, tilt=tilt, ftol=float(probe.get("relax_ftol", 1e-10)),
-                        check_stability=bool(probe.get("stability_check", True)),
-                        max_pushes=int(probe.get("max_pushes", 4)))
-    out["same_state"] = None
-    gpath = folder / "gstar.json"
-    if gpath.is_file():
-        recs = json.loads(gpath.read_text())
-        rel = (recs[-1].get("relaxed") or {}) if recs else {}
-        if rel:
-            out["same_state"] = bool(rel.get("max_force_over_f0") == out["max_force"]
-                                     and rel.get("energy") == out["relax_energy"])
-    (folder / MEASURE_JSON).write_text(json.dumps(out, indent=1))
+    phys = scene.get("physics", {})
+    f0 = float(phys.get("sigma0", 1.0)) * float(summary["r_in"])
+    return arrays, {"f0": f0, "tilt": tilt, "mu0": float(phys.get("mu0", 1.0))}
+
+
+def measure_arrays(arrays: dict, opts: dict) -> dict:
+    """:func:`measure_state` on the output of :func:`point_input` (top-level: picklable)."""
+    return measure_state(arrays["x"], arrays["rad"], arrays["box"], **opts)
+
+
+def measure_point(folder, *, ftol: float = 1e-10) -> dict:
+    """Measure one point's run folder (module doc), write ``jamming.json``, return it."""
+    arrays, opts = point_input(folder)
+    out = measure_arrays(arrays, {**opts, "ftol": ftol})
+    (Path(folder) / MEASURE_JSON).write_text(json.dumps(out, indent=1))
     return out

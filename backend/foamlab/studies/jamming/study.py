@@ -4,11 +4,12 @@
 
 Protocol of a point (:func:`point_scene`): the model's radius distribution (Gaussian, mean
 0.006, cv 0.21), positions uniformly at random directly at φ (an infinitely fast quench, as
-O'Hern et al. 2003), no stage (elastic only, nothing integrated), one G* probe of the final
-(= placed) state, which relaxes a copy to a stable minimum (largest force < 1e-10 F0, saddles
-pushed off) and gives G0 with its trust fields. The same seed draws the same radii and the
-same fractional positions at every φ, so one seed is one initial configuration quenched at a
-series of densities, with its own φ_J.
+O'Hern et al. 2003), no stage (elastic only, nothing integrated); the placement is then
+relaxed at frozen radii to a stable minimum (largest force < 1e-10 F0, saddles pushed off)
+and measured there: z, p and the G* record with G0 and its trust fields (:mod:`.measure`,
+the G* probe's own functions). The same seed draws the same radii and the same fractional
+positions at every φ, so one seed is one initial configuration quenched at a series of
+densities, with its own φ_J.
 
 1. **coarse** sweep: seeds × a fixed φ list across jamming;
 2. per seed, φ_J from p(φ) of the coarse points (the analysis rule);
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ...analysis import jamming as ja
-from .measure import MEASURE_JSON, measure_point
+from .measure import MEASURE_JSON, OMEGA, measure_arrays, point_input
 
 CONFIGS = {
     "quick": {
@@ -49,17 +50,14 @@ CONFIGS = {
     },
 }
 RADIUS = {"mean": 0.006, "cv": 0.21}
-PROBE = {"at_t_star": [0], "damping": "contact", "omega": {"min": 1e-4, "max": 1.0, "points": 2},
-         "relax": True, "relax_ftol": 1e-10, "stability_check": True, "max_pushes": 4}
 
 
 def point_scene(dim: int, n: int, phi: float = 0.85, seed: int = 1) -> dict:
-    """The scene of one jamming point (module doc): placed at ``phi``, no stage, one relaxed
-    G* probe of that state."""
+    """The scene of one jamming point (module doc): the bubbles placed at ``phi``, no stage
+    (nothing is integrated), one snapshot (the placement, which :mod:`.measure` relaxes)."""
     return {"name": f"jamming {dim}D", "seed": int(seed), "dim": int(dim), "n": int(n),
             "phi": float(phi), "radius": dict(RADIUS), "physics": {"epsilon": 0.0},
-            "stages": [], "probes": {"gstar": json.loads(json.dumps(PROBE))},
-            "output": {"snapshots": 1}}
+            "stages": [], "output": {"snapshots": 1, "series_dt": None}}
 
 
 def _sweep(folder: Path, base: dict, grid: dict, *, workers, scheduler) -> list[str]:
@@ -85,17 +83,33 @@ def _sweep(folder: Path, base: dict, grid: dict, *, workers, scheduler) -> list[
     return cmd
 
 
-def _measure_all(sweep_dir: Path, workers: int) -> None:
+def _measure_all(sweep_dir: Path, workers: int, scheduler=None, ftol: float = 1e-10) -> None:
+    """Measure every completed point of a sweep not measured yet (``jamming.json``): in
+    ``workers`` local processes, or on the Dask cluster at ``scheduler`` (the arrays travel,
+    no shared filesystem needed)."""
     doc = json.loads((sweep_dir / "sweep.json").read_text())
-    folders = [str(sweep_dir / r["run"]) for r in doc["points"] if r.get("status") == "completed"
+    folders = [sweep_dir / r["run"] for r in doc["points"] if r.get("status") == "completed"
                and not (sweep_dir / r["run"] / MEASURE_JSON).is_file()]
-    if workers <= 1 or len(folders) <= 1:
-        for f in folders:
-            measure_point(f)
+    if not folders:
         return
-    with ProcessPoolExecutor(max_workers=min(workers, len(folders)),
-                             mp_context=get_context("spawn")) as pool:
-        list(pool.map(measure_point, folders))
+    inputs = [point_input(f) for f in folders]
+    args = [(a, {**o, "ftol": ftol}) for a, o in inputs]
+    if scheduler:
+        from distributed import Client
+
+        with Client(scheduler, timeout="5s") as client:
+            futs = client.map(measure_arrays, [a for a, _ in args], [o for _, o in args],
+                              pure=False)
+            results = client.gather(futs)
+    elif workers <= 1 or len(args) == 1:
+        results = [measure_arrays(a, o) for a, o in args]
+    else:
+        with ProcessPoolExecutor(max_workers=min(workers, len(args)),
+                                 mp_context=get_context("spawn")) as pool:
+            results = list(pool.map(measure_arrays, [a for a, _ in args],
+                                    [o for _, o in args]))
+    for f, res in zip(folders, results, strict=True):
+        (f / MEASURE_JSON).write_text(json.dumps(res, indent=1))
 
 
 def _fine_grid(cfg, seeds, phij: dict) -> dict:
@@ -111,13 +125,14 @@ def _fine_grid(cfg, seeds, phij: dict) -> dict:
 
 
 def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, workers=None,
-                  scheduler=None, n=None) -> dict:
+                  scheduler=None, n=None, ftol: float = 1e-10) -> dict:
     """Run the study into ``out_dir`` (module doc) and return its JSON-able summary (also
     written to ``out_dir/summary.json``, the points to ``out_dir/points_<D>d.csv``):
     per dimension φ_J by each criterion ± error, the exponents ± errors, N, seeds, the points.
     ``quick``: N = 200, 3 seeds, fewer φ (a few minutes on 2 cores); ``seeds`` overrides the
     seeds, ``n`` the bubble count ({dim: n} or one int), ``workers`` the local processes
-    (default: the cores), ``scheduler`` a Dask scheduler address for the sweeps."""
+    (default: the cores), ``scheduler`` a Dask scheduler address for the sweeps and the
+    measures, ``ftol`` the relaxation's force target (F0)."""
     t0 = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,8 +146,8 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
         raise ValueError(f"dims: each must be 2 or 3 (got {list(dims)})")
     nw = int(workers) if workers else (os.cpu_count() or 1)
     summary = {"study": "jamming", "quick": bool(quick), "seeds": seeds, "dims": {},
-               "protocol": {"radius": RADIUS, "probe": PROBE, "placement": "uniform at phi",
-                            "stages": []},
+               "protocol": {"radius": RADIUS, "placement": "uniform at phi", "stages": [],
+                            "relax_ftol": ftol, "gstar_omega": list(OMEGA)},
                "commands": {}}
     for dim in dims:
         nd = int(n.get(dim, cfg["n"][dim]) if isinstance(n, dict) else (n or cfg["n"][dim]))
@@ -140,7 +155,7 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
         droot = out / f"{dim}d"
         cmd1 = _sweep(droot / "coarse", base, {"seed": seeds, "phi": cfg["coarse"][dim]},
                       workers=nw, scheduler=scheduler)
-        _measure_all(droot / "coarse" / "sweep", nw)
+        _measure_all(droot / "coarse" / "sweep", nw, scheduler, ftol)
         first = ja.analyse_jamming(ja.load_points(droot / "coarse" / "sweep"), dim)
         phij = {}
         for s in seeds:
@@ -151,7 +166,7 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
         phij = {s: (v if v is not None else fallback) for s, v in phij.items()}
         cmd2 = _sweep(droot / "fine", base, _fine_grid(cfg, seeds, phij), workers=nw,
                       scheduler=scheduler)
-        _measure_all(droot / "fine" / "sweep", nw)
+        _measure_all(droot / "fine" / "sweep", nw, scheduler, ftol)
         pts = ja.load_points(droot / "coarse" / "sweep", droot / "fine" / "sweep")
         res = ja.analyse_jamming(pts, dim)
         res["phi_j_first_pass"] = {str(s): v for s, v in phij.items()}

@@ -133,3 +133,18 @@ def test_points_csv_has_a_header_and_a_row_per_point():
     lines = ja.points_csv(res["points"]).splitlines()
     assert lines[0].split(",") == list(ja.POINT_FIELDS)
     assert len(lines) == 1 + 27
+
+
+def test_binned_fit_is_the_exponent_of_the_mean_with_a_tail_towards_zero():
+    # per x: values c x^0.5 (1 - w) and c x^0.5 (1 + w) with w growing towards small x, so a
+    # tail towards 0 there: the mean is exactly c x^0.5, the log of each point is not
+    x = np.repeat(np.logspace(-3, -1, 9), 2)
+    w = np.where(np.arange(x.size) % 2 == 0, -1.0, 1.0) * 0.95 * (1 - 0.5 * (np.log10(x) + 3))
+    y = 0.3 * np.sqrt(x) * (1 + w)
+    f = ja.fit_power_law(x, y, np.arange(x.size) % 3, xmin=5e-4, xmax=0.2, bins_per_decade=4)
+    assert f["value"] == pytest.approx(0.5, abs=1e-9) and f["n_bins"] == 9
+    naive = ja.fit_power_law(x, y, xmin=5e-4, xmax=0.2)
+    assert naive["value"] > 0.6  # the points near 0 at small x pull log y down
+    y[0] = -1e-3  # a negative value counts in its bin's mean
+    f = ja.fit_power_law(x, y, xmin=5e-4, xmax=0.2, bins_per_decade=4)
+    assert f["n_points"] == x.size and f["value"] != pytest.approx(0.5, abs=1e-6)

@@ -38,6 +38,10 @@ The fit rules (stated, not chosen by eye):
   trusted records only: ``converged``, ``shear_stable``, not ``unjammed``; the others are
   counted in ``excluded``). ``stderr`` is the larger of the least-squares standard error and
   the bootstrap over seeds (seeds resampled with replacement, refitted, standard deviation).
+* **G0** (``g0``): G0 of a finite packing has a tail towards 0 (states close to a shear
+  instability), so its exponent is that of the ensemble mean: the mean G0 in bins of a
+  quarter decade of Δφ (:data:`G0_BINS` per decade), a line of log ⟨G0⟩ on the bins' mean
+  log Δφ; ``g0_pointwise`` is the line through log G0 of each point, for comparison.
 * **Against the pressure** (``z_excess_vs_p``, ``g0_vs_p``): the same line of log(z − z_c)
   and log G0 on log ``p_hat`` for :data:`PHAT_FIT` (2e-4 ≤ p_hat ≤ 4e-2, about the Δφ window):
   no φ_J estimate enters, so an error of φ_J cannot bias these (expected ½ each, as p ∝ Δφ).
@@ -56,6 +60,7 @@ P_WINDOW = 0.04
 FIT_DMIN = 5e-4
 FIT_DMAX = 0.1
 PHAT_FIT = (2e-4, 4e-2)
+G0_BINS = 4
 N_BOOT = 200
 LITERATURE = {
     "phi_j": {2: 0.84, 3: 0.64},
@@ -228,27 +233,59 @@ def fit_phi_j_z(phi, z, dim: int, *, phi_j_guess: float | None = None,
             "n_points": int(phi.size), "window": wnd, "rule": rule}
 
 
-def fit_power_law(x, y, groups=None, *, xmin: float = FIT_DMIN, xmax: float = FIT_DMAX,
-                  n_boot: int = N_BOOT, seed: int = 0) -> dict:
-    """Exponent of ``y ∝ x^e``: a line in log–log on ``xmin ≤ x ≤ xmax``, ``y > 0``.
-    ``groups`` (e.g. the seed of each point) enables the bootstrap over groups; ``stderr`` is
-    the larger of the least-squares and the bootstrap standard error."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    g = np.zeros(x.size, int) if groups is None else np.asarray(groups)
-    ok = np.isfinite(x) & np.isfinite(y) & (x >= xmin) & (x <= xmax) & (y > 0)
-    x, y, g = x[ok], y[ok], g[ok]
-    if x.size < 3 or np.ptp(np.log(x)) <= 0:
-        return _null(f"{x.size} point(s) with {xmin:g} <= dphi <= {xmax:g} and a positive "
-                     "value; a log-log line needs at least 3 distinct", n_points=int(x.size))
-    lx, ly = np.log(x), np.log(y)
+def _binned(lx, y, per_decade):
+    """Arithmetic means of ``y`` and of ``log x`` in bins of ``1/per_decade`` decades."""
+    k = np.floor(lx / math.log(10.0) * per_decade).astype(int)
+    bx, by = [], []
+    for b in np.unique(k):
+        sel = k == b
+        m = float(y[sel].mean())
+        if m > 0:
+            bx.append(float(lx[sel].mean()))
+            by.append(math.log(m))
+    return np.array(bx), np.array(by)
+
+
+def _line(lx, ly):
     a_mat = np.vstack([lx, np.ones(lx.size)]).T
     coef, *_ = np.linalg.lstsq(a_mat, ly, rcond=None)
-    n = lx.size
-    se_ls = None
-    if n > 2:
+    se = None
+    if lx.size > 2:
         resid = ly - a_mat @ coef
-        cov = float(resid @ resid) / (n - 2) * np.linalg.inv(a_mat.T @ a_mat)
-        se_ls = float(math.sqrt(max(cov[0, 0], 0.0)))
+        cov = float(resid @ resid) / (lx.size - 2) * np.linalg.inv(a_mat.T @ a_mat)
+        se = float(math.sqrt(max(cov[0, 0], 0.0)))
+    return float(coef[0]), float(coef[1]), se
+
+
+def fit_power_law(x, y, groups=None, *, xmin: float = FIT_DMIN, xmax: float = FIT_DMAX,
+                  n_boot: int = N_BOOT, seed: int = 0, bins_per_decade: float | None = None
+                  ) -> dict:
+    """Exponent of ``y ∝ x^e``: a line in log–log on ``xmin ≤ x ≤ xmax``.
+    Pointwise (``bins_per_decade`` None): log y of each point with ``y > 0``. Binned: the
+    arithmetic mean of y (all points, also y ≤ 0) in bins of ``1/bins_per_decade`` decades of
+    x, against the mean log x of the bin — the exponent of the ensemble mean ⟨y⟩, not of
+    ⟨log y⟩, for a quantity with a tail towards 0 (G0). ``groups`` (e.g. the seed of each
+    point) enables the bootstrap over groups; ``stderr`` is the larger of the least-squares
+    and the bootstrap standard error."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    g = np.zeros(x.size, int) if groups is None else np.asarray(groups)
+    ok = np.isfinite(x) & np.isfinite(y) & (x >= xmin) & (x <= xmax)
+    if bins_per_decade is None:
+        ok &= y > 0
+    x, y, g = x[ok], y[ok], g[ok]
+    lx = np.log(x) if x.size else x
+
+    def reduce(idx):
+        if bins_per_decade is None:
+            return lx[idx], np.log(y[idx])
+        return _binned(lx[idx], y[idx], bins_per_decade)
+
+    bx, by = reduce(np.arange(x.size))
+    what = "points" if bins_per_decade is None else "bins"
+    if bx.size < 3 or np.ptp(bx) <= 0:
+        return _null(f"{bx.size} {what} with {xmin:g} <= x <= {xmax:g} and a positive "
+                     "value; a log-log line needs at least 3 distinct", n_points=int(x.size))
+    slope, icpt, se_ls = _line(bx, by)
     ug = np.unique(g)
     se_boot = None
     if ug.size >= 2 and n_boot > 0:
@@ -257,17 +294,21 @@ def fit_power_law(x, y, groups=None, *, xmin: float = FIT_DMIN, xmax: float = FI
         for _ in range(n_boot):
             pick = rng.choice(ug, ug.size, replace=True)
             idx = np.concatenate([np.flatnonzero(g == k) for k in pick])
-            if np.ptp(lx[idx]) <= 0:
+            qx, qy = reduce(idx)
+            if qx.size < 2 or np.ptp(qx) <= 0:
                 continue
-            est.append(np.polyfit(lx[idx], ly[idx], 1)[0])
+            est.append(np.polyfit(qx, qy, 1)[0])
         if len(est) >= 10:
             se_boot = float(np.std(est, ddof=1))
     ses = [s for s in (se_ls, se_boot) if s is not None]
-    return {"value": float(coef[0]), "stderr": max(ses) if ses else None,
+    how = "log y of each point" if bins_per_decade is None else \
+        f"log of the mean y in bins of 1/{bins_per_decade:g} decade"
+    return {"value": slope, "stderr": max(ses) if ses else None,
             "stderr_fit": se_ls, "stderr_bootstrap": se_boot,
-            "prefactor": float(math.exp(coef[1])), "n_points": int(n),
+            "prefactor": float(math.exp(icpt)), "n_points": int(x.size),
+            "n_bins": None if bins_per_decade is None else int(bx.size),
             "n_groups": int(ug.size), "window": [float(x.min()), float(x.max())],
-            "rule": f"least squares of log y on log dphi, {xmin:g} <= dphi <= {xmax:g}; "
+            "rule": f"least squares of {how} on log x, {xmin:g} <= x <= {xmax:g}; "
                     "stderr = max(fit, bootstrap over seeds)"}
 
 
@@ -328,8 +369,10 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
     }
     trusted = [p for p in jam if p.get("g0") is not None and p.get("gstar_converged")
                and p.get("gstar_shear_stable") and not p.get("gstar_unjammed")]
-    g0fit = fit_power_law([p["dphi"] for p in trusted], [p["g0"] for p in trusted],
-                          [int(p["seed"]) for p in trusted], xmin=dmin, xmax=dmax)
+    g0args = ([p["dphi"] for p in trusted], [p["g0"] for p in trusted],
+              [int(p["seed"]) for p in trusted])
+    g0fit = fit_power_law(*g0args, xmin=dmin, xmax=dmax, bins_per_decade=G0_BINS)
+    exps["g0_pointwise"] = fit_power_law(*g0args, xmin=dmin, xmax=dmax)
     g0fit["excluded"] = {
         "not_converged": sum(1 for p in jam if p.get("g0") is not None
                              and not p.get("gstar_converged")),
@@ -347,7 +390,8 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
               and p.get("gstar_shear_stable") and not p.get("gstar_unjammed")]
     exps["g0_vs_p"] = fit_power_law(
         [p["p_hat"] for p in tr_all], [p["g0"] for p in tr_all],
-        [int(p["seed"]) for p in tr_all], xmin=PHAT_FIT[0], xmax=PHAT_FIT[1])
+        [int(p["seed"]) for p in tr_all], xmin=PHAT_FIT[0], xmax=PHAT_FIT[1],
+        bins_per_decade=G0_BINS)
     exps["z_excess_from_z_fit"] = b_z
     # the fit's parameters per seed, keyed by seed as text (JSON)
     return {

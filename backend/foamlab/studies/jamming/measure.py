@@ -18,6 +18,7 @@ writes out, and the series row is of the unrelaxed placement).
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, check_stability=True
                   max_pushes=4, mu0=1.0) -> dict:
     """Relax a copy of ``x`` and measure the minimum (module doc); ``f0`` = σ0 <R_in>.
     Returns a JSON-able dict (keys: docs/jamming.md, "Per-point measures")."""
+    t0 = time.perf_counter()
     x = np.array(x, dtype=np.float64, order="C")
     rad = np.asarray(rad, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
@@ -60,7 +62,7 @@ def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, check_stability=True
             "energy": float(energy), "phi_measured": float(vol.sum() / vbox),
             "backbone": bool(keep.any()), "ftol": float(ftol),
             "g0": float(spec.g0), "g_aff": float(spec.g_aff), "n_rattlers": int(spec.n_rattlers),
-            "solver": spec.solver, **flags}
+            "solver": spec.solver, **flags, "wall_s": time.perf_counter() - t0}
 
 
 def point_input(folder) -> tuple[dict, dict]:

@@ -178,6 +178,44 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
     return _clean(summary)
 
 
+def analyse_study(out_dir, *, dims=(2, 3), **fit) -> dict:
+    """Re-run the analysis on the sweeps a :func:`jamming_study` wrote into ``out_dir``
+    (nothing is simulated); ``fit``: the options of
+    :func:`foamlab.analysis.jamming.analyse_jamming` (``window``, ``dmin``, ``dmax``)."""
+    out = Path(out_dir)
+    res = {}
+    for dim in dims:
+        folders = [out / f"{dim}d" / k / "sweep" for k in ("coarse", "fine")]
+        folders = [f for f in folders if (f / "sweep.json").is_file()]
+        if folders:
+            res[str(dim)] = ja.analyse_jamming(ja.load_points(*folders), dim, **fit)
+    return _clean(res)
+
+
+FIT_ROWS = [("phi_j", "pressure"), ("phi_j", "z"), ("exponents", "pressure"),
+            ("exponents", "z_excess"), ("exponents", "g0"), ("exponents", "z_excess_from_z_fit"),
+            ("exponents", "z_excess_vs_p"), ("exponents", "g0_vs_p")]
+
+
+def fits_csv(dims_summary: dict) -> str:
+    """One row per fitted quantity and dimension: ``dim, group, quantity, value, stderr,
+    n_points, window_lo, window_hi, literature`` (docs/jamming.md)."""
+    lines = ["dim,group,quantity,value,stderr,n_points,window_lo,window_hi,literature"]
+    for d, res in dims_summary.items():
+        lit = res.get("literature", {})
+        for grp, q in FIT_ROWS:
+            f = (res.get(grp) or {}).get(q) or {}
+            want = lit.get("phi_j") if grp == "phi_j" else lit.get(
+                {"z_excess_from_z_fit": "z_excess", "z_excess_vs_p": "z_excess",
+                 "g0_vs_p": "g0"}.get(q, q))
+            w = f.get("window") or [None, None]
+            cells = [d, grp, q, f.get("value"), f.get("stderr"),
+                     f.get("n_points", f.get("n_seeds")), w[0], w[1], want]
+            lines.append(",".join("" if c is None else f"{c:.6g}" if isinstance(c, float)
+                                  else str(c) for c in cells))
+    return "\n".join(lines) + "\n"
+
+
 def _clean(o):
     """JSON-able: numpy scalars to Python, non-finite floats to None."""
     if isinstance(o, dict):

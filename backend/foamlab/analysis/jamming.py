@@ -18,6 +18,8 @@ Every fitted quantity is a dict ``{"value", "stderr", ...}`` plus what it was fi
 
 The fit rules (stated, not chosen by eye):
 
+* **unconverged** points (the relaxation did not reach a stable minimum with largest force
+  below ``ftol``: ``converged`` false) are left out of every fit and listed.
 * **jammed**: the relaxed packing keeps a rigid backbone (non-rattlers left, G* record not
   ``unjammed``) and ``p_hat`` > :data:`P_HAT_JAMMED` (far above the residual pressure of a
   packing relaxed to 1e-10 F0, far below that of the smallest Δφ swept).
@@ -36,6 +38,13 @@ The fit rules (stated, not chosen by eye):
   trusted records only: ``converged``, ``shear_stable``, not ``unjammed``; the others are
   counted in ``excluded``). ``stderr`` is the larger of the least-squares standard error and
   the bootstrap over seeds (seeds resampled with replacement, refitted, standard deviation).
+* **G0** (``g0``): G0 of a finite packing has a tail towards 0 (states close to a shear
+  instability), so its exponent is that of the ensemble mean: the mean G0 in bins of a
+  quarter decade of Δφ (:data:`G0_BINS` per decade), a line of log ⟨G0⟩ on the bins' mean
+  log Δφ; ``g0_pointwise`` is the line through log G0 of each point, for comparison.
+* **Against the pressure** (``z_excess_vs_p``, ``g0_vs_p``): the same line of log(z − z_c)
+  and log G0 on log ``p_hat`` for :data:`PHAT_FIT` (2e-4 ≤ p_hat ≤ 4e-2, about the Δφ window):
+  no φ_J estimate enters, so an error of φ_J cannot bias these (expected ½ each, as p ∝ Δφ).
 """
 
 from __future__ import annotations
@@ -50,6 +59,8 @@ P_HAT_JAMMED = 1e-7
 P_WINDOW = 0.04
 FIT_DMIN = 5e-4
 FIT_DMAX = 0.1
+PHAT_FIT = (2e-4, 4e-2)
+G0_BINS = 4
 N_BOOT = 200
 LITERATURE = {
     "phi_j": {2: 0.84, 3: 0.64},
@@ -105,7 +116,13 @@ def _point_from_folder(folder: Path, row: dict | None = None) -> dict:
     g = []
     if (folder / "gstar.json").is_file():
         g = json.loads((folder / "gstar.json").read_text())
-    if g:
+    if meas and "g0" in meas:  # the study's own record of the measured minimum
+        rec.update({"g0": _f(meas.get("g0")), "g_aff": _f(meas.get("g_aff")),
+                    "gstar_converged": bool(meas.get("converged")),
+                    "gstar_unjammed": bool(meas.get("unjammed")),
+                    "gstar_shear_stable": bool(meas.get("shear_stable", True)),
+                    "gstar_reason": meas.get("reason")})
+    elif g:
         r = g[-1]
         rec.update({"g0": _f(r.get("g0")), "g_aff": _f(r.get("g_aff")),
                     "gstar_converged": bool(r.get("converged")),
@@ -216,27 +233,59 @@ def fit_phi_j_z(phi, z, dim: int, *, phi_j_guess: float | None = None,
             "n_points": int(phi.size), "window": wnd, "rule": rule}
 
 
-def fit_power_law(x, y, groups=None, *, xmin: float = FIT_DMIN, xmax: float = FIT_DMAX,
-                  n_boot: int = N_BOOT, seed: int = 0) -> dict:
-    """Exponent of ``y ∝ x^e``: a line in log–log on ``xmin ≤ x ≤ xmax``, ``y > 0``.
-    ``groups`` (e.g. the seed of each point) enables the bootstrap over groups; ``stderr`` is
-    the larger of the least-squares and the bootstrap standard error."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    g = np.zeros(x.size, int) if groups is None else np.asarray(groups)
-    ok = np.isfinite(x) & np.isfinite(y) & (x >= xmin) & (x <= xmax) & (y > 0)
-    x, y, g = x[ok], y[ok], g[ok]
-    if x.size < 3 or np.ptp(np.log(x)) <= 0:
-        return _null(f"{x.size} point(s) with {xmin:g} <= dphi <= {xmax:g} and a positive "
-                     "value; a log-log line needs at least 3 distinct", n_points=int(x.size))
-    lx, ly = np.log(x), np.log(y)
+def _binned(lx, y, per_decade):
+    """Arithmetic means of ``y`` and of ``log x`` in bins of ``1/per_decade`` decades."""
+    k = np.floor(lx / math.log(10.0) * per_decade).astype(int)
+    bx, by = [], []
+    for b in np.unique(k):
+        sel = k == b
+        m = float(y[sel].mean())
+        if m > 0:
+            bx.append(float(lx[sel].mean()))
+            by.append(math.log(m))
+    return np.array(bx), np.array(by)
+
+
+def _line(lx, ly):
     a_mat = np.vstack([lx, np.ones(lx.size)]).T
     coef, *_ = np.linalg.lstsq(a_mat, ly, rcond=None)
-    n = lx.size
-    se_ls = None
-    if n > 2:
+    se = None
+    if lx.size > 2:
         resid = ly - a_mat @ coef
-        cov = float(resid @ resid) / (n - 2) * np.linalg.inv(a_mat.T @ a_mat)
-        se_ls = float(math.sqrt(max(cov[0, 0], 0.0)))
+        cov = float(resid @ resid) / (lx.size - 2) * np.linalg.inv(a_mat.T @ a_mat)
+        se = float(math.sqrt(max(cov[0, 0], 0.0)))
+    return float(coef[0]), float(coef[1]), se
+
+
+def fit_power_law(x, y, groups=None, *, xmin: float = FIT_DMIN, xmax: float = FIT_DMAX,
+                  n_boot: int = N_BOOT, seed: int = 0, bins_per_decade: float | None = None
+                  ) -> dict:
+    """Exponent of ``y ∝ x^e``: a line in log–log on ``xmin ≤ x ≤ xmax``.
+    Pointwise (``bins_per_decade`` None): log y of each point with ``y > 0``. Binned: the
+    arithmetic mean of y (all points, also y ≤ 0) in bins of ``1/bins_per_decade`` decades of
+    x, against the mean log x of the bin — the exponent of the ensemble mean ⟨y⟩, not of
+    ⟨log y⟩, for a quantity with a tail towards 0 (G0). ``groups`` (e.g. the seed of each
+    point) enables the bootstrap over groups; ``stderr`` is the larger of the least-squares
+    and the bootstrap standard error."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    g = np.zeros(x.size, int) if groups is None else np.asarray(groups)
+    ok = np.isfinite(x) & np.isfinite(y) & (x >= xmin) & (x <= xmax)
+    if bins_per_decade is None:
+        ok &= y > 0
+    x, y, g = x[ok], y[ok], g[ok]
+    lx = np.log(x) if x.size else x
+
+    def reduce(idx):
+        if bins_per_decade is None:
+            return lx[idx], np.log(y[idx])
+        return _binned(lx[idx], y[idx], bins_per_decade)
+
+    bx, by = reduce(np.arange(x.size))
+    what = "points" if bins_per_decade is None else "bins"
+    if bx.size < 3 or np.ptp(bx) <= 0:
+        return _null(f"{bx.size} {what} with {xmin:g} <= x <= {xmax:g} and a positive "
+                     "value; a log-log line needs at least 3 distinct", n_points=int(x.size))
+    slope, icpt, se_ls = _line(bx, by)
     ug = np.unique(g)
     se_boot = None
     if ug.size >= 2 and n_boot > 0:
@@ -245,17 +294,21 @@ def fit_power_law(x, y, groups=None, *, xmin: float = FIT_DMIN, xmax: float = FI
         for _ in range(n_boot):
             pick = rng.choice(ug, ug.size, replace=True)
             idx = np.concatenate([np.flatnonzero(g == k) for k in pick])
-            if np.ptp(lx[idx]) <= 0:
+            qx, qy = reduce(idx)
+            if qx.size < 2 or np.ptp(qx) <= 0:
                 continue
-            est.append(np.polyfit(lx[idx], ly[idx], 1)[0])
+            est.append(np.polyfit(qx, qy, 1)[0])
         if len(est) >= 10:
             se_boot = float(np.std(est, ddof=1))
     ses = [s for s in (se_ls, se_boot) if s is not None]
-    return {"value": float(coef[0]), "stderr": max(ses) if ses else None,
+    how = "log y of each point" if bins_per_decade is None else \
+        f"log of the mean y in bins of 1/{bins_per_decade:g} decade"
+    return {"value": slope, "stderr": max(ses) if ses else None,
             "stderr_fit": se_ls, "stderr_bootstrap": se_boot,
-            "prefactor": float(math.exp(coef[1])), "n_points": int(n),
+            "prefactor": float(math.exp(icpt)), "n_points": int(x.size),
+            "n_bins": None if bins_per_decade is None else int(bx.size),
             "n_groups": int(ug.size), "window": [float(x.min()), float(x.max())],
-            "rule": f"least squares of log y on log dphi, {xmin:g} <= dphi <= {xmax:g}; "
+            "rule": f"least squares of {how} on log x, {xmin:g} <= x <= {xmax:g}; "
                     "stderr = max(fit, bootstrap over seeds)"}
 
 
@@ -275,9 +328,12 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
                     dmin: float = FIT_DMIN, dmax: float = FIT_DMAX) -> dict:
     """The whole analysis of one dimension's points (module doc): φ_J by p and by z per seed
     and combined, the exponents of p, z − z_c and G0, the points with their Δφ."""
-    pts = [dict(p) for p in points if int(p["dim"]) == dim]
-    if not pts:
+    allp = [dict(p) for p in points if int(p["dim"]) == dim]
+    if not allp:
         return {"dim": dim, "reason": "no points", "points": []}
+    # a point whose relaxation did not reach a stable minimum is not used at all (counted)
+    unconv = [p for p in allp if p.get("converged") is False]
+    pts = [p for p in allp if p.get("converged") is not False]
     seeds = sorted({int(p["seed"]) for p in pts})
     zc = 2.0 * dim
     per_seed = {}
@@ -313,8 +369,10 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
     }
     trusted = [p for p in jam if p.get("g0") is not None and p.get("gstar_converged")
                and p.get("gstar_shear_stable") and not p.get("gstar_unjammed")]
-    g0fit = fit_power_law([p["dphi"] for p in trusted], [p["g0"] for p in trusted],
-                          [int(p["seed"]) for p in trusted], xmin=dmin, xmax=dmax)
+    g0args = ([p["dphi"] for p in trusted], [p["g0"] for p in trusted],
+              [int(p["seed"]) for p in trusted])
+    g0fit = fit_power_law(*g0args, xmin=dmin, xmax=dmax, bins_per_decade=G0_BINS)
+    exps["g0_pointwise"] = fit_power_law(*g0args, xmin=dmin, xmax=dmax)
     g0fit["excluded"] = {
         "not_converged": sum(1 for p in jam if p.get("g0") is not None
                              and not p.get("gstar_converged")),
@@ -323,11 +381,25 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
         "no_record": sum(1 for p in jam if p.get("g0") is None),
     }
     exps["g0"] = g0fit
+    # against the pressure instead of Δφ: no φ_J estimate enters (z − z_c ∝ p^½, G0 ∝ p^½)
+    alljam = [p for p in pts if p["jammed"]]
+    exps["z_excess_vs_p"] = fit_power_law(
+        [p["p_hat"] for p in alljam], [p["z"] - zc for p in alljam],
+        [int(p["seed"]) for p in alljam], xmin=PHAT_FIT[0], xmax=PHAT_FIT[1])
+    tr_all = [p for p in alljam if p.get("g0") is not None and p.get("gstar_converged")
+              and p.get("gstar_shear_stable") and not p.get("gstar_unjammed")]
+    exps["g0_vs_p"] = fit_power_law(
+        [p["p_hat"] for p in tr_all], [p["g0"] for p in tr_all],
+        [int(p["seed"]) for p in tr_all], xmin=PHAT_FIT[0], xmax=PHAT_FIT[1],
+        bins_per_decade=G0_BINS)
     exps["z_excess_from_z_fit"] = b_z
     # the fit's parameters per seed, keyed by seed as text (JSON)
     return {
         "dim": dim, "z_c": zc, "n": sorted({int(p["n"]) for p in pts}), "seeds": seeds,
         "n_points": len(pts), "n_jammed": sum(1 for p in pts if p["jammed"]),
+        "n_unconverged": len(unconv),
+        "unconverged": [{k: p.get(k) for k in ("seed", "phi", "max_force", "reason")}
+                        for p in unconv],
         "phi_j": {"pressure": pj_p, "z": pj_z},
         "exponents": exps,
         "per_seed": {str(s): per_seed[s] for s in seeds},
@@ -337,13 +409,13 @@ def analyse_jamming(points: list[dict], dim: int, *, window: float = P_WINDOW,
                             f"p_hat > {P_HAT_JAMMED:g}",
                   "window": window, "dphi_fit": [dmin, dmax]},
         "points": [{k: p.get(k) for k in POINT_FIELDS} for p in
-                   sorted(pts, key=lambda q: (q["seed"], q["phi"]))],
+                   sorted(pts + unconv, key=lambda q: (q["seed"], q["phi"]))],
     }
 
 
-POINT_FIELDS = ("dim", "n", "seed", "phi", "dphi", "jammed", "z", "pressure", "p_hat",
-                "rattler_fraction", "energy", "g0", "g_aff", "gstar_converged",
-                "gstar_unjammed", "gstar_shear_stable", "max_force", "relaxed", "same_state")
+POINT_FIELDS = ("dim", "n", "seed", "phi", "dphi", "jammed", "converged", "z", "pressure",
+                "p_hat", "rattler_fraction", "energy", "g0", "g_aff", "gstar_unjammed",
+                "gstar_shear_stable", "max_force", "fire_steps", "newton_steps", "ftol")
 
 
 def points_csv(points: list[dict]) -> str:

@@ -297,13 +297,24 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
                      "at each φ in [0.873, 0.876] some run goes below z_c and back above",
                      "fine", fine_note))
     # the radius PDF
-    per = _per_phi(main, lambda g: g.get("ks"), phis)
-    per = [d for d in per if d["value"] is not None]
+    per = []
+    for phi in phis:
+        ks = [_v(a, "radius_pdf", "ks") for a in (analyses.get("main") or {}).get("runs", [])
+              if a.get("phi") == phi]
+        ks = [k for k in ks if _v(k, "value") is not None]
+        if not ks:
+            continue
+        flags = [k.get("self_similar") for k in ks]
+        per.append({"phi": phi, "value": _v(main.get(phi), "ks", "value"),
+                    "stderr": _v(main.get(phi), "ks", "stderr"), "n": len(ks),
+                    "runs_self_similar": sum(f is True for f in flags),
+                    "flag": None if any(f is None for f in flags) else all(flags)})
     out.append(claim("pdf_self_similar", "The radius PDF of R/⟨R⟩ stops evolving in the scaling "
                      "state", "self-similar", per,
-                     _all([d["value"] < 0.15 for d in per], per) if per else None,
-                     "largest two-sample KS distance between snapshot ages inside the scaling "
-                     "window < 0.15 (mean over seeds) at each φ with a window", "main",
+                     _all([d.pop("flag") for d in per], per) if per else None,
+                     "in every run with a scaling window, every pair of snapshot ages in it has "
+                     "a two-sample KS distance D below its 5 % critical value 1.358 √((n+m)/nm) "
+                     "(value: the largest D, mean over seeds)", "main",
                      None if per else "no φ reached a scaling window"))
     per = _per_phi(main, lambda g: g.get("small_fraction"), phis)
     out.append(claim("pdf_small_bubbles", "Many small bubbles (rattlers) of size ≈ 0.1 R_max in "

@@ -9,6 +9,11 @@ One spectrum = what ``gstar_spectrum`` solves: ``V G*`` at 60 log-spaced frequen
   package: ``pip install foamlab[fast]``), G0 from its ``sigma = 0`` pole;
 - ``new/scipy``: the same solver on SuperLU (the fallback that always works).
 
+``--compare-tree PATH`` adds ``before/<backend>`` rows: the same solver from another source
+tree (its ``backend/foamlab/engine/rheology``, loaded under another module name into this
+process), each run right before the matching ``new/<backend>`` row, so that before and after
+see the same machine load. ``--variants`` picks rows (e.g. ``before/pardiso new/pardiso``).
+
 Wall time and process CPU time are both reported (a loaded machine inflates the wall time);
 ``rel_diff`` is the largest relative difference of G* from ``old`` over the grid, and of G0.
 
@@ -25,6 +30,8 @@ docs/benchmarks.md used a 2D N = 10^5 packing that stopped after the FIRE stages
     .venv/bin/python benchmarks/bench_gstar_speed.py --skip-large    # without the 2D 1e5 row
     .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed --cases 3:3000
     .venv/bin/python benchmarks/bench_gstar_speed.py --npz packing.npz   # positions, radii, box
+    .venv/bin/python benchmarks/bench_gstar_speed.py --packing relaxed --compare-tree ../main \
+        --variants before/pardiso new/pardiso --cases 2:10000 3:3000
 """
 
 from __future__ import annotations
@@ -109,22 +116,45 @@ def machine() -> str:
             f"{datetime.date.today().isoformat()}")
 
 
-def one_spectrum(mats, variant):
-    """``(gstar [60], g0, info, wall_s, cpu_s)`` for one solver variant."""
-    STATIC_CACHE.pop(id(mats), None)
+def load_tree_rheology(tree):
+    """The ``engine.rheology`` package of the source tree ``tree`` as a separate module
+    (``foamlab_compare_rheology``); its solver modules import each other relatively, the
+    assembly it shares with this tree is not used."""
+    import importlib.util
+
+    pkgdir = Path(tree).resolve() / "backend" / "foamlab" / "engine" / "rheology"
+    name = "foamlab_compare_rheology"
+    spec = importlib.util.spec_from_file_location(name, pkgdir / "__init__.py",
+                                                  submodule_search_locations=[str(pkgdir)])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def one_spectrum(mats, variant, before=None):
+    """``(gstar [60], g0, info, wall_s, cpu_s)`` for one solver variant (``before/...``: the
+    rheology package ``before`` of :func:`load_tree_rheology`)."""
+    if variant.startswith("before/"):
+        pkg = before
+        cache, schur = pkg.pencil.STATIC_CACHE, pkg.pencil.static_schur
+        serial = pkg.blas.serial_blas
+    else:
+        pkg, cache, schur, serial = rheology, STATIC_CACHE, static_schur, serial_blas
+    cache.pop(id(mats), None)
     info = {}
     c0, t0 = time.process_time(), time.perf_counter()
     if variant == "old":
-        g = rheology.complex_modulus(mats, OMEGA, method="krylov_complex", info=info)
-        with serial_blas():
-            g0 = static_schur(mats, backend="scipy") / mats.volume
+        g = pkg.complex_modulus(mats, OMEGA, method="krylov_complex", info=info)
+        with serial():
+            g0 = schur(mats, backend="scipy") / mats.volume
     else:
         backend = variant.split("/")[1]
-        g = rheology.complex_modulus(mats, OMEGA, method="krylov", backend=backend, info=info)
-        with serial_blas():
-            g0 = static_schur(mats, backend=backend) / mats.volume
+        g = pkg.complex_modulus(mats, OMEGA, method="krylov", backend=backend, info=info)
+        with serial():
+            g0 = schur(mats, backend=backend) / mats.volume
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    STATIC_CACHE.pop(id(mats), None)
+    cache.pop(id(mats), None)
     return g, g0, info, wall, cpu
 
 
@@ -143,16 +173,33 @@ def main(argv=None):
                         help="leave out the relaxed 2D N = 1e5 packing")
     parser.add_argument("--cache", default="/tmp/foamlab_bench",
                         help="folder of cached relaxed packings (.npz)")
+    parser.add_argument("--compare-tree", default=None,
+                        help="source tree whose solver gives before/<backend> rows")
+    parser.add_argument("--variants", nargs="*", default=None,
+                        help="rows to run, in this order (default: all available)")
+    parser.add_argument("--warm", action="store_true",
+                        help="one untimed spectrum per variant first (numba compilation, "
+                             "library loading)")
     args = parser.parse_args(argv)
     cases = ([tuple(int(v) for v in c.split(":")) for c in args.cases] if args.cases
              else [c for c in DEFAULT_CASES if not args.quick or c[1] <= 3000])
     variants = ["old", "new/scipy"] + (["new/pardiso"] if pardiso_available() else [])
-    print(f"machine: {machine()}")
+    before = None
+    if args.compare_tree:
+        before = load_tree_rheology(args.compare_tree)
+        variants = ["old"] + [v for new in variants[1:] for v in (new.replace("new", "before"),
+                                                                 new)]
+    if args.variants:
+        unknown = [v for v in args.variants if v not in variants]
+        if unknown:
+            parser.error(f"--variants: {unknown} not available (choose from {variants})")
+        variants = list(args.variants)
+    print(f"machine: {machine()}; load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     print(f"G* at {len(OMEGA)} frequencies {OMEGA[0]:g}..{OMEGA[-1]:g} + G0, damping "
           f"{args.damping}, packing {args.packing}; pardiso available: {pardiso_available()}")
     print(f"{'dim':>3} {'N':>7} {'packing':>8} {'dofs':>7} {'variant':>12} {'wall_s':>8} "
           f"{'cpu_s':>8} "
-          f"{'poles':>5} {'basis':>5} {'direct':>6} {'rel_diff':>8} {'g0_diff':>8}")
+          f"{'poles':>5} {'basis':>5} {'direct':>6} {'rel_diff':>8} {'g0_diff':>8} {'load':>5}")
     rows = []
     cases = [(d, n, args.packing) for d, n in cases]
     if args.npz:
@@ -170,9 +217,12 @@ def main(argv=None):
         mats = rheology.response_matrices(x, radii, box, f0=1.0, damping=args.damping)
         ref = None
         todo = [v for v in variants if v != "old" or n <= args.no_old_above]
+        if args.warm:
+            for variant in todo:
+                one_spectrum(mats, variant, before)
         for _ in range(args.repeat):
             for variant in todo:
-                g, g0, info, wall, cpu = one_spectrum(mats, variant)
+                g, g0, info, wall, cpu = one_spectrum(mats, variant, before)
                 if variant == todo[0]:
                     ref = ref or (g, g0)
                 diff = float(np.max(np.abs(g - ref[0]) / np.abs(ref[0])))
@@ -182,12 +232,12 @@ def main(argv=None):
                        "wall_s": wall, "cpu_s": cpu, "poles": len(info.get("poles", [])),
                        "basis": info.get("basis_size", 0),
                        "direct": info.get("direct_solves", 0), "rel_diff": diff,
-                       "g0_diff": g0_diff}
+                       "g0_diff": g0_diff, "load": os.getloadavg()[0]}
                 rows.append(row)
                 print(f"{dim:>3} {row['n']:>7} {packing:>8} {row['dofs']:>7} {variant:>12} "
                       f"{wall:>8.3f} "
                       f"{cpu:>8.3f} {row['poles']:>5} {row['basis']:>5} {row['direct']:>6} "
-                      f"{diff:>8.1e} {g0_diff:>8.1e}", flush=True)
+                      f"{diff:>8.1e} {g0_diff:>8.1e} {row['load']:>5.1f}", flush=True)
     return rows
 
 

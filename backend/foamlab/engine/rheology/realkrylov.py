@@ -29,8 +29,10 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from . import blockops
 from .direct import RESIDUAL_TOL, SymmetricPencil
 from .matrices import ResponseMatrices
 from .pencil import PencilLU, reduced_blocks, remember_static, static_schur
@@ -46,48 +48,49 @@ DEPTH = 20
 #: (the projected pencil), negligible next to a block step at the sizes where Krylov is used.
 CHECK_EVERY = 2
 CHANGE_SPAN = 2
+#: The stored columns are first allocated for this many poles of :data:`DEPTH` two-column
+#: steps (the relaxed packings measured need 2-3); beyond, they grow (a copy).
+INITIAL_POLES = 3
 
-def _orthonormal_columns(basis, new):
-    """Columns of ``new`` orthonormalised against ``basis`` and each other.
-
-    Classical Gram–Schmidt, repeated once where a column lost more than half its norm
-    ("twice is enough"), then a QR of the block; columns that fall below 1e-10 of their
-    original norm (already in the span) are dropped (and the rest re-projected).
-    """
-    norm0 = np.linalg.norm(new, axis=0)
-    if basis.shape[1]:
-        new = new - basis @ (basis.T @ new)
-        if np.any(np.linalg.norm(new, axis=0) < 0.5 * norm0):
-            new = new - basis @ (basis.T @ new)
-    q, r = np.linalg.qr(new)
-    keep = np.abs(np.diag(r)) > 1e-10 * max(float(norm0.max()), 1e-300)
-    if not keep.all():
-        q = q[:, keep]
-        if q.shape[1] and basis.shape[1]:
-            q = q - basis @ (basis.T @ q)
-            q, _ = np.linalg.qr(q)
-    return q
+def shared_pattern(kmat, bmat):
+    """``(indptr, indices, kdata, bdata)``: ``K`` and ``B`` (CSR, symmetric) on their union
+    pattern, for the fused products of :func:`.blockops.pattern_products2`."""
+    kmat, bmat = sp.csr_matrix(kmat), sp.csr_matrix(bmat)
+    if not (kmat.has_canonical_format and bmat.has_canonical_format
+            and np.array_equal(kmat.indptr, bmat.indptr)
+            and np.array_equal(kmat.indices, bmat.indices)):
+        both = (kmat.astype(np.complex128) + 1j * bmat).tocsr()
+        both.sum_duplicates()
+        kmat = sp.csr_matrix((both.data.real.copy(), both.indices, both.indptr), both.shape)
+        bmat = sp.csr_matrix((both.data.imag.copy(), both.indices, both.indptr), both.shape)
+    return (kmat.indptr, kmat.indices,
+            np.ascontiguousarray(kmat.data, dtype=np.float64),
+            np.ascontiguousarray(bmat.data, dtype=np.float64))
 
 
 class _Projection:
     """The growing orthonormal basis ``W`` [m, k] and its projections, updated per block.
 
-    Keeps ``K W``, ``B W``, the projected pencil ``W^T K W``, ``W^T B W`` and the Gram
-    matrices of ``[K W, B W]`` (so the residual norm at every frequency costs O(k^2), not
-    O(k m)); every update is O(k m) per added block.
+    Keeps ``K W``, ``B W`` (Fortran-ordered, allocated for :data:`INITIAL_POLES` poles'
+    worth of columns: no copy while they suffice), the projected pencil ``W^T K W``,
+    ``W^T B W`` and the Gram matrices of ``[K W, B W]`` (so the residual norm at every
+    frequency costs O(k^2), not O(k m)); every update is O(k m) per added block, done by the
+    one-pass kernels of :mod:`.blockops`.
     """
 
     def __init__(self, kmat, bmat, kg, bg, w):
         self.kmat, self.bmat, self.kg, self.bg, self.w = kmat, bmat, kg, bg, w
         self.m = kmat.shape[0]
+        self._pattern = shared_pattern(kmat, bmat)
         self.size = 0
         self.cap = 0
+        self._gram_size = 0  # basis size the Gram matrices of [KW, BW] are up to
         self._cols = [np.zeros((self.m, 0), order="F") for _ in range(3)]  # W, KW, BW
         # [cap, cap]: W^T K W, W^T B W, (KW)^T KW, (KW)^T BW, (BW)^T BW
         self._sq = [np.zeros((0, 0)) for _ in range(5)]
         # [cap]: W^T kg, W^T bg, (KW)^T kg, (KW)^T bg, (BW)^T kg, (BW)^T bg
         self._vec = [np.zeros(0) for _ in range(6)]
-        self._g = np.stack([kg, bg], axis=1)
+        self._g = np.asfortranarray(np.stack([kg, bg], axis=1))
         self.a_norm2 = np.dot(kg, kg) + w**2 * np.dot(bg, bg)
         self.a_norm = np.sqrt(self.a_norm2)
         self.k_norm = float(spla.norm(kmat, 1))
@@ -98,10 +101,10 @@ class _Projection:
         return self._cols[0][:, : self.size]
 
     def _grow(self, need):
-        cap = max(2 * self.cap, need, 32)
+        cap = min(self.m, max(2 * self.cap, need, 2 * DEPTH * INITIAL_POLES))
         k = self.size
         for i, old in enumerate(self._cols):
-            grown = np.zeros((self.m, cap), order="F")
+            grown = np.zeros((self.m, cap), order="F")  # (pages are touched as filled)
             grown[:, :k] = old[:, :k]
             self._cols[i] = grown
         for i, old in enumerate(self._sq):
@@ -114,37 +117,65 @@ class _Projection:
             self._vec[i] = grown
         self.cap = cap
 
+    def orthonormalise(self, new):
+        """Columns of ``new`` [m, n] orthonormalised against the basis and each other.
+
+        Classical Gram–Schmidt, repeated once where a column lost more than half its norm
+        ("twice is enough"; the dots of the second pass come with the first update, one pass
+        over ``W``), then a QR of the block; columns that fall below 1e-10 of their original
+        norm (already in the span) are dropped (and the rest re-projected).
+        """
+        k = self.size
+        basis = self._cols[0]
+        v = np.array(new, dtype=np.float64, order="F", copy=True)
+        norm0 = blockops.column_norms(v)
+        if k:
+            h = np.empty((k, v.shape[1]))
+            h2 = np.empty((k, v.shape[1]))
+            norm2 = np.empty(v.shape[1])
+            blockops.dots(basis, k, v, h)
+            blockops.subtract_then_dots(basis, k, h, v, h2, norm2)
+            if np.any(np.sqrt(norm2) < 0.5 * norm0):
+                blockops.subtract(basis, k, h2, v)
+        q, r = np.linalg.qr(v)
+        keep = np.abs(np.diag(r)) > 1e-10 * max(float(norm0.max()), 1e-300)
+        if not keep.all():
+            q = np.asfortranarray(q[:, keep])
+            if q.shape[1] and k:
+                h = np.empty((k, q.shape[1]))
+                blockops.dots(basis, k, q, h)
+                blockops.subtract(basis, k, h, q)
+                q, _ = np.linalg.qr(q)
+        return q
+
     def add(self, q):
         """Append the orthonormal columns ``q``; returns ``B q`` (the next block's input)."""
         k, n = self.size, q.shape[1]
         if k + n > self.cap:
             self._grow(k + n)
-        qc = np.ascontiguousarray(q)  # (CSR times a C-ordered block: ~25 % faster)
-        kq = self.kmat @ qc
-        bq = self.bmat @ qc
         wm, kwm, bwm = self._cols
-        wm[:, k:k + n] = q
-        kwm[:, k:k + n] = kq
-        bwm[:, k:k + n] = bq
         e = k + n
-        # two passes over the stored columns, not three: K and B are symmetric, so
-        # W^T K q = (KW)^T q and W^T B q = (BW)^T q come with the Gram products
-        three = np.hstack([q, kq, bq])
-        pk = kwm[:, :e].T @ three  # (KW)^T q = W^T K q, (KW)^T K q, (KW)^T B q
-        pb = bwm[:, :e].T @ three  # (BW)^T q = W^T B q, (BW)^T K q, (BW)^T B q
-        kr, br, gkk, gkb, gbb = self._sq
-        for mat, col in ((kr, pk[:, :n]), (br, pb[:, :n]), (gkk, pk[:, n:2 * n]),
-                         (gbb, pb[:, 2 * n:])):  # symmetric
+        wm[:, k:e] = q
+        indptr, indices, kdata, bdata = self._pattern
+        if n == 2:
+            blockops.pattern_products2(indptr, indices, kdata, bdata, wm, kwm, bwm, k)
+        else:
+            blockops.pattern_products(indptr, indices, kdata, bdata, wm, kwm, bwm, k, n)
+        # one pass over W: K and B are symmetric, so the new rows of W^T K W, W^T B W are
+        # W^T (K q), W^T (B q); the Gram matrices of [KW, BW] wait for backward_error
+        pk = np.empty((e, n))  # W^T K q
+        pb = np.empty((e, n))  # W^T B q
+        dots = np.empty((3 * n, 2))  # [q, Kq, Bq]^T [kg, bg]
+        blockops.new_column_dots(wm, kwm, bwm, self._g, k, e, pk, pb, dots)
+        kr, br = self._sq[0], self._sq[1]
+        for mat, col in ((kr, pk), (br, pb)):  # symmetric
             mat[:e, k:e] = col
             mat[k:e, :e] = col.T
-        gkb[:e, k:e] = pk[:, 2 * n:]  # (KW)^T B q
-        gkb[k:e, :k] = pb[:k, n:2 * n].T  # (K q)^T BW = ((BW)^T K q)^T
-        # W^T kg, W^T bg, (KW)^T kg, (KW)^T bg, (BW)^T kg, (BW)^T bg: one pass
-        dots = three.T @ self._g
+        # W^T kg, W^T bg, (KW)^T kg, (KW)^T bg, (BW)^T kg, (BW)^T bg
         for i, (part, col) in enumerate(((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1))):
             self._vec[i][k:e] = dots[part * n:(part + 1) * n, col]
         self.size = e
-        return bq
+        return bwm[:, k:e]
 
     def solve(self):
         """``(s [k], coef, z, lam)``: ``s = a^T x`` from the projected pencil at every frequency;
@@ -160,11 +191,30 @@ class _Projection:
         coef = num / (lam[None, :] + iw)
         return (num * coef).sum(axis=1), coef, z
 
+    def _update_gram(self):
+        """Bring the Gram matrices of ``[K W, B W]`` up to the current basis (the columns
+        added since the last call; dense products, so BLAS runs at its compute rate)."""
+        g0, e = self._gram_size, self.size
+        if g0 == e:
+            return
+        _, kwm, bwm = self._cols
+        _, _, gkk, gkb, gbb = self._sq
+        kw, bw = kwm[:, :e], bwm[:, :e]
+        knew, bnew = kwm[:, g0:e], bwm[:, g0:e]
+        for mat, left, right in ((gkk, kw, knew), (gbb, bw, bnew)):  # symmetric
+            col = left.T @ right
+            mat[:e, g0:e] = col
+            mat[g0:e, :e] = col.T
+        gkb[:e, g0:e] = kw.T @ bnew  # (KW)^T BW, new columns
+        gkb[g0:e, :g0] = (bw[:, :g0].T @ knew).T  # new rows
+        self._gram_size = e
+
     def backward_error(self, coef, z):
         """``eta [k]``: normwise backward error ``|r| / ((|K| + w |B|) |x| + |a|)`` of the
         projected solution, ``r = a - (K + i w B) W y``, from the Gram matrices:
         ``|r|^2 = |a|^2 - 2 Re(a^H A W y) + y^H (A W)^H (A W) y`` (accurate while
         ``|r| / |a|`` is above ~1e-8; the acceptance threshold is far above that)."""
+        self._update_gram()
         e = self.size
         _, _, gkk, gkb, gbb = (m[:e, :e] for m in self._sq)
         _, _, kwkg, kwbg, bwkg, bwbg = (v[:e] for v in self._vec)
@@ -261,7 +311,7 @@ def schur_real_krylov(
             # (an inaccurate factorisation at sigma > 0 still spans a valid subspace: the
             # residual test below decides what it is worth)
             for step in range(DEPTH):
-                q = _orthonormal_columns(proj.basis, block)
+                q = proj.orthonormalise(block)
                 if q.shape[1] == 0:
                     break
                 bq = proj.add(q)

@@ -178,8 +178,8 @@ def main(argv=None):
     parser.add_argument("--variants", nargs="*", default=None,
                         help="rows to run, in this order (default: all available)")
     parser.add_argument("--warm", action="store_true",
-                        help="one untimed spectrum per variant first (numba compilation, "
-                             "library loading)")
+                        help="one untimed spectrum per variant on the first case (loads "
+                             "the compiled kernels and libraries)")
     args = parser.parse_args(argv)
     cases = ([tuple(int(v) for v in c.split(":")) for c in args.cases] if args.cases
              else [c for c in DEFAULT_CASES if not args.quick or c[1] <= 3000])
@@ -207,7 +207,7 @@ def main(argv=None):
     if (not args.skip_large and not args.quick and not args.npz
             and (2, LARGE_N, "relaxed") not in cases):
         cases.append((2, LARGE_N, "relaxed"))
-    for dim, n, packing in cases:
+    for index, (dim, n, packing) in enumerate(cases):
         if dim is None:  # a saved packing
             with np.load(n) as f:
                 x, radii, box = f["positions"], f["radii"], f["box"]
@@ -217,7 +217,7 @@ def main(argv=None):
         mats = rheology.response_matrices(x, radii, box, f0=1.0, damping=args.damping)
         ref = None
         todo = [v for v in variants if v != "old" or n <= args.no_old_above]
-        if args.warm:
+        if args.warm and index == 0:
             for variant in todo:
                 one_spectrum(mats, variant, before)
         for _ in range(args.repeat):

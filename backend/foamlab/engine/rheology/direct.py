@@ -222,7 +222,7 @@ class _PardisoPattern:
     that factorisation (a later ``factor`` replaces it, which the solvers never need to undo).
     """
 
-    def __init__(self, indptr, indices, kdata, bdata, m, mtype):
+    def __init__(self, indptr, indices, kdata, bdata, m, mtype, perm=None):
         self.MTYPE = mtype  # 2: symmetric positive definite, -2: symmetric indefinite
         lib = _mkl()
         self._lib = lib
@@ -238,6 +238,11 @@ class _PardisoPattern:
         ip = self._iparm
         ip[0] = 1    # iparm set by the caller
         ip[1] = 2    # METIS nested dissection
+        # the fill-reducing permutation: returned by the analysis (2), or the one given (1),
+        # which skips METIS (0.28 s instead of 0.73 s on a 2D N = 10^5 pattern)
+        ip[4] = 2 if perm is None else 1
+        self.perm = (np.zeros(m, dtype=np.int32) if perm is None
+                     else np.array(perm, dtype=np.int32))
         # iterative refinement: none on an exact factorisation (Cholesky, or LDL^T without
         # perturbed pivots), two steps where pivots were perturbed (0 = MKL's automatic
         # choice; a positive value refines every solve, which measured 2.6x slower solves)
@@ -260,7 +265,7 @@ class _PardisoPattern:
             x = np.zeros(1)
         else:
             x = np.zeros_like(b)
-        perm = np.zeros(1, dtype=np.int32)
+        perm = self.perm
         self._lib.pardiso(
             self._pt.ctypes.data_as(_PTR), _ref(1), _ref(1), _ref(self.MTYPE), _ref(phase),
             _ref(self.m), self._a.ctypes.data_as(_PTR), self._ia.ctypes.data_as(_PTR),
@@ -319,7 +324,7 @@ class _PardisoAuto:
                 return self._spd.factor(sigma)
             except RuntimeError:  # not positive definite
                 self._spd.close()
-                self._indef = _PardisoPattern(*self._args, -2)
+                self._indef = _PardisoPattern(*self._args, -2, perm=self._spd.perm)
         return self._indef.factor(sigma)
 
     def close(self):

@@ -48,6 +48,23 @@ DEPTH = 20
 #: (the projected pencil), negligible next to a block step at the sizes where Krylov is used.
 CHECK_EVERY = 2
 CHANGE_SPAN = 2
+#: A pole that ends its :data:`DEPTH` steps with every backward error below ``eta_tol`` and
+#: the change below ``EXTEND_CHANGE * tol`` (the projection has converged, the change test
+#: lags by a checkpoint) goes on for up to :data:`EXTEND_STEPS` more steps instead of
+#: opening a new pole. Measured on the relaxed 2D N = 10^5 packing: the second pole ended at
+#: change 1.4e-11 > tol = 1e-11 with eta 4.5e-9, and a third pole (one factorisation, 0.45 s
+#: of 9 s) was opened for one step.
+EXTEND_CHANGE = 100.0
+EXTEND_STEPS = 4
+#: A second Gram–Schmidt pass is made for a block whose components left in the basis's span
+#: after the first exceed this fraction of its norm. Measured on relaxed packings: every block
+#: lost a factor 2.5-10 of its norm in the first pass (so the former "lost half its norm" rule
+#: always repeated it), yet what was left in the span was 3e-16-2e-15 of its norm in 3D
+#: N = 3000 (no second pass needed); in 2D N = 10^4 it grows step by step without second
+#: passes (4e-15 to 1.5e-12 over 16 steps), so there they resume once it crosses 1e-12. The
+#: projected pencil uses the computed ``W^T K W``, ``W^T B W``, so the Galerkin solution
+#: depends on the span of ``W``; orthogonality to 1e-12 leaves it well conditioned.
+REORTH_TOL = 1e-12
 #: The stored columns are first allocated for this many poles of :data:`DEPTH` two-column
 #: steps (the relaxed packings measured need 2-3); beyond, they grow (a copy).
 INITIAL_POLES = 3
@@ -120,10 +137,11 @@ class _Projection:
     def orthonormalise(self, new):
         """Columns of ``new`` [m, n] orthonormalised against the basis and each other.
 
-        Classical Gram–Schmidt, repeated once where a column lost more than half its norm
-        ("twice is enough"; the dots of the second pass come with the first update, one pass
-        over ``W``), then a QR of the block; columns that fall below 1e-10 of their original
-        norm (already in the span) are dropped (and the rest re-projected).
+        Classical Gram–Schmidt; the dots ``W^T v`` of the projected block come with the
+        update (one pass over ``W``), and the projection is repeated ("twice is enough") only
+        where they exceed :data:`REORTH_TOL` of the column's norm. Then a QR of the block;
+        columns that fall below 1e-10 of their original norm (already in the span) are
+        dropped (and the rest re-projected).
         """
         k = self.size
         basis = self._cols[0]
@@ -135,7 +153,7 @@ class _Projection:
             norm2 = np.empty(v.shape[1])
             blockops.dots(basis, k, v, h)
             blockops.subtract_then_dots(basis, k, h, v, h2, norm2)
-            if np.any(np.sqrt(norm2) < 0.5 * norm0):
+            if np.any(np.abs(h2).max(axis=0) > REORTH_TOL * np.sqrt(norm2)):
                 blockops.subtract(basis, k, h2, v)
         q, r = np.linalg.qr(v)
         keep = np.abs(np.diag(r)) > 1e-10 * max(float(norm0.max()), 1e-300)
@@ -310,7 +328,8 @@ def schur_real_krylov(
                 vg_static = float(mats.kgg - kpg @ block[:, 0])
             # (an inaccurate factorisation at sigma > 0 still spans a valid subspace: the
             # residual test below decides what it is worth)
-            for step in range(DEPTH):
+            depth = DEPTH
+            for step in range(DEPTH + EXTEND_STEPS):
                 q = proj.orthonormalise(block)
                 if q.shape[1] == 0:
                     break
@@ -323,8 +342,14 @@ def schur_real_krylov(
                         eta = proj.backward_error(coef, z)
                         if eta.max() < eta_tol:
                             break
-                if step < DEPTH - 1:
-                    block = fac.solve(bq).reshape(m, -1)
+                    if step + 1 == DEPTH:  # one change test short: go on, no new pole
+                        if change.max() >= tol:
+                            eta = proj.backward_error(coef, z)
+                        if eta.max() < eta_tol and change.max() < EXTEND_CHANGE * tol:
+                            depth = DEPTH + EXTEND_STEPS
+                if step + 1 >= depth:
+                    break
+                block = fac.solve(bq).reshape(m, -1)
             if not len(w):
                 break
             if proj.size != evaluated:

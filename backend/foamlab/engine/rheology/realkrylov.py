@@ -270,7 +270,7 @@ def schur_real_krylov(
     sigma, basis size, largest eta, largest change).
     """
     contact = mats.damping == "contact"
-    kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=contact)
+    kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=contact, local_order=True)
     m = kpp.shape[0]
     info = {} if info is None else info
     info.update(method="krylov", backend=None, poles=[], basis_size=0, direct_solves=0,
@@ -378,7 +378,8 @@ def schur_real_krylov(
         uncertified = (eta >= eta_tol) | (change >= tol)
         info["max_eta"] = float(eta.max())
         if proj.size < m and uncertified.any():  # (a complete basis is exact)
-            lu_pencil = PencilLU(kpp, kpg, bpp, bpg)
+            # in the dofs' own order: these frequencies get exactly what method="lu" gives
+            lu_pencil = PencilLU(*reduced_blocks(mats, remove_translation=contact))
             for idx in np.flatnonzero(uncertified):
                 lu = lu_pencil.factor(w[idx])
                 rhs = lu_pencil.kg + 1j * w[idx] * lu_pencil.bg

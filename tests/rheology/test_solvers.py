@@ -213,25 +213,3 @@ def test_pardiso_solves_without_refinement_on_an_exact_cholesky(relaxed_3d):
     finally:
         pencil.close()
 
-
-def test_pole_one_change_test_short_goes_on_instead_of_a_new_factorisation(relaxed_2d,
-                                                                          monkeypatch):
-    """With 12 steps per pole the second pole (sigma = 10) ends converged in its residual but
-    one change test short: it goes on for a few steps instead of opening a third pole, and the
-    spectrum still equals one LU per frequency."""
-    mats = _mats(relaxed_2d)
-    ref = complex_modulus(mats, OMEGA, method="lu")
-    monkeypatch.setattr(realkrylov, "DEPTH", 12)
-    runs = {}
-    for extend in (0, realkrylov.EXTEND_STEPS):
-        monkeypatch.setattr(realkrylov, "EXTEND_STEPS", extend)
-        info = {}
-        got = complex_modulus(mats, OMEGA, method="krylov", backend="scipy", info=info)
-        assert np.max(np.abs(got - ref) / np.abs(ref)) < 1e-10
-        assert info["direct_solves"] == 0
-        runs[extend] = info
-    assert len(runs[0]["poles"]) == 3
-    extended = runs[realkrylov.EXTEND_STEPS]
-    assert extended["poles"] == runs[0]["poles"][:2]
-    assert 2 * 12 < extended["trace"][-1][1] - extended["trace"][0][1] <= 2 * (
-        12 + realkrylov.EXTEND_STEPS)

@@ -48,14 +48,6 @@ DEPTH = 20
 #: (the projected pencil), negligible next to a block step at the sizes where Krylov is used.
 CHECK_EVERY = 2
 CHANGE_SPAN = 2
-#: A pole that ends its :data:`DEPTH` steps with every backward error below ``eta_tol`` and
-#: the change below ``EXTEND_CHANGE * tol`` (the projection has converged, the change test
-#: lags by a checkpoint) goes on for up to :data:`EXTEND_STEPS` more steps instead of
-#: opening a new pole. Measured on the relaxed 2D N = 10^5 packing: the second pole ended at
-#: change 1.4e-11 > tol = 1e-11 with eta 4.5e-9, and a third pole (one factorisation, 0.45 s
-#: of 9 s) was opened for one step.
-EXTEND_CHANGE = 100.0
-EXTEND_STEPS = 4
 #: A second Gram–Schmidt pass is made for a block whose components left in the basis's span
 #: after the first exceed this fraction of its norm. Measured on relaxed packings: every block
 #: lost a factor 2.5-10 of its norm in the first pass (so the former "lost half its norm" rule
@@ -328,8 +320,7 @@ def schur_real_krylov(
                 vg_static = float(mats.kgg - kpg @ block[:, 0])
             # (an inaccurate factorisation at sigma > 0 still spans a valid subspace: the
             # residual test below decides what it is worth)
-            depth = DEPTH
-            for step in range(DEPTH + EXTEND_STEPS):
+            for step in range(DEPTH):
                 q = proj.orthonormalise(block)
                 if q.shape[1] == 0:
                     break
@@ -342,14 +333,8 @@ def schur_real_krylov(
                         eta = proj.backward_error(coef, z)
                         if eta.max() < eta_tol:
                             break
-                    if step + 1 == DEPTH:  # one change test short: go on, no new pole
-                        if change.max() >= tol:
-                            eta = proj.backward_error(coef, z)
-                        if eta.max() < eta_tol and change.max() < EXTEND_CHANGE * tol:
-                            depth = DEPTH + EXTEND_STEPS
-                if step + 1 >= depth:
-                    break
-                block = fac.solve(bq).reshape(m, -1)
+                if step < DEPTH - 1:
+                    block = fac.solve(bq).reshape(m, -1)
             if not len(w):
                 break
             if proj.size != evaluated:

@@ -28,7 +28,8 @@ def reduced_blocks(mats: ResponseMatrices, remove_translation: bool, local_order
     that coupled dofs lie close in memory (the Schur complement does not depend on the order).
     Measured at 2·10^5 dofs (2D N = 10^5, random placement order): the fused ``K q``, ``B q``
     products of the Krylov solver took 10 ms instead of 26-33 ms on a loaded machine, for
-    0.2 s of ordering once.
+    0.2 s of ordering once. (SuperLU's minimum-degree ordering of the reordered matrix factored
+    it 2x slower there, for the same fill: the solvers use it with PARDISO only.)
     """
     if not remove_translation and not local_order:
         return mats.kpp.tocsc(), mats.kpg, mats.bpp.tocsc(), mats.bpg

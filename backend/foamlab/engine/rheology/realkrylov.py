@@ -33,7 +33,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import blockops
-from .direct import RESIDUAL_TOL, SymmetricPencil
+from .direct import RESIDUAL_TOL, SymmetricPencil, symmetric_backend
 from .matrices import ResponseMatrices
 from .pencil import PencilLU, reduced_blocks, remember_static, static_schur
 
@@ -80,11 +80,12 @@ def shared_pattern(kmat, bmat):
 class _Projection:
     """The growing orthonormal basis ``W`` [m, k] and its projections, updated per block.
 
-    Keeps ``K W``, ``B W`` (Fortran-ordered, allocated for :data:`INITIAL_POLES` poles'
-    worth of columns: no copy while they suffice), the projected pencil ``W^T K W``,
-    ``W^T B W`` and the Gram matrices of ``[K W, B W]`` (so the residual norm at every
-    frequency costs O(k^2), not O(k m)); every update is O(k m) per added block, done by the
-    one-pass kernels of :mod:`.blockops`.
+    Keeps ``W``, ``K W``, ``B W`` (Fortran-ordered, allocated for :data:`INITIAL_POLES`
+    poles' worth of columns: no copy while they suffice), the projected pencil ``W^T K W``,
+    ``W^T B W``, the strain dots, and the Gram matrices of ``[K W, B W]`` (so the residual norm
+    at every frequency costs O(k^2), not O(k m)). A block costs one fused sparse product and
+    one pass over ``W`` (:mod:`.blockops`); the Gram matrices are brought up to date only
+    when a backward error is asked (dense products, at BLAS's compute rate).
     """
 
     def __init__(self, kmat, bmat, kg, bg, w):
@@ -262,7 +263,12 @@ def schur_real_krylov(
     sigma, basis size, largest eta, largest change).
     """
     contact = mats.damping == "contact"
-    kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=contact, local_order=True)
+    # dofs in a local order for the products; with PARDISO only (METIS orders the factor
+    # itself): SuperLU's minimum degree on the reordered matrix factored 2x slower at 2e5
+    # dofs (same fill), which costs more than the products gain
+    backend = symmetric_backend(backend)
+    kpp, kpg, bpp, bpg = reduced_blocks(mats, remove_translation=contact,
+                                        local_order=backend == "pardiso")
     m = kpp.shape[0]
     info = {} if info is None else info
     info.update(method="krylov", backend=None, poles=[], basis_size=0, direct_solves=0,

@@ -135,3 +135,34 @@ def test_gram_schmidt_repeats_where_needed_and_drops_dependent_columns():
     q = proj.orthonormalise(block)
     assert q.shape[1] == 1
     assert np.abs(w.T @ q).max() < 1e-13
+
+
+def test_local_order_permutes_the_same_reduced_blocks():
+    """``reduced_blocks(..., local_order=True)``: the same free dofs, permuted (the Schur
+    complement is unchanged), with a far narrower band than the placement order."""
+    from foamlab.engine.rheology import response_matrices
+    from foamlab.engine.rheology.pencil import reduced_blocks
+
+    rng = np.random.default_rng(7)
+    n = 500
+    radii = rng.normal(1.0, 0.1, n)
+    side = np.sqrt(np.pi * np.sum(radii**2) / 0.9)
+    mats = response_matrices(rng.uniform(0.0, side, (n, 2)), radii, np.array([side, side]),
+                             f0=1.0, damping="contact")
+    kpp, kpg, bpp, bpg = reduced_blocks(mats, True)
+    lkpp, lkpg, lbpp, lbpg = reduced_blocks(mats, True, local_order=True)
+    assert lkpp.shape == kpp.shape
+    # the same multiset of strain-column entries and the same quadratic forms
+    np.testing.assert_array_equal(np.sort(lkpg), np.sort(kpg))
+    assert abs(kpg @ (kpp @ kpg) - lkpg @ (lkpp @ lkpg)) < 1e-9 * abs(kpg @ (kpp @ kpg))
+    assert abs(bpg @ (bpp @ bpg) - lbpg @ (lbpp @ lbpg)) < 1e-9 * abs(bpg @ (bpp @ bpg))
+    w = 0.3  # the Schur complement a^T A^-1 a at one frequency, dense, in both orders
+    schur = [a @ np.linalg.solve((k + 1j * w * b).toarray(), a)
+             for k, b, a in ((kpp, bpp, kpg + 1j * w * bpg), (lkpp, lbpp, lkpg + 1j * w * lbpg))]
+    assert abs(schur[0] - schur[1]) < 1e-10 * abs(schur[0])
+
+    def band(a):
+        a = a.tocoo()
+        return int(np.abs(a.row - a.col).max())
+
+    assert band(lkpp) < band(kpp) / 4

@@ -212,4 +212,3 @@ def test_pardiso_solves_without_refinement_on_an_exact_cholesky(relaxed_3d):
             assert impl._iparm[6] == 0  # refinement steps performed by the last solve
     finally:
         pencil.close()
-

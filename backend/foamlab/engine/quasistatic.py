@@ -57,6 +57,7 @@ from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
 from .neighbors import PairList
+from .rheology.direct import SymmetricFactor, symmetric_backend
 from .state import State
 
 #: the effects a quasistatic stage may list: elastic forces (relaxed to equilibrium) and gas
@@ -140,6 +141,101 @@ def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
     return data, indices, indptr
 
 
+
+def hessian_pattern(pi, pj, n: int, dim: int):
+    """The superset pattern of the Hessian on a pair list: the upper triangle (CSR, sorted)
+    of every bubble's diagonal block and of one block per listed pair (a pair listed through
+    two images, or twice, shares one block; a bubble paired with its own image adds nothing:
+    its energy does not depend on its position). Returns ``(indptr, indices, rank)``, rank
+    the position of each pair's block among its lower bubble's blocks (-1 for self pairs)."""
+    pi = np.asarray(pi, np.int64)
+    pj = np.asarray(pj, np.int64)
+    lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
+    keys = lo * n + hi
+    real = lo != hi
+    uniq = np.unique(keys[real])
+    rank = np.full(pi.shape[0], -1, np.int64)
+    brow = uniq // n
+    first = np.searchsorted(brow, np.arange(n))
+    if real.any():
+        rank[real] = np.searchsorted(uniq, keys[real]) - first[lo[real]]
+    nb = np.bincount(brow, minlength=n).astype(np.int64)
+    indptr, indices = _pattern_arrays(uniq % n, nb, n, dim)
+    return indptr, indices, rank
+
+
+@njit(cache=True)
+def _pattern_arrays(cols, nb, n, dim):
+    indptr = np.zeros(n * dim + 1, np.int32)
+    for i in range(n):
+        for a in range(dim):
+            indptr[i * dim + a + 1] = indptr[i * dim + a] + (dim - a) + dim * nb[i]
+    indices = np.empty(indptr[n * dim], np.int32)
+    k0 = 0
+    for i in range(n):
+        for a in range(dim):
+            p = indptr[i * dim + a]
+            for b in range(a, dim):
+                indices[p] = i * dim + b
+                p += 1
+            for k in range(nb[i]):
+                for b in range(dim):
+                    indices[p] = cols[k0 + k] * dim + b
+                    p += 1
+        k0 += nb[i]
+    return indptr, indices
+
+
+@njit(cache=True)
+def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
+    """The Hessian of :func:`_hessian_csc` (plus ``shift`` on the diagonal) as values on the
+    pattern of :func:`hessian_pattern` (zeros where a listed pair does not touch)."""
+    dim = r.shape[1]
+    data = np.zeros(indptr[n * dim])
+    for i in range(n * dim):
+        data[indptr[i]] = shift
+    kab = np.empty((dim, dim))
+    for q in range(pi.shape[0]):
+        dq = d[q]
+        sq = s[q]
+        if dq >= sq or dq <= 1e-14 * sq or rank[q] < 0:
+            continue
+        k = f0 / sq
+        t = -k * (sq - dq) / dq
+        for a in range(dim):
+            na = r[q, a] / dq
+            for b in range(dim):
+                nb = r[q, b] / dq
+                kab[a, b] = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
+        i = pi[q]
+        j = pj[q]
+        lo = min(i, j)
+        for a in range(dim):
+            pl = indptr[lo * dim + a]
+            pi_ = indptr[i * dim + a]
+            pj_ = indptr[j * dim + a]
+            for b in range(a, dim):
+                data[pi_ + b - a] += kab[a, b]
+                data[pj_ + b - a] += kab[a, b]
+            off = pl + (dim - a) + dim * rank[q]
+            for b in range(dim):
+                data[off + b] -= kab[a, b]
+    return data
+
+
+class _LUSolve:
+    """A kept SuperLU factor (of a saddle held by symmetry) behind ``solve``."""
+
+    def __init__(self, lu):
+        self.lu = lu
+
+    def solve(self, rhs):
+        return self.lu.solve(np.ascontiguousarray(rhs))
+
+    def close(self):
+        pass
+
+
 class Equilibrium:
     """Mechanical equilibrium at frozen radii on the run's shared pair list: the minimum the
     overdamped elastic dynamics reaches from the positions given (relaxed in place, not
@@ -167,13 +263,22 @@ class Equilibrium:
         self.calls = 0
         self.newton_steps = int(newton_steps)
         self.newton_total = 0  # Newton iterations taken over the run
-        self.reg = 1e-9 * self.sigma  # for rattlers and zero modes
-        self.marginal = 1e-6 * self.sigma  # weaker negative curvature: a marginal minimum
+        # weaker negative curvature than ``marginal``: a marginal minimum. Every matrix
+        # factored is ``H + (reg + shift) I`` with ``reg = marginal`` (also what holds rattlers
+        # and zero modes), and "positive definite" is its Cholesky factorisation succeeding:
+        # no eigenvalue of H below ``-marginal``
+        self.marginal = 1e-6 * self.sigma
+        self.reg = self.marginal
         self.newton_cap = 0.1 * r_in  # Newton steps are scaled to move no bubble further
         self.reach = float(reach) * r_in  # Newton may not move a bubble further than this
         self.flow_dx = float(flow_step) * r_in
-        self._lu = None  # the kept factorisation of the Hessian, and its matrix
-        self._h = None
+        self.backend = symmetric_backend()  # PARDISO where available, else SuperLU
+        self._pat = None  # the Hessian's pattern on the current pair list
+        self._kept = None  # the kept factorisation of the Hessian (its solve), its values
+        self._kept_data = None
+        self._kept_pat = None  # (indptr, indices) of the kept factorisation's pattern
+        self._spare = None  # a factorisation object on the current pattern, free for reuse
+        self.analyses = 0  # symbolic analyses (pattern changes)
         self._sig = None  # the contact set the kept factorisation was made on
         self._curvature = None  # the most negative pivot Newton met (the flow's first shift)
         self.factorizations = 0
@@ -187,49 +292,99 @@ class Equilibrium:
         energy = elastic_forces(r, d, s, pl.pi, pl.pj, self.f0, f)
         return _max_norm(f) / self.f0, energy, (r, d, s)
 
+    def _pattern(self, n, dim):
+        """The Hessian's superset pattern on the current pair list (:func:`hessian_pattern`),
+        built when the list was rebuilt or a bubble removed."""
+        pl = self.pairs
+        p = self._pat
+        if p is None or p[0] is not pl.pi or p[1] is not pl.pj or p[2] != n:
+            indptr, indices, rank = hessian_pattern(pl.pi, pl.pj, n, dim)
+            self._pat = (pl.pi, pl.pj, n, indptr, indices, rank)
+            if self._spare is not None:
+                self._spare.close()
+                self._spare = None
+            self.analyses += 1
+        return self._pat
+
     def _matrix(self, x, r, d, s, shift):
+        """Upper-triangle values of ``H + (reg + shift) I`` on :meth:`_pattern`."""
         n, dim = x.shape
         pl = self.pairs
-        data, indices, indptr = _hessian_csc(r, d, s, pl.pi, pl.pj, n, self.f0,
-                                             self.reg + shift)
-        h = sp.csc_matrix((data, indices, indptr), shape=(n * dim, n * dim))
-        h.sum_duplicates()
-        return h
+        pat = self._pattern(n, dim)
+        return _hessian_values(r, d, s, pl.pi, pl.pj, pat[5], pat[3], n, self.f0,
+                               self.reg + shift)
 
-    @staticmethod
-    def _lu_of(h):
+    def _try_factor(self, data):
+        """Factor values ``data`` (on the current pattern); ``(factor, positive definite)``."""
+        pat = self._pat
+        fac = self._spare
+        self._spare = None
+        if fac is None:
+            fac = SymmetricFactor(pat[3], pat[4], pat[3].shape[0] - 1, self.backend)
+            fac.tag = pat  # the pattern it was analysed on
+        self.factorizations += 1
+        return fac, fac.factor(data)
+
+    def _release(self, fac) -> None:
+        """Hand a factorisation object back (kept as the spare if it is on the current
+        pattern)."""
+        if fac is None or fac is self._kept:
+            return
+        pat = self._pat
+        if (self._spare is None and isinstance(fac, SymmetricFactor) and pat is not None
+                and getattr(fac, "tag", None) is pat):
+            self._spare = fac
+        elif isinstance(fac, SymmetricFactor):
+            fac.close()
+
+    def _keep(self, fac, data, sig) -> None:
+        old = self._kept
+        self._kept, self._kept_data = fac, data
+        self._kept_pat = (self._pat[3], self._pat[4])
+        self._sig = sig
+        if old is not fac:
+            self._release(old)
+
+    def _drop_kept(self) -> None:
+        old = self._kept
+        self._kept = self._kept_data = self._kept_pat = None
+        self._release(old)
+
+    def _superlu(self, data):
+        """SuperLU with diagonal pivots of the matrix with values ``data`` (current pattern),
+        for the inertia's detail where Cholesky failed: the most negative pivot and a
+        direction of negative curvature (:meth:`_negative_direction`); None if singular."""
+        pat = self._pat
+        m = pat[3].shape[0] - 1
+        up = sp.csr_matrix((data, pat[4], pat[3]), shape=(m, m))
+        low = up.T.tocsr()
+        low.setdiag(0.0)
         try:
-            return spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                             options={"SymmetricMode": True})
+            return spla.splu((up + low).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                             diag_pivot_thresh=0.0, options={"SymmetricMode": True})
         except RuntimeError:  # singular factor
             return None
-
-    def _definite(self, lu) -> bool:
-        """Whether the factored symmetric matrix has no curvature below ``-marginal``: with
-        diagonal pivots (the same row and column order) the signs of U's diagonal are its
-        inertia (Sylvester). Curvatures in (-marginal, 0] (``1e-6 sigma0``: a bubble barely
-        touching two others; escaping it takes an overdamped foam ~2e7 mu0/sigma0, longer
-        than any run at epsilon above 1e-5 lasts) are taken as marginal minima."""
-        if not np.array_equal(lu.perm_r, lu.perm_c):
-            return True  # pivots left the diagonal: no inertia to read (rare; assume so)
-        return bool((lu.U.diagonal() > -self.marginal).all())
 
     def _factor(self, x, r, d, s, f) -> int:
         """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite
         (or indefinite only along directions the force ``f`` has no component on: a saddle
         held by symmetry), 0 if singular, -1 if indefinite (not a minimum: left to the
         flow)."""
-        h = self._matrix(x, r, d, s, 0.0)
-        lu = self._lu_of(h)
-        self.factorizations += 1
-        if lu is None or not (self._definite(lu) or self._negative_direction(lu, f) is None):
-            self._lu, self._h = None, None
-            if lu is not None:
-                self._curvature = float(lu.U.diagonal().min())
-            return 0 if lu is None else -1
-        self._lu, self._h = lu, h
-        self._sig = self._signature(d, s)
-        return 1
+        data = self._matrix(x, r, d, s, 0.0)
+        fac, ok = self._try_factor(data)
+        if ok:
+            self._keep(fac, data, self._signature(d, s))
+            return 1
+        self._release(fac)
+        self._drop_kept()
+        lu = self._superlu(data)
+        if lu is None:
+            return 0
+        if np.array_equal(lu.perm_r, lu.perm_c) and self._negative_direction(lu, f) is None:
+            self._keep(_LUSolve(lu), data, self._signature(d, s))
+            return 1
+        self._curvature = float(lu.U.diagonal().min()) - self.reg
+        return -1
 
     def _signature(self, d, s):
         """The contact set: the touching listed pairs (i, j, image)."""
@@ -266,11 +421,6 @@ class Equilibrium:
             return None  # no force along it (a saddle by symmetry): the flow stays there
         return w if slope > 0.0 else -w
 
-    def _set_factor(self, h) -> None:
-        self._lu = self._lu_of(h)
-        self._h = h if self._lu is not None else None
-        self.factorizations += 1
-
     def _newton(self, x, rad, box, tilt) -> tuple[bool, float, float]:
         """Newton continuation: iterations on the sparse Hessian (regularised by ``1e-9
         sigma0`` for rattlers and zero modes), each step scaled to move no bubble more than
@@ -302,17 +452,17 @@ class Equilibrium:
                 return True, fmax, energy
             if _ == self.newton_steps:
                 break
-            if self._lu is None or self._h.shape[0] != n * dim:
+            if self._kept is None or self._kept_pat[0].shape[0] != n * dim + 1:
                 if self._factor(x, r, d, s, f) <= 0:
                     break
                 fresh = True
-            dx = self._lu.solve(f.reshape(-1)).reshape(n, dim)
+            dx = self._kept.solve(f.reshape(-1)).reshape(n, dim)
             big = float(np.abs(dx).max()) if dx.size else 0.0
             slope = float(np.vdot(dx, f))  # -dE/dalpha at alpha = 0
             if not (math.isfinite(big) and slope > 0.0):
                 if fresh:
                     break  # not a descent direction: leave it to the flow
-                self._lu = None  # the kept factor is stale: refactor here
+                self._drop_kept()  # the kept factor is stale: refactor here
                 continue
             alpha = min(1.0, self.newton_cap / big) if big > 0.0 else 1.0
             x_old[:] = x
@@ -332,12 +482,12 @@ class Equilibrium:
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 if fresh:
                     break
-                self._lu = None
+                self._drop_kept()
                 continue
             if float(np.abs(x - x0).max()) > self.reach:
                 break  # moving far: a rearrangement, whose outcome the flow decides
             if not fresh and not fmax_new < fmax / 3.0:
-                self._lu = None  # slow chord convergence: refactor at the next iteration
+                self._drop_kept()  # slow chord convergence: refactor at the next iteration
             fmax, energy = fmax_new, energy_new
         return fmax < self.ftol, fmax, energy
 
@@ -358,7 +508,7 @@ class Equilibrium:
         self.flows += 1
         steps = 0
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
-        lu = None
+        final = None  # the factorisation at the minimum, and its values
         done = False
         while steps < self.max_steps:
             steps += 1
@@ -366,14 +516,20 @@ class Equilibrium:
                 # stationary: a minimum if the Hessian is positive definite, else a saddle
                 # (e.g. a bubble left between two contacts) that the flow leaves along a
                 # direction of negative curvature
-                h = self._matrix(x, r, d, s, 0.0)
-                lu = self._lu_of(h)
-                self.factorizations += 1
-                if lu is None or self._definite(lu):
+                data = self._matrix(x, r, d, s, 0.0)
+                fac, ok = self._try_factor(data)
+                if ok:
+                    final = (fac, data)
                     done = True
                     break
+                self._release(fac)
+                lu = self._superlu(data)
+                if lu is None or not np.array_equal(lu.perm_r, lu.perm_c):
+                    done = True  # singular, or no inertia to read: taken as a minimum
+                    if lu is not None:
+                        final = (_LUSolve(lu), data)
+                    break
                 w = self._negative_direction(lu, f)
-                lu = None
                 if w is None:
                     done = True
                     break
@@ -381,14 +537,14 @@ class Equilibrium:
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 shift = max(shift, 1e-3 * self.sigma)
                 continue
-            h = self._matrix(x, r, d, s, shift)
-            lu = self._lu_of(h)
-            self.factorizations += 1
-            if lu is None or not self._definite(lu):
+            data = self._matrix(x, r, d, s, shift)
+            fac, ok = self._try_factor(data)
+            if not ok:
+                self._release(fac)
                 shift = 4.0 * shift + self.sigma * 1e-6
-                lu = None
                 continue
-            dx = lu.solve(f.reshape(-1)).reshape(n, dim)
+            dx = fac.solve(f.reshape(-1)).reshape(n, dim)
+            self._release(fac)
             big = float(np.abs(dx).max()) if dx.size else 0.0
             if not math.isfinite(big) or big > self.flow_dx:
                 # too long a step: the step shrinks about as 1/shift
@@ -414,37 +570,49 @@ class Equilibrium:
             shift *= min(1.0, max(cut, 1.25 * big / self.flow_dx, 1e-3))
             if shift < 1e-12 * self.sigma:
                 shift = 0.0
-        if done and lu is not None:
-            self._lu, self._h = lu, h  # the Hessian at the minimum: keep it
-            self._sig = self._signature(d, s)
+        if done and final is not None:
+            self._keep(final[0], final[1], self._signature(d, s))  # the Hessian at the minimum
         else:
-            self._lu = self._h = None
+            self._drop_kept()
         self.total_steps += steps
         return done and fmax < self.ftol, steps, fmax, energy
 
     def state_dict(self) -> dict:
-        """The kept factorisation's matrix (refactored on load: splu is deterministic)."""
-        counts = {"eq_counts": np.array([self.factorizations, self.flows])}
-        if self._lu is None:
+        """The kept factorisation's matrix (upper-triangle values and pattern; refactored on
+        load: the factorisations are deterministic)."""
+        counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses])}
+        if self._kept is None:
             return counts
-        h = self._h
-        out = {**counts, "eq_h_data": h.data, "eq_h_indices": h.indices, "eq_h_indptr": h.indptr,
-               "eq_h_shape": np.array(h.shape)}
+        indptr, indices = self._kept_pat
+        out = {**counts, "eq_u_data": self._kept_data, "eq_u_indices": indices,
+               "eq_u_indptr": indptr}
         if self._sig is not None:
             out["eq_contacts"] = self._sig
         return out
 
     def load_state_dict(self, d: dict) -> None:
-        self._lu = self._h = self._sig = None
+        self._drop_kept()
+        self._sig = None
         self._curvature = None
-        if "eq_h_data" in d:
-            shape = tuple(int(v) for v in d["eq_h_shape"])
-            h = sp.csc_matrix((np.array(d["eq_h_data"]), np.array(d["eq_h_indices"]),
-                               np.array(d["eq_h_indptr"])), shape=shape)
-            self._set_factor(h)
+        if "eq_u_data" in d:
+            indptr = np.array(d["eq_u_indptr"], dtype=np.int32)
+            indices = np.array(d["eq_u_indices"], dtype=np.int32)
+            data = np.array(d["eq_u_data"], dtype=np.float64)
+            fac = SymmetricFactor(indptr, indices, indptr.shape[0] - 1, self.backend)
+            if fac.factor(data):
+                self._kept = fac
+            else:  # a saddle held by symmetry, kept as SuperLU's factor
+                fac.close()
+                self._kept = _LUSolve(spla.splu(
+                    SymmetricFactor(indptr, indices, indptr.shape[0] - 1, "scipy").full(data),
+                    permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True}))
+            self._kept_data, self._kept_pat = data, (indptr, indices)
             self._sig = np.array(d["eq_contacts"]) if "eq_contacts" in d else None
         if "eq_counts" in d:
-            self.factorizations, self.flows = (int(v) for v in d["eq_counts"][:2])
+            c = d["eq_counts"]
+            self.factorizations, self.flows = int(c[0]), int(c[1])
+            self.analyses = int(c[2]) if len(c) > 2 else 0
 
     def relax(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
@@ -459,7 +627,7 @@ class Equilibrium:
             if ok:
                 return True, 0, fmax, energy
             x[:] = x0
-            self._lu = self._h = None
+            self._drop_kept()
         return self._flow(x, rad, box, tilt)
 
 
@@ -707,6 +875,7 @@ class Quasistatic(Integrator):
         return {"quasistatic": {"relaxations": self.eq.calls,
                                 "newton_steps": self.eq.newton_total,
                                 "factorizations": self.eq.factorizations,
+                                "analyses": self.eq.analyses,
                                 "flows": self.eq.flows,
                                 "flow_steps": self.eq.total_steps,
                                 "events": self.events, "max_force": self.fmax}}

@@ -222,7 +222,7 @@ class _PardisoPattern:
     that factorisation (a later ``factor`` replaces it, which the solvers never need to undo).
     """
 
-    def __init__(self, indptr, indices, kdata, bdata, m, mtype):
+    def __init__(self, indptr, indices, kdata, bdata, m, mtype, analyse=True):
         self.MTYPE = mtype  # 2: symmetric positive definite, -2: symmetric indefinite
         lib = _mkl()
         self._lib = lib
@@ -251,7 +251,10 @@ class _PardisoPattern:
         self._lock = threading.Lock()
         self._factored = None
         self._alive = True
-        self._call(11)
+        self._analysed = False
+        if analyse:
+            self._call(11)
+            self._analysed = True
 
     def _call(self, phase, b=None, nrhs=1):
         err = _INT(0)
@@ -277,6 +280,31 @@ class _PardisoPattern:
             self._call(22)
             self._factored = sigma
         return _PardisoFactor(self, sigma)
+
+    def factor_values(self, data) -> bool:
+        """Factor the matrix with values ``data`` on the pattern (the analysis done at the
+        first call); False where PARDISO reports a pivot that is not positive (Cholesky) or
+        a singular matrix, and then no factor is held."""
+        with self._lock:
+            self._a[:] = data
+            self._factored = None
+            try:
+                if not self._analysed:
+                    self._call(11)
+                    self._analysed = True
+                self._call(22)
+            except RuntimeError:
+                return False
+            self._factored = "values"
+        return True
+
+    def solve_current(self, rhs):
+        """Solve with the factor :meth:`factor_values` made."""
+        one = rhs.ndim == 1
+        b = np.asfortranarray(rhs.reshape(self.m, -1))
+        with self._lock:
+            x = self._call(33, b, nrhs=b.shape[1])
+        return x[:, 0] if one else x
 
     def solve(self, sigma, rhs):
         rhs = np.asarray(rhs, dtype=np.float64)
@@ -334,3 +362,96 @@ class _PardisoFactor:
 
     def solve(self, rhs):
         return self._pattern.solve(self.sigma, rhs)
+
+
+class SymmetricFactor:
+    """Factorisations of real symmetric matrices on one fixed sparsity pattern, with a
+    positive-definiteness test: the quasistatic integrator's Hessians (one pattern per pair
+    list: every listed pair's block stored, zero where the pair does not touch, so the
+    symbolic analysis is done once per pattern and every later matrix costs one numerical
+    factorisation).
+
+    The pattern is the upper triangle in CSR (``indptr``, ``indices``: sorted, every diagonal
+    entry stored); :meth:`factor` takes the values in that order and returns whether the
+    matrix is positive definite, keeping its factor for :meth:`solve` when it is. Backends
+    (:func:`symmetric_backend`): ``"pardiso"``, Cholesky (``mtype = 2``) with the analysis
+    (METIS) done once, a failed factorisation (a pivot that is not positive) meaning "not
+    positive definite"; ``"scipy"``, SuperLU with diagonal pivots on a minimum-degree
+    ordering chosen at the first factorisation, positive definite where every pivot is
+    positive (Sylvester's law of inertia). Both are deterministic.
+    """
+
+    def __init__(self, indptr, indices, m: int, backend: str | None = None):
+        self.backend = symmetric_backend(backend)
+        self.m = int(m)
+        self.indptr = np.ascontiguousarray(indptr, dtype=np.int32)
+        self.indices = np.ascontiguousarray(indices, dtype=np.int32)
+        self._ok = False
+        if self.backend == "pardiso":
+            self._impl = _PardisoPattern(self.indptr, self.indices,
+                                         np.zeros(self.indices.shape[0]),
+                                         np.zeros(self.indices.shape[0]), self.m, 2,
+                                         analyse=False)
+        else:
+            self._impl = None
+            # the full matrix's CSC pattern, each entry named by its upper-triangle source
+            ids = self.full(np.arange(1.0, self.indices.shape[0] + 1.0))
+            ids.sort_indices()
+            # the ordering: minimum degree on the pattern alone (a diagonally dominant
+            # stand-in, so that the pivots stay on the diagonal), fixed for every later
+            # matrix: a factorisation depends on the pattern and the values only
+            stand = ids.copy()
+            stand.data = np.where(ids.indices == np.repeat(np.arange(self.m),
+                                                             np.diff(ids.indptr)),
+                                  float(self.m) + 1.0, -1.0 / max(self.m, 1))
+            lu = spla.splu(stand, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+            self._order = np.argsort(lu.perm_c)
+            self._inverse = lu.perm_c.copy()
+            c = ids[self._order][:, self._order].tocsc()
+            c.sort_indices()
+            self._permuted = (c.indices, c.indptr, c.data.astype(np.int64) - 1)
+            self._lu = None
+
+    def full(self, data):
+        """The full symmetric matrix (CSC) of upper-triangle values ``data``."""
+        up = sp.csr_matrix((np.asarray(data, dtype=np.float64), self.indices, self.indptr),
+                           shape=(self.m, self.m))
+        low = up.T.tocsr()
+        low.setdiag(0.0)
+        return (up + low).tocsc()
+
+    def factor(self, data) -> bool:
+        """Factor the matrix with upper-triangle values ``data``; True if positive definite
+        (its factor then serves :meth:`solve`), False otherwise (singular or indefinite)."""
+        data = np.asarray(data, dtype=np.float64)
+        if self._impl is not None:
+            self._ok = self._impl.factor_values(data)
+            return self._ok
+        try:
+            ind, ptr, src = self._permuted
+            a = sp.csc_matrix((data[src], ind, ptr), shape=(self.m, self.m))
+            self._lu = spla.splu(a, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                                 options={"SymmetricMode": True})
+        except RuntimeError:  # exactly singular
+            self._lu = None
+            self._ok = False
+            return False
+        lu = self._lu
+        self._ok = bool(np.array_equal(lu.perm_r, lu.perm_c)
+                        and (lu.U.diagonal() > 0.0).all())
+        return self._ok
+
+    def solve(self, rhs):
+        """``A^-1 rhs`` for the last factored matrix (which must be positive definite)."""
+        if not self._ok:
+            raise RuntimeError("SymmetricFactor.solve: no positive definite factor")
+        rhs = np.ascontiguousarray(rhs, dtype=np.float64)
+        if self._impl is not None:
+            return self._impl.solve_current(rhs)
+        return self._lu.solve(np.ascontiguousarray(rhs[self._order]))[self._inverse]
+
+    def close(self):
+        if self._impl is not None:
+            self._impl.close()
+            self._impl = None

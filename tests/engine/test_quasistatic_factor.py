@@ -1,0 +1,64 @@
+"""The quasistatic Hessian on the pair list's fixed superset pattern, and its factorisations
+(docs/engine.md "Quasistatic coarsening": one symbolic analysis per pair list)."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from foamlab.engine.neighbors import PairList
+from foamlab.engine.quasistatic import _hessian_csc, _hessian_values, hessian_pattern
+from foamlab.engine.rheology.direct import SymmetricFactor, pardiso_available
+
+
+def packing(n=60, phi=0.9, seed=2):
+    rng = np.random.default_rng(seed)
+    rad = rng.uniform(0.8, 1.2, n)
+    side = float(np.sqrt(np.pi * (rad ** 2).sum() / phi))
+    box = np.array([side, side])
+    x = rng.uniform(0.0, side, (n, 2))
+    pl = PairList(0.3)
+    pl.ensure(x, rad, box, 0.0)
+    r, d, s = pl.geometry(x, rad, box, 0.0)
+    return pl, r, d, s, n
+
+
+def upper_to_full(data, indptr, indices, m):
+    up = sp.csr_matrix((data, indices, indptr), shape=(m, m))
+    low = up.T.tocsr()
+    low.setdiag(0.0)
+    return (up + low).toarray()
+
+
+def test_values_on_the_superset_pattern_are_the_hessian():
+    pl, r, d, s, n = packing()
+    assert (d < s).sum() < len(d)  # some listed pairs do not touch: zeros in the pattern
+    ref = sp.csc_matrix(_hessian_csc(r, d, s, pl.pi, pl.pj, n, 1.0, 0.25), shape=(2 * n,) * 2)
+    indptr, indices, rank = hessian_pattern(pl.pi, pl.pj, n, 2)
+    vals = _hessian_values(r, d, s, pl.pi, pl.pj, rank, indptr, n, 1.0, 0.25)
+    full = upper_to_full(vals, indptr, indices, 2 * n)
+    assert np.allclose(full, ref.toarray(), rtol=0, atol=1e-13)
+    # the pattern holds every listed pair, touching or not: a contact change keeps it
+    assert indices.shape[0] == (3 * n + 4 * len(np.unique(
+        np.minimum(pl.pi, pl.pj) * n + np.maximum(pl.pi, pl.pj))))
+
+
+@pytest.mark.parametrize("backend", ["scipy", pytest.param("pardiso", marks=pytest.mark.skipif(
+    not pardiso_available(), reason="mkl not installed"))])
+def test_factor_solves_and_tells_definite_from_indefinite(backend):
+    pl, r, d, s, n = packing()
+    indptr, indices, rank = hessian_pattern(pl.pi, pl.pj, n, 2)
+    fac = SymmetricFactor(indptr, indices, 2 * n, backend)
+    for shift in (1e-6, 0.1):
+        vals = _hessian_values(r, d, s, pl.pi, pl.pj, rank, indptr, n, 1.0, shift)
+        full = upper_to_full(vals, indptr, indices, 2 * n)
+        lam = np.linalg.eigvalsh(full).min()
+        assert fac.factor(vals) == (lam > 0)
+        if lam > 0:
+            rhs = np.arange(2.0 * n)
+            assert np.allclose(full @ fac.solve(rhs), rhs, rtol=1e-9, atol=1e-9)
+    lam = np.linalg.eigvalsh(full).min()
+    vals = _hessian_values(r, d, s, pl.pi, pl.pj, rank, indptr, n, 1.0, -lam - 1e-3)
+    assert not fac.factor(vals)  # indefinite: refused
+    with pytest.raises(RuntimeError):
+        fac.solve(np.ones(2 * n))
+    fac.close()

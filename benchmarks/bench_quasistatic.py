@@ -4,8 +4,10 @@ integrator, measured in one process, interleaved (docs/benchmarks.md "Quasistati
 The paper's protocol (2D, phi 0.9, radii mean 0.006 cv 0.21) is prepared once (compress,
 relax with pc2); every run starts from that state and coarsens over the same t* window. Each
 round runs every method once, in turn; the figure is the median over rounds of wall time /
-t* window. Also printed: steps, rejected steps, and for the quasistatic run the
-equilibrations, Newton iterations, gradient flows and their steps, factorisations. Run:
+t* window (and the same for the process's CPU time, steadier on a shared machine). Also
+printed: steps, rejected steps, and for the quasistatic run the equilibrations, Newton
+iterations, gradient flows and their steps, factorisations, symbolic analyses, and the
+Hessian's factorisation backend (``$FOAMLAB_QS_BACKEND``). Run:
 ``python benchmarks/bench_quasistatic.py [--n 300] [--window 0.1] [--rounds 2]``.
 """
 
@@ -46,9 +48,10 @@ def run(scene) -> dict:
     from foamlab.engine.simulation import Simulation
 
     sim = Simulation(scene)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     done = [f for f in sim.frames() if f.kind == "done"][0].data
     done["bench_wall"] = time.perf_counter() - t0
+    done["bench_cpu"] = time.process_time() - c0
     return done
 
 
@@ -68,14 +71,20 @@ def main(argv=None) -> None:
     methods = [("pc2", e) for e in eps] + [("quasistatic", None)]
     run(variant(base, "quasistatic", 1e-3, 0.01, qs))  # compile the kernels
     walls: dict = {m: [] for m in methods}
+    cpus: dict = {m: [] for m in methods}
     last: dict = {}
     for _ in range(args.rounds):
         for m in methods:
             d = run(variant(base, m[0], m[1] or 1e-3, args.window, qs))
             walls[m].append(d["bench_wall"] / args.window)
+            cpus[m].append(d["bench_cpu"] / args.window)
             last[m] = d
-    print(f"N = {base.n}, phi = {args.phi}, t* window {args.window}, {args.rounds} rounds")
-    print(f"{'method':<12}{'epsilon':>9}{'s per t*':>11}{'steps':>8}{'rejected':>9}  notes")
+    from foamlab.engine.quasistatic import factor_backend
+
+    print(f"N = {base.n}, phi = {args.phi}, t* window {args.window}, {args.rounds} rounds, "
+          f"quasistatic Hessian backend {factor_backend()}")
+    print(f"{'method':<12}{'epsilon':>9}{'s per t*':>11}{'cpu s/t*':>10}{'steps':>8}"
+          f"{'rejected':>9}  notes")
     for m in methods:
         d = last[m]
         note = ""
@@ -83,10 +92,12 @@ def main(argv=None) -> None:
             q = d["integrator"].get("quasistatic", {})
             note = (f"equilibrations {q.get('relaxations')}, Newton {q.get('newton_steps')}, "
                     f"flows {q.get('flows')}, flow steps {q.get('flow_steps')}, "
-                    f"factorisations {q.get('factorizations')}, events {q.get('events')}")
+                    f"factorisations {q.get('factorizations')}, analyses {q.get('analyses')}, "
+                    f"events {q.get('events')}")
         st = d["stages"][-1]
         print(f"{m[0]:<12}{(m[1] if m[1] else float('nan')):>9.0e}"
-              f"{statistics.median(walls[m]):>11.2f}{st['steps_accepted']:>8}"
+              f"{statistics.median(walls[m]):>11.2f}{statistics.median(cpus[m]):>10.2f}"
+              f"{st['steps_accepted']:>8}"
               f"{st['steps_rejected']:>9}  {d['stop_reason']} {note}")
 
 

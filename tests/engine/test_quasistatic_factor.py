@@ -62,3 +62,36 @@ def test_factor_solves_and_tells_definite_from_indefinite(backend):
     with pytest.raises(RuntimeError):
         fac.solve(np.ones(2 * n))
     fac.close()
+
+
+def _final_radii(monkeypatch, backend):
+    from foamlab.engine.simulation import Simulation
+    from foamlab.scene import load_scene
+
+    from .test_quasistatic import protocol
+
+    monkeypatch.setenv("FOAMLAB_QS_BACKEND", backend)
+    sim = Simulation(load_scene(protocol(n=30, t_star=0.3, tol=1e-7, ftol=1e-10)))
+    done = [f for f in sim.frames() if f.kind == "done"][0].data
+    return sim.state.ids.copy(), sim.state.rad.copy(), done
+
+
+def test_backends_give_the_same_run_within_the_tolerance(monkeypatch):
+    """The native Cholesky, SuperLU and (where installed) PARDISO factor the same matrices
+    and agree on definiteness up to round-off: the runs agree to far better than tol."""
+    backends = ["native", "scipy"] + (["pardiso"] if pardiso_available() else [])
+    ids0, rad0, done0 = _final_radii(monkeypatch, backends[0])
+    assert done0["integrator"]["quasistatic"]["analyses"] >= 1
+    r_in = float(rad0.mean())
+    for be in backends[1:]:
+        ids, rad, _ = _final_radii(monkeypatch, be)
+        assert np.array_equal(ids, ids0)
+        assert np.abs(rad - rad0).max() < 1e-5 * r_in
+
+
+def test_unknown_backend_is_refused(monkeypatch):
+    from foamlab.engine.quasistatic import factor_backend
+
+    monkeypatch.setenv("FOAMLAB_QS_BACKEND", "cholmod")
+    with pytest.raises(ValueError, match="FOAMLAB_QS_BACKEND"):
+        factor_backend()

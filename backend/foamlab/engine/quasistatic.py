@@ -44,6 +44,7 @@ the mechanics (which is infinitely fast here).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import scipy.sparse as sp
@@ -57,7 +58,8 @@ from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
 from .neighbors import PairList
-from .rheology.direct import SymmetricFactor, symmetric_backend
+from .rheology.direct import SymmetricFactor, pardiso_available
+from .sparse_cholesky import CholeskyPattern
 from .state import State
 
 #: the effects a quasistatic stage may list: elastic forces (relaxed to equilibrium) and gas
@@ -223,6 +225,39 @@ def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
     return data
 
 
+#: environment variable choosing the Hessian factorisation: ``auto`` (PARDISO where the mkl
+#: package is installed, else the native sparse Cholesky), ``pardiso``, ``native``, ``scipy``
+#: (SuperLU)
+BACKEND_VAR = "FOAMLAB_QS_BACKEND"
+FACTOR_BACKENDS = ("pardiso", "native", "scipy")
+
+
+def factor_backend(requested: str | None = None) -> str:
+    """The quasistatic Hessian's factorisation backend (``$FOAMLAB_QS_BACKEND``)."""
+    name = (requested or os.environ.get(BACKEND_VAR, "") or "auto").strip().lower()
+    if name == "auto":
+        return "pardiso" if pardiso_available() else "native"
+    if name not in FACTOR_BACKENDS or (name == "pardiso" and not pardiso_available()):
+        raise ValueError(f"{BACKEND_VAR} must be 'auto', 'native', 'scipy' or (with the mkl "
+                         f"package) 'pardiso', got {name!r}")
+    return name
+
+
+def _new_factor(indptr, indices, backend):
+    m = indptr.shape[0] - 1
+    if backend == "native":
+        return CholeskyPattern(indptr, indices, m)
+    return SymmetricFactor(indptr, indices, m, backend)
+
+
+@njit(cache=True)
+def _rms_difference(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += (a[i] - b[i]) ** 2
+    return math.sqrt(acc / a.shape[0])
+
+
 class _LUSolve:
     """A kept SuperLU factor (of a saddle held by symmetry) behind ``solve``."""
 
@@ -253,7 +288,7 @@ class Equilibrium:
 
     def __init__(self, pairs: PairList, f0: float, r_in: float, *, ftol: float,
                  max_steps: int, newton_steps: int = 8, reach: float = 0.2,
-                 flow_step: float = 0.05):
+                 flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0):
         self.pairs = pairs
         self.f0 = float(f0)
         self.ftol = float(ftol)
@@ -272,7 +307,9 @@ class Equilibrium:
         self.newton_cap = 0.1 * r_in  # Newton steps are scaled to move no bubble further
         self.reach = float(reach) * r_in  # Newton may not move a bubble further than this
         self.flow_dx = float(flow_step) * r_in
-        self.backend = symmetric_backend()  # PARDISO where available, else SuperLU
+        self.reuse_steps = int(reuse_steps)
+        self.reuse_shift = float(reuse_shift)
+        self.backend = factor_backend()  # PARDISO where available, else the native Cholesky
         self._pat = None  # the Hessian's pattern on the current pair list
         self._kept = None  # the kept factorisation of the Hessian (its solve), its values
         self._kept_data = None
@@ -320,7 +357,7 @@ class Equilibrium:
         fac = self._spare
         self._spare = None
         if fac is None:
-            fac = SymmetricFactor(pat[3], pat[4], pat[3].shape[0] - 1, self.backend)
+            fac = _new_factor(pat[3], pat[4], self.backend)
             fac.tag = pat  # the pattern it was analysed on
         self.factorizations += 1
         return fac, fac.factor(data)
@@ -331,10 +368,9 @@ class Equilibrium:
         if fac is None or fac is self._kept:
             return
         pat = self._pat
-        if (self._spare is None and isinstance(fac, SymmetricFactor) and pat is not None
-                and getattr(fac, "tag", None) is pat):
+        if self._spare is None and pat is not None and getattr(fac, "tag", None) is pat:
             self._spare = fac
-        elif isinstance(fac, SymmetricFactor):
+        else:
             fac.close()
 
     def _keep(self, fac, data, sig) -> None:
@@ -509,6 +545,7 @@ class Equilibrium:
         steps = 0
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
         final = None  # the factorisation at the minimum, and its values
+        cur = None  # [factorisation of H + shift I, its shift, steps taken on it]
         done = False
         while steps < self.max_steps:
             steps += 1
@@ -516,6 +553,9 @@ class Equilibrium:
                 # stationary: a minimum if the Hessian is positive definite, else a saddle
                 # (e.g. a bubble left between two contacts) that the flow leaves along a
                 # direction of negative curvature
+                if cur is not None:
+                    self._release(cur[0])
+                    cur = None
                 data = self._matrix(x, r, d, s, 0.0)
                 fac, ok = self._try_factor(data)
                 if ok:
@@ -537,16 +577,29 @@ class Equilibrium:
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 shift = max(shift, 1e-3 * self.sigma)
                 continue
-            data = self._matrix(x, r, d, s, shift)
-            fac, ok = self._try_factor(data)
-            if not ok:
-                self._release(fac)
-                shift = 4.0 * shift + self.sigma * 1e-6
-                continue
-            dx = fac.solve(f.reshape(-1)).reshape(n, dim)
-            self._release(fac)
+            # a frozen matrix: the last factorisation serves while its shift is at most
+            # ``reuse_shift`` times the one wanted now (a shorter, safe step) and it has
+            # served fewer than ``reuse_steps`` steps (a linearly implicit step with a lagged
+            # Jacobian); any failure on it refactors at the current point first
+            reused = (cur is not None and shift <= cur[1] <= self.reuse_shift * shift
+                      and cur[2] < self.reuse_steps)
+            if not reused:
+                if cur is not None:
+                    self._release(cur[0])
+                    cur = None
+                data = self._matrix(x, r, d, s, shift)
+                fac, ok = self._try_factor(data)
+                if not ok:
+                    self._release(fac)
+                    shift = 4.0 * shift + self.sigma * 1e-6
+                    continue
+                cur = [fac, shift, 0]
+            dx = cur[0].solve(f.reshape(-1)).reshape(n, dim)
             big = float(np.abs(dx).max()) if dx.size else 0.0
             if not math.isfinite(big) or big > self.flow_dx:
+                if reused:
+                    cur[2] = self.reuse_steps  # refactor here
+                    continue
                 # too long a step: the step shrinks about as 1/shift
                 grow = 2.0 * big / self.flow_dx if math.isfinite(big) else 4.0
                 shift = min(max(grow, 2.0), 16.0) * shift + self.sigma * 1e-6
@@ -557,8 +610,12 @@ class Equilibrium:
             if energy_new > energy + 1e-13 * abs(energy) and not fmax_new < fmax:
                 x[:] = x_old
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                if reused:
+                    cur[2] = self.reuse_steps
+                    continue
                 shift = 4.0 * shift + self.sigma * 1e-6
                 continue
+            cur[2] += 1
             # switched evolution relaxation: the shift follows the largest force down (the
             # flow's step grows as it settles; Newton's quadratic convergence at the end)
             ratio = fmax_new / fmax if fmax > 0.0 else 0.0
@@ -570,6 +627,8 @@ class Equilibrium:
             shift *= min(1.0, max(cut, 1.25 * big / self.flow_dx, 1e-3))
             if shift < 1e-12 * self.sigma:
                 shift = 0.0
+        if cur is not None:
+            self._release(cur[0])
         if done and final is not None:
             self._keep(final[0], final[1], self._signature(d, s))  # the Hessian at the minimum
         else:
@@ -598,7 +657,7 @@ class Equilibrium:
             indptr = np.array(d["eq_u_indptr"], dtype=np.int32)
             indices = np.array(d["eq_u_indices"], dtype=np.int32)
             data = np.array(d["eq_u_data"], dtype=np.float64)
-            fac = SymmetricFactor(indptr, indices, indptr.shape[0] - 1, self.backend)
+            fac = _new_factor(indptr, indices, self.backend)
             if fac.factor(data):
                 self._kept = fac
             else:  # a saddle held by symmetry, kept as SuperLU's factor
@@ -739,7 +798,13 @@ class Quasistatic(Integrator):
                                               state.dim)
         if vmin < 0.0:
             return math.inf, "negative"
-        err /= self.r_in
+        # the error norm: root mean square over bubbles of |R_p - R_c| / <R_in> (pc2's is the
+        # largest one; a contact birth, where one bubble's film flux starts with an infinite
+        # slope, would then hold the whole foam's step near 1e-4 t*)
+        if rp.size:
+            err = _rms_difference(rp, rc) / self.r_in
+        else:
+            err /= self.r_in
         if math.isnan(err):
             return math.inf, "relax"
         if err > self.tol:

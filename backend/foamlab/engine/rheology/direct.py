@@ -252,26 +252,32 @@ class _PardisoPattern:
         self._factored = None
         self._alive = True
         self._analysed = False
+        # the fixed arguments' addresses, made once (a call costs ~20 ctypes conversions
+        # otherwise, a tenth of a small matrix's factorisation)
+        self._perm = np.zeros(1, dtype=np.int32)
+        self._dummy = np.zeros(1)
+        self._phase, self._nrhs, self._err = _INT(0), _INT(1), _INT(0)
+        self._args_head = (_PTR(self._pt.ctypes.data), _ref(1), _ref(1), _ref(self.MTYPE),
+                           ctypes.byref(self._phase), _ref(self.m), _PTR(self._a.ctypes.data),
+                           _PTR(self._ia.ctypes.data), _PTR(self._ja.ctypes.data),
+                           _PTR(self._perm.ctypes.data), ctypes.byref(self._nrhs),
+                           _PTR(self._iparm.ctypes.data), _ref(0))
         if analyse:
             self._call(11)
             self._analysed = True
 
     def _call(self, phase, b=None, nrhs=1):
-        err = _INT(0)
         if b is None:
-            b = np.zeros(1)
-            x = np.zeros(1)
+            b = x = self._dummy
         else:
-            x = np.zeros_like(b)
-        perm = np.zeros(1, dtype=np.int32)
-        self._lib.pardiso(
-            self._pt.ctypes.data_as(_PTR), _ref(1), _ref(1), _ref(self.MTYPE), _ref(phase),
-            _ref(self.m), self._a.ctypes.data_as(_PTR), self._ia.ctypes.data_as(_PTR),
-            self._ja.ctypes.data_as(_PTR), perm.ctypes.data_as(_PTR), _ref(nrhs),
-            self._iparm.ctypes.data_as(_PTR), _ref(0), b.ctypes.data_as(_PTR),
-            x.ctypes.data_as(_PTR), ctypes.byref(err))
-        if err.value != 0:
-            raise RuntimeError(f"PARDISO phase {phase} failed with error {err.value}")
+            x = np.empty_like(b)
+        self._phase.value = phase
+        self._nrhs.value = nrhs
+        self._err.value = 0
+        self._lib.pardiso(*self._args_head, _PTR(b.ctypes.data), _PTR(x.ctypes.data),
+                          ctypes.byref(self._err))
+        if self._err.value != 0:
+            raise RuntimeError(f"PARDISO phase {phase} failed with error {self._err.value}")
         return x
 
     def factor(self, sigma):

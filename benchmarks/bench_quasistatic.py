@@ -14,6 +14,7 @@ Hessian's factorisation backend (``$FOAMLAB_QS_BACKEND``). Run:
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -64,25 +65,42 @@ def main(argv=None) -> None:
     ap.add_argument("--epsilons", default=",".join(f"{e:g}" for e in EPSILONS))
     ap.add_argument("--qs-tol", type=float, default=1e-6)
     ap.add_argument("--qs-ftol", type=float, default=1e-8)
+    ap.add_argument("--qs-backends", default="",
+                    help="comma-separated Hessian backends (pardiso, native, scipy), each a "
+                         "quasistatic row; default: $FOAMLAB_QS_BACKEND or auto")
     args = ap.parse_args(argv)
     eps = [float(e) for e in args.epsilons.split(",") if e]
     base = prepared(args.n, args.phi, 1)
     qs = {"tol": args.qs_tol, "ftol": args.qs_ftol}
-    methods = [("pc2", e) for e in eps] + [("quasistatic", None)]
-    run(variant(base, "quasistatic", 1e-3, 0.01, qs))  # compile the kernels
+    backends = [b for b in args.qs_backends.split(",") if b] or [None]
+    methods = [("pc2", e) for e in eps] + [("quasistatic", None, b) for b in backends]
+    env0 = os.environ.get("FOAMLAB_QS_BACKEND")
+
+    def use_backend(m):
+        b = m[2] if len(m) > 2 and m[2] else env0
+        if b:
+            os.environ["FOAMLAB_QS_BACKEND"] = b
+        else:
+            os.environ.pop("FOAMLAB_QS_BACKEND", None)
+
+    for m in methods[len(eps):]:
+        use_backend(m)
+        run(variant(base, "quasistatic", 1e-3, 0.01, qs))  # compile the kernels
     walls: dict = {m: [] for m in methods}
     cpus: dict = {m: [] for m in methods}
     last: dict = {}
     for _ in range(args.rounds):
         for m in methods:
+            use_backend(m)
             d = run(variant(base, m[0], m[1] or 1e-3, args.window, qs))
             walls[m].append(d["bench_wall"] / args.window)
             cpus[m].append(d["bench_cpu"] / args.window)
             last[m] = d
     from foamlab.engine.quasistatic import factor_backend
 
+    use_backend(("", None, None))
     print(f"N = {base.n}, phi = {args.phi}, t* window {args.window}, {args.rounds} rounds, "
-          f"quasistatic Hessian backend {factor_backend()}")
+          f"default quasistatic Hessian backend {factor_backend()}")
     print(f"{'method':<12}{'epsilon':>9}{'s per t*':>11}{'cpu s/t*':>10}{'steps':>8}"
           f"{'rejected':>9}  notes")
     for m in methods:
@@ -90,7 +108,8 @@ def main(argv=None) -> None:
         note = ""
         if m[0] == "quasistatic":
             q = d["integrator"].get("quasistatic", {})
-            note = (f"equilibrations {q.get('relaxations')}, Newton {q.get('newton_steps')}, "
+            note = (f"backend {m[2] or 'default'}, equilibrations {q.get('relaxations')}, "
+                    f"Newton {q.get('newton_steps')}, "
                     f"flows {q.get('flows')}, flow steps {q.get('flow_steps')}, "
                     f"factorisations {q.get('factorizations')}, analyses {q.get('analyses')}, "
                     f"events {q.get('events')}")

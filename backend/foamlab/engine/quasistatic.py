@@ -6,8 +6,9 @@ frozen radii, the one reached continuously from the previous state), and only th
 evolve, ``dV/dt = f_V(x*(V), V)``, with the film fluxes evaluated at that equilibrium.
 
 :class:`Quasistatic` integrates that ODE with the same adaptive second-order scheme as
-:class:`~foamlab.engine.integrators.PC2` (AB2 predictor, trapezoidal corrector, error
-``max |R_p - R_c|`` in units of ``<R_in>``, step factor ``0.9 (tol/err)^(1/3)`` in [0.2, 2]);
+:class:`~foamlab.engine.integrators.PC2` (AB2 predictor, trapezoidal corrector, step factor
+``0.9 (tol/err)^(1/3)`` in [0.2, 2]; the error is the root mean square over bubbles of
+``|R_p - R_c|`` in units of ``<R_in>``, where pc2 takes the largest);
 each stage of the step re-equilibrates the positions (:class:`Equilibrium`: the minimum the
 overdamped flow at frozen radii reaches from the previous equilibrium: Newton continuation,
 else the flow itself) before the fluxes are evaluated:
@@ -15,19 +16,23 @@ else the flow itself) before the fluxes are evaluated:
 1. predict ``V_p`` (AB2), equilibrate ``x_p`` at ``R(V_p)`` starting from ``x_n``, evaluate
    ``f_p = f_V(x_p, V_p)``;
 2. correct ``V_c = V_n + h/2 (f_n + f_p)``, equilibrate ``x_c`` at ``R(V_c)`` starting from
-   ``x_p``; the error is ``max |R(V_p) - R(V_c)| / <R_in>``;
+   ``x_p``; the error is ``rms |R(V_p) - R(V_c)| / <R_in>``;
 3. accept ``(x_c, V_c)`` (its rates ``f_n+1`` evaluated at that equilibrium) or reject and shrink.
 
 What makes the right-hand side non-smooth is handled by step control:
 
-- contacts opening and closing make ``f_V`` non-smooth in V: the embedded error estimate sees
-  the kink and shrinks the step over it (as for any adaptive step over a discontinuity);
+- contacts opening and closing make ``f_V`` non-smooth in V (a film flux grows like the square
+  root of the overlap: infinite slope at a contact's birth): the embedded error estimate sees
+  the kink and shrinks the step over it; its norm, the root mean square over bubbles, keeps
+  one bubble's birth from holding the whole foam's step (the largest error would);
 - a rearrangement (the minimum the foam sits in disappears: an avalanche) moves bubbles far
   in one equilibration. A step whose equilibrium moves any bubble by more than ``jump``
   ``<R_in>``, or whose equilibrations follow the flow for more than ``avalanche_steps`` steps,
   is rejected and shrunk (factor 1/4) until it is shorter than ``dt_star_event`` (t*): the
-  avalanche is then taken, located in t* to within that resolution; a smaller rearrangement
-  is accepted where the error estimate allows (it bounds the jump's misplacement in t*);
+  avalanche is then taken, whatever the error estimate says (it measures the rates' jump),
+  located in t* to within that resolution; above it the flow stops once it has taken
+  ``avalanche_steps`` steps (the step is rejected anyway); a smaller rearrangement is
+  accepted where the error estimate allows (it bounds the jump's misplacement in t*);
 - an equilibration that does not reach ``ftol`` within ``max_relax_steps`` gradient-flow
   steps rejects the step (shrunk by 1/4);
 - removals: a step that takes a bubble below the removal volume is landed on the crossing
@@ -527,7 +532,7 @@ class Equilibrium:
             fmax, energy = fmax_new, energy_new
         return fmax < self.ftol, fmax, energy
 
-    def _flow(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
+    def _flow(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Follow the gradient flow ``dx/dtau = F(x)`` at frozen radii from ``x`` to a minimum
         by linearly implicit Euler, ``(H + I/tau) dx = F``: a step is retaken with 4x the
         shift ``1/tau`` if the shifted matrix is not positive definite, if it would move a
@@ -547,7 +552,8 @@ class Equilibrium:
         final = None  # the factorisation at the minimum, and its values
         cur = None  # [factorisation of H + shift I, its shift, steps taken on it]
         done = False
-        while steps < self.max_steps:
+        limit = self.max_steps if budget is None else min(self.max_steps, int(budget))
+        while steps < limit:
             steps += 1
             if fmax < self.ftol:
                 # stationary: a minimum if the Hessian is positive definite, else a saddle
@@ -673,11 +679,12 @@ class Equilibrium:
             self.factorizations, self.flows = int(c[0]), int(c[1])
             self.analyses = int(c[2]) if len(c) > 2 else 0
 
-    def relax(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
+    def relax(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
         energy)``: Newton continuation first (:meth:`_newton`); if it gives up, the gradient
-        flow from the starting positions (:meth:`_flow`). Raises :class:`StateOutOfRange` if
-        the positions leave what the pair list holds."""
+        flow from the starting positions (:meth:`_flow`), for at most ``budget`` steps if
+        given (a step that would be rejected beyond them stops there). Raises
+        :class:`StateOutOfRange` if the positions leave what the pair list holds."""
         box = np.asarray(box, dtype=np.float64)
         self.calls += 1
         if self.newton_steps:
@@ -687,7 +694,7 @@ class Equilibrium:
                 return True, 0, fmax, energy
             x[:] = x0
             self._drop_kept()
-        return self._flow(x, rad, box, tilt)
+        return self._flow(x, rad, box, tilt, budget)
 
 
 class Quasistatic(Integrator):
@@ -709,6 +716,7 @@ class Quasistatic(Integrator):
         self.jump = float(cfg.jump) * r_in
         self.avalanche = int(cfg.avalanche_steps)
         self._flow_used = 0
+        self._event_taken = False  # the last attempt took a rearrangement at dt_star_event
         self.ftol = float(cfg.ftol)
         self.f0 = float(f0)
         self.eq = Equilibrium(pairs, f0, r_in, ftol=cfg.ftol, max_steps=cfg.max_relax_steps,
@@ -732,12 +740,19 @@ class Quasistatic(Integrator):
     _prepare = PC2._prepare  # the same predictor–corrector work arrays
 
     # -- equilibrium ---------------------------------------------------------------------
-    def _equilibrate(self, dyn: StageDynamics, x, rad, box, tilt) -> bool:
+    def _equilibrate(self, dyn: StageDynamics, x, rad, box, tilt, h) -> bool:
+        """Equilibrate for a step of size ``h``: above ``dt_star_event`` a step whose flows
+        exceed ``avalanche_steps`` is rejected anyway ("jump"), so the flow stops there
+        instead of following the avalanche to its end."""
         if not dyn.moves_positions:
             return True
-        ok, steps, _, _ = self.eq.relax(x, rad, box, tilt)
+        budget = max(self.avalanche + 1 - self._flow_used, 1) if h > self.h_event else None
+        ok, steps, _, _ = self.eq.relax(x, rad, box, tilt, budget)
         self._flow_used += steps
         return ok
+
+    def _failed(self, h) -> str:
+        return "jump" if self._flow_used > self.avalanche and h > self.h_event else "relax"
 
     def _ensure_current(self, dyn: StageDynamics, state: State) -> None:
         """At the start of a history (stage start, after a removal): equilibrate the current
@@ -774,6 +789,7 @@ class Quasistatic(Integrator):
         ("negative", "relax", "jump")."""
         vol, x = state.vol, state.x
         xp, vp, rp, xc, vc, rc = self._xp, self._vp, self._rp, self._xc, self._vc, self._rc
+        self._event_taken = False
         if self.fv_prev is not None:
             r = h / self.h_prev
             a, b = 1.0 + 0.5 * r, -0.5 * r
@@ -787,8 +803,8 @@ class Quasistatic(Integrator):
         xp[:] = x
         self._flow_used = 0
         try:
-            if not self._equilibrate(dyn, xp, rp, state.box, state.tilt):
-                return math.inf, "relax"
+            if not self._equilibrate(dyn, xp, rp, state.box, state.tilt, h):
+                return math.inf, self._failed(h)
             dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
         except StateOutOfRange:
             return math.inf, "relax"
@@ -807,12 +823,16 @@ class Quasistatic(Integrator):
             err /= self.r_in
         if math.isnan(err):
             return math.inf, "relax"
-        if err > self.tol:
+        # a rearrangement at a step of at most dt_star_event is taken whatever the error: the
+        # estimate then measures the rates' jump, located to within that step by design
+        self._event_taken = (dyn.moves_positions and h <= self.h_event
+                             and self._flow_used > self.avalanche)
+        if err > self.tol and not self._event_taken:
             return err, ""  # rejected anyway: spare the corrector's equilibration
         xc[:] = xp
         try:
-            if not self._equilibrate(dyn, xc, rc, state.box, state.tilt):
-                return math.inf, "relax"
+            if not self._equilibrate(dyn, xc, rc, state.box, state.tilt, h):
+                return math.inf, self._failed(h)
         except StateOutOfRange:
             return math.inf, "relax"
         if dyn.moves_positions and h > self.h_event:
@@ -821,6 +841,8 @@ class Quasistatic(Integrator):
             if (self._flow_used > self.avalanche
                     or float(np.sqrt(((xc - x) ** 2).sum(axis=1)).max()) > self.jump):
                 return err, "jump"
+        elif dyn.moves_positions:
+            self._event_taken = self._flow_used > self.avalanche
         return err, ""
 
     def _land(self, dyn, state, h, err, v_rm):
@@ -863,7 +885,7 @@ class Quasistatic(Integrator):
                     f"quasistatic step {h * self.eps:g} (t*) is below the resolution of the "
                     f"clock at t={state.t:.6g}: the run would not advance")
             err, why = self._attempt(dyn, state, h)
-            if err <= self.tol and not why:
+            if (err <= self.tol or self._event_taken) and not why:
                 break
             self.stats.rejected += 1
             if why in ("relax", "jump", "negative"):
@@ -910,7 +932,7 @@ class Quasistatic(Integrator):
         if event or self._flow_used:
             self.fv_prev = None  # the rates jumped: restart the history (Euler predictor)
         if not (clipped or shortened):
-            self.h = h * (2.0 if err == 0.0 else
+            self.h = h * (2.0 if err == 0.0 or (self._event_taken and err > self.tol) else
                           min(2.0, max(0.2, 0.9 * (self.tol / err) ** (1 / 3))))
         return h
 

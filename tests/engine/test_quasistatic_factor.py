@@ -95,3 +95,25 @@ def test_unknown_backend_is_refused(monkeypatch):
     monkeypatch.setenv("FOAMLAB_QS_BACKEND", "cholmod")
     with pytest.raises(ValueError, match="FOAMLAB_QS_BACKEND"):
         factor_backend()
+
+
+def test_flow_budget_stops_the_gradient_flow_there():
+    """A step above dt_star_event that would be rejected as an avalanche anyway stops its
+    flow after avalanche_steps steps (the budget), instead of following it to the end."""
+    from foamlab.engine.quasistatic import Equilibrium
+
+    n = 40
+    rng = np.random.default_rng(5)
+    rad = rng.uniform(0.8, 1.2, n)
+    side = float(np.sqrt(np.pi * (rad ** 2).sum() / 0.9))
+    box = np.array([side, side])
+    x = rng.uniform(0.0, side, (n, 2))
+    pl = PairList(0.3)
+    pl.ensure(x, rad, box, 0.0)
+    eq = Equilibrium(pl, 1.0, 1.0, ftol=1e-10, max_steps=5000, newton_steps=0)
+    xa = x.copy()
+    ok, steps, fmax, _ = eq.relax(xa, rad, box, 0.0, budget=3)
+    assert not ok and steps == 3 and fmax > 1e-10
+    xb = x.copy()
+    ok, steps, fmax, _ = eq.relax(xb, rad, box, 0.0)
+    assert ok and steps > 3 and fmax < 1e-10

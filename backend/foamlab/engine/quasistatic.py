@@ -88,7 +88,9 @@ def quasistatic_refusal(effects) -> str | None:
 
 @njit(cache=True)
 def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
-    """The Hessian of the harmonic elastic energy over touching listed pairs (pair law of
+    """(The reference assembly, full CSC on the touching pairs only; the integrator uses
+    :func:`_hessian_values` on the fixed pattern.) The Hessian of the harmonic elastic
+    energy over touching listed pairs (pair law of
     docs/model.md §1: ``U = F0 (s - d)^2 / (2 s)``, so ``U'' = F0/s`` along the normal and
     ``U'/d = -F0 (s - d) / (s d)`` across it), plus ``shift`` on the diagonal, as CSC arrays
     ``(data, indices, indptr)`` written directly (per bubble: its own block, then one block per

@@ -6,8 +6,9 @@ frozen radii, the one reached continuously from the previous state), and only th
 evolve, ``dV/dt = f_V(x*(V), V)``, with the film fluxes evaluated at that equilibrium.
 
 :class:`Quasistatic` integrates that ODE with the same adaptive second-order scheme as
-:class:`~foamlab.engine.integrators.PC2` (AB2 predictor, trapezoidal corrector, error
-``max |R_p - R_c|`` in units of ``<R_in>``, step factor ``0.9 (tol/err)^(1/3)`` in [0.2, 2]);
+:class:`~foamlab.engine.integrators.PC2` (AB2 predictor, trapezoidal corrector, step factor
+``0.9 (tol/err)^(1/3)`` in [0.2, 2]; the error is the root mean square over bubbles of
+``|R_p - R_c|`` in units of ``<R_in>``, where pc2 takes the largest);
 each stage of the step re-equilibrates the positions (:class:`Equilibrium`: the minimum the
 overdamped flow at frozen radii reaches from the previous equilibrium: Newton continuation,
 else the flow itself) before the fluxes are evaluated:
@@ -15,19 +16,23 @@ else the flow itself) before the fluxes are evaluated:
 1. predict ``V_p`` (AB2), equilibrate ``x_p`` at ``R(V_p)`` starting from ``x_n``, evaluate
    ``f_p = f_V(x_p, V_p)``;
 2. correct ``V_c = V_n + h/2 (f_n + f_p)``, equilibrate ``x_c`` at ``R(V_c)`` starting from
-   ``x_p``; the error is ``max |R(V_p) - R(V_c)| / <R_in>``;
+   ``x_p``; the error is ``rms |R(V_p) - R(V_c)| / <R_in>``;
 3. accept ``(x_c, V_c)`` (its rates ``f_n+1`` evaluated at that equilibrium) or reject and shrink.
 
 What makes the right-hand side non-smooth is handled by step control:
 
-- contacts opening and closing make ``f_V`` non-smooth in V: the embedded error estimate sees
-  the kink and shrinks the step over it (as for any adaptive step over a discontinuity);
+- contacts opening and closing make ``f_V`` non-smooth in V (a film flux grows like the square
+  root of the overlap: infinite slope at a contact's birth): the embedded error estimate sees
+  the kink and shrinks the step over it; its norm, the root mean square over bubbles, keeps
+  one bubble's birth from holding the whole foam's step (the largest error would);
 - a rearrangement (the minimum the foam sits in disappears: an avalanche) moves bubbles far
   in one equilibration. A step whose equilibrium moves any bubble by more than ``jump``
   ``<R_in>``, or whose equilibrations follow the flow for more than ``avalanche_steps`` steps,
   is rejected and shrunk (factor 1/4) until it is shorter than ``dt_star_event`` (t*): the
-  avalanche is then taken, located in t* to within that resolution; a smaller rearrangement
-  is accepted where the error estimate allows (it bounds the jump's misplacement in t*);
+  avalanche is then taken, whatever the error estimate says (it measures the rates' jump),
+  located in t* to within that resolution; above it the flow stops once it has taken
+  ``avalanche_steps`` steps (the step is rejected anyway); a smaller rearrangement is
+  accepted where the error estimate allows (it bounds the jump's misplacement in t*);
 - an equilibration that does not reach ``ftol`` within ``max_relax_steps`` gradient-flow
   steps rejects the step (shrunk by 1/4);
 - removals: a step that takes a bubble below the removal volume is landed on the crossing
@@ -44,6 +49,7 @@ the mechanics (which is infinitely fast here).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import scipy.sparse as sp
@@ -57,6 +63,8 @@ from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
 from .neighbors import PairList
+from .rheology.direct import SymmetricFactor, pardiso_available
+from .sparse_cholesky import CholeskyPattern
 from .state import State
 
 #: the effects a quasistatic stage may list: elastic forces (relaxed to equilibrium) and gas
@@ -80,7 +88,9 @@ def quasistatic_refusal(effects) -> str | None:
 
 @njit(cache=True)
 def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
-    """The Hessian of the harmonic elastic energy over touching listed pairs (pair law of
+    """(The reference assembly, full CSC on the touching pairs only; the integrator uses
+    :func:`_hessian_values` on the fixed pattern.) The Hessian of the harmonic elastic
+    energy over touching listed pairs (pair law of
     docs/model.md §1: ``U = F0 (s - d)^2 / (2 s)``, so ``U'' = F0/s`` along the normal and
     ``U'/d = -F0 (s - d) / (s d)`` across it), plus ``shift`` on the diagonal, as CSC arrays
     ``(data, indices, indptr)`` written directly (per bubble: its own block, then one block per
@@ -140,6 +150,134 @@ def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
     return data, indices, indptr
 
 
+
+def hessian_pattern(pi, pj, n: int, dim: int):
+    """The superset pattern of the Hessian on a pair list: the upper triangle (CSR, sorted)
+    of every bubble's diagonal block and of one block per listed pair (a pair listed through
+    two images, or twice, shares one block; a bubble paired with its own image adds nothing:
+    its energy does not depend on its position). Returns ``(indptr, indices, rank)``, rank
+    the position of each pair's block among its lower bubble's blocks (-1 for self pairs)."""
+    pi = np.asarray(pi, np.int64)
+    pj = np.asarray(pj, np.int64)
+    lo, hi = np.minimum(pi, pj), np.maximum(pi, pj)
+    keys = lo * n + hi
+    real = lo != hi
+    uniq = np.unique(keys[real])
+    rank = np.full(pi.shape[0], -1, np.int64)
+    brow = uniq // n
+    first = np.searchsorted(brow, np.arange(n))
+    if real.any():
+        rank[real] = np.searchsorted(uniq, keys[real]) - first[lo[real]]
+    nb = np.bincount(brow, minlength=n).astype(np.int64)
+    indptr, indices = _pattern_arrays(uniq % n, nb, n, dim)
+    return indptr, indices, rank
+
+
+@njit(cache=True)
+def _pattern_arrays(cols, nb, n, dim):
+    indptr = np.zeros(n * dim + 1, np.int32)
+    for i in range(n):
+        for a in range(dim):
+            indptr[i * dim + a + 1] = indptr[i * dim + a] + (dim - a) + dim * nb[i]
+    indices = np.empty(indptr[n * dim], np.int32)
+    k0 = 0
+    for i in range(n):
+        for a in range(dim):
+            p = indptr[i * dim + a]
+            for b in range(a, dim):
+                indices[p] = i * dim + b
+                p += 1
+            for k in range(nb[i]):
+                for b in range(dim):
+                    indices[p] = cols[k0 + k] * dim + b
+                    p += 1
+        k0 += nb[i]
+    return indptr, indices
+
+
+@njit(cache=True)
+def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
+    """The Hessian of :func:`_hessian_csc` (plus ``shift`` on the diagonal) as values on the
+    pattern of :func:`hessian_pattern` (zeros where a listed pair does not touch)."""
+    dim = r.shape[1]
+    data = np.zeros(indptr[n * dim])
+    for i in range(n * dim):
+        data[indptr[i]] = shift
+    kab = np.empty((dim, dim))
+    for q in range(pi.shape[0]):
+        dq = d[q]
+        sq = s[q]
+        if dq >= sq or dq <= 1e-14 * sq or rank[q] < 0:
+            continue
+        k = f0 / sq
+        t = -k * (sq - dq) / dq
+        for a in range(dim):
+            na = r[q, a] / dq
+            for b in range(dim):
+                nb = r[q, b] / dq
+                kab[a, b] = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
+        i = pi[q]
+        j = pj[q]
+        lo = min(i, j)
+        for a in range(dim):
+            pl = indptr[lo * dim + a]
+            pi_ = indptr[i * dim + a]
+            pj_ = indptr[j * dim + a]
+            for b in range(a, dim):
+                data[pi_ + b - a] += kab[a, b]
+                data[pj_ + b - a] += kab[a, b]
+            off = pl + (dim - a) + dim * rank[q]
+            for b in range(dim):
+                data[off + b] -= kab[a, b]
+    return data
+
+
+#: environment variable choosing the Hessian factorisation: ``auto`` (PARDISO where the mkl
+#: package is installed, else the native sparse Cholesky), ``pardiso``, ``native``, ``scipy``
+#: (SuperLU)
+BACKEND_VAR = "FOAMLAB_QS_BACKEND"
+FACTOR_BACKENDS = ("pardiso", "native", "scipy")
+
+
+def factor_backend(requested: str | None = None) -> str:
+    """The quasistatic Hessian's factorisation backend (``$FOAMLAB_QS_BACKEND``)."""
+    name = (requested or os.environ.get(BACKEND_VAR, "") or "auto").strip().lower()
+    if name == "auto":
+        return "pardiso" if pardiso_available() else "native"
+    if name not in FACTOR_BACKENDS or (name == "pardiso" and not pardiso_available()):
+        raise ValueError(f"{BACKEND_VAR} must be 'auto', 'native', 'scipy' or (with the mkl "
+                         f"package) 'pardiso', got {name!r}")
+    return name
+
+
+def _new_factor(indptr, indices, backend):
+    m = indptr.shape[0] - 1
+    if backend == "native":
+        return CholeskyPattern(indptr, indices, m)
+    return SymmetricFactor(indptr, indices, m, backend)
+
+
+@njit(cache=True)
+def _rms_difference(a, b):
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += (a[i] - b[i]) ** 2
+    return math.sqrt(acc / a.shape[0])
+
+
+class _LUSolve:
+    """A kept SuperLU factor (of a saddle held by symmetry) behind ``solve``."""
+
+    def __init__(self, lu):
+        self.lu = lu
+
+    def solve(self, rhs):
+        return self.lu.solve(np.ascontiguousarray(rhs))
+
+    def close(self):
+        pass
+
+
 class Equilibrium:
     """Mechanical equilibrium at frozen radii on the run's shared pair list: the minimum the
     overdamped elastic dynamics reaches from the positions given (relaxed in place, not
@@ -157,7 +295,7 @@ class Equilibrium:
 
     def __init__(self, pairs: PairList, f0: float, r_in: float, *, ftol: float,
                  max_steps: int, newton_steps: int = 8, reach: float = 0.2,
-                 flow_step: float = 0.05):
+                 flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0):
         self.pairs = pairs
         self.f0 = float(f0)
         self.ftol = float(ftol)
@@ -167,13 +305,24 @@ class Equilibrium:
         self.calls = 0
         self.newton_steps = int(newton_steps)
         self.newton_total = 0  # Newton iterations taken over the run
-        self.reg = 1e-9 * self.sigma  # for rattlers and zero modes
-        self.marginal = 1e-6 * self.sigma  # weaker negative curvature: a marginal minimum
+        # weaker negative curvature than ``marginal``: a marginal minimum. Every matrix
+        # factored is ``H + (reg + shift) I`` with ``reg = marginal`` (also what holds rattlers
+        # and zero modes), and "positive definite" is its Cholesky factorisation succeeding:
+        # no eigenvalue of H below ``-marginal``
+        self.marginal = 1e-6 * self.sigma
+        self.reg = self.marginal
         self.newton_cap = 0.1 * r_in  # Newton steps are scaled to move no bubble further
         self.reach = float(reach) * r_in  # Newton may not move a bubble further than this
         self.flow_dx = float(flow_step) * r_in
-        self._lu = None  # the kept factorisation of the Hessian, and its matrix
-        self._h = None
+        self.reuse_steps = int(reuse_steps)
+        self.reuse_shift = float(reuse_shift)
+        self.backend = factor_backend()  # PARDISO where available, else the native Cholesky
+        self._pat = None  # the Hessian's pattern on the current pair list
+        self._kept = None  # the kept factorisation of the Hessian (its solve), its values
+        self._kept_data = None
+        self._kept_pat = None  # (indptr, indices) of the kept factorisation's pattern
+        self._spare = None  # a factorisation object on the current pattern, free for reuse
+        self.analyses = 0  # symbolic analyses (pattern changes)
         self._sig = None  # the contact set the kept factorisation was made on
         self._curvature = None  # the most negative pivot Newton met (the flow's first shift)
         self.factorizations = 0
@@ -187,49 +336,98 @@ class Equilibrium:
         energy = elastic_forces(r, d, s, pl.pi, pl.pj, self.f0, f)
         return _max_norm(f) / self.f0, energy, (r, d, s)
 
+    def _pattern(self, n, dim):
+        """The Hessian's superset pattern on the current pair list (:func:`hessian_pattern`),
+        built when the list was rebuilt or a bubble removed."""
+        pl = self.pairs
+        p = self._pat
+        if p is None or p[0] is not pl.pi or p[1] is not pl.pj or p[2] != n:
+            indptr, indices, rank = hessian_pattern(pl.pi, pl.pj, n, dim)
+            self._pat = (pl.pi, pl.pj, n, indptr, indices, rank)
+            if self._spare is not None:
+                self._spare.close()
+                self._spare = None
+            self.analyses += 1
+        return self._pat
+
     def _matrix(self, x, r, d, s, shift):
+        """Upper-triangle values of ``H + (reg + shift) I`` on :meth:`_pattern`."""
         n, dim = x.shape
         pl = self.pairs
-        data, indices, indptr = _hessian_csc(r, d, s, pl.pi, pl.pj, n, self.f0,
-                                             self.reg + shift)
-        h = sp.csc_matrix((data, indices, indptr), shape=(n * dim, n * dim))
-        h.sum_duplicates()
-        return h
+        pat = self._pattern(n, dim)
+        return _hessian_values(r, d, s, pl.pi, pl.pj, pat[5], pat[3], n, self.f0,
+                               self.reg + shift)
 
-    @staticmethod
-    def _lu_of(h):
+    def _try_factor(self, data):
+        """Factor values ``data`` (on the current pattern); ``(factor, positive definite)``."""
+        pat = self._pat
+        fac = self._spare
+        self._spare = None
+        if fac is None:
+            fac = _new_factor(pat[3], pat[4], self.backend)
+            fac.tag = pat  # the pattern it was analysed on
+        self.factorizations += 1
+        return fac, fac.factor(data)
+
+    def _release(self, fac) -> None:
+        """Hand a factorisation object back (kept as the spare if it is on the current
+        pattern)."""
+        if fac is None or fac is self._kept:
+            return
+        pat = self._pat
+        if self._spare is None and pat is not None and getattr(fac, "tag", None) is pat:
+            self._spare = fac
+        else:
+            fac.close()
+
+    def _keep(self, fac, data, sig) -> None:
+        old = self._kept
+        self._kept, self._kept_data = fac, data
+        self._kept_pat = (self._pat[3], self._pat[4])
+        self._sig = sig
+        if old is not fac:
+            self._release(old)
+
+    def _drop_kept(self) -> None:
+        old = self._kept
+        self._kept = self._kept_data = self._kept_pat = None
+        self._release(old)
+
+    def _superlu(self, data):
+        """SuperLU with diagonal pivots of the matrix with values ``data`` (current pattern),
+        for the inertia's detail where Cholesky failed: the most negative pivot and a
+        direction of negative curvature (:meth:`_negative_direction`); None if singular."""
+        pat = self._pat
+        m = pat[3].shape[0] - 1
+        up = sp.csr_matrix((data, pat[4], pat[3]), shape=(m, m))
+        low = up.T.tocsr()
+        low.setdiag(0.0)
         try:
-            return spla.splu(h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                             options={"SymmetricMode": True})
+            return spla.splu((up + low).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                             diag_pivot_thresh=0.0, options={"SymmetricMode": True})
         except RuntimeError:  # singular factor
             return None
-
-    def _definite(self, lu) -> bool:
-        """Whether the factored symmetric matrix has no curvature below ``-marginal``: with
-        diagonal pivots (the same row and column order) the signs of U's diagonal are its
-        inertia (Sylvester). Curvatures in (-marginal, 0] (``1e-6 sigma0``: a bubble barely
-        touching two others; escaping it takes an overdamped foam ~2e7 mu0/sigma0, longer
-        than any run at epsilon above 1e-5 lasts) are taken as marginal minima."""
-        if not np.array_equal(lu.perm_r, lu.perm_c):
-            return True  # pivots left the diagonal: no inertia to read (rare; assume so)
-        return bool((lu.U.diagonal() > -self.marginal).all())
 
     def _factor(self, x, r, d, s, f) -> int:
         """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite
         (or indefinite only along directions the force ``f`` has no component on: a saddle
         held by symmetry), 0 if singular, -1 if indefinite (not a minimum: left to the
         flow)."""
-        h = self._matrix(x, r, d, s, 0.0)
-        lu = self._lu_of(h)
-        self.factorizations += 1
-        if lu is None or not (self._definite(lu) or self._negative_direction(lu, f) is None):
-            self._lu, self._h = None, None
-            if lu is not None:
-                self._curvature = float(lu.U.diagonal().min())
-            return 0 if lu is None else -1
-        self._lu, self._h = lu, h
-        self._sig = self._signature(d, s)
-        return 1
+        data = self._matrix(x, r, d, s, 0.0)
+        fac, ok = self._try_factor(data)
+        if ok:
+            self._keep(fac, data, self._signature(d, s))
+            return 1
+        self._release(fac)
+        self._drop_kept()
+        lu = self._superlu(data)
+        if lu is None:
+            return 0
+        if np.array_equal(lu.perm_r, lu.perm_c) and self._negative_direction(lu, f) is None:
+            self._keep(_LUSolve(lu), data, self._signature(d, s))
+            return 1
+        self._curvature = float(lu.U.diagonal().min()) - self.reg
+        return -1
 
     def _signature(self, d, s):
         """The contact set: the touching listed pairs (i, j, image)."""
@@ -266,11 +464,6 @@ class Equilibrium:
             return None  # no force along it (a saddle by symmetry): the flow stays there
         return w if slope > 0.0 else -w
 
-    def _set_factor(self, h) -> None:
-        self._lu = self._lu_of(h)
-        self._h = h if self._lu is not None else None
-        self.factorizations += 1
-
     def _newton(self, x, rad, box, tilt) -> tuple[bool, float, float]:
         """Newton continuation: iterations on the sparse Hessian (regularised by ``1e-9
         sigma0`` for rattlers and zero modes), each step scaled to move no bubble more than
@@ -302,17 +495,17 @@ class Equilibrium:
                 return True, fmax, energy
             if _ == self.newton_steps:
                 break
-            if self._lu is None or self._h.shape[0] != n * dim:
+            if self._kept is None or self._kept_pat[0].shape[0] != n * dim + 1:
                 if self._factor(x, r, d, s, f) <= 0:
                     break
                 fresh = True
-            dx = self._lu.solve(f.reshape(-1)).reshape(n, dim)
+            dx = self._kept.solve(f.reshape(-1)).reshape(n, dim)
             big = float(np.abs(dx).max()) if dx.size else 0.0
             slope = float(np.vdot(dx, f))  # -dE/dalpha at alpha = 0
             if not (math.isfinite(big) and slope > 0.0):
                 if fresh:
                     break  # not a descent direction: leave it to the flow
-                self._lu = None  # the kept factor is stale: refactor here
+                self._drop_kept()  # the kept factor is stale: refactor here
                 continue
             alpha = min(1.0, self.newton_cap / big) if big > 0.0 else 1.0
             x_old[:] = x
@@ -332,16 +525,16 @@ class Equilibrium:
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 if fresh:
                     break
-                self._lu = None
+                self._drop_kept()
                 continue
             if float(np.abs(x - x0).max()) > self.reach:
                 break  # moving far: a rearrangement, whose outcome the flow decides
             if not fresh and not fmax_new < fmax / 3.0:
-                self._lu = None  # slow chord convergence: refactor at the next iteration
+                self._drop_kept()  # slow chord convergence: refactor at the next iteration
             fmax, energy = fmax_new, energy_new
         return fmax < self.ftol, fmax, energy
 
-    def _flow(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
+    def _flow(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Follow the gradient flow ``dx/dtau = F(x)`` at frozen radii from ``x`` to a minimum
         by linearly implicit Euler, ``(H + I/tau) dx = F``: a step is retaken with 4x the
         shift ``1/tau`` if the shifted matrix is not positive definite, if it would move a
@@ -358,22 +551,33 @@ class Equilibrium:
         self.flows += 1
         steps = 0
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
-        lu = None
+        final = None  # the factorisation at the minimum, and its values
+        cur = None  # [factorisation of H + shift I, its shift, steps taken on it]
         done = False
-        while steps < self.max_steps:
+        limit = self.max_steps if budget is None else min(self.max_steps, int(budget))
+        while steps < limit:
             steps += 1
             if fmax < self.ftol:
                 # stationary: a minimum if the Hessian is positive definite, else a saddle
                 # (e.g. a bubble left between two contacts) that the flow leaves along a
                 # direction of negative curvature
-                h = self._matrix(x, r, d, s, 0.0)
-                lu = self._lu_of(h)
-                self.factorizations += 1
-                if lu is None or self._definite(lu):
+                if cur is not None:
+                    self._release(cur[0])
+                    cur = None
+                data = self._matrix(x, r, d, s, 0.0)
+                fac, ok = self._try_factor(data)
+                if ok:
+                    final = (fac, data)
                     done = True
                     break
+                self._release(fac)
+                lu = self._superlu(data)
+                if lu is None or not np.array_equal(lu.perm_r, lu.perm_c):
+                    done = True  # singular, or no inertia to read: taken as a minimum
+                    if lu is not None:
+                        final = (_LUSolve(lu), data)
+                    break
                 w = self._negative_direction(lu, f)
-                lu = None
                 if w is None:
                     done = True
                     break
@@ -381,16 +585,29 @@ class Equilibrium:
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 shift = max(shift, 1e-3 * self.sigma)
                 continue
-            h = self._matrix(x, r, d, s, shift)
-            lu = self._lu_of(h)
-            self.factorizations += 1
-            if lu is None or not self._definite(lu):
-                shift = 4.0 * shift + self.sigma * 1e-6
-                lu = None
-                continue
-            dx = lu.solve(f.reshape(-1)).reshape(n, dim)
+            # a frozen matrix: the last factorisation serves while its shift is at most
+            # ``reuse_shift`` times the one wanted now (a shorter, safe step) and it has
+            # served fewer than ``reuse_steps`` steps (a linearly implicit step with a lagged
+            # Jacobian); any failure on it refactors at the current point first
+            reused = (cur is not None and shift <= cur[1] <= self.reuse_shift * shift
+                      and cur[2] < self.reuse_steps)
+            if not reused:
+                if cur is not None:
+                    self._release(cur[0])
+                    cur = None
+                data = self._matrix(x, r, d, s, shift)
+                fac, ok = self._try_factor(data)
+                if not ok:
+                    self._release(fac)
+                    shift = 4.0 * shift + self.sigma * 1e-6
+                    continue
+                cur = [fac, shift, 0]
+            dx = cur[0].solve(f.reshape(-1)).reshape(n, dim)
             big = float(np.abs(dx).max()) if dx.size else 0.0
             if not math.isfinite(big) or big > self.flow_dx:
+                if reused:
+                    cur[2] = self.reuse_steps  # refactor here
+                    continue
                 # too long a step: the step shrinks about as 1/shift
                 grow = 2.0 * big / self.flow_dx if math.isfinite(big) else 4.0
                 shift = min(max(grow, 2.0), 16.0) * shift + self.sigma * 1e-6
@@ -401,8 +618,12 @@ class Equilibrium:
             if energy_new > energy + 1e-13 * abs(energy) and not fmax_new < fmax:
                 x[:] = x_old
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                if reused:
+                    cur[2] = self.reuse_steps
+                    continue
                 shift = 4.0 * shift + self.sigma * 1e-6
                 continue
+            cur[2] += 1
             # switched evolution relaxation: the shift follows the largest force down (the
             # flow's step grows as it settles; Newton's quadratic convergence at the end)
             ratio = fmax_new / fmax if fmax > 0.0 else 0.0
@@ -414,43 +635,58 @@ class Equilibrium:
             shift *= min(1.0, max(cut, 1.25 * big / self.flow_dx, 1e-3))
             if shift < 1e-12 * self.sigma:
                 shift = 0.0
-        if done and lu is not None:
-            self._lu, self._h = lu, h  # the Hessian at the minimum: keep it
-            self._sig = self._signature(d, s)
+        if cur is not None:
+            self._release(cur[0])
+        if done and final is not None:
+            self._keep(final[0], final[1], self._signature(d, s))  # the Hessian at the minimum
         else:
-            self._lu = self._h = None
+            self._drop_kept()
         self.total_steps += steps
         return done and fmax < self.ftol, steps, fmax, energy
 
     def state_dict(self) -> dict:
-        """The kept factorisation's matrix (refactored on load: splu is deterministic)."""
-        counts = {"eq_counts": np.array([self.factorizations, self.flows])}
-        if self._lu is None:
+        """The kept factorisation's matrix (upper-triangle values and pattern; refactored on
+        load: the factorisations are deterministic)."""
+        counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses])}
+        if self._kept is None:
             return counts
-        h = self._h
-        out = {**counts, "eq_h_data": h.data, "eq_h_indices": h.indices, "eq_h_indptr": h.indptr,
-               "eq_h_shape": np.array(h.shape)}
+        indptr, indices = self._kept_pat
+        out = {**counts, "eq_u_data": self._kept_data, "eq_u_indices": indices,
+               "eq_u_indptr": indptr}
         if self._sig is not None:
             out["eq_contacts"] = self._sig
         return out
 
     def load_state_dict(self, d: dict) -> None:
-        self._lu = self._h = self._sig = None
+        self._drop_kept()
+        self._sig = None
         self._curvature = None
-        if "eq_h_data" in d:
-            shape = tuple(int(v) for v in d["eq_h_shape"])
-            h = sp.csc_matrix((np.array(d["eq_h_data"]), np.array(d["eq_h_indices"]),
-                               np.array(d["eq_h_indptr"])), shape=shape)
-            self._set_factor(h)
+        if "eq_u_data" in d:
+            indptr = np.array(d["eq_u_indptr"], dtype=np.int32)
+            indices = np.array(d["eq_u_indices"], dtype=np.int32)
+            data = np.array(d["eq_u_data"], dtype=np.float64)
+            fac = _new_factor(indptr, indices, self.backend)
+            if fac.factor(data):
+                self._kept = fac
+            else:  # a saddle held by symmetry, kept as SuperLU's factor
+                fac.close()
+                self._kept = _LUSolve(spla.splu(
+                    SymmetricFactor(indptr, indices, indptr.shape[0] - 1, "scipy").full(data),
+                    permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True}))
+            self._kept_data, self._kept_pat = data, (indptr, indices)
             self._sig = np.array(d["eq_contacts"]) if "eq_contacts" in d else None
         if "eq_counts" in d:
-            self.factorizations, self.flows = (int(v) for v in d["eq_counts"][:2])
+            c = d["eq_counts"]
+            self.factorizations, self.flows = int(c[0]), int(c[1])
+            self.analyses = int(c[2]) if len(c) > 2 else 0
 
-    def relax(self, x, rad, box, tilt) -> tuple[bool, int, float, float]:
+    def relax(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
         energy)``: Newton continuation first (:meth:`_newton`); if it gives up, the gradient
-        flow from the starting positions (:meth:`_flow`). Raises :class:`StateOutOfRange` if
-        the positions leave what the pair list holds."""
+        flow from the starting positions (:meth:`_flow`), for at most ``budget`` steps if
+        given (a step that would be rejected beyond them stops there). Raises
+        :class:`StateOutOfRange` if the positions leave what the pair list holds."""
         box = np.asarray(box, dtype=np.float64)
         self.calls += 1
         if self.newton_steps:
@@ -459,8 +695,8 @@ class Equilibrium:
             if ok:
                 return True, 0, fmax, energy
             x[:] = x0
-            self._lu = self._h = None
-        return self._flow(x, rad, box, tilt)
+            self._drop_kept()
+        return self._flow(x, rad, box, tilt, budget)
 
 
 class Quasistatic(Integrator):
@@ -482,6 +718,7 @@ class Quasistatic(Integrator):
         self.jump = float(cfg.jump) * r_in
         self.avalanche = int(cfg.avalanche_steps)
         self._flow_used = 0
+        self._event_taken = False  # the last attempt took a rearrangement at dt_star_event
         self.ftol = float(cfg.ftol)
         self.f0 = float(f0)
         self.eq = Equilibrium(pairs, f0, r_in, ftol=cfg.ftol, max_steps=cfg.max_relax_steps,
@@ -505,12 +742,19 @@ class Quasistatic(Integrator):
     _prepare = PC2._prepare  # the same predictor–corrector work arrays
 
     # -- equilibrium ---------------------------------------------------------------------
-    def _equilibrate(self, dyn: StageDynamics, x, rad, box, tilt) -> bool:
+    def _equilibrate(self, dyn: StageDynamics, x, rad, box, tilt, h) -> bool:
+        """Equilibrate for a step of size ``h``: above ``dt_star_event`` a step whose flows
+        exceed ``avalanche_steps`` is rejected anyway ("jump"), so the flow stops there
+        instead of following the avalanche to its end."""
         if not dyn.moves_positions:
             return True
-        ok, steps, _, _ = self.eq.relax(x, rad, box, tilt)
+        budget = max(self.avalanche + 1 - self._flow_used, 1) if h > self.h_event else None
+        ok, steps, _, _ = self.eq.relax(x, rad, box, tilt, budget)
         self._flow_used += steps
         return ok
+
+    def _failed(self, h) -> str:
+        return "jump" if self._flow_used > self.avalanche and h > self.h_event else "relax"
 
     def _ensure_current(self, dyn: StageDynamics, state: State) -> None:
         """At the start of a history (stage start, after a removal): equilibrate the current
@@ -547,6 +791,7 @@ class Quasistatic(Integrator):
         ("negative", "relax", "jump")."""
         vol, x = state.vol, state.x
         xp, vp, rp, xc, vc, rc = self._xp, self._vp, self._rp, self._xc, self._vc, self._rc
+        self._event_taken = False
         if self.fv_prev is not None:
             r = h / self.h_prev
             a, b = 1.0 + 0.5 * r, -0.5 * r
@@ -560,8 +805,8 @@ class Quasistatic(Integrator):
         xp[:] = x
         self._flow_used = 0
         try:
-            if not self._equilibrate(dyn, xp, rp, state.box, state.tilt):
-                return math.inf, "relax"
+            if not self._equilibrate(dyn, xp, rp, state.box, state.tilt, h):
+                return math.inf, self._failed(h)
             dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
         except StateOutOfRange:
             return math.inf, "relax"
@@ -571,15 +816,25 @@ class Quasistatic(Integrator):
                                               state.dim)
         if vmin < 0.0:
             return math.inf, "negative"
-        err /= self.r_in
+        # the error norm: root mean square over bubbles of |R_p - R_c| / <R_in> (pc2's is the
+        # largest one; a contact birth, where one bubble's film flux starts with an infinite
+        # slope, would then hold the whole foam's step near 1e-4 t*)
+        if rp.size:
+            err = _rms_difference(rp, rc) / self.r_in
+        else:
+            err /= self.r_in
         if math.isnan(err):
             return math.inf, "relax"
-        if err > self.tol:
+        # a rearrangement at a step of at most dt_star_event is taken whatever the error: the
+        # estimate then measures the rates' jump, located to within that step by design
+        self._event_taken = (dyn.moves_positions and h <= self.h_event
+                             and self._flow_used > self.avalanche)
+        if err > self.tol and not self._event_taken:
             return err, ""  # rejected anyway: spare the corrector's equilibration
         xc[:] = xp
         try:
-            if not self._equilibrate(dyn, xc, rc, state.box, state.tilt):
-                return math.inf, "relax"
+            if not self._equilibrate(dyn, xc, rc, state.box, state.tilt, h):
+                return math.inf, self._failed(h)
         except StateOutOfRange:
             return math.inf, "relax"
         if dyn.moves_positions and h > self.h_event:
@@ -588,6 +843,8 @@ class Quasistatic(Integrator):
             if (self._flow_used > self.avalanche
                     or float(np.sqrt(((xc - x) ** 2).sum(axis=1)).max()) > self.jump):
                 return err, "jump"
+        elif dyn.moves_positions:
+            self._event_taken = self._flow_used > self.avalanche
         return err, ""
 
     def _land(self, dyn, state, h, err, v_rm):
@@ -630,7 +887,7 @@ class Quasistatic(Integrator):
                     f"quasistatic step {h * self.eps:g} (t*) is below the resolution of the "
                     f"clock at t={state.t:.6g}: the run would not advance")
             err, why = self._attempt(dyn, state, h)
-            if err <= self.tol and not why:
+            if (err <= self.tol or self._event_taken) and not why:
                 break
             self.stats.rejected += 1
             if why in ("relax", "jump", "negative"):
@@ -677,7 +934,7 @@ class Quasistatic(Integrator):
         if event or self._flow_used:
             self.fv_prev = None  # the rates jumped: restart the history (Euler predictor)
         if not (clipped or shortened):
-            self.h = h * (2.0 if err == 0.0 else
+            self.h = h * (2.0 if err == 0.0 or (self._event_taken and err > self.tol) else
                           min(2.0, max(0.2, 0.9 * (self.tol / err) ** (1 / 3))))
         return h
 
@@ -707,6 +964,7 @@ class Quasistatic(Integrator):
         return {"quasistatic": {"relaxations": self.eq.calls,
                                 "newton_steps": self.eq.newton_total,
                                 "factorizations": self.eq.factorizations,
+                                "analyses": self.eq.analyses,
                                 "flows": self.eq.flows,
                                 "flow_steps": self.eq.total_steps,
                                 "events": self.events, "max_force": self.fmax}}

@@ -11,13 +11,15 @@ import sys
 from pathlib import Path
 
 from ...analysis import jamming as ja
+from .measure import MAX_STEPS
 from .study import _clean, analyse_study, fits_csv, jamming_study
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m foamlab.studies.jamming")
     ap.add_argument("out", help="output folder (the sweeps, summary.json)")
-    ap.add_argument("--quick", action="store_true", help="N = 200, 3 seeds, fewer phi")
+    ap.add_argument("--quick", action="store_true", help="N = 200, 3 seeds, fewer phi "
+                    "(default: N = 1000 in 2D, 500 in 3D)")
     ap.add_argument("--dims", type=int, nargs="+", default=[2, 3])
     ap.add_argument("--seeds", type=int, nargs="+", default=None)
     ap.add_argument("--n2", type=int, default=None, help="bubbles in 2D")
@@ -25,6 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--scheduler", default=None, help="Dask scheduler tcp://HOST:PORT")
     ap.add_argument("--ftol", type=float, default=1e-10, help="relaxation force target, F0")
+    ap.add_argument("--max-steps", type=int, default=MAX_STEPS,
+                    help="FIRE step budget of each point's relaxation")
     ap.add_argument("--analyse-only", action="store_true",
                     help="re-fit the sweeps already in OUT; simulate nothing")
     ap.add_argument("--dmin", type=float, default=ja.FIT_DMIN, help="smallest dphi fitted")
@@ -35,6 +39,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if any(d not in (2, 3) for d in a.dims):
         print(f"jamming: --dims: each must be 2 or 3 (got {a.dims})", file=sys.stderr)
+        return 2
+    if a.max_steps < 1:
+        print(f"jamming: --max-steps: must be >= 1 (got {a.max_steps})", file=sys.stderr)
         return 2
     fit = {"window": a.window, "dmin": a.dmin, "dmax": a.dmax}
     if a.analyse_only:
@@ -47,7 +54,7 @@ def main(argv=None) -> int:
         n = {d: v for d, v in ((2, a.n2), (3, a.n3)) if v}
         summary = jamming_study(a.out, quick=a.quick, dims=a.dims, seeds=a.seeds,
                                 workers=a.workers, scheduler=a.scheduler, n=n or None,
-                                ftol=a.ftol)
+                                ftol=a.ftol, max_steps=a.max_steps)
         if fit != {"window": ja.P_WINDOW, "dmin": ja.FIT_DMIN, "dmax": ja.FIT_DMAX}:
             summary["dims"] = analyse_study(a.out, dims=a.dims, **fit)
     table = fits_csv(summary["dims"])

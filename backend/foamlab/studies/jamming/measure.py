@@ -33,16 +33,22 @@ MEASURE_JSON = "jamming.json"
 OMEGA = (1e-4, 1.0)  # the spectrum's grid (only G0 and G_aff are used)
 
 
-def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, check_stability=True,
-                  max_pushes=4, mu0=1.0) -> dict:
-    """Relax a copy of ``x`` and measure the minimum (module doc); ``f0`` = σ0 <R_in>.
-    Returns a JSON-able dict (keys: docs/jamming.md, "Per-point measures")."""
+MAX_STEPS = 200_000  # the FIRE budget of the relaxation (relax_to_minimum's default)
+
+
+def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, max_steps=MAX_STEPS,
+                  check_stability=True, max_pushes=4, mu0=1.0) -> dict:
+    """Relax a copy of ``x`` and measure the minimum (module doc); ``f0`` = σ0 <R_in>;
+    ``max_steps`` the FIRE steps the relaxation may take in all (raise it for the points
+    nearest φ_J, whose relaxation time diverges). Returns a JSON-able dict (keys:
+    docs/jamming.md, "Per-point measures")."""
+    max_steps = check_max_steps(max_steps)
     t0 = time.perf_counter()
     x = np.array(x, dtype=np.float64, order="C")
     rad = np.asarray(rad, dtype=np.float64)
     box = np.asarray(box, dtype=np.float64)
     dim = x.shape[1]
-    rep = relax_to_minimum(x, rad, box, f0, ftol=ftol, tilt=tilt,
+    rep = relax_to_minimum(x, rad, box, f0, ftol=ftol, tilt=tilt, max_steps=max_steps,
                            check_stability=check_stability, max_pushes=max_pushes)
     n = x.shape[0]
     pl = PairList(0.3 * float(rad.mean()))
@@ -60,9 +66,18 @@ def measure_state(x, rad, box, f0, *, tilt=0.0, ftol=1e-10, check_stability=True
             "contacts": int(mask.sum()), "pressure": pressure,
             "p_hat": pressure * (2.0 * float(rad.mean())) ** (dim - 1) / f0,
             "energy": float(energy), "phi_measured": float(vol.sum() / vbox),
-            "backbone": bool(keep.any()), "ftol": float(ftol),
+            "backbone": bool(keep.any()), "ftol": float(ftol), "max_steps": max_steps,
             "g0": float(spec.g0), "g_aff": float(spec.g_aff), "n_rattlers": int(spec.n_rattlers),
             "solver": spec.solver, **flags, "wall_s": time.perf_counter() - t0}
+
+
+def check_max_steps(max_steps) -> int:
+    """``max_steps`` as an int ≥ 1, else a ValueError naming it."""
+    if isinstance(max_steps, bool) or not isinstance(max_steps, int | np.integer) \
+            or int(max_steps) < 1:
+        raise ValueError(f"max_steps: the FIRE step budget must be an integer >= 1 "
+                         f"(got {max_steps!r})")
+    return int(max_steps)
 
 
 def point_input(folder) -> tuple[dict, dict]:
@@ -86,9 +101,9 @@ def measure_arrays(arrays: dict, opts: dict) -> dict:
     return measure_state(arrays["x"], arrays["rad"], arrays["box"], **opts)
 
 
-def measure_point(folder, *, ftol: float = 1e-10) -> dict:
+def measure_point(folder, *, ftol: float = 1e-10, max_steps: int = MAX_STEPS) -> dict:
     """Measure one point's run folder (module doc), write ``jamming.json``, return it."""
     arrays, opts = point_input(folder)
-    out = measure_arrays(arrays, {**opts, "ftol": ftol})
+    out = measure_arrays(arrays, {**opts, "ftol": ftol, "max_steps": max_steps})
     (Path(folder) / MEASURE_JSON).write_text(json.dumps(out, indent=1))
     return out

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ...analysis import jamming as ja
-from .measure import MEASURE_JSON, OMEGA, measure_arrays, point_input
+from .measure import MAX_STEPS, MEASURE_JSON, OMEGA, check_max_steps, measure_arrays, point_input
 
 CONFIGS = {
     "quick": {
@@ -42,7 +42,7 @@ CONFIGS = {
         "dphi": [2e-3, 6e-3, 2e-2, 6e-2], "below": [-3e-3],
     },
     "full": {
-        "n": {2: 1000, 3: 1000}, "seeds": [1, 2, 3],
+        "n": {2: 1000, 3: 500}, "seeds": [1, 2, 3],
         "coarse": {2: [0.82, 0.835, 0.845, 0.855, 0.87, 0.90, 0.95],
                    3: [0.62, 0.635, 0.645, 0.655, 0.67, 0.70, 0.75]},
         "dphi": [1e-3, 2.2e-3, 4.6e-3, 1e-2, 2.2e-2, 4.6e-2, 1e-1],
@@ -83,7 +83,8 @@ def _sweep(folder: Path, base: dict, grid: dict, *, workers, scheduler) -> list[
     return cmd
 
 
-def _measure_all(sweep_dir: Path, workers: int, scheduler=None, ftol: float = 1e-10) -> None:
+def _measure_all(sweep_dir: Path, workers: int, scheduler=None, ftol: float = 1e-10,
+                 max_steps: int = MAX_STEPS) -> None:
     """Measure every completed point of a sweep not measured yet (``jamming.json``): in
     ``workers`` local processes, or on the Dask cluster at ``scheduler`` (the arrays travel,
     no shared filesystem needed)."""
@@ -93,7 +94,7 @@ def _measure_all(sweep_dir: Path, workers: int, scheduler=None, ftol: float = 1e
     if not folders:
         return
     inputs = [point_input(f) for f in folders]
-    args = [(a, {**o, "ftol": ftol}) for a, o in inputs]
+    args = [(a, {**o, "ftol": ftol, "max_steps": max_steps}) for a, o in inputs]
     if scheduler:
         from distributed import Client
 
@@ -125,14 +126,17 @@ def _fine_grid(cfg, seeds, phij: dict) -> dict:
 
 
 def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, workers=None,
-                  scheduler=None, n=None, ftol: float = 1e-10) -> dict:
+                  scheduler=None, n=None, ftol: float = 1e-10,
+                  max_steps: int = MAX_STEPS) -> dict:
     """Run the study into ``out_dir`` (module doc) and return its JSON-able summary (also
     written to ``out_dir/summary.json``, the points to ``out_dir/points_<D>d.csv``):
     per dimension φ_J by each criterion ± error, the exponents ± errors, N, seeds, the points.
-    ``quick``: N = 200, 3 seeds, fewer φ (a few minutes on 2 cores); ``seeds`` overrides the
+    ``quick``: N = 200, 3 seeds, fewer φ (a few minutes on 2 cores); full (default): N = 1000
+    in 2D and 500 in 3D (the sizes measured in docs/jamming.md); ``seeds`` overrides the
     seeds, ``n`` the bubble count ({dim: n} or one int), ``workers`` the local processes
     (default: the cores), ``scheduler`` a Dask scheduler address for the sweeps and the
-    measures, ``ftol`` the relaxation's force target (F0)."""
+    measures, ``ftol`` the relaxation's force target (F0), ``max_steps`` its FIRE step budget
+    per point (raise it to recover the unconverged points nearest φ_J)."""
     t0 = time.time()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -144,10 +148,12 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
     bad = [d for d in dims if d not in (2, 3)]
     if bad or not dims:
         raise ValueError(f"dims: each must be 2 or 3 (got {list(dims)})")
+    max_steps = check_max_steps(max_steps)
     nw = int(workers) if workers else (os.cpu_count() or 1)
     summary = {"study": "jamming", "quick": bool(quick), "seeds": seeds, "dims": {},
                "protocol": {"radius": RADIUS, "placement": "uniform at phi", "stages": [],
-                            "relax_ftol": ftol, "gstar_omega": list(OMEGA)},
+                            "relax_ftol": ftol, "relax_max_steps": max_steps,
+                            "gstar_omega": list(OMEGA)},
                "commands": {}}
     for dim in dims:
         nd = int(n.get(dim, cfg["n"][dim]) if isinstance(n, dict) else (n or cfg["n"][dim]))
@@ -155,7 +161,7 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
         droot = out / f"{dim}d"
         cmd1 = _sweep(droot / "coarse", base, {"seed": seeds, "phi": cfg["coarse"][dim]},
                       workers=nw, scheduler=scheduler)
-        _measure_all(droot / "coarse" / "sweep", nw, scheduler, ftol)
+        _measure_all(droot / "coarse" / "sweep", nw, scheduler, ftol, max_steps)
         first = ja.analyse_jamming(ja.load_points(droot / "coarse" / "sweep"), dim)
         phij = {}
         for s in seeds:
@@ -166,7 +172,7 @@ def jamming_study(out_dir, *, quick: bool = False, dims=(2, 3), seeds=None, work
         phij = {s: (v if v is not None else fallback) for s, v in phij.items()}
         cmd2 = _sweep(droot / "fine", base, _fine_grid(cfg, seeds, phij), workers=nw,
                       scheduler=scheduler)
-        _measure_all(droot / "fine" / "sweep", nw, scheduler, ftol)
+        _measure_all(droot / "fine" / "sweep", nw, scheduler, ftol, max_steps)
         pts = ja.load_points(droot / "coarse" / "sweep", droot / "fine" / "sweep")
         res = ja.analyse_jamming(pts, dim)
         res["phi_j_first_pass"] = {str(s): v for s, v in phij.items()}

@@ -8,8 +8,16 @@ Redraw from data files alone (e.g. the committed ones of the quick run)::
 
     python -m foamlab.studies.reproduce.redraw DATA_DIR --out OUT_DIR [--png-prefix P]
 
-A spec is ``{"name", "title", "caption", "x": {"title", "log"}, "y": {...}, "traces": [{"name",
-"x", "y", "mode", "dash", "color", "group", "legend"}]}``.
+The jamming study's figures (:func:`jamming_specs`: z − z_c, p and ⟨G0⟩ against Δφ, 2D and
+3D, log–log with the fitted lines) come from ``summary["jamming"]`` in ``foamlab reproduce``,
+or from a jamming data folder (``summary.json`` and ``points_<D>d.csv``, as
+``python -m foamlab.studies.jamming OUT --data DIR`` writes them)::
+
+    python -m foamlab.studies.reproduce.redraw --jamming DATA_DIR --out OUT_DIR
+
+A spec is ``{"name", "title", "caption", "x": {"title", "log", "exponentformat"}, "y": {...},
+"traces": [{"name", "x", "y", "mode", "dash", "color", "symbol", "size", "group", "legend",
+"hover"}]}``.
 """
 
 from __future__ import annotations
@@ -28,6 +36,8 @@ FIGURES = ("radius", "number", "area", "coordination", "coordination_fine", "tau
            "radius_pdf", "gstar", "tau_r", "tau_r_collapse")
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
            "#7f7f7f", "#bcbd22", "#17becf", "#393b79", "#637939")
+JAMMING_FIGURES = ("jamming_z", "jamming_p", "jamming_g0")
+DIM_COLORS = {2: "#1f77b4", 3: "#d62728"}
 MAX_SERIES_POINTS = 160
 PAPER_PHI_C = 0.873
 PAPER_COLLAPSE = 0.55
@@ -275,6 +285,163 @@ def figure_specs(runs: list[dict], analysis: dict | None = None) -> list[dict]:
     return specs
 
 
+# ----------------------------------------------------------------------------- jamming
+_POINT_INTS = ("dim", "n", "seed", "fire_steps", "newton_steps")
+_POINT_BOOLS = ("jammed", "converged", "gstar_unjammed", "gstar_shear_stable")
+
+
+def read_points_csv(path) -> list[dict]:
+    """The rows of a jamming ``points_<D>d.csv`` (``foamlab.analysis.jamming.points_csv``) as
+    point dicts: integers, booleans (1/0) and floats; empty cells None."""
+    import csv
+
+    out = []
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            rec = {}
+            for k, v in row.items():
+                if v is None or v == "":
+                    rec[k] = None
+                elif k in _POINT_INTS:
+                    rec[k] = int(float(v))
+                elif k in _POINT_BOOLS:
+                    rec[k] = v.strip() in ("1", "True", "true")
+                else:
+                    rec[k] = _finite(v)
+            out.append(rec)
+    return out
+
+
+def load_jamming_data(folder) -> dict:
+    """A jamming data folder (``summary.json`` with ``dims``, ``points_<D>d.csv``) as a study
+    summary whose ``dims[D]["points"]`` are the CSV's rows."""
+    folder = Path(folder)
+    doc = json.loads((folder / "summary.json").read_text())
+    dims = doc.get("dims") if isinstance(doc, dict) else None
+    if not isinstance(dims, dict) or not dims:
+        raise ValueError(f"{folder / 'summary.json'}: no 'dims' (not a jamming summary)")
+    for d, res in dims.items():
+        csv_path = folder / f"points_{d}d.csv"
+        if csv_path.is_file():
+            res["points"] = read_points_csv(csv_path)
+    return doc
+
+
+def _trusted_g0(p: dict) -> bool:
+    """The G0 records the ⟨G0⟩ fit uses: a converged, shear-stable, jammed minimum."""
+    return (p.get("g0") is not None and p.get("converged") is not False
+            and p.get("gstar_shear_stable") is not False and not p.get("gstar_unjammed"))
+
+
+def _bin_means(x, y, per_decade: float = 4):
+    """Mean y and geometric-mean x in bins of 1/per_decade decades of x (the ⟨G0⟩ rule)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if not x.size:
+        return [], []
+    k = np.floor(np.log10(x) * per_decade).astype(int)
+    bx, by = [], []
+    for b in np.unique(k):
+        sel = k == b
+        m = float(y[sel].mean())
+        if m > 0:
+            bx.append(float(np.exp(np.log(x[sel]).mean())))
+            by.append(m)
+    return bx, by
+
+
+def _fmt_fit(fit: dict) -> str:
+    v, e = fit.get("value"), fit.get("stderr")
+    return f"{v:.3f}" + (f" ± {e:.3f}" if e is not None else "")
+
+
+def _jamming_figure(name, title, caption, dims: dict, quantity: str, ylabel: str) -> dict:
+    """One figure: ``quantity`` (``z_excess``, ``pressure`` or ``g0``) against Δφ of every
+    jammed point with Δφ > 0, both dimensions, the fitted line over its window (dashed) and the
+    literature slope through the fit's middle (dotted)."""
+    traces = []
+    lit_shown = False
+    for d in sorted(dims, key=lambda k: int(k)):
+        res = dims[d] or {}
+        dim = int(res.get("dim", d))
+        col = DIM_COLORS.get(dim, "#000")
+        zc = float(res.get("z_c", 2 * dim))
+        pts = [p for p in res.get("points") or [] if p.get("jammed")
+               and p.get("converged") is not False and (p.get("dphi") or 0) > 0]
+        if quantity == "g0":
+            pts = [p for p in pts if _trusted_g0(p)]
+        def value(p, zc=zc):
+            if quantity == "z_excess":
+                return None if p.get("z") is None else p["z"] - zc
+            return p.get(quantity)
+
+        xy = [(p["dphi"], value(p), p.get("seed")) for p in pts]
+        xy = [(x, y, s) for x, y, s in xy if y is not None and y > 0]
+        nvals = sorted(set(res.get("n") or []))
+        lab = f"{dim}D" + (f", N = {', '.join(str(v) for v in nvals)}" if nvals else "")
+        traces.append({"name": f"{lab}: points" if quantity == "g0" else lab,
+                       "x": [a for a, _, _ in xy], "y": [b for _, b, _ in xy],
+                       "mode": "markers", "color": col, "symbol": "circle-open"
+                       if quantity == "g0" else "circle", "group": f"{dim}D",
+                       "legend": True, "hover": [f"seed {s}" for _, _, s in xy]})
+        fit = ((res.get("exponents") or {}).get(quantity) or {})
+        if quantity == "g0" and xy:
+            bx, by = _bin_means([a for a, _, _ in xy], [b for _, b, _ in xy])
+            traces.append({"name": f"{dim}D: mean G0 per quarter decade", "x": bx, "y": by,
+                           "mode": "markers", "symbol": "diamond", "size": 10, "color": col,
+                           "group": f"{dim}D", "legend": True})
+        if fit.get("value") is not None and fit.get("prefactor") and fit.get("window"):
+            w = fit["window"]
+            t = np.geomspace(w[0], w[1], 20)
+            traces.append({"name": f"{dim}D fit: slope {_fmt_fit(fit)}", "x": t.tolist(),
+                           "y": (fit["prefactor"] * t ** fit["value"]).tolist(),
+                           "mode": "lines", "dash": "dash", "color": col, "group": f"{dim}D",
+                           "legend": True, "hover": f"window {w[0]:.3g}-{w[1]:.3g}"})
+            lit = (res.get("literature") or {}).get(quantity)
+            if lit is not None:
+                tm = math.sqrt(w[0] * w[1])
+                ym = fit["prefactor"] * tm ** fit["value"]
+                traces.append({"name": f"literature slope {lit:g}", "x": t.tolist(),
+                               "y": (ym * (t / tm) ** lit).tolist(), "mode": "lines",
+                               "dash": "dot", "color": "#555", "group": "literature",
+                               "legend": not lit_shown})
+                lit_shown = True
+    return {"name": name, "title": title, "caption": caption,
+            "x": {"title": "Δφ = φ − φ_J (φ_J of each seed, from p)", "log": True},
+            "y": {"title": ylabel, "log": True, "exponentformat": "power"}, "traces": traces}
+
+
+def jamming_specs(jamming: dict | None, folder=None) -> list[dict]:
+    """The jamming study's figures (``summary["jamming"]`` of ``foamlab reproduce``, or
+    :func:`load_jamming_data`): z − z_c, p and ⟨G0⟩ against Δφ in 2D and 3D, log–log, with
+    the fitted lines. A dimension without ``points`` takes them from ``folder``'s
+    ``points_<D>d.csv`` (the study's output folder) where there is one. None (or a
+    skipped/failed study, or one without points) gives []."""
+    dims = (jamming or {}).get("dims") if isinstance(jamming, dict) else None
+    if not isinstance(dims, dict):
+        return []
+    dims = {d: dict(r) for d, r in dims.items() if isinstance(r, dict)}
+    for d, r in dims.items():
+        csv_path = None if folder is None else Path(folder) / f"points_{d}d.csv"
+        if not r.get("points") and csv_path is not None and csv_path.is_file():
+            r["points"] = read_points_csv(csv_path)
+    dims = {d: r for d, r in dims.items() if r.get("points")}
+    if not dims:
+        return []
+    return [
+        _jamming_figure("jamming_z", "Jamming: z − z_c against Δφ (dashed: fit; dotted: "
+                        "slope ½)", "Contact number of the non-rattlers at the relaxed "
+                        "minimum, z_c = 2D; each point one seed at one φ.", dims, "z_excess",
+                        "z − z_c"),
+        _jamming_figure("jamming_p", "Jamming: pressure p against Δφ (dashed: fit; dotted: "
+                        "slope 1)", "Virial pressure at the relaxed minimum (F0/length^(D−1),"
+                        " box units).", dims, "pressure", "p (F0/length^(D−1))"),
+        _jamming_figure("jamming_g0", "Jamming: static shear modulus G0 against Δφ (dashed: "
+                        "fit of the mean G0; dotted: slope ½)", "Open circles: each trusted G0 "
+                        "record; diamonds: the mean in quarter decades of Δφ, which the fit "
+                        "uses.", dims, "g0", "G0 (F0/length^(D−1))"),
+    ]
+
+
 def to_figure(spec: dict):
     import plotly.graph_objects as go
 
@@ -286,13 +453,17 @@ def to_figure(spec: dict):
             kw["line"] = {"dash": tr.get("dash") or "solid", "color": tr.get("color")}
         if "markers" in kw["mode"]:
             kw["marker"] = {"symbol": tr.get("symbol", "circle"), "color": tr.get("color")}
+            if tr.get("size"):
+                kw["marker"]["size"] = tr["size"]
         if tr.get("hover"):
             kw["hovertext"] = tr["hover"]
         fig.add_trace(go.Scatter(**kw))
     fig.update_layout(title=spec["title"], template="plotly_white", width=760, height=480,
                       margin={"l": 60, "r": 20, "t": 60, "b": 50})
-    fig.update_xaxes(title=spec["x"]["title"], type="log" if spec["x"].get("log") else "linear")
-    fig.update_yaxes(title=spec["y"]["title"], type="log" if spec["y"].get("log") else "linear")
+    for axis, update in (("x", fig.update_xaxes), ("y", fig.update_yaxes)):
+        ax = spec[axis]
+        update(title=ax["title"], type="log" if ax.get("log") else "linear",
+               exponentformat=ax.get("exponentformat", "B"))
     return fig
 
 
@@ -357,7 +528,22 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True, help="where to write the HTML and PNG files")
     ap.add_argument("--png-prefix", default="", help="prefix of the PNG file names")
     ap.add_argument("--no-png", action="store_true")
+    ap.add_argument("--jamming", action="store_true",
+                    help="DATA is a jamming data folder (summary.json, points_<D>d.csv): draw "
+                         "the jamming figures")
     args = ap.parse_args(argv)
+    if args.jamming:
+        try:
+            specs = jamming_specs(load_jamming_data(args.data))
+        except (OSError, ValueError) as exc:
+            print(f"error: {args.data}: not a jamming data folder ({exc})", file=sys.stderr)
+            return 2
+        if not specs:
+            print(f"error: no jamming points in {args.data}", file=sys.stderr)
+            return 2
+        res = render(specs, Path(args.out), png=not args.no_png, png_prefix=args.png_prefix)
+        print(json.dumps(res, indent=1))
+        return 0
     specs = []
     for f in sorted(Path(args.data).glob("*.json")):
         try:

@@ -1,5 +1,5 @@
-"""``python -m foamlab.studies.reproduce.redraw DATA_DIR --out OUT_DIR [--png-prefix P]``:
-redraw the figures of ``foamlab reproduce`` from their data files alone
+"""``python -m foamlab.studies.reproduce.redraw [--jamming] DATA_DIR --out OUT_DIR
+[--png-prefix P]``: redraw the figures of ``foamlab reproduce`` from their data files alone
 (:func:`foamlab.studies.reproduce.figures.main`)."""
 
 import sys

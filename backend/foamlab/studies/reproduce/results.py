@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from .claims import build_claims
-from .figures import collect_runs, figure_specs, render
+from .figures import collect_runs, figure_specs, jamming_specs, render
 
 SCHEMA = 1
 
@@ -215,7 +215,7 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
     div_an = analyses.get("all_phi") or analyses.get("main") or {}
     fig_an["across"] = {**(fig_an.get("across") or {}), "tau_c_divergence":
                         (div_an.get("across") or {}).get("tau_c_divergence")}
-    specs = figure_specs(runs, fig_an)
+    specs = figure_specs(runs, fig_an) + jamming_specs(jam, out / "jamming")
     figs = render(specs, out / "figures", png=png, png_prefix="reproduce-")
     if figs.get("png_note"):
         say(figs["png_note"])

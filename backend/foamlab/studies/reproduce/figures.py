@@ -15,9 +15,9 @@ or from a jamming data folder (``summary.json`` and ``points_<D>d.csv``, as
 
     python -m foamlab.studies.reproduce.redraw --jamming DATA_DIR --out OUT_DIR
 
-A spec is ``{"name", "title", "caption", "x": {"title", "log", "exponentformat"}, "y": {...},
-"traces": [{"name", "x", "y", "mode", "dash", "color", "symbol", "size", "group", "legend",
-"hover"}]}``.
+A spec is ``{"name", "title", "caption", "x": {"title", "log", "exponentformat", "dtick"},
+"y": {...}, "traces": [{"name", "x", "y", "mode", "dash", "color", "symbol", "size", "group",
+"legend", "hover"}]}``.
 """
 
 from __future__ import annotations
@@ -407,7 +407,8 @@ def _jamming_figure(name, title, caption, dims: dict, quantity: str, ylabel: str
                 lit_shown = True
     return {"name": name, "title": title, "caption": caption,
             "x": {"title": "Δφ = φ − φ_J (φ_J of each seed, from p)", "log": True},
-            "y": {"title": ylabel, "log": True, "exponentformat": "power"}, "traces": traces}
+            "y": {"title": ylabel, "log": True, "exponentformat": "power", "dtick": "D2"},
+            "traces": traces}
 
 
 def jamming_specs(jamming: dict | None, folder=None) -> list[dict]:
@@ -463,7 +464,8 @@ def to_figure(spec: dict):
     for axis, update in (("x", fig.update_xaxes), ("y", fig.update_yaxes)):
         ax = spec[axis]
         update(title=ax["title"], type="log" if ax.get("log") else "linear",
-               exponentformat=ax.get("exponentformat", "B"))
+               exponentformat=ax.get("exponentformat", "B"),
+               **({"dtick": ax["dtick"]} if ax.get("dtick") else {}))
     return fig
 
 

@@ -40,6 +40,15 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def threads() -> int | None:
+    """The thread count of the engine's kernels in this thread now (scene
+    ``resources.threads`` while a run is going on), None when numba is not loaded."""
+    import sys
+
+    numba = sys.modules.get("numba")
+    return int(numba.get_num_threads()) if numba is not None else None
+
+
 def provenance() -> dict:
     return {
         "foamlab": _version("foamlab"),
@@ -48,6 +57,7 @@ def provenance() -> dict:
         "numpy": _version("numpy"),
         "numba": _version("numba"),
         "scipy": _version("scipy"),
+        "threads": threads(),
         "machine": {"platform": platform.platform(), "cpu": cpu_model(),
                     "cores": os.cpu_count(), "hostname": platform.node()},
     }

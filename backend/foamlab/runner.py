@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .engine.observables import SERIES_COLUMNS
+from .engine.parallel import use_threads
 from .engine.simulation import Frame, Simulation
 from .provenance import provenance
 from .scene import Scene, load_scene
@@ -48,14 +49,15 @@ def stream(scene, *, should_stop: Callable[[], bool] | None = None,
     The final "done" frame carries the summary, with provenance.
     """
     sc = load_scene(scene)
-    sim = Simulation(sc, resume=resume)
-    t0 = time.time()
-    for fr in sim.frames(should_stop=should_stop, checkpoint_every=checkpoint_every,
-                         chunk_seconds=chunk_seconds):
-        if fr.kind == "done":
-            fr.data.update({"scene_name": sc.name, "seed": sc.seed, "started_unix": t0,
-                            "provenance": provenance()})
-        yield fr
+    with use_threads(sc.resources.threads):  # the speed only: results do not depend on it
+        sim = Simulation(sc, resume=resume)
+        t0 = time.time()
+        for fr in sim.frames(should_stop=should_stop, checkpoint_every=checkpoint_every,
+                             chunk_seconds=chunk_seconds):
+            if fr.kind == "done":
+                fr.data.update({"scene_name": sc.name, "seed": sc.seed, "started_unix": t0,
+                                "provenance": provenance()})
+            yield fr
 
 
 def run(scene, *, progress: Callable[[dict], None] | None = None, **kwargs) -> Result:

@@ -61,6 +61,7 @@ def base_scene() -> dict:
         "output": {"series_dt_star": 0.01, "series_dt": 0.5, "snapshots": 3,
                    "radius_pdf": {"bins": 10}},
         "limits": {"wall_s": 20.0},
+        "resources": {"threads": 1},
     }
 
 

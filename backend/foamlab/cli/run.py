@@ -14,6 +14,9 @@ def cmd_run(args) -> int:
     scene, out = scene_and_out(args)
     if scene is None:
         return 2
+    scene, refused = with_threads(scene, args.threads)
+    if refused:
+        return _fail(refused, 2)
     refused = claim_out(out, args.force)
     if refused:
         return _fail(refused)
@@ -42,6 +45,23 @@ def cmd_run(args) -> int:
     return 0 if summary.get("ok", False) else 1
 
 
+def with_threads(scene, threads: int | None):
+    """``(scene, None)`` with ``resources.threads`` set from ``--threads`` (if given), or
+    ``(scene, message)`` when the count is not possible here (exit 2)."""
+    from ..engine.parallel import max_threads
+
+    k = scene.resources.threads if threads is None else threads
+    field = "resources.threads" if threads is None else "--threads"
+    limit = max_threads()
+    if not 1 <= k <= limit:
+        return scene, (f"{field}: at most {limit} on this machine (its cores, or "
+                       f"NUMBA_NUM_THREADS), at least 1; got {k}")
+    if threads is not None:
+        scene = scene.model_copy(update={"resources": scene.resources.model_copy(
+            update={"threads": k})})
+    return scene, None
+
+
 def register(sub) -> None:
     r = sub.add_parser("run", help="run a scene and write its results to a folder")
     r.add_argument("scene", nargs="?", help="scene JSON file")
@@ -52,4 +72,7 @@ def register(sub) -> None:
                    help="run into a folder that is not empty: remove the files a run and its "
                         "report write there first (other files are kept)")
     r.add_argument("--quiet", action="store_true", help="no progress bar or final line")
+    r.add_argument("--threads", type=int, default=None, metavar="K",
+                   help="threads of the run's kernels (sets the scene's resources.threads; "
+                        "at most the cores; results do not depend on it)")
     r.set_defaults(func=cmd_run)

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 def volume_prefactor(dim: int) -> float:
@@ -39,18 +40,40 @@ def radius_of(volumes: np.ndarray, dim: int) -> np.ndarray:
 
 
 @njit(cache=True)
-def radii_from_volumes(vol, dim, out):
-    """In-place R_i = (max(V_i, 0)/c_D)^(1/D)."""
+def _radii_range(vol, dim, out, lo, hi):
     if dim == 2:
         c = 1.0 / math.pi
-        for i in range(vol.shape[0]):
+        for i in range(lo, hi):
             v = vol[i]
             out[i] = math.sqrt(v * c) if v > 0.0 else 0.0
     else:
         c = 3.0 / (4.0 * math.pi)
-        for i in range(vol.shape[0]):
+        for i in range(lo, hi):
             v = vol[i]
             out[i] = (v * c) ** (1.0 / 3.0) if v > 0.0 else 0.0
+
+
+@njit(cache=True)
+def _radii_from_volumes(vol, dim, out):
+    _radii_range(vol, dim, out, 0, vol.shape[0])
+
+
+_RADII_BLOCK = 1 << 15
+
+
+@njit(parallel=True, cache=True)
+def _radii_from_volumes_par(vol, dim, out):
+    n = vol.shape[0]
+    for b in prange((n + _RADII_BLOCK - 1) // _RADII_BLOCK):
+        _radii_range(vol, dim, out, b * _RADII_BLOCK, min(n, (b + 1) * _RADII_BLOCK))
+
+
+def radii_from_volumes(vol, dim, out):
+    """In-place R_i = (max(V_i, 0)/c_D)^(1/D) (threaded for large N: the same values)."""
+    if vol.shape[0] >= 8000 and numba.get_num_threads() > 1:
+        _radii_from_volumes_par(vol, dim, out)
+    else:
+        _radii_from_volumes(vol, dim, out)
 
 
 def box_volume(box: np.ndarray) -> float:

@@ -38,40 +38,78 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .dynamics import StageDynamics
 from .errors import IntegrationStopped as IntegrationStopped  # re-exported (the base)
 from .errors import StateOutOfRange, StepSizeFloor, UnstableStep
 from .geometry import radii_from_volumes, volume_prefactor
+from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_VALUES, threaded
 from .state import State
+
+# The fused per-coordinate loops. Each has a threaded twin (``_par``, numba prange over
+# blocks of BUBBLE_BLOCK values) used for long arrays when several threads are allowed; a
+# loop writes disjoint elements and reduces only by max, min or "all", so both give the same
+# bits (:mod:`foamlab.engine.parallel`).
 
 
 @njit(cache=True)
-def axpy(a, x, y):
-    """y += a * x in place (any shape, C-contiguous)."""
-    xf = x.reshape(-1)
-    yf = y.reshape(-1)
-    for k in range(xf.shape[0]):
+def _axpy_range(a, xf, yf, lo, hi):
+    for k in range(lo, hi):
         yf[k] += a * xf[k]
 
 
 @njit(cache=True)
-def ab2_predict(y, f, f_old, ha, hb, out):
-    """out = y + ha f + hb f_old (flattened; AB2 with ha = h(1 + r/2), hb = -h r/2)."""
-    yf, ff, fo, of = y.reshape(-1), f.reshape(-1), f_old.reshape(-1), out.reshape(-1)
-    for k in range(yf.shape[0]):
+def _axpy(a, x, y):
+    _axpy_range(a, x.reshape(-1), y.reshape(-1), 0, x.size)
+
+
+@njit(parallel=True, cache=True)
+def _axpy_par(a, x, y):
+    xf = x.reshape(-1)
+    yf = y.reshape(-1)
+    n = xf.shape[0]
+    for b in prange((n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK):
+        _axpy_range(a, xf, yf, b * BUBBLE_BLOCK, min(n, (b + 1) * BUBBLE_BLOCK))
+
+
+def axpy(a, x, y):
+    """y += a * x in place (any shape, C-contiguous)."""
+    (_axpy_par if threaded(x.size, MIN_VALUES) else _axpy)(a, x, y)
+
+
+@njit(cache=True)
+def _ab2_range(yf, ff, fo, ha, hb, of, lo, hi):
+    for k in range(lo, hi):
         of[k] = yf[k] + (ha * ff[k] + hb * fo[k])
 
 
 @njit(cache=True)
-def trapezoid_correct(y, f, fp, half_h, yp, out):
-    """out = y + h/2 (f + fp); returns max |yp - out| (inf if a value is not finite)."""
-    yf, ff, fpf, ypf, of = y.reshape(-1), f.reshape(-1), fp.reshape(-1), yp.reshape(-1), \
-        out.reshape(-1)
+def _ab2_predict(y, f, f_old, ha, hb, out):
+    _ab2_range(y.reshape(-1), f.reshape(-1), f_old.reshape(-1), ha, hb, out.reshape(-1), 0,
+               y.size)
+
+
+@njit(parallel=True, cache=True)
+def _ab2_predict_par(y, f, f_old, ha, hb, out):
+    yf, ff, fo, of = y.reshape(-1), f.reshape(-1), f_old.reshape(-1), out.reshape(-1)
+    n = yf.shape[0]
+    for b in prange((n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK):
+        _ab2_range(yf, ff, fo, ha, hb, of, b * BUBBLE_BLOCK, min(n, (b + 1) * BUBBLE_BLOCK))
+
+
+def ab2_predict(y, f, f_old, ha, hb, out):
+    """out = y + ha f + hb f_old (flattened; AB2 with ha = h(1 + r/2), hb = -h r/2)."""
+    (_ab2_predict_par if threaded(y.size, MIN_VALUES) else _ab2_predict)(y, f, f_old, ha, hb,
+                                                                         out)
+
+
+@njit(cache=True)
+def _trap_range(yf, ff, fpf, half_h, ypf, of, lo, hi):
+    """(max |yp - out|, all finite) over [lo, hi)."""
     err = 0.0
     finite = True
-    for k in range(yf.shape[0]):
+    for k in range(lo, hi):
         v = yf[k] + half_h * (ff[k] + fpf[k])
         of[k] = v
         e = abs(ypf[k] - v)
@@ -79,18 +117,49 @@ def trapezoid_correct(y, f, fp, half_h, yp, out):
             err = e
         elif not e <= err:  # NaN
             finite = False
-    return err if finite and err < math.inf else math.inf
+    return err, finite
 
 
 @njit(cache=True)
-def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
-    """Corrected volumes and radii; returns (min corrected volume, max |R_p - R_c|), the
-    error inf if a value is not finite."""
+def _trapezoid_correct(y, f, fp, half_h, yp, out):
+    err, finite = _trap_range(y.reshape(-1), f.reshape(-1), fp.reshape(-1), half_h,
+                              yp.reshape(-1), out.reshape(-1), 0, y.size)
+    return err if finite and err < math.inf else math.inf
+
+
+@njit(parallel=True, cache=True)
+def _trapezoid_correct_par(y, f, fp, half_h, yp, out):
+    yf, ff, fpf, ypf, of = y.reshape(-1), f.reshape(-1), fp.reshape(-1), yp.reshape(-1), \
+        out.reshape(-1)
+    n = yf.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    errs = np.zeros(nb)
+    fin = np.ones(nb, np.bool_)
+    for b in prange(nb):
+        errs[b], fin[b] = _trap_range(yf, ff, fpf, half_h, ypf, of, b * BUBBLE_BLOCK,
+                                      min(n, (b + 1) * BUBBLE_BLOCK))
+    err = 0.0
+    finite = True
+    for b in range(nb):
+        err = max(err, errs[b])
+        finite = finite and fin[b]
+    return err if finite and err < math.inf else math.inf
+
+
+def trapezoid_correct(y, f, fp, half_h, yp, out):
+    """out = y + h/2 (f + fp); returns max |yp - out| (inf if a value is not finite)."""
+    kern = _trapezoid_correct_par if threaded(y.size, MIN_VALUES) else _trapezoid_correct
+    return kern(y, f, fp, half_h, yp, out)
+
+
+@njit(cache=True)
+def _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim, lo, hi):
+    """(min corrected volume, max |R_p - R_c|, all finite) over [lo, hi)."""
     c = 1.0 / math.pi if dim == 2 else 3.0 / (4.0 * math.pi)
     vmin = math.inf
     err = 0.0
     finite = True
-    for i in range(vol.shape[0]):
+    for i in range(lo, hi):
         v = vol[i] + half_h * (f[i] + fp[i])
         v_out[i] = v
         if v < vmin:
@@ -105,9 +174,48 @@ def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
             err = e
         elif not e <= err:  # NaN
             finite = False
+    return vmin, err, finite
+
+
+@njit(cache=True)
+def _trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
+    vmin, err, finite = _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim, 0,
+                                     vol.shape[0])
     if not finite or not err < math.inf:
         err = math.inf
     return vmin, err
+
+
+@njit(parallel=True, cache=True)
+def _trapezoid_correct_volumes_par(vol, f, fp, half_h, rp, v_out, r_out, dim):
+    n = vol.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    vmins = np.zeros(nb)
+    errs = np.zeros(nb)
+    fin = np.ones(nb, np.bool_)
+    for b in prange(nb):
+        vmins[b], errs[b], fin[b] = _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim,
+                                                 b * BUBBLE_BLOCK,
+                                                 min(n, (b + 1) * BUBBLE_BLOCK))
+    vmin = math.inf
+    err = 0.0
+    finite = True
+    for b in range(nb):
+        if vmins[b] < vmin:
+            vmin = vmins[b]
+        err = max(err, errs[b])
+        finite = finite and fin[b]
+    if not finite or not err < math.inf:
+        err = math.inf
+    return vmin, err
+
+
+def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
+    """Corrected volumes and radii; returns (min corrected volume, max |R_p - R_c|), the
+    error inf if a value is not finite."""
+    kern = _trapezoid_correct_volumes_par if threaded(vol.shape[0], MIN_BUBBLES) else \
+        _trapezoid_correct_volumes
+    return kern(vol, f, fp, half_h, rp, v_out, r_out, dim)
 
 
 def _first_crossing(v0, v1, f0, f1, h, v_rm, quadratic: bool):
@@ -156,14 +264,33 @@ def _root_in_unit(a: float, b: float, c: float, g1: float) -> float:
 
 
 @njit(cache=True)
-def axpy_finite(a, x, y):
-    """Would ``y + a * x`` be finite everywhere? (reads only; any shape, C-contiguous)"""
-    xf = x.reshape(-1)
-    yf = y.reshape(-1)
-    for k in range(xf.shape[0]):
+def _finite_range(a, xf, yf, lo, hi):
+    for k in range(lo, hi):
         if not math.isfinite(yf[k] + a * xf[k]):
             return False
     return True
+
+
+@njit(cache=True)
+def _axpy_finite(a, x, y):
+    return _finite_range(a, x.reshape(-1), y.reshape(-1), 0, x.size)
+
+
+@njit(parallel=True, cache=True)
+def _axpy_finite_par(a, x, y):
+    xf = x.reshape(-1)
+    yf = y.reshape(-1)
+    n = xf.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    ok = np.ones(nb, np.bool_)
+    for b in prange(nb):
+        ok[b] = _finite_range(a, xf, yf, b * BUBBLE_BLOCK, min(n, (b + 1) * BUBBLE_BLOCK))
+    return ok.all()
+
+
+def axpy_finite(a, x, y):
+    """Would ``y + a * x`` be finite everywhere? (reads only; any shape, C-contiguous)"""
+    return bool((_axpy_finite_par if threaded(x.size, MIN_VALUES) else _axpy_finite)(a, x, y))
 
 
 class StepStats:

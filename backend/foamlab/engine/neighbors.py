@@ -23,10 +23,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .errors import DriftedState, NonFiniteState
 from .geometry import wrap_positions
+from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, threaded
 
 
 @njit(cache=True)
@@ -42,24 +43,31 @@ def _cell_index(frac, ncell):
 
 
 @njit(cache=True)
-def _build_cells(s, ncell):
-    """Counting sort of particles into cells. s: fractional coords [n, dim] in [0, 1).
-
-    Every cell index is clamped into its range (a coordinate outside [0, 1), or NaN, goes to
-    an edge cell), so no input can index out of bounds; :meth:`PairList.build` refuses
-    non-finite states before they get here."""
-    n, dim = s.shape
-    ncz = ncell[2] if dim == 3 else 1
-    ntot = ncell[0] * ncell[1] * ncz
-    cell_of = np.empty(n, np.int64)
-    for i in range(n):
+def _cell_of_range(s, ncell, cell_of, lo, hi):
+    """cell_of[i] for i in [lo, hi): the (clamped) cell of fractional coordinates s[i]."""
+    dim = s.shape[1]
+    for i in range(lo, hi):
         cx = _cell_index(s[i, 0], ncell[0])
         cy = _cell_index(s[i, 1], ncell[1])
         c = cx + ncell[0] * cy
         if dim == 3:
-            cz = _cell_index(s[i, 2], ncz)
+            cz = _cell_index(s[i, 2], ncell[2])
             c += ncell[0] * ncell[1] * cz
         cell_of[i] = c
+
+
+@njit(parallel=True, cache=True)
+def _cell_of_par(s, ncell, cell_of):
+    n = s.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    for b in prange(nb):
+        _cell_of_range(s, ncell, cell_of, b * BUBBLE_BLOCK, min(n, (b + 1) * BUBBLE_BLOCK))
+
+
+@njit(cache=True)
+def _counting_sort(cell_of, ntot):
+    """(start [ntot + 1], order [n]): the bubbles sorted by cell, by index within a cell."""
+    n = cell_of.shape[0]
     start = np.zeros(ntot + 1, np.int64)
     for i in range(n):
         start[cell_of[i] + 1] += 1
@@ -71,7 +79,179 @@ def _build_cells(s, ncell):
         c = cell_of[i]
         order[fill[c]] = i
         fill[c] += 1
+    return start, order
+
+
+@njit(cache=True)
+def _build_cells(s, ncell):
+    """Counting sort of particles into cells. s: fractional coords [n, dim] in [0, 1).
+
+    Every cell index is clamped into its range (a coordinate outside [0, 1), or NaN, goes to
+    an edge cell), so no input can index out of bounds; :meth:`PairList.build` refuses
+    non-finite states before they get here."""
+    n, dim = s.shape
+    ncz = ncell[2] if dim == 3 else 1
+    cell_of = np.empty(n, np.int64)
+    _cell_of_range(s, ncell, cell_of, 0, n)
+    start, order = _counting_sort(cell_of, ncell[0] * ncell[1] * ncz)
     return cell_of, start, order
+
+
+def build_cells(s, ncell):
+    """:func:`_build_cells`, the cell assignment on threads for large N (same result)."""
+    n, dim = s.shape
+    if not threaded(n, MIN_BUBBLES):
+        return _build_cells(s, ncell)
+    cell_of = np.empty(n, np.int64)
+    _cell_of_par(s, ncell, cell_of)
+    ncz = int(ncell[2]) if dim == 3 else 1
+    start, order = _counting_sort(cell_of, int(ncell[0] * ncell[1]) * ncz)
+    return cell_of, start, order
+
+
+@njit(cache=True)
+def _first_after(order, lo, hi, i):
+    """First position q in [lo, hi) with order[q] > i (order ascending there), or hi."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if order[mid] <= i:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True)
+def _cell_gaps(si, c, nc, length):
+    """Squared distances from fractional coordinate si (in cell c of nc) to the cells below
+    and above along an axis of the given length, each shrunk by 1e-9 of the length (a lower
+    bound despite round-off in the cell assignment)."""
+    lo = (si - c / nc) * length - 1e-9 * length
+    hi = ((c + 1) / nc - si) * length - 1e-9 * length
+    return (lo * lo if lo > 0.0 else 0.0), (hi * hi if hi > 0.0 else 0.0)
+
+
+@njit(cache=True)
+def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, order,
+                 pi, pj, m, count, lo_cap, hi_cap):
+    """Append the pairs (i, j > i) of bubble i to pi, pj, m from position ``count`` (kept
+    within [lo_cap, hi_cap): beyond, the count still grows so the caller can retry); returns
+    the new count.
+
+    Cells are visited in the order (z, y, x offsets, each -1, 0, 1) and the bubbles of a cell
+    in index order. Along an axis of 3 or more cells the periodic image of a candidate is that
+    of its cell (a wrap across the box edge), which is the minimum image ``-rint(s_j - s_i)``
+    for every pair within the cutoff (the cells are at least a cutoff wide); along an axis
+    scanned whole (fewer than 3 cells) it is ``-rint(s_j - s_i)``. A candidate whose x
+    separation alone reaches ``R_i + R_max + skin`` is dropped before the rest is read (a
+    bound: no listed pair is lost)."""
+    dim = x.shape[1]
+    ncx = ncell[0]
+    ncy = ncell[1]
+    ncz = ncell[2] if dim == 3 else 1
+    c = cell_of[i]
+    cx = c % ncx
+    cy = (c // ncx) % ncy
+    cz = c // (ncx * ncy)
+    lx = box[0]
+    ly = box[1]
+    lz = box[2] if dim == 3 else 1.0
+    xi0 = x[i, 0]
+    xi1 = x[i, 1]
+    xi2 = x[i, 2] if dim == 3 else 0.0
+    ri = rad[i]
+    cmax = ri + rmax + skin
+    cmax2 = cmax * cmax
+    wx = ncx >= 3
+    wy = ncy >= 3
+    wz = dim == 3 and ncz >= 3
+    nox = 3 if wx else 1
+    noy = 3 if wy else 1
+    noz = 3 if wz else 1
+    # squared gaps from x_i to the neighbour cells along each axis (orthogonal box): a cell
+    # whose nearest point is beyond R_i + R_max + skin holds no pair of i (shrunk by a
+    # relative 1e-9 of the box against round-off in the cell assignment)
+    skip_far = tilt == 0.0
+    gxl = gxh = gyl = gyh = gzl = gzh = 0.0
+    if skip_far:
+        if wx:
+            gxl, gxh = _cell_gaps(s[i, 0], cx, ncx, lx)
+        if wy:
+            gyl, gyh = _cell_gaps(s[i, 1], cy, ncy, ly)
+        if wz:
+            gzl, gzh = _cell_gaps(s[i, 2], cz, ncz, lz)
+    for iz in range(noz):
+        gz = gzl if iz == 0 else (0.0 if iz == 1 else gzh)
+        if not wz:
+            gz = 0.0
+        kzc = 0.0
+        nz = cz
+        if wz:
+            nz = cz + iz - 1
+            if nz < 0:
+                nz += ncz
+                kzc = -1.0
+            elif nz >= ncz:
+                nz -= ncz
+                kzc = 1.0
+        for iy in range(noy):
+            gy = gyl if iy == 0 else (0.0 if iy == 1 else gyh)
+            if not wy:
+                gy = 0.0
+            kyc = 0.0
+            ny = cy
+            if wy:
+                ny = cy + iy - 1
+                if ny < 0:
+                    ny += ncy
+                    kyc = -1.0
+                elif ny >= ncy:
+                    ny -= ncy
+                    kyc = 1.0
+            for ix in range(nox):
+                gx = gxl if ix == 0 else (0.0 if ix == 1 else gxh)
+                if not wx:
+                    gx = 0.0
+                kxc = 0.0
+                nx = cx
+                if wx:
+                    nx = cx + ix - 1
+                    if nx < 0:
+                        nx += ncx
+                        kxc = -1.0
+                    elif nx >= ncx:
+                        nx -= ncx
+                        kxc = 1.0
+                if skip_far and gz + gy + gx >= cmax2:
+                    continue  # the whole cell is beyond R_i + R_max + skin
+                nc = nx + ncx * (ny + ncy * nz)
+                q0 = _first_after(order, start[nc], start[nc + 1], i)
+                for q in range(q0, start[nc + 1]):
+                    j = order[q]
+                    ky = kyc if wy else -np.rint(s[j, 1] - s[i, 1])
+                    kx = kxc if wx else -np.rint(s[j, 0] - s[i, 0])
+                    dx = x[j, 0] - xi0 + kx * lx + ky * tilt * ly
+                    dy = x[j, 1] - xi1 + ky * ly
+                    d2 = dx * dx + dy * dy
+                    kz = 0.0
+                    if dim == 3:
+                        kz = kzc if wz else -np.rint(s[j, 2] - s[i, 2])
+                        dz = x[j, 2] - xi2 + kz * lz
+                        d2 += dz * dz
+                    cut = ri + rad[j] + skin
+                    # branch-free compaction: every candidate is written at the next free
+                    # place, which only advances when it is a pair (measured faster than a
+                    # branch on the distance, which the CPU cannot predict)
+                    w = lo_cap + count
+                    if w < hi_cap:
+                        pi[w] = i
+                        pj[w] = j
+                        m[w, 0] = np.int32(kx)
+                        m[w, 1] = np.int32(ky)
+                        if dim == 3:
+                            m[w, 2] = np.int32(kz)
+                    count += 1 if d2 < cut * cut else 0
+    return count
 
 
 @njit(cache=True)
@@ -81,66 +261,76 @@ def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, 
     If more than ``cap`` pairs are found, count is returned > cap and the caller retries.
     """
     n, dim = x.shape
-    ncz = ncell[2] if dim == 3 else 1
     pi = np.empty(cap, np.int32)
     pj = np.empty(cap, np.int32)
     m = np.empty((cap, dim), np.int32)
-    count = 0
-    # distinct neighbour offsets along each axis: {0} when the axis has one cell
-    offx = np.arange(-1, 2) if ncell[0] >= 3 else np.zeros(1, np.int64)
-    offy = np.arange(-1, 2) if ncell[1] >= 3 else np.zeros(1, np.int64)
-    offz = np.zeros(1, np.int64)
-    if dim == 3 and ncz >= 3:
-        offz = np.arange(-1, 2)
-    ly = box[1]
+    rmax = 0.0
     for i in range(n):
-        c = cell_of[i]
-        cx = c % ncell[0]
-        cy = (c // ncell[0]) % ncell[1]
-        cz = c // (ncell[0] * ncell[1])
-        for oz in offz:
-            nz = (cz + oz) % ncz
-            for oy in offy:
-                ny = (cy + oy) % ncell[1]
-                for ox in offx:
-                    nx = (cx + ox) % ncell[0]
-                    nc = nx + ncell[0] * (ny + ncell[1] * nz)
-                    for q in range(start[nc], start[nc + 1]):
-                        j = order[q]
-                        if j <= i:
-                            continue
-                        # minimum image in fractional coordinates
-                        kz = 0.0
-                        if dim == 3:
-                            kz = -np.rint(s[j, 2] - s[i, 2])
-                        ky = -np.rint(s[j, 1] - s[i, 1])
-                        kx = -np.rint(s[j, 0] - s[i, 0])
-                        dx = x[j, 0] - x[i, 0] + kx * box[0] + ky * tilt * ly
-                        dy = x[j, 1] - x[i, 1] + ky * ly
-                        d2 = dx * dx + dy * dy
-                        if dim == 3:
-                            dz = x[j, 2] - x[i, 2] + kz * box[2]
-                            d2 += dz * dz
-                        cut = rad[i] + rad[j] + skin
-                        if d2 < cut * cut:
-                            if count < cap:
-                                pi[count] = i
-                                pj[count] = j
-                                m[count, 0] = np.int32(kx)
-                                m[count, 1] = np.int32(ky)
-                                if dim == 3:
-                                    m[count, 2] = np.int32(kz)
-                            count += 1
+        if rad[i] > rmax:
+            rmax = rad[i]
+    count = 0
+    for i in range(n):
+        count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
+                             order, pi, pj, m, count, 0, cap)
     return count, pi, pj, m
 
 
-@njit(cache=True)
-def max_shift(x, x_ref, rad, rad_ref):
-    """max_i ( |x_i - x_ref_i| + max(R_i - R_ref_i, 0) ): displacement from the (affinely
-    mapped) build position plus radius growth."""
+BUILD_CHUNK = 4096  # bubbles per chunk of the threaded pair-list build
+
+
+@njit(parallel=True, cache=True)
+def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
+    """:func:`_pairs_from_cells` on threads: the bubbles in chunks of BUILD_CHUNK, each chunk's
+    pairs in its own region of the output, then joined in chunk order (the serial order).
+    Returns (count, pi, pj, m, need): ``need`` > 0 (the capacity to retry with) when a
+    chunk's region overflowed."""
     n, dim = x.shape
-    best = 0.0
+    nch = (n + BUILD_CHUNK - 1) // BUILD_CHUNK
+    per = cap // nch
+    bpi = np.empty(per * nch, np.int32)
+    bpj = np.empty(per * nch, np.int32)
+    bm = np.empty((per * nch, dim), np.int32)
+    counts = np.zeros(nch, np.int64)
+    rmax = 0.0
     for i in range(n):
+        if rad[i] > rmax:
+            rmax = rad[i]
+    for c in prange(nch):
+        cnt = 0
+        lo = c * per
+        for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
+            cnt = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
+                               order, bpi, bpj, bm, cnt, lo, lo + per)
+        counts[c] = cnt
+    worst = 0
+    total = 0
+    offs = np.zeros(nch + 1, np.int64)
+    for c in range(nch):
+        if counts[c] > worst:
+            worst = counts[c]
+        total += counts[c]
+        offs[c + 1] = total
+    if worst > per:
+        return total, bpi[:0], bpj[:0], bm[:0], worst * nch
+    pi = np.empty(total, np.int32)
+    pj = np.empty(total, np.int32)
+    m = np.empty((total, dim), np.int32)
+    for c in prange(nch):
+        lo = c * per
+        for k in range(counts[c]):
+            w = offs[c] + k
+            pi[w] = bpi[lo + k]
+            pj[w] = bpj[lo + k]
+            for a in range(dim):
+                m[w, a] = bm[lo + k, a]
+    return total, pi, pj, m, 0
+
+
+@njit(cache=True)
+def _max_shift_range(x, x_ref, rad, rad_ref, lo, hi):
+    dim = x.shape[1]
+    best = 0.0
+    for i in range(lo, hi):
         d2 = 0.0
         for k in range(dim):
             dk = x[i, k] - x_ref[i, k]
@@ -150,6 +340,57 @@ def max_shift(x, x_ref, rad, rad_ref):
         if v > best:
             best = v
     return best
+
+
+@njit(cache=True)
+def _max_shift(x, x_ref, rad, rad_ref):
+    return _max_shift_range(x, x_ref, rad, rad_ref, 0, x.shape[0])
+
+
+@njit(parallel=True, cache=True)
+def _max_shift_par(x, x_ref, rad, rad_ref):
+    n = x.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    part = np.zeros(nb)
+    for b in prange(nb):
+        part[b] = _max_shift_range(x, x_ref, rad, rad_ref, b * BUBBLE_BLOCK,
+                                   min(n, (b + 1) * BUBBLE_BLOCK))
+    best = 0.0
+    for b in range(nb):
+        if part[b] > best:
+            best = part[b]
+    return best
+
+
+def max_shift(x, x_ref, rad, rad_ref):
+    """max_i ( |x_i - x_ref_i| + max(R_i - R_ref_i, 0) ): displacement from the (affinely
+    mapped) build position plus radius growth (a maximum: the same on any thread count)."""
+    if threaded(x.shape[0], MIN_BUBBLES):
+        return _max_shift_par(x, x_ref, rad, rad_ref)
+    return _max_shift(x, x_ref, rad, rad_ref)
+
+
+@njit(cache=True)
+def _incidence(n, pi, pj):
+    """CSR of the pairs of each bubble in pair-list order: (start [n + 1], entries [2p]) with
+    entry ``2q`` (the bubble is pair q's i) or ``2q + 1`` (its j)."""
+    p = pi.shape[0]
+    start = np.zeros(n + 1, np.int64)
+    for q in range(p):
+        start[pi[q] + 1] += 1
+        start[pj[q] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    inc = np.empty(2 * p, np.int64)
+    for q in range(p):
+        a = pi[q]
+        inc[fill[a]] = 2 * q
+        fill[a] += 1
+        b = pj[q]
+        inc[fill[b]] = 2 * q + 1
+        fill[b] += 1
+    return start, inc
 
 
 def check_finite_state(x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> None:
@@ -199,6 +440,8 @@ class PairList:
         self.m = np.empty((0, 2), np.int8)
         self.cell_order = np.empty(0, np.int64)
         self._geom = None
+        self._inc = None  # (start, entries) of :meth:`incidence`, for this list
+        self._scratch = None
         self.wrapped_any = False  # did the last build move a bubble to another image?
         self._cap = 0
         self._x_ref = None
@@ -217,9 +460,25 @@ class PairList:
         if self._geom is None or self._geom[1].shape[0] != p or self._geom[0].shape[1] != dim:
             self._geom = (np.empty((p, dim)), np.empty(p), np.empty(p))
         r, d, s = self._geom
-        pair_geometry(x, rad, self.pi, self.pj, self.m, np.asarray(box, dtype=np.float64),
-                      float(tilt), r, d, s)
+        kern = _pair_geometry_par if threaded(p, MIN_PAIRS) else pair_geometry
+        kern(x, rad, self.pi, self.pj, self.m, np.asarray(box, dtype=np.float64), float(tilt),
+             r, d, s)
         return r, d, s
+
+    def incidence(self, n: int):
+        """(start [n + 1], entries [2p]): the pairs of each bubble in pair-list order (entry
+        ``2q``: the bubble is pair q's i; ``2q + 1``: its j), for the threaded gathers
+        (:mod:`foamlab.engine.parallel`); built once per list."""
+        if self._inc is None or self._inc[0].shape[0] != n + 1:
+            self._inc = _incidence(n, self.pi, self.pj)
+        return self._inc
+
+    def scratch(self) -> np.ndarray:
+        """A reusable float buffer of one value per listed pair (the gathers' pair terms)."""
+        p = self.n_pairs
+        if self._scratch is None or self._scratch.shape[0] != p:
+            self._scratch = np.empty(p)
+        return self._scratch
 
     def build(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
               wrap: bool = False) -> None:
@@ -255,18 +514,29 @@ class PairList:
         if dim == 3:
             s[:, 2] = xw[:, 2] / box[2]
         np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
-        cell_of, start, order = _build_cells(s, ncell)
+        cell_of, start, order = build_cells(s, ncell)
         self.cell_order = order  # particles in cell order: a space-filling-ish sort
         cap = max(self._cap, 8 * n, 16)
-        while True:
-            count, pi, pj, m = _pairs_from_cells(
-                xw, s, rad, box, float(tilt), ncell, self.skin, cell_of, start, order, cap
-            )
-            if count <= cap:
-                break
-            cap = int(count * 1.25) + 16  # overflow: grow and rebuild (never truncate)
-        self._cap = cap
-        self.pi, self.pj, m = pi[:count].copy(), pj[:count].copy(), m[:count]
+        if threaded(n, MIN_BUBBLES):
+            while True:
+                count, pi, pj, m, need = _pairs_from_cells_par(
+                    xw, s, rad, box, float(tilt), ncell, self.skin, cell_of, start, order, cap)
+                if not need:
+                    break
+                cap = int(need * 1.25) + 16  # a chunk overflowed: grow and rebuild
+            self._cap = cap
+            self.pi, self.pj = pi, pj
+        else:
+            while True:
+                count, pi, pj, m = _pairs_from_cells(
+                    xw, s, rad, box, float(tilt), ncell, self.skin, cell_of, start, order, cap
+                )
+                if count <= cap:
+                    break
+                cap = int(count * 1.25) + 16  # overflow: grow and rebuild (never truncate)
+            self._cap = cap
+            self.pi, self.pj, m = pi[:count].copy(), pj[:count].copy(), m[:count]
+        self._inc = None
         if not wrap:
             # images of the given (unwrapped) positions: x = xw + H k  =>  m += k_i - k_j
             k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int32)
@@ -324,6 +594,7 @@ class PairList:
         """Forget bubble k and renumber the rest (after a removal); stays valid."""
         if self._x_ref is None:
             return
+        self._inc = None
         keep = (self.pi != k) & (self.pj != k)
         pi, pj = self.pi[keep], self.pj[keep]
         self.pi = (pi - (pi > k)).astype(np.int32)
@@ -342,6 +613,7 @@ class PairList:
         }
 
     def load_state_dict(self, d: dict) -> None:
+        self._inc = None
         self.pi, self.pj, self.m = d["nl_pi"], d["nl_pj"], d["nl_m"]
         self._x_ref, self._rad_ref, self._box_ref = d["nl_x_ref"], d["nl_rad_ref"], d["nl_box_ref"]
         sc = d["nl_scalars"]
@@ -372,6 +644,38 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
     else:
         lz = box[2]
         for q in range(pi.shape[0]):
+            i = pi[q]
+            j = pj[q]
+            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+            r[q, 0] = rx
+            r[q, 1] = ry
+            r[q, 2] = rz
+            d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
+            s[q] = rad[i] + rad[j]
+
+
+@njit(parallel=True, cache=True)
+def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
+    """:func:`pair_geometry` on threads (one pair per iteration: the same values)."""
+    dim = x.shape[1]
+    lx = box[0]
+    ly = box[1]
+    sh = tilt * ly
+    if dim == 2:
+        for q in prange(pi.shape[0]):
+            i = pi[q]
+            j = pj[q]
+            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+            r[q, 0] = rx
+            r[q, 1] = ry
+            d[q] = math.sqrt(rx * rx + ry * ry)
+            s[q] = rad[i] + rad[j]
+    else:
+        lz = box[2]
+        for q in prange(pi.shape[0]):
             i = pi[q]
             j = pj[q]
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh

@@ -12,24 +12,22 @@ Lees–Edwards strain of a jammed packing).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .geometry import volume_of
 from .laws import contact_area, harmonic_overlap
+from .parallel import MIN_PAIRS, PAIR_BLOCK, threaded
 
 
 @njit(cache=True)
-def contact_statistics(r, d, s, pi, pj, rad, f0):
-    """From the pair geometry: (mask [p] of pairs in contact, area [p], energy,
-    virial trace sum f d, virial xy -sum f r_x r_y / d)."""
+def _contact_block(r, d, s, pi, pj, rad, f0, mask, area, lo, hi):
+    """Contacts of pairs [lo, hi): fills mask and area there; returns (energy, sum f d,
+    -sum f r_x r_y / d) of the block, each a running sum in pair order."""
     dim = r.shape[1]
-    p = pi.shape[0]
-    mask = np.zeros(p, np.bool_)
-    area = np.zeros(p)
     energy = 0.0
     vtr = 0.0
     vxy = 0.0
-    for q in range(p):
+    for q in range(lo, hi):
         if d[q] >= s[q]:
             continue
         f, u = harmonic_overlap(d[q], s[q], f0)
@@ -39,6 +37,50 @@ def contact_statistics(r, d, s, pi, pj, rad, f0):
         vtr += f * d[q]
         if d[q] > 0.0:
             vxy -= f * r[q, 0] * r[q, 1] / d[q]
+    return energy, vtr, vxy
+
+
+@njit(cache=True)
+def contact_statistics(r, d, s, pi, pj, rad, f0):
+    """From the pair geometry: (mask [p] of pairs in contact, area [p], energy,
+    virial trace sum f d, virial xy -sum f r_x r_y / d); the sums in blocks of PAIR_BLOCK
+    pairs, block sums in order (:mod:`foamlab.engine.parallel`)."""
+    p = pi.shape[0]
+    mask = np.zeros(p, np.bool_)
+    area = np.zeros(p)
+    energy = 0.0
+    vtr = 0.0
+    vxy = 0.0
+    for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
+        e, t, x = _contact_block(r, d, s, pi, pj, rad, f0, mask, area, b * PAIR_BLOCK,
+                                 min(p, (b + 1) * PAIR_BLOCK))
+        energy += e
+        vtr += t
+        vxy += x
+    return mask, area, energy, vtr, vxy
+
+
+@njit(parallel=True, cache=True)
+def _contact_statistics_par(r, d, s, pi, pj, rad, f0):
+    """:func:`contact_statistics` on threads (the same blocks: the same result)."""
+    p = pi.shape[0]
+    nb = (p + PAIR_BLOCK - 1) // PAIR_BLOCK
+    mask = np.zeros(p, np.bool_)
+    area = np.zeros(p)
+    part = np.zeros((nb, 3))
+    for b in prange(nb):
+        e, t, x = _contact_block(r, d, s, pi, pj, rad, f0, mask, area, b * PAIR_BLOCK,
+                                 min(p, (b + 1) * PAIR_BLOCK))
+        part[b, 0] = e
+        part[b, 1] = t
+        part[b, 2] = x
+    energy = 0.0
+    vtr = 0.0
+    vxy = 0.0
+    for b in range(nb):
+        energy += part[b, 0]
+        vtr += part[b, 1]
+        vxy += part[b, 2]
     return mask, area, energy, vtr, vxy
 
 
@@ -106,8 +148,9 @@ def observe(state, pairs, consts, t_star: float) -> dict:
     if n >= 2:
         pairs.ensure(state.x, state.rad, state.box, state.tilt)
         r, d, s = pairs.geometry(state.x, state.rad, state.box, state.tilt)
-        mask, area, energy, vtr, vxy = contact_statistics(r, d, s, pairs.pi, pairs.pj,
-                                                          state.rad, consts.f0)
+        kern = _contact_statistics_par if threaded(pairs.n_pairs, MIN_PAIRS) else \
+            contact_statistics
+        mask, area, energy, vtr, vxy = kern(r, d, s, pairs.pi, pairs.pj, state.rad, consts.f0)
         ci, cj = pairs.pi[mask], pairs.pj[mask]
         _, z, rf = rattler_analysis(n, ci, cj, dim)
         mean_a = float(area[mask].mean()) if mask.any() else 0.0

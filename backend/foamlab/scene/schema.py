@@ -410,6 +410,15 @@ class Limits(Strict):
         "which it can be resumed")
 
 
+class Resources(Strict):
+    """What a run may use of the machine; never changes a result (docs/model.md §5)."""
+
+    threads: Int = Field(
+        1, ge=1, le=1024, description="number of threads of the run's kernels (1 to 1024, at "
+        "most the machine's cores where it runs; the results are bit-identical for every "
+        "thread count, so this sets only the speed)")
+
+
 class Scene(Strict):
     """A simulation scene (docs/model.md §5). Validate with :func:`load_scene`."""
 
@@ -436,6 +445,8 @@ class Scene(Strict):
     probes: Probes = Field(Probes(), description="measurements during the run")
     output: Output = Field(Output(), description="output cadence")
     limits: Limits = Field(Limits(), description="bounds on the run's work (wall time)")
+    resources: Resources = Field(Resources(), description="what the run may use of the "
+                                 "machine (threads); results do not depend on it")
 
     @field_validator("n")
     @classmethod

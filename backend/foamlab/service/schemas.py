@@ -119,6 +119,11 @@ class Health(BaseModel):
     executor_info: dict[str, Any] = Field(default_factory=dict, description=(
         "the executor's own state: for 'dask' the scheduler address, whether it is connected "
         "and its workers (address, name, nthreads, running)"))
+    threads_total: int | None = Field(None, description="the thread budget: the most threads "
+                                      "the lab's running jobs use together (the cores), and "
+                                      "the most one job may ask for (resources.threads); null "
+                                      "when the executor sets no bound")
+    threads_busy: int | None = Field(None, description="threads held by running jobs now")
     auth_required: bool
 
 

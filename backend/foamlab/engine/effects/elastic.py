@@ -8,9 +8,13 @@ Pair law (docs/model.md §1, Durian PRL 75, 4780 (1995), doi:10.1103/PhysRevLett
 
 from __future__ import annotations
 
-from numba import njit
+import math
+
+import numpy as np
+from numba import njit, prange
 
 from ..laws import harmonic_energy, harmonic_force, overlap
+from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, threaded
 from .base import Effect, Evaluation
 
 
@@ -25,34 +29,156 @@ def scaled_elastic_forces(r, d, s, pi, pj, f0, drag, out):
     velocity, and a coarsening run amplifies it into another history: 10% apart in z and N at
     t* = 20 for 300 bubbles, measured). Branch-free over the listed pairs (a pair out of contact
     contributes exactly 0, :func:`foamlab.engine.laws.overlap`). Coincident centres (d = 0) are
-    pushed apart along +x (a deterministic choice).
+    pushed apart along +x (a deterministic choice). The energy is summed in blocks of
+    PAIR_BLOCK pairs, the block sums in order (:mod:`foamlab.engine.parallel`; one block,
+    the running sum, below that size).
     """
     dim = out.shape[1]
     c = f0 / drag
     energy = 0.0
-    for q in range(pi.shape[0]):
-        i = pi[q]
-        j = pj[q]
-        dq = d[q]
-        sq = s[q]
-        xi = overlap(dq, sq)
-        energy += harmonic_energy(xi, sq, f0)
-        if dq > 1e-14 * sq:
-            g = harmonic_force(xi, c) / dq
-            # components written out: a loop over dim measured 1.5x slower in 2D
-            gx = g * r[q, 0]
-            gy = g * r[q, 1]
-            out[i, 0] -= gx
-            out[i, 1] -= gy
-            out[j, 0] += gx
-            out[j, 1] += gy
+    p = pi.shape[0]
+    for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
+        eb = 0.0
+        for q in range(b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK)):
+            i = pi[q]
+            j = pj[q]
+            dq = d[q]
+            sq = s[q]
+            xi = overlap(dq, sq)
+            eb += harmonic_energy(xi, sq, f0)
+            if dq > 1e-14 * sq:
+                g = harmonic_force(xi, c) / dq
+                # components written out: a loop over dim measured 1.5x slower in 2D
+                gx = g * r[q, 0]
+                gy = g * r[q, 1]
+                out[i, 0] -= gx
+                out[i, 1] -= gy
+                out[j, 0] += gx
+                out[j, 1] += gy
+                if dim == 3:
+                    gz = g * r[q, 2]
+                    out[i, 2] -= gz
+                    out[j, 2] += gz
+            else:
+                out[i, 0] -= harmonic_force(xi, c)
+                out[j, 0] += harmonic_force(xi, c)
+        energy += eb
+    return energy
+
+
+@njit(cache=True)
+def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
+    """:func:`scaled_elastic_forces` with the pair geometry computed on the fly (nothing
+    stored): for a stage whose only pair effect is the elastic one. Every value is computed by
+    the same expressions as :func:`foamlab.engine.neighbors.pair_geometry` and
+    :func:`scaled_elastic_forces` (branch-free like it: a branch on contact measured slower),
+    so the same bits, in one pass without the geometry's stores and loads."""
+    dim = out.shape[1]
+    c = f0 / drag
+    lx = box[0]
+    ly = box[1]
+    lz = box[2] if dim == 3 else 1.0
+    sh = tilt * ly
+    energy = 0.0
+    p = pi.shape[0]
+    for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
+        eb = 0.0
+        for q in range(b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK)):
+            i = pi[q]
+            j = pj[q]
+            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
             if dim == 3:
-                gz = g * r[q, 2]
-                out[i, 2] -= gz
-                out[j, 2] += gz
-        else:
-            out[i, 0] -= harmonic_force(xi, c)
-            out[j, 0] += harmonic_force(xi, c)
+                rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+                dq = math.sqrt(rx * rx + ry * ry + rz * rz)
+            else:
+                rz = 0.0
+                dq = math.sqrt(rx * rx + ry * ry)
+            sq = rad[i] + rad[j]
+            xi = overlap(dq, sq)
+            eb += harmonic_energy(xi, sq, f0)
+            if dq > 1e-14 * sq:
+                g = harmonic_force(xi, c) / dq
+                gx = g * rx
+                gy = g * ry
+                out[i, 0] -= gx
+                out[i, 1] -= gy
+                out[j, 0] += gx
+                out[j, 1] += gy
+                if dim == 3:
+                    gz = g * rz
+                    out[i, 2] -= gz
+                    out[j, 2] += gz
+            else:
+                out[i, 0] -= harmonic_force(xi, c)
+                out[j, 0] += harmonic_force(xi, c)
+        energy += eb
+    return energy
+
+
+@njit(parallel=True, cache=True)
+def _elastic_pair_terms(d, s, f0, c, g, eblk):
+    """Threaded pair pass: g[q] = F0/drag (1 - d/s) / d (NaN for coincident centres), the
+    energy of each block of PAIR_BLOCK pairs in eblk."""
+    p = d.shape[0]
+    for b in prange(eblk.shape[0]):
+        eb = 0.0
+        for q in range(b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK)):
+            dq = d[q]
+            sq = s[q]
+            xi = overlap(dq, sq)
+            eb += harmonic_energy(xi, sq, f0)
+            if dq > 1e-14 * sq:
+                g[q] = harmonic_force(xi, c) / dq
+            else:
+                g[q] = np.nan
+        eblk[b] = eb
+
+
+@njit(parallel=True, cache=True)
+def _elastic_gather(r, d, s, g, start, inc, c, out):
+    """Threaded per-bubble pass: add each pair's force to its two bubbles in pair-list order
+    (the order of :func:`scaled_elastic_forces`' scatter, so the same bits)."""
+    n, dim = out.shape
+    for i in prange(n):
+        for k in range(start[i], start[i + 1]):
+            e = inc[k]
+            q = e >> 1
+            gq = g[q]
+            if gq == gq:
+                gx = gq * r[q, 0]
+                gy = gq * r[q, 1]
+                if e & 1 == 0:
+                    out[i, 0] -= gx
+                    out[i, 1] -= gy
+                    if dim == 3:
+                        out[i, 2] -= gq * r[q, 2]
+                else:
+                    out[i, 0] += gx
+                    out[i, 1] += gy
+                    if dim == 3:
+                        out[i, 2] += gq * r[q, 2]
+            else:
+                f = harmonic_force(overlap(d[q], s[q]), c)
+                if e & 1 == 0:
+                    out[i, 0] -= f
+                else:
+                    out[i, 0] += f
+
+
+def elastic_forces_auto(r, d, s, pairs, f0, drag, out):
+    """:func:`scaled_elastic_forces`, threaded for large pair lists (the same result)."""
+    p = pairs.n_pairs
+    if not threaded(p, MIN_PAIRS):
+        return scaled_elastic_forces(r, d, s, pairs.pi, pairs.pj, f0, drag, out)
+    g = pairs.scratch()
+    eblk = np.empty(n_blocks(p, PAIR_BLOCK))
+    _elastic_pair_terms(d, s, f0, f0 / drag, g, eblk)
+    start, inc = pairs.incidence(out.shape[0])
+    _elastic_gather(r, d, s, g, start, inc, f0 / drag, out)
+    energy = 0.0
+    for e in eblk:
+        energy += float(e)
     return energy
 
 
@@ -73,5 +199,11 @@ class Elastic(Effect):
     needs_pairs = True
 
     def add_forces(self, ev: Evaluation, out, drag) -> None:
+        if getattr(ev, "sole_pair_effect", False) and ev._geom is None and \
+                not threaded(ev.pairs.n_pairs, MIN_PAIRS):
+            ev.energy = fused_elastic_forces(ev.x, ev.rad, ev.pi, ev.pj, ev.m,
+                                             np.asarray(ev.box, dtype=np.float64),
+                                             float(ev.tilt), self.consts.f0, drag, out)
+            return
         r, d, s = ev.geometry()
-        ev.energy = scaled_elastic_forces(r, d, s, ev.pi, ev.pj, self.consts.f0, drag, out)
+        ev.energy = elastic_forces_auto(r, d, s, ev.pairs, self.consts.f0, drag, out)

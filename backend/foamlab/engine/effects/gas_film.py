@@ -9,9 +9,11 @@ Each pair's flux is added to one bubble and subtracted from the other, so sum V 
 
 from __future__ import annotations
 
-from numba import njit
+import numpy as np
+from numba import njit, prange
 
 from ..laws import contact_area
+from ..parallel import MIN_PAIRS, threaded
 from .base import Effect, Evaluation
 
 
@@ -33,6 +35,45 @@ def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
         dv[j] -= flux
 
 
+@njit(parallel=True, cache=True)
+def _film_pair_terms(d, s, pi, pj, rad, k_film, dim, flux):
+    """Threaded pair pass: each pair's film flux (into its i), NaN where
+    :func:`film_rates` skips the pair."""
+    for q in prange(pi.shape[0]):
+        ri = rad[pi[q]]
+        rj = rad[pj[q]]
+        if d[q] >= s[q] or ri <= 0.0 or rj <= 0.0:
+            flux[q] = np.nan
+        else:
+            flux[q] = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+
+
+@njit(parallel=True, cache=True)
+def _film_gather(flux, start, inc, dv):
+    """Threaded per-bubble pass: each bubble's fluxes in pair-list order (the bits of
+    :func:`film_rates`)."""
+    for i in prange(dv.shape[0]):
+        for k in range(start[i], start[i + 1]):
+            e = inc[k]
+            f = flux[e >> 1]
+            if f == f:
+                if e & 1 == 0:
+                    dv[i] += f
+                else:
+                    dv[i] -= f
+
+
+def film_rates_auto(d, s, pairs, rad, k_film, dim, dv):
+    """:func:`film_rates`, threaded for large pair lists (the same result)."""
+    if not threaded(pairs.n_pairs, MIN_PAIRS):
+        film_rates(d, s, pairs.pi, pairs.pj, rad, k_film, dim, dv)
+        return
+    flux = pairs.scratch()
+    _film_pair_terms(d, s, pairs.pi, pairs.pj, rad, k_film, dim, flux)
+    start, inc = pairs.incidence(dv.shape[0])
+    _film_gather(flux, start, inc, dv)
+
+
 class GasFilm(Effect):
     """Pairwise gas exchange through contact films (the paper's coarsening)."""
 
@@ -45,4 +86,4 @@ class GasFilm(Effect):
 
     def add_volume_rates(self, ev: Evaluation, dv) -> None:
         _, d, s = ev.geometry()
-        film_rates(d, s, ev.pi, ev.pj, ev.rad, self.consts.k_film, ev.x.shape[1], dv)
+        film_rates_auto(d, s, ev.pairs, ev.rad, self.consts.k_film, ev.x.shape[1], dv)

@@ -4,7 +4,9 @@
   Storage (503 for other write failures) with the reason and ``Retry-After``;
 - :class:`~..store.DamagedFile` (a stored row's file is missing or unreadable): 410 Gone with
   the file and the reason;
-- an ``OSError`` of no space (ENOSPC, EDQUOT) outside the store's writer: 507.
+- an ``OSError`` of no space (ENOSPC, EDQUOT) outside the store's writer: 507;
+- :class:`~..jobs.manager.TooManyThreads` (a scene asks for more threads than the lab has):
+  422 naming ``resources.threads`` and the limit.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import errno
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
+from ..jobs.manager import TooManyThreads
 from ..store import DamagedFile, StoreUnavailable
 
 
@@ -33,7 +36,12 @@ def _oserror(request: Request, exc: OSError) -> JSONResponse:
     raise exc
 
 
+def _too_many_threads(request: Request, exc: TooManyThreads) -> JSONResponse:
+    return JSONResponse({"detail": exc.errors()}, status_code=422)
+
+
 def add_failure_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(TooManyThreads, _too_many_threads)
     app.add_exception_handler(StoreUnavailable, _unavailable)
     app.add_exception_handler(DamagedFile, _damaged)
     app.add_exception_handler(OSError, _oserror)

@@ -11,7 +11,9 @@ added without touching the routes or the store::
         def submit(self, task) -> bool: ...  # False: no free worker now (try later)
         def cancel(self, job_id): ...        # stop within cancel_grace seconds
         def idle(self) -> int: ...           # ready workers without a task
-        def info(self) -> dict: ...          # executor, workers, ready, busy, pids (health)
+        def free_threads(self) -> int: ...   # thread slots not held by running tasks
+        def info(self) -> dict: ...          # executor, workers, ready, busy, pids,
+                                             # threads_total, threads_busy (health)
         def shutdown(self): ...
 
 Messages are those of :func:`~foamlab.service.jobs.worker.run_task`, preceded by one
@@ -31,6 +33,12 @@ has threads), each warm (numba cache loaded once), each with a duplex pipe and o
 here that feeds it tasks and forwards its messages. Cancellation is cooperative (a ``cancel``
 message, polled by the engine every ~0.25 s); if a worker has not ended its task after
 ``cancel_grace`` seconds (e.g. inside a long G* solve), its process is killed and replaced.
+
+Threads: a task holds ``task.threads`` thread slots (its scene's ``resources.threads``) while
+it runs, and the executor never runs more threads than ``threads`` (default: the cores) in
+total: :meth:`LocalProcessExecutor.submit` refuses a task whose slots are not free (the
+manager keeps it queued, first in line, until enough are), and the worker processes are
+started with ``NUMBA_NUM_THREADS`` = ``threads`` so each can run any admissible task.
 """
 
 from __future__ import annotations
@@ -73,6 +81,7 @@ class _Slot:
         self.conn = None
         self.ready = False
         self.job_id: str | None = None
+        self.threads = 0  # thread slots held by the task it runs
         self.cancel_at: float | None = None
         self.tasks: queue.Queue[Task | None] = queue.Queue(maxsize=1)
         self.info: dict = {}
@@ -185,8 +194,12 @@ class LocalProcessExecutor:
 
     name = "local"
 
-    def __init__(self, workers: int, *, cancel_grace: float = 1.2, warm: bool = True):
+    def __init__(self, workers: int, *, cancel_grace: float = 1.2, warm: bool = True,
+                 threads: int | None = None):
         self.workers, self.cancel_grace, self.warm = workers, cancel_grace, warm
+        self.threads = int(threads or os.cpu_count() or 1)
+        # the workers (spawned: they read the environment at start) may use them all
+        os.environ["NUMBA_NUM_THREADS"] = str(self.threads)
         self.stopping = False
         self.slots = [_Slot(self, i) for i in range(workers)]
         self._lock = threading.Lock()
@@ -198,11 +211,21 @@ class LocalProcessExecutor:
         for s in self.slots:
             s.thread.start()
 
+    def _threads_busy(self) -> int:
+        return sum(s.threads for s in self.slots if s.job_id is not None)
+
+    def free_threads(self) -> int:
+        with self._lock:
+            return self.threads - self._threads_busy()
+
     def submit(self, task: Task) -> bool:
         with self._lock:
+            if self._threads_busy() + task.threads > self.threads:
+                return False
             for s in self.slots:
                 if s.ready and s.job_id is None:
                     s.job_id, s.cancel_at = task.job_id, None
+                    s.threads = task.threads
                     s.tasks.put(task)
                     return True
         return False
@@ -227,7 +250,8 @@ class LocalProcessExecutor:
                 "pids": [s.info.get("pid") for s in self.slots if s.ready],
                 "executor_info": {"workers": [{"slot": s.index, "pid": s.info.get("pid"),
                                                "ready": s.ready, "job": s.job_id}
-                                              for s in self.slots]}}
+                                              for s in self.slots]},
+                "threads_total": self.threads, "threads_busy": self._threads_busy()}
 
     def shutdown(self) -> None:
         self.stopping = True
@@ -250,7 +274,8 @@ def _dask(settings) -> Executor:
 
 EXECUTORS: dict[str, Callable[..., Executor]] = {
     "local": lambda settings: LocalProcessExecutor(
-        settings.workers, cancel_grace=settings.cancel_grace, warm=settings.warm_up),
+        settings.workers, cancel_grace=settings.cancel_grace, warm=settings.warm_up,
+        threads=getattr(settings, "threads", None)),
     "dask": _dask,
 }
 

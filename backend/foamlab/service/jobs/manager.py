@@ -42,7 +42,7 @@ from ..store.repo import (
 from .executor import Executor, make_executor
 from .kinds import KINDS, kind_of
 from .recorder import Recorder, RunState
-from .worker import Task
+from .worker import Task, scene_threads
 
 log = logging.getLogger("foamlab.service")
 
@@ -56,6 +56,18 @@ class QueueFull(Exception):
 
 class NotCancellable(Exception):
     pass
+
+
+class TooManyThreads(ValueError):
+    """A scene's ``resources.threads`` above the lab's thread budget (HTTP 422)."""
+
+    def __init__(self, budget: int, asked: int):
+        self.budget, self.asked = budget, asked
+        super().__init__(f"at most {budget} (the lab's thread budget: workers share "
+                         f"{budget} cores); got {asked}")
+
+    def errors(self) -> list[dict]:
+        return [{"field": "resources.threads", "msg": str(self)}]
 
 
 class NotDeletable(Exception):
@@ -186,11 +198,20 @@ class JobManager:
         return self.wakeups.waiter(job_id)
 
     # -- submit / cancel ----------------------------------------------------------------------
+    def thread_budget(self) -> int | None:
+        """The most threads one job may ask for (the executor's total), None if unbounded."""
+        total = self.executor.info().get("threads_total")
+        return int(total) if total is not None else None
+
     def submit(self, scene: Scene, *, kind: str = "run", params: dict | None = None) -> dict:
         """Queue a job of ``kind`` (a key of :data:`.kinds.KINDS`: a scene run, or an accuracy
-        study of the scene with ``params`` tols, dts, ref_tol, epsilons, prepare)."""
+        study of the scene with ``params`` tols, dts, ref_tol, epsilons, prepare). A scene
+        asking for more threads than the executor has raises :class:`TooManyThreads`."""
         if kind not in KINDS:
             raise ValueError(f"unknown job kind {kind!r}")
+        budget = self.thread_budget()
+        if budget is not None and scene.resources.threads > budget:
+            raise TooManyThreads(budget, scene.resources.threads)
         self.check_space()
         with self._lock:
             if (self.store.count("queued") - self.store.count_queued_points()
@@ -344,6 +365,11 @@ class JobManager:
                 if not rows:
                     return
                 job = rows[0]
+                # the oldest job first: it waits (and the ones behind it) until the thread
+                # slots it asks for are free, so a many-thread job is not starved
+                free = getattr(self.executor, "free_threads", None)
+                if free is not None and scene_threads(json.loads(job["scene"])) > free():
+                    return
                 if not self._start(job):
                     return
 
@@ -363,6 +389,7 @@ class JobManager:
                     checkpoint_every=self.settings.checkpoint_every, attempt=attempt,
                     kind=job["kind"],
                     params=json.loads(job["params"]) if job["params"] else None)
+        task.threads = scene_threads(task.scene)
         run = RunState(jid, kind_of(job), job["dim"], keys, attempt,
                        checkpoint_file=job["checkpoint_file"],
                        checkpoint_t=job.get("checkpoint_t") or 0.0)

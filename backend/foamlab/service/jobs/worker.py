@@ -6,7 +6,8 @@ database or the web process. Messages: ``("frame", kind, data)`` for engine fram
 arrays in snapshot data, ``bytes`` in checkpoint data), then exactly one
 ``("end", error_text_or_None)``.
 :func:`process_main` is the loop of a local worker process: it warms numba up once, then
-takes tasks from its pipe until told to stop; a ``"cancel"`` message on the pipe is picked up
+takes tasks from its pipe until told to stop (each on its ``threads``:
+:func:`limit_threads`); a ``"cancel"`` message on the pipe is picked up
 by the engine's ``should_stop`` poll (every ~0.25 s of work).
 """
 
@@ -33,9 +34,15 @@ class Task:
     attempt: int = 1
     kind: str = "run"  # a key of kinds.KINDS
     params: dict | None = None  # the kind's parameters (accuracy: tols, dts, ref_tol, ...)
-    # threads the job may use (numba, OpenBLAS, OpenMP); honoured by the Dask executor
-    # (:func:`limit_threads`); no job option sets it yet, so every job runs on one thread
+    # the scene's resources.threads: thread slots the task holds (numba, OpenBLAS, OpenMP),
+    # set on the worker by :func:`limit_threads`
     threads: int = 1
+
+
+def scene_threads(scene: dict) -> int:
+    """``resources.threads`` of a (validated) scene dict, 1 when absent."""
+    res = scene.get("resources") if isinstance(scene, dict) else None
+    return int(res.get("threads", 1)) if isinstance(res, dict) else 1
 
 
 THREAD_ENV = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
@@ -127,6 +134,7 @@ def process_main(conn, ppid: int, warm: bool) -> None:
             if msg == "stop" or msg is None:
                 return
             cancelled = False
+            limit_threads(getattr(msg, "threads", 1))
             run_task(msg, conn.send, should_stop)
     except (EOFError, BrokenPipeError, ConnectionResetError, KeyboardInterrupt):
         return

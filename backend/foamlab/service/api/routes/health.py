@@ -17,5 +17,6 @@ def health(manager: ManagerDep, settings: SettingsDep) -> Health:
     return Health(version=__version__, auth_required=settings.auth_required, store=h["store"],
                   worker_pids=[p for p in h.get("pids", []) if p is not None],
                   executor_info=h.get("executor_info", {}),
+                  threads_total=h.get("threads_total"), threads_busy=h.get("threads_busy"),
                   **{k: h[k] for k in ("status", "uptime_s", "queued", "running", "executor",
                                        "workers", "ready", "busy")})

@@ -1,0 +1,79 @@
+"""Deterministic threading of the engine's kernels (docs/engine.md, "Threads").
+
+Every kernel that numba runs on several threads (``prange``, ``NUMBA_NUM_THREADS``) gives
+results bit-identical to its serial twin, whatever the thread count:
+
+- per-bubble and per-pair loops write disjoint elements (naturally deterministic);
+- a per-bubble sum over pairs (forces, gas rates, free surfaces) is a *gather*: the pair pass
+  stores each pair's term, then every bubble adds the terms of its pairs in pair-list order
+  (:meth:`foamlab.engine.neighbors.PairList.incidence`), which is the order the serial
+  scatter loop adds them in, so the serial and the threaded kernels agree bit for bit;
+- a scalar sum (energy, virial, gas-bulk means) is cut into blocks of :data:`PAIR_BLOCK`
+  pairs (or :data:`BUBBLE_BLOCK` bubbles), a number that depends on the size only, summed
+  block by block and the block sums added in block order; the serial kernels sum the same
+  way, and with one block (every system below the block size) that is the plain running sum;
+- maxima, minima and "all finite" are exact whatever the order.
+
+So the choice of kernel (:func:`threaded`) may depend on the thread count and the size
+without changing a bit: small systems keep the serial kernels, which cost less there.
+"""
+
+from __future__ import annotations
+
+import numba
+
+PAIR_BLOCK = 1 << 15  # pairs per block of a scalar sum over pairs
+BUBBLE_BLOCK = 1 << 15  # bubbles per block of a scalar sum (or max) over bubbles
+
+# Sizes from which the threaded kernels are used when more than one thread is allowed
+# (measured crossovers on 2 cores, docs/benchmarks.md "Threads"): below, a kernel's threaded
+# start-up (~10-20 us per parallel region) costs more than it saves.
+MIN_PAIRS = 8000
+MIN_BUBBLES = 8000
+MIN_VALUES = 30000  # flat per-coordinate loops of the integrators
+
+
+def n_blocks(size: int, block: int) -> int:
+    """Number of blocks of a fixed-partition sum over ``size`` terms (at least 1)."""
+    return max(1, -(-int(size) // block))
+
+
+def threads() -> int:
+    """The thread count numba's parallel kernels use now (``numba.set_num_threads``)."""
+    return numba.get_num_threads()
+
+
+def threaded(size: int, minimum: int) -> bool:
+    """Use the threaded kernel for a loop of ``size`` items? (more than one thread allowed and
+    the loop long enough; the result is the same either way)."""
+    return size >= minimum and numba.get_num_threads() > 1
+
+
+def max_threads() -> int:
+    """The most threads a run may ask for in this process (``NUMBA_NUM_THREADS``, by default
+    the machine's cores)."""
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+class use_threads:  # noqa: N801 - used like a function: ``with use_threads(k): ...``
+    """Run the engine's kernels on ``k`` threads inside the block (numba's setting is per
+    calling thread), restoring the previous count after. ``k`` above :func:`max_threads`
+    raises ValueError naming the limit."""
+
+    def __init__(self, k: int):
+        k = int(k)
+        if not 1 <= k <= max_threads():
+            raise ValueError(f"resources.threads: at most {max_threads()} here (the cores, or "
+                             f"NUMBA_NUM_THREADS), at least 1; got {k}")
+        self.k = k
+        self.prev: int | None = None
+
+    def __enter__(self):
+        self.prev = numba.get_num_threads()
+        numba.set_num_threads(self.k)
+        return self
+
+    def __exit__(self, *exc):
+        if self.prev is not None:
+            numba.set_num_threads(self.prev)
+        return False

@@ -1,0 +1,142 @@
+"""The threaded kernels give the serial kernels' bits: pair list, pair geometry, forces and
+energy, film and bulk gas rates, contact statistics and the integrators' fused loops, on
+foams with more pairs than one reduction block (so the fixed-block sums are exercised), on
+however many threads numba has here."""
+
+import numba
+import numpy as np
+import pytest
+
+from foamlab.engine import integrators as it
+from foamlab.engine import neighbors as nb
+from foamlab.engine import observables as ob
+from foamlab.engine.effects import elastic as el
+from foamlab.engine.effects import gas_bulk as gb
+from foamlab.engine.effects import gas_film as gf
+from foamlab.engine.geometry import _radii_from_volumes, _radii_from_volumes_par
+from foamlab.engine.parallel import PAIR_BLOCK, n_blocks, use_threads
+
+
+def foam(dim, n, seed=4, tilt=0.0):
+    rng = np.random.default_rng(seed)
+    rad = rng.normal(1.0, 0.2, n).clip(0.3)
+    c = np.pi if dim == 2 else 4 * np.pi / 3
+    side = (c * (rad**dim).sum() / 0.9) ** (1 / dim)
+    box = np.full(dim, side)
+    x = rng.random((n, dim)) * side
+    pl = nb.PairList(0.3)
+    pl.build(x, rad, box, tilt, wrap=True)
+    return x, rad, box, pl
+
+
+def same(a, b):
+    return np.array_equal(np.asarray(a), np.asarray(b)) and \
+        np.asarray(a).tobytes() == np.asarray(b).tobytes()
+
+
+@pytest.fixture(scope="module", params=[(2, 18000, 0.0), (3, 8000, 0.0), (2, 18000, 0.2)],
+                ids=["2d", "3d", "2d-sheared"])
+def system(request):
+    dim, n, tilt = request.param
+    x, rad, box, pl = foam(dim, n, tilt=tilt)
+    assert n_blocks(pl.n_pairs, PAIR_BLOCK) >= 2
+    return dim, x, rad, box, tilt, pl
+
+
+def test_pair_list_build(system):
+    dim, x, rad, box, tilt, pl = system
+    xw = x.copy()
+    ser = nb.PairList(pl.skin)
+    with use_threads(1):
+        ser.build(xw.copy(), rad, box, tilt, wrap=True)
+    par = nb.PairList(pl.skin)
+    with use_threads(numba.config.NUMBA_NUM_THREADS):
+        par.build(xw.copy(), rad, box, tilt, wrap=True)
+    for a, b in ((ser.pi, par.pi), (ser.pj, par.pj), (ser.m, par.m)):
+        assert same(a, b)
+    # the list is the brute-force one
+    pairs, _ = nb.contact_pairs(x, rad, box, tilt) if dim == 2 and tilt == 0.0 else (None, None)
+    if pairs is not None:
+        d = nb.pair_vectors(x, ser.pi, ser.pj, ser.m, box, tilt)
+        touching = np.sqrt((d**2).sum(1)) < rad[ser.pi] + rad[ser.pj]
+        assert touching.sum() == len(pairs)
+
+
+def test_forces_rates_statistics(system):
+    dim, x, rad, box, tilt, pl = system
+    p = pl.n_pairs
+    r, d, s = (np.empty((p, dim)), np.empty(p), np.empty(p))
+    nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, tilt, r, d, s)
+    r2, d2, s2 = (np.empty((p, dim)), np.empty(p), np.empty(p))
+    nb._pair_geometry_par(x, rad, pl.pi, pl.pj, pl.m, box, tilt, r2, d2, s2)
+    assert same(r, r2) and same(d, d2) and same(s, s2)
+    # forces: scatter, gather and the fused single pass
+    f_ser = np.zeros_like(x)
+    e_ser = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.3, 2.0, f_ser)
+    f_fus = np.zeros_like(x)
+    e_fus = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, tilt, 1.3, 2.0, f_fus)
+    with use_threads(numba.config.NUMBA_NUM_THREADS):
+        f_par = np.zeros_like(x)
+        e_par = el.elastic_forces_auto(r, d, s, pl, 1.3, 2.0, f_par)
+        assert same(f_ser, f_par) and same(f_ser, f_fus)
+        assert e_ser == e_par == e_fus
+        # gas: film rates and free surfaces
+        dv1, dv2 = np.zeros(len(rad)), np.zeros(len(rad))
+        gf.film_rates(d, s, pl.pi, pl.pj, rad, 0.7, dim, dv1)
+        gf.film_rates_auto(d, s, pl, rad, 0.7, dim, dv2)
+        assert same(dv1, dv2) and np.abs(dv1).max() > 0
+        a1, a2 = np.empty(len(rad)), np.empty(len(rad))
+        gb.free_surface(d, pl.pi, pl.pj, rad, dim, a1)
+        gb.free_surface_auto(d, pl, rad, dim, a2)
+        assert same(a1, a2)
+        b1, b2 = dv1.copy(), dv1.copy()
+        gb.bulk_rates(rad, a1, 0.4, b1)
+        gb._bulk_rates_par(rad, a1, 0.4, b2)
+        assert same(b1, b2)
+        st1 = ob.contact_statistics(r, d, s, pl.pi, pl.pj, rad, 1.3)
+        st2 = ob._contact_statistics_par(r, d, s, pl.pi, pl.pj, rad, 1.3)
+        for u, v in zip(st1, st2, strict=True):
+            assert same(u, v)
+    # the block sums: one block is the plain running sum (the serial code before blocks)
+    one = el.scaled_elastic_forces(r[:1000], d[:1000], s[:1000], pl.pi[:1000], pl.pj[:1000],
+                                   1.3, 2.0, np.zeros_like(x))
+    run = 0.0
+    for q in range(1000):
+        xi = max(1.0 - d[q] / s[q], 0.0)
+        run += 0.5 * 1.3 * s[q] * xi * xi
+    assert one == run
+
+
+def test_integrator_loops_and_shift():
+    rng = np.random.default_rng(9)
+    n = 70_000
+    y, f, fo, yp = (rng.normal(size=(n, 3)) for _ in range(4))
+    vol, fv, fvp, rp = rng.random(n) + 0.1, rng.normal(size=n), rng.normal(size=n), \
+        rng.random(n)
+    o1, o2 = np.empty_like(y), np.empty_like(y)
+    it._ab2_predict(y, f, fo, 0.3, -0.1, o1)
+    it._ab2_predict_par(y, f, fo, 0.3, -0.1, o2)
+    assert same(o1, o2)
+    e1 = it._trapezoid_correct(y, f, fo, 0.05, yp, o1)
+    e2 = it._trapezoid_correct_par(y, f, fo, 0.05, yp, o2)
+    assert e1 == e2 and same(o1, o2)
+    v1, v2, r1, r2 = (np.empty(n) for _ in range(4))
+    for dim in (2, 3):
+        a = it._trapezoid_correct_volumes(vol, fv, fvp, 0.01, rp, v1, r1, dim)
+        b = it._trapezoid_correct_volumes_par(vol, fv, fvp, 0.01, rp, v2, r2, dim)
+        assert a == b and same(v1, v2) and same(r1, r2)
+        _radii_from_volumes(vol, dim, r1)
+        _radii_from_volumes_par(vol, dim, r2)
+        assert same(r1, r2)
+    z1, z2 = y.copy(), y.copy()
+    it._axpy(0.7, f, z1)
+    it._axpy_par(0.7, f, z2)
+    assert same(z1, z2)
+    assert it._axpy_finite(0.7, f, y) and it._axpy_finite_par(0.7, f, y)
+    f[n - 5, 1] = np.inf
+    assert not it._axpy_finite(0.7, f, y) and not it._axpy_finite_par(0.7, f, y)
+    yp[n - 7, 2] = np.nan  # a NaN anywhere: the error is inf in both
+    assert it._trapezoid_correct(y, f, fo, 0.05, yp, o1) == \
+        it._trapezoid_correct_par(y, f, fo, 0.05, yp, o2) == np.inf
+    rr = rng.random(n)
+    assert nb._max_shift(y, yp * 0, rr, rr * 0.9) == nb._max_shift_par(y, yp * 0, rr, rr * 0.9)

@@ -129,9 +129,10 @@ def test_worker_thread_helpers():
     assert scene_threads({"n": 3}) == 1
     prev = numba.get_num_threads()
     try:
-        assert limit_threads(1) == 1 and numba.get_num_threads() == 1
+        assert limit_threads(1)["numba"] == 1 and numba.get_num_threads() == 1
         top = numba.config.NUMBA_NUM_THREADS
-        assert limit_threads(10**6) == top  # within NUMBA_NUM_THREADS
+        assert limit_threads(10**6)["numba"] == top  # within NUMBA_NUM_THREADS
+        assert numba.get_num_threads() == top  # raised again after a one-thread job
     finally:
         numba.set_num_threads(prev)
 

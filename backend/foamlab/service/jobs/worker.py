@@ -66,8 +66,7 @@ def limit_threads(n: int) -> dict:
 
         limit = numba.config.NUMBA_NUM_THREADS
         out["numba"] = min(n, limit)
-        if out["numba"] != limit:
-            numba.set_num_threads(out["numba"])
+        numba.set_num_threads(out["numba"])  # also back up after a job that used fewer
     from foamlab.engine.rheology.blas import openblas_thread_controls
 
     for _, set_threads in openblas_thread_controls():

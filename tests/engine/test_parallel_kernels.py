@@ -70,16 +70,14 @@ def test_forces_rates_statistics(system):
     r2, d2, s2 = (np.empty((p, dim)), np.empty(p), np.empty(p))
     nb._pair_geometry_par(x, rad, pl.pi, pl.pj, pl.m, box, tilt, r2, d2, s2)
     assert same(r, r2) and same(d, d2) and same(s, s2)
-    # forces: scatter, gather and the fused single pass
+    # forces: scatter and gather
     f_ser = np.zeros_like(x)
     e_ser = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.3, 2.0, f_ser)
-    f_fus = np.zeros_like(x)
-    e_fus = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, tilt, 1.3, 2.0, f_fus)
     with use_threads(numba.config.NUMBA_NUM_THREADS):
         f_par = np.zeros_like(x)
         e_par = el.elastic_forces_auto(r, d, s, pl, 1.3, 2.0, f_par)
-        assert same(f_ser, f_par) and same(f_ser, f_fus)
-        assert e_ser == e_par == e_fus
+        assert same(f_ser, f_par)
+        assert e_ser == e_par
         # gas: film rates and free surfaces
         dv1, dv2 = np.zeros(len(rad)), np.zeros(len(rad))
         gf.film_rates(d, s, pl.pi, pl.pj, rad, 0.7, dim, dv1)

@@ -57,8 +57,6 @@ class StageDynamics:
         self.moves_positions = bool(self.force_effects or self.flow_effects)
         self.moves_volumes = bool(self.volume_effects)
         self.needs_pairs = any(e.needs_pairs for e in effects)
-        # one effect reads the pair list: it may compute the pair geometry on the fly
-        self.sole_pair_effect = sum(1 for e in effects if e.needs_pairs) == 1
         self.exchanges_gas = any(e.exchanges_gas for e in effects)
         self.n_evaluations = 0
         self.last = None  # the last Evaluation (energy of the last state seen)
@@ -121,7 +119,6 @@ class StageDynamics:
         if self.needs_pairs and check_pairs:
             pl.ensure(x, rad, box, tilt)
         ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m, pl)
-        ev.sole_pair_effect = self.sole_pair_effect
         if self.moves_positions:
             dx[:] = 0.0
             for e in self.force_effects:

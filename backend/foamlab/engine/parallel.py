@@ -20,6 +20,8 @@ without changing a bit: small systems keep the serial kernels, which cost less t
 
 from __future__ import annotations
 
+import threading
+
 import numba
 
 PAIR_BLOCK = 1 << 15  # pairs per block of a scalar sum over pairs
@@ -38,15 +40,26 @@ def n_blocks(size: int, block: int) -> int:
     return max(1, -(-int(size) // block))
 
 
+# The count set by the innermost :class:`use_threads` of the calling thread. The kernel choice
+# reads it instead of asking numba (``numba.get_num_threads`` costs microseconds, several times
+# per evaluation: a measurable share of a step at a few thousand bubbles); outside any
+# ``use_threads`` numba is asked. The choice only decides the speed, never the result.
+_local = threading.local()
+
+
 def threads() -> int:
     """The thread count numba's parallel kernels use now (``numba.set_num_threads``)."""
-    return numba.get_num_threads()
+    k = getattr(_local, "k", None)
+    return numba.get_num_threads() if k is None else k
 
 
 def threaded(size: int, minimum: int) -> bool:
     """Use the threaded kernel for a loop of ``size`` items? (more than one thread allowed and
     the loop long enough; the result is the same either way)."""
-    return size >= minimum and numba.get_num_threads() > 1
+    if size < minimum:
+        return False
+    k = getattr(_local, "k", None)
+    return (numba.get_num_threads() if k is None else k) > 1
 
 
 def max_threads() -> int:
@@ -67,13 +80,17 @@ class use_threads:  # noqa: N801 - used like a function: ``with use_threads(k): 
                              f"NUMBA_NUM_THREADS), at least 1; got {k}")
         self.k = k
         self.prev: int | None = None
+        self.prev_local: int | None = None
 
     def __enter__(self):
         self.prev = numba.get_num_threads()
+        self.prev_local = getattr(_local, "k", None)
         numba.set_num_threads(self.k)
+        _local.k = self.k
         return self
 
     def __exit__(self, *exc):
         if self.prev is not None:
             numba.set_num_threads(self.prev)
+            _local.k = self.prev_local
         return False

@@ -8,14 +8,44 @@ Pair law (docs/model.md §1, Durian PRL 75, 4780 (1995), doi:10.1103/PhysRevLett
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit, prange
 
 from ..laws import harmonic_energy, harmonic_force, overlap
 from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, threaded
 from .base import Effect, Evaluation
+
+
+@njit(cache=True)
+def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi):
+    """Pairs [lo, hi) of :func:`scaled_elastic_forces`: adds their scaled forces to out,
+    returns their energy (a running sum in pair order)."""
+    dim = out.shape[1]
+    energy = 0.0
+    for q in range(lo, hi):
+        i = pi[q]
+        j = pj[q]
+        dq = d[q]
+        sq = s[q]
+        xi = overlap(dq, sq)
+        energy += harmonic_energy(xi, sq, f0)
+        if dq > 1e-14 * sq:
+            g = harmonic_force(xi, c) / dq
+            # components written out: a loop over dim measured 1.5x slower in 2D
+            gx = g * r[q, 0]
+            gy = g * r[q, 1]
+            out[i, 0] -= gx
+            out[i, 1] -= gy
+            out[j, 0] += gx
+            out[j, 1] += gy
+            if dim == 3:
+                gz = g * r[q, 2]
+                out[i, 2] -= gz
+                out[j, 2] += gz
+        else:
+            out[i, 0] -= harmonic_force(xi, c)
+            out[j, 0] += harmonic_force(xi, c)
+    return energy
 
 
 @njit(cache=True)
@@ -30,89 +60,18 @@ def scaled_elastic_forces(r, d, s, pi, pj, f0, drag, out):
     t* = 20 for 300 bubbles, measured). Branch-free over the listed pairs (a pair out of contact
     contributes exactly 0, :func:`foamlab.engine.laws.overlap`). Coincident centres (d = 0) are
     pushed apart along +x (a deterministic choice). The energy is summed in blocks of
-    PAIR_BLOCK pairs, the block sums in order (:mod:`foamlab.engine.parallel`; one block,
-    the running sum, below that size).
+    PAIR_BLOCK pairs, the block sums in order (:mod:`foamlab.engine.parallel`). Up to one
+    block the loop is the plain running sum, called directly: a loop over blocks around it
+    measured 1.2-1.35x slower on a single block (N = 3000, 2D).
     """
-    dim = out.shape[1]
     c = f0 / drag
-    energy = 0.0
     p = pi.shape[0]
-    for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        eb = 0.0
-        for q in range(b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK)):
-            i = pi[q]
-            j = pj[q]
-            dq = d[q]
-            sq = s[q]
-            xi = overlap(dq, sq)
-            eb += harmonic_energy(xi, sq, f0)
-            if dq > 1e-14 * sq:
-                g = harmonic_force(xi, c) / dq
-                # components written out: a loop over dim measured 1.5x slower in 2D
-                gx = g * r[q, 0]
-                gy = g * r[q, 1]
-                out[i, 0] -= gx
-                out[i, 1] -= gy
-                out[j, 0] += gx
-                out[j, 1] += gy
-                if dim == 3:
-                    gz = g * r[q, 2]
-                    out[i, 2] -= gz
-                    out[j, 2] += gz
-            else:
-                out[i, 0] -= harmonic_force(xi, c)
-                out[j, 0] += harmonic_force(xi, c)
-        energy += eb
-    return energy
-
-
-@njit(cache=True)
-def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
-    """:func:`scaled_elastic_forces` with the pair geometry computed on the fly (nothing
-    stored): for a stage whose only pair effect is the elastic one. Every value is computed by
-    the same expressions as :func:`foamlab.engine.neighbors.pair_geometry` and
-    :func:`scaled_elastic_forces` (branch-free like it: a branch on contact measured slower),
-    so the same bits, in one pass without the geometry's stores and loads."""
-    dim = out.shape[1]
-    c = f0 / drag
-    lx = box[0]
-    ly = box[1]
-    lz = box[2] if dim == 3 else 1.0
-    sh = tilt * ly
+    if p <= PAIR_BLOCK:
+        return _elastic_range(r, d, s, pi, pj, c, f0, out, 0, p)
     energy = 0.0
-    p = pi.shape[0]
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        eb = 0.0
-        for q in range(b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK)):
-            i = pi[q]
-            j = pj[q]
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            if dim == 3:
-                rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
-                dq = math.sqrt(rx * rx + ry * ry + rz * rz)
-            else:
-                rz = 0.0
-                dq = math.sqrt(rx * rx + ry * ry)
-            sq = rad[i] + rad[j]
-            xi = overlap(dq, sq)
-            eb += harmonic_energy(xi, sq, f0)
-            if dq > 1e-14 * sq:
-                g = harmonic_force(xi, c) / dq
-                gx = g * rx
-                gy = g * ry
-                out[i, 0] -= gx
-                out[i, 1] -= gy
-                out[j, 0] += gx
-                out[j, 1] += gy
-                if dim == 3:
-                    gz = g * rz
-                    out[i, 2] -= gz
-                    out[j, 2] += gz
-            else:
-                out[i, 0] -= harmonic_force(xi, c)
-                out[j, 0] += harmonic_force(xi, c)
-        energy += eb
+        energy += _elastic_range(r, d, s, pi, pj, c, f0, out, b * PAIR_BLOCK,
+                                 min(p, (b + 1) * PAIR_BLOCK))
     return energy
 
 
@@ -199,11 +158,5 @@ class Elastic(Effect):
     needs_pairs = True
 
     def add_forces(self, ev: Evaluation, out, drag) -> None:
-        if getattr(ev, "sole_pair_effect", False) and ev._geom is None and \
-                not threaded(ev.pairs.n_pairs, MIN_PAIRS):
-            ev.energy = fused_elastic_forces(ev.x, ev.rad, ev.pi, ev.pj, ev.m,
-                                             np.asarray(ev.box, dtype=np.float64),
-                                             float(ev.tilt), self.consts.f0, drag, out)
-            return
         r, d, s = ev.geometry()
         ev.energy = elastic_forces_auto(r, d, s, ev.pairs, self.consts.f0, drag, out)

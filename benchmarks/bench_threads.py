@@ -1,9 +1,18 @@
-"""Throughput on 1 and 2 (or more) threads, interleaved, each in a fresh process.
+"""Threads and size scaling of the engine, each measurement in a fresh process, interleaved.
 
-``python benchmarks/bench_threads.py [--sizes 1000,10000,100000] [--threads 1,2] [--rounds 2]
-[--dims 2,3] [--pc2]``: particle-steps per second (wall and process CPU), pair builds, peak RSS
-per bubble; the best of the rounds and the spread. Results are bit-identical for every thread
-count (tests/hard/test_threads.py), so only the time differs.
+``python benchmarks/bench_threads.py`` (the default, for a quiet moment: one command) prints the
+1-against-2-thread table at N = 10^5 (2D φ = 0.9 and 3D φ = 0.72; euler elastic and pc2 elastic +
+gas_film) and the paper preset φ = 0.90 on 1 and 2 threads, with the load average next to every
+row: a speed-up means something only on idle cores (a load average above the core count makes
+the threaded runs wait for each other's time slices). Options: ``--threads 1,2``,
+``--rounds 2``, ``--sizes 100000``, ``--no-paper``.
+
+``python benchmarks/bench_threads.py --scaling [--sizes 1000,...,1000000]``: one thread,
+euler elastic, 2D and 3D, particle-steps per second (wall and process CPU) against N, and the
+memory increment per bubble ``(RSS(N_max) - RSS(N_min)) / (N_max - N_min)`` of peak RSS.
+
+Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
+differs. Rates are the best of the rounds; ``spread`` is best / worst.
 """
 
 from __future__ import annotations
@@ -15,66 +24,142 @@ import subprocess
 import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 
-CODE = """
+STEP_CODE = """
 import json, resource, sys, time
 sys.path.insert(0, {here!r})
+import numba
+from foamlab.engine.parallel import use_threads
 from bench_engine import _sim
-dim, n, steps, pc2 = {dim}, {n}, {steps}, {pc2}
+dim, n, steps, pc2, k = {dim}, {n}, {steps}, {pc2}, {threads}
 integ = {{"method": "pc2", "tol": 1e-6}} if pc2 else None
 eff = ("elastic", "gas_film") if pc2 else ("elastic",)
-sim, dyn = _sim(n, dim, 0.9 if dim == 2 else 0.72, eff, integ, epsilon=1e-9)
-for _ in range(20):
-    sim.integrator.step(dyn, sim.state)
-b0 = sim.pairs.n_builds
-t, c = time.perf_counter(), time.process_time()
-for _ in range(steps):
-    sim.integrator.step(dyn, sim.state)
-w, cp = time.perf_counter() - t, time.process_time() - c
+sim, dyn = _sim(n, dim, 0.9 if dim == 2 else 0.72, eff, integ)
+with use_threads(k):
+    for _ in range(20):
+        sim.integrator.step(dyn, sim.state)
+    b0 = sim.pairs.n_builds
+    t, c = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        sim.integrator.step(dyn, sim.state)
+    w, cp = time.perf_counter() - t, time.process_time() - c
 print(json.dumps({{"wall_ps": n * steps / w, "cpu_ps": n * steps / cp, "wall_s": w,
-                  "builds": sim.pairs.n_builds - b0,
-                  "rss_bytes_per_bubble": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-                  * 1024 / n}}))
+                  "builds": sim.pairs.n_builds - b0, "pairs_per_bubble": sim.pairs.n_pairs / n,
+                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}}))
+"""
+
+PAPER_CODE = """
+import json, sys, time
+import foamlab
+from foamlab.scene import load_scene
+sc = foamlab.presets.get_preset("paper-phi-0.90")
+sc["resources"] = {{"threads": {threads}}}
+sc = load_scene(sc)
+t = time.perf_counter()
+foamlab.run(sc)
+print(json.dumps({{"wall_s": time.perf_counter() - t}}))
 """
 
 
-def one(dim, n, threads, pc2):
-    steps = max(20, min(2000, 3_000_000 // n))
-    env = dict(os.environ, NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
-    out = subprocess.run([sys.executable, "-c", CODE.format(here=HERE, dim=dim, n=n,
-                                                             steps=steps, pc2=pc2)],
-                         env=env, capture_output=True, text=True, timeout=1800, check=True)
+def _run(code: str, threads: int) -> dict:
+    env = dict(os.environ, NUMBA_NUM_THREADS=str(max(threads, 1)),
+               OMP_NUM_THREADS=str(threads), OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               PYTHONPATH=os.path.join(ROOT, "backend"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=7200, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def step_rate(dim: int, n: int, threads: int, pc2: bool) -> dict:
+    steps = max(20, min(2000, 3_000_000 // n))
+    return _run(STEP_CODE.format(here=HERE, dim=dim, n=n, steps=steps, pc2=pc2,
+                                 threads=threads), threads)
+
+
+def load() -> str:
+    try:
+        return " ".join(f"{v:.2f}" for v in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def _g(v: float) -> str:
+    return f"{v:.3g}"
+
+
+def threads_table(sizes, threads, rounds, paper: bool) -> None:
+    print(f"# cores {os.cpu_count()}, threads {threads}, rounds {rounds}", flush=True)
+    print("| dim | method | N | " + " | ".join(f"{t} thread(s) [particle-steps/s, spread]"
+                                             for t in threads) +
+          " | speed-up | load average |")
+    print("|---|---|---|" + "---|" * len(threads) + "---|---|")
+    for dim in (2, 3):
+        for pc2 in (False, True):
+            for n in sizes:
+                res: dict[int, list] = {t: [] for t in threads}
+                before = load()
+                for r in range(rounds):
+                    for t in (threads if r % 2 == 0 else threads[::-1]):
+                        res[t].append(step_rate(dim, n, t, pc2))
+                best = {t: max(x["wall_ps"] for x in res[t]) for t in threads}
+                cells = [f"{_g(best[t])}, {max(x['wall_ps'] for x in res[t]) / min(x['wall_ps'] for x in res[t]):.2f}"  # noqa: E501
+                         for t in threads]
+                print(f"| {dim}D | {'pc2 elastic+gas_film' if pc2 else 'euler elastic'} | {n} | "
+                      + " | ".join(cells) + f" | {best[threads[-1]] / best[threads[0]]:.2f} | "
+                      f"{before} → {load()} |", flush=True)
+    if paper:
+        res = {t: [] for t in threads}
+        before = load()
+        for r in range(rounds):
+            for t in (threads if r % 2 == 0 else threads[::-1]):
+                res[t].append(_run(PAPER_CODE.format(threads=t), t)["wall_s"])
+        print("\n| paper preset φ = 0.90 | " + " | ".join(f"{t} thread(s)" for t in threads)
+              + " | speed-up | load average |")
+        print("|---|" + "---|" * len(threads) + "---|---|")
+        print("| wall (best; all) | " + " | ".join(
+            f"{min(res[t]):.1f} s; {', '.join(f'{w:.1f}' for w in res[t])}" for t in threads)
+            + f" | {min(res[threads[0]]) / min(res[threads[-1]]):.2f} | {before} → {load()} |",
+            flush=True)
+
+
+def scaling(sizes, rounds) -> None:
+    print(f"# one thread, euler elastic; rounds {rounds}", flush=True)
+    print("| dim | N | particle-steps/s (wall, best) | spread | per core (process CPU) | "
+          "pairs per bubble | builds | peak RSS | load average |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for dim in (2, 3):
+        rss = {}
+        for n in sizes:
+            before = load()
+            rs = [step_rate(dim, n, 1, False) for _ in range(rounds)]
+            w = [x["wall_ps"] for x in rs]
+            rss[n] = min(x["rss"] for x in rs)
+            print(f"| {dim}D | {n} | {_g(max(w))} | {max(w) / min(w):.2f} | "
+                  f"{_g(max(x['cpu_ps'] for x in rs))} | {rs[0]['pairs_per_bubble']:.2f} | "
+                  f"{rs[0]['builds']} | {rss[n] / 2**20:.0f} MiB | {before} → {load()} |",
+                  flush=True)
+        lo, hi = min(sizes), max(sizes)
+        if hi > lo:
+            print(f"# {dim}D memory increment (RSS({hi}) - RSS({lo})) / {hi - lo} = "
+                  f"{(rss[hi] - rss[lo]) / (hi - lo):.0f} bytes per bubble", flush=True)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", default="1000,10000,100000")
+    ap.add_argument("--scaling", action="store_true")
+    ap.add_argument("--sizes", default=None)
     ap.add_argument("--threads", default="1,2")
-    ap.add_argument("--dims", default="2,3")
     ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--pc2", action="store_true", help="pc2 elastic + gas_film (else euler)")
+    ap.add_argument("--no-paper", action="store_true")
     a = ap.parse_args(argv)
-    threads = [int(t) for t in a.threads.split(",")]
-    for dim in (int(d) for d in a.dims.split(",")):
-        for n in (int(s) for s in a.sizes.split(",")):
-            res = {t: [] for t in threads}
-            for r in range(a.rounds):
-                for t in (threads if r % 2 == 0 else threads[::-1]):  # interleaved
-                    res[t].append(one(dim, n, t, a.pc2))
-            row = {"dim": dim, "n": n, "method": "pc2+gas_film" if a.pc2 else "euler"}
-            for t in threads:
-                ws = [x["wall_ps"] for x in res[t]]
-                row[f"t{t}_wall_ps_best"] = max(ws)
-                row[f"t{t}_wall_ps_spread"] = max(ws) / min(ws)
-                row[f"t{t}_cpu_ps_best"] = max(x["cpu_ps"] for x in res[t])
-                row[f"t{t}_rss_B_per_bubble"] = min(x["rss_bytes_per_bubble"] for x in res[t])
-            if len(threads) > 1:
-                row["speedup_best"] = row[f"t{threads[-1]}_wall_ps_best"] / \
-                    row[f"t{threads[0]}_wall_ps_best"]
-            print(json.dumps({k: (float(f"{v:.4g}") if isinstance(v, float) else v)
-                              for k, v in row.items()}), flush=True)
+    if a.scaling:
+        sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
+        scaling(sizes, a.rounds)
+    else:
+        sizes = [int(s) for s in (a.sizes or "100000").split(",")]
+        threads_table(sizes, [int(t) for t in a.threads.split(",")], a.rounds, not a.no_paper)
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

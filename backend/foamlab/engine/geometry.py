@@ -43,12 +43,12 @@ def radius_of(volumes: np.ndarray, dim: int) -> np.ndarray:
 def _radii_range(vol, dim, out, lo, hi):
     if dim == 2:
         c = 1.0 / math.pi
-        for i in range(lo, hi):
+        for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
             v = vol[i]
             out[i] = math.sqrt(v * c) if v > 0.0 else 0.0
     else:
         c = 3.0 / (4.0 * math.pi)
-        for i in range(lo, hi):
+        for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
             v = vol[i]
             out[i] = (v * c) ** (1.0 / 3.0) if v > 0.0 else 0.0
 

@@ -55,7 +55,7 @@ from .state import State
 
 @njit(cache=True)
 def _axpy_range(a, xf, yf, lo, hi):
-    for k in range(lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         yf[k] += a * xf[k]
 
 
@@ -80,7 +80,7 @@ def axpy(a, x, y):
 
 @njit(cache=True)
 def _ab2_range(yf, ff, fo, ha, hb, of, lo, hi):
-    for k in range(lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         of[k] = yf[k] + (ha * ff[k] + hb * fo[k])
 
 
@@ -109,7 +109,7 @@ def _trap_range(yf, ff, fpf, half_h, ypf, of, lo, hi):
     """(max |yp - out|, all finite) over [lo, hi)."""
     err = 0.0
     finite = True
-    for k in range(lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         v = yf[k] + half_h * (ff[k] + fpf[k])
         of[k] = v
         e = abs(ypf[k] - v)
@@ -159,7 +159,7 @@ def _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim, lo, hi):
     vmin = math.inf
     err = 0.0
     finite = True
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         v = vol[i] + half_h * (f[i] + fp[i])
         v_out[i] = v
         if v < vmin:
@@ -265,7 +265,7 @@ def _root_in_unit(a: float, b: float, c: float, g1: float) -> float:
 
 @njit(cache=True)
 def _finite_range(a, xf, yf, lo, hi):
-    for k in range(lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         if not math.isfinite(yf[k] + a * xf[k]):
             return False
     return True

@@ -46,7 +46,7 @@ def _cell_index(frac, ncell):
 def _cell_of_range(s, ncell, cell_of, lo, hi):
     """cell_of[i] for i in [lo, hi): the (clamped) cell of fractional coordinates s[i]."""
     dim = s.shape[1]
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         cx = _cell_index(s[i, 0], ncell[0])
         cy = _cell_index(s[i, 1], ncell[1])
         c = cx + ncell[0] * cy
@@ -330,7 +330,7 @@ def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, ord
 def _max_shift_range(x, x_ref, rad, rad_ref, lo, hi):
     dim = x.shape[1]
     best = 0.0
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         d2 = 0.0
         for k in range(dim):
             dk = x[i, k] - x_ref[i, k]

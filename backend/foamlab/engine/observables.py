@@ -27,7 +27,7 @@ def _contact_block(r, d, s, pi, pj, rad, f0, mask, area, lo, hi):
     energy = 0.0
     vtr = 0.0
     vxy = 0.0
-    for q in range(lo, hi):
+    for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         if d[q] >= s[q]:
             continue
         f, u = harmonic_overlap(d[q], s[q], f0)

@@ -22,7 +22,7 @@ def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi):
     returns their energy (a running sum in pair order)."""
     dim = out.shape[1]
     energy = 0.0
-    for q in range(lo, hi):
+    for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         i = pi[q]
         j = pj[q]
         dq = d[q]
@@ -60,14 +60,13 @@ def scaled_elastic_forces(r, d, s, pi, pj, f0, drag, out):
     t* = 20 for 300 bubbles, measured). Branch-free over the listed pairs (a pair out of contact
     contributes exactly 0, :func:`foamlab.engine.laws.overlap`). Coincident centres (d = 0) are
     pushed apart along +x (a deterministic choice). The energy is summed in blocks of
-    PAIR_BLOCK pairs, the block sums in order (:mod:`foamlab.engine.parallel`). Up to one
-    block the loop is the plain running sum, called directly: a loop over blocks around it
-    measured 1.2-1.35x slower on a single block (N = 3000, 2D).
+    PAIR_BLOCK pairs, the block sums in order (:mod:`foamlab.engine.parallel`); on one block
+    that is the plain running sum. The blocks' loop index is unsigned: with a signed one numba
+    tests every index for wraparound, which measured 1.1-1.35x slower than the single loop
+    over ``range(p)`` before the blocks (2D and 3D, N = 3000 and 10^4).
     """
     c = f0 / drag
     p = pi.shape[0]
-    if p <= PAIR_BLOCK:
-        return _elastic_range(r, d, s, pi, pj, c, f0, out, 0, p)
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _elastic_range(r, d, s, pi, pj, c, f0, out, b * PAIR_BLOCK,

@@ -68,7 +68,7 @@ def free_surface_auto(d, pairs, rad, dim, out):
 def _bulk_sums(rad, a, lo, hi):
     sa = 0.0
     sc = 0.0
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         if rad[i] > 0.0:
             sa += a[i]
             sc += a[i] / rad[i]
@@ -77,7 +77,7 @@ def _bulk_sums(rad, a, lo, hi):
 
 @njit(cache=True)
 def _bulk_apply(rad, a, k_bulk, inv_rm, dv, lo, hi):
-    for i in range(lo, hi):
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         if rad[i] > 0.0:
             dv[i] += k_bulk * a[i] * (inv_rm - 1.0 / rad[i])
 

@@ -9,7 +9,7 @@ the threaded runs wait for each other's time slices). Options: ``--threads 1,2``
 
 ``python benchmarks/bench_threads.py --scaling [--sizes 1000,...,1000000]``: one thread,
 euler elastic, 2D and 3D, particle-steps per second (wall and process CPU) against N, and the
-memory increment per bubble ``(RSS(N_max) - RSS(N_min)) / (N_max - N_min)`` of peak RSS.
+memory increment per bubble ``(RSS(N_max) - RSS(10^4)) / (N_max - 10^4)`` of peak RSS.
 
 Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
 differs. Rates are the best of the rounds; ``spread`` is best / worst.
@@ -139,7 +139,8 @@ def scaling(sizes, rounds) -> None:
                   f"{_g(max(x['cpu_ps'] for x in rs))} | {rs[0]['pairs_per_bubble']:.2f} | "
                   f"{rs[0]['builds']} | {rss[n] / 2**20:.0f} MiB | {before} → {load()} |",
                   flush=True)
-        lo, hi = min(sizes), max(sizes)
+        hi = max(sizes)
+        lo = 10_000 if 10_000 in sizes and hi > 10_000 else min(sizes)
         if hi > lo:
             print(f"# {dim}D memory increment (RSS({hi}) - RSS({lo})) / {hi - lo} = "
                   f"{(rss[hi] - rss[lo]) / (hi - lo):.0f} bytes per bubble", flush=True)

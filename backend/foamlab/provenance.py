@@ -45,8 +45,11 @@ def threads() -> int | None:
     ``resources.threads`` while a run is going on), None when numba is not loaded."""
     import sys
 
-    numba = sys.modules.get("numba")
-    return int(numba.get_num_threads()) if numba is not None else None
+    if sys.modules.get("numba") is None:
+        return None
+    from .engine.parallel import threads as engine_threads
+
+    return int(engine_threads())
 
 
 def provenance() -> dict:

@@ -8,7 +8,7 @@ import numba
 import pytest
 
 from foamlab.cli import main
-from foamlab.engine.parallel import max_threads, use_threads
+from foamlab.engine.parallel import max_threads, threaded, threads, use_threads
 from foamlab.provenance import provenance
 
 SCENE = {"name": "threads", "n": 60, "phi": 0.9, "seed": 3,
@@ -56,8 +56,13 @@ def test_scene_threads_beyond_the_machine_exit_2(tmp_path, capsys):
 
 def test_use_threads_sets_and_restores():
     before = numba.get_num_threads()
-    with use_threads(1):
-        assert numba.get_num_threads() == 1 and provenance()["threads"] == 1
+    with use_threads(1):  # one thread: the serial kernels, numba's pool untouched
+        assert threads() == 1 and provenance()["threads"] == 1
+        assert not threaded(10**9, 1)
+        with use_threads(max_threads()):
+            assert numba.get_num_threads() == max_threads() == threads()
+            assert provenance()["threads"] == max_threads()
+        assert threads() == 1
     assert numba.get_num_threads() == before
     with pytest.raises(ValueError, match="resources.threads: at most"):
         use_threads(max_threads() + 1)

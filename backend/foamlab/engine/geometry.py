@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
+
+from .parallel import MIN_BUBBLES, threaded
 
 
 def volume_prefactor(dim: int) -> float:
@@ -70,7 +71,7 @@ def _radii_from_volumes_par(vol, dim, out):
 
 def radii_from_volumes(vol, dim, out):
     """In-place R_i = (max(V_i, 0)/c_D)^(1/D) (threaded for large N: the same values)."""
-    if vol.shape[0] >= 8000 and numba.get_num_threads() > 1:
+    if threaded(vol.shape[0], MIN_BUBBLES):
         _radii_from_volumes_par(vol, dim, out)
     else:
         _radii_from_volumes(vol, dim, out)

@@ -83,14 +83,18 @@ class use_threads:  # noqa: N801 - used like a function: ``with use_threads(k): 
         self.prev_local: int | None = None
 
     def __enter__(self):
-        self.prev = numba.get_num_threads()
         self.prev_local = getattr(_local, "k", None)
-        numba.set_num_threads(self.k)
         _local.k = self.k
+        if self.k > 1:
+            # one thread needs nothing of numba: no threaded kernel is chosen, and numba's
+            # thread pool is not started (a one-thread run is the process it was before)
+            self.prev = numba.get_num_threads()
+            numba.set_num_threads(self.k)
         return self
 
     def __exit__(self, *exc):
         if self.prev is not None:
             numba.set_num_threads(self.prev)
-            _local.k = self.prev_local
+            self.prev = None
+        _local.k = self.prev_local
         return False

@@ -71,8 +71,8 @@ def _run(code: str, threads: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def step_rate(dim: int, n: int, threads: int, pc2: bool) -> dict:
-    steps = max(20, min(2000, 3_000_000 // n))
+def step_rate(dim: int, n: int, threads: int, pc2: bool, steps: int | None = None) -> dict:
+    steps = steps or max(20, min(2000, 3_000_000 // n))
     return _run(STEP_CODE.format(here=HERE, dim=dim, n=n, steps=steps, pc2=pc2,
                                  threads=threads), threads)
 
@@ -123,8 +123,11 @@ def threads_table(sizes, threads, rounds, paper: bool) -> None:
             flush=True)
 
 
-def scaling(sizes, rounds) -> None:
-    print(f"# one thread, euler elastic; rounds {rounds}", flush=True)
+def scaling(sizes, rounds, steps) -> None:
+    # the same steps after the same 20 warm-up steps at every size: the random packing
+    # relaxes fast at first, with many pair-list builds, so the phase must match
+    print(f"# one thread, euler elastic; {steps} steps after 20 at every N; rounds {rounds}",
+          flush=True)
     print("| dim | N | particle-steps/s (wall, best) | spread | per core (process CPU) | "
           "pairs per bubble | builds | peak RSS | load average |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -132,7 +135,7 @@ def scaling(sizes, rounds) -> None:
         rss = {}
         for n in sizes:
             before = load()
-            rs = [step_rate(dim, n, 1, False) for _ in range(rounds)]
+            rs = [step_rate(dim, n, 1, False, steps) for _ in range(rounds)]
             w = [x["wall_ps"] for x in rs]
             rss[n] = min(x["rss"] for x in rs)
             print(f"| {dim}D | {n} | {_g(max(w))} | {max(w) / min(w):.2f} | "
@@ -153,10 +156,11 @@ def main(argv=None):
     ap.add_argument("--threads", default="1,2")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true")
+    ap.add_argument("--steps", type=int, default=100, help="--scaling: steps at every N")
     a = ap.parse_args(argv)
     if a.scaling:
         sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
-        scaling(sizes, a.rounds)
+        scaling(sizes, a.rounds, a.steps)
     else:
         sizes = [int(s) for s in (a.sizes or "100000").split(",")]
         threads_table(sizes, [int(t) for t in a.threads.split(",")], a.rounds, not a.no_paper)

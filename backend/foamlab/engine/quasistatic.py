@@ -86,6 +86,20 @@ def quasistatic_refusal(effects) -> str | None:
     return None
 
 
+@njit(cache=True, inline="always")
+def _pair_block(r, q, dq, sq, f0, kab):
+    """The D x D stiffness block of touching pair ``q`` (distance ``dq``, contact distance
+    ``sq``) into ``kab``: normal stiffness along n, tension term across it."""
+    k = f0 / sq
+    t = -k * (sq - dq) / dq
+    dim = kab.shape[0]
+    for a in range(dim):
+        na = r[q, a] / dq
+        for b in range(dim):
+            nb = r[q, b] / dq
+            kab[a, b] = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
+
+
 @njit(cache=True)
 def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
     """(The reference assembly, full CSC on the touching pairs only; the integrator uses
@@ -123,13 +137,7 @@ def _hessian_csc(r, d, s, pi, pj, n, f0, shift):
         sq = s[q]
         if dq >= sq or dq <= 1e-14 * sq:
             continue
-        k = f0 / sq
-        t = -k * (sq - dq) / dq
-        for a in range(dim):
-            na = r[q, a] / dq
-            for b in range(dim):
-                nb = r[q, b] / dq
-                kab[a, b] = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
+        _pair_block(r, q, dq, sq, f0, kab)
         i = pi[q]
         j = pj[q]
         ki = slot[i]
@@ -209,13 +217,7 @@ def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
         sq = s[q]
         if dq >= sq or dq <= 1e-14 * sq or rank[q] < 0:
             continue
-        k = f0 / sq
-        t = -k * (sq - dq) / dq
-        for a in range(dim):
-            na = r[q, a] / dq
-            for b in range(dim):
-                nb = r[q, b] / dq
-                kab[a, b] = k * na * nb + t * ((1.0 if a == b else 0.0) - na * nb)
+        _pair_block(r, q, dq, sq, f0, kab)
         i = pi[q]
         j = pj[q]
         lo = min(i, j)

@@ -4,6 +4,7 @@ rerun resumes (finished points are not run again, an unfinished one is)."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 
@@ -194,6 +195,23 @@ def test_figures_redraw_from_data_files_with_png(tmp_path):
     png = tmp_path / "f" / "reproduce-radius.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
     assert figures.main([str(tmp_path / "empty"), "--out", str(tmp_path / "g")]) == 2
+
+
+def test_png_inside_a_running_event_loop(tmp_path):
+    """A notebook or a server calls the figures from a thread with a running asyncio loop,
+    where Playwright's sync API refuses to start: the PNGs must still be drawn."""
+    if figures.chromium() is None:
+        pytest.skip("no Chromium: PNG is optional (the HTML figures are tested above)")
+    spec = {"name": "radius", "title": "t", "caption": "", "x": {"title": "t*", "log": True},
+            "y": {"title": "R", "log": True},
+            "traces": [{"name": "a", "x": [1, 10], "y": [1, 3], "mode": "lines"}]}
+
+    async def draw():
+        return figures.render([spec], tmp_path / "f")
+
+    result = asyncio.run(draw())
+    assert "png_note" not in result or not result["png_note"], result
+    assert (tmp_path / "f" / "radius.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_jamming_claims_from_the_jamming_summary():

@@ -23,6 +23,7 @@ A spec is ``{"name", "title", "caption", "x": {"title", "log", "exponentformat",
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
 import math
 import os
@@ -485,6 +486,13 @@ def _png(pages: list[tuple[Path, Path]]) -> str | None:
         from playwright.sync_api import sync_playwright
     except ImportError:
         return "PNG skipped: playwright is not installed (pip install playwright)"
+    # Playwright's sync API refuses to run in a thread with a running asyncio loop (a
+    # notebook, a server, a test session): render in a thread of our own, which has none.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(_screenshots, sync_playwright, exe, pages).result()
+
+
+def _screenshots(sync_playwright, exe: str, pages: list[tuple[Path, Path]]) -> str | None:
     try:
         with sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=exe, args=[

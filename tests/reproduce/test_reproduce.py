@@ -5,6 +5,7 @@ rerun resumes (finished points are not run again, an unfinished one is)."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import json
 import os
 
@@ -209,7 +210,10 @@ def test_png_inside_a_running_event_loop(tmp_path):
     async def draw():
         return figures.render([spec], tmp_path / "f")
 
-    result = asyncio.run(draw())
+    # a thread of its own, so the loop it runs is the only one there (the test session's
+    # browser fixtures may keep one running in the main thread)
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        result = pool.submit(asyncio.run, draw()).result()
     assert "png_note" not in result or not result["png_note"], result
     assert (tmp_path / "f" / "radius.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -497,7 +497,13 @@ class Equilibrium:
                 return True, fmax, energy
             if _ == self.newton_steps:
                 break
-            if self._kept is None or self._kept_pat[0].shape[0] != n * dim + 1:
+            if (self._kept is None or self._kept_pat[0].shape[0] != n * dim + 1
+                    or (not fresh and not self._same_contacts(d, s))):
+                # no factor, or one made on another contact set: a contact born since has no
+                # stiffness in it, and its force would be answered by the regularisation
+                # alone (a step of F / 1e-6 sigma0, capped at newton_cap, that throws the
+                # pair apart instead of leaving it touching at zero force, as the flow does)
+                self._drop_kept()
                 if self._factor(x, r, d, s, f) <= 0:
                     break
                 fresh = True

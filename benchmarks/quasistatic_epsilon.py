@@ -4,8 +4,9 @@ quasistatic run, from one prepared state (docs/accuracy.md "The quasistatic limi
 For each phi the paper's protocol (2D, radii mean 0.006 cv 0.21) at reduced N is prepared once
 (compress, relax with pc2); each method coarsens from that state to ``--t-star``. Writes
 ``quasistatic_epsilon_n{N}.csv`` (phi, method, epsilon, t_star, N, mean_R_over_R_in, z,
-r_min_over_R_in: the smallest radius / <R_in>) and, with ``--states DIR``, every series row's
-positions, radii and ids to ``DIR/phi{phi}_{method}.npz`` (for following single bubbles). Run:
+r_min_over_R_in: the smallest radius / <R_in>; a row every ``--csv-every`` t*) and, with
+``--states DIR``, every series row's positions, radii and ids to
+``DIR/phi{phi}_{method}.npz`` (for following single bubbles). Run:
 ``python benchmarks/quasistatic_epsilon.py --n 300 --phis 0.9,0.88 --t-star 10 --out docs/data``.
 """
 
@@ -60,7 +61,8 @@ def main(argv=None) -> None:
     ap.add_argument("--epsilons", default="1e-3,3e-4,1e-4,3e-5")
     ap.add_argument("--quasistatic", type=int, default=1, help="1: add the quasistatic run")
     ap.add_argument("--t-star", type=float, default=10.0)
-    ap.add_argument("--dt-row", type=float, default=0.1)
+    ap.add_argument("--dt-row", type=float, default=0.1, help="series (and states) spacing, t*")
+    ap.add_argument("--csv-every", type=float, default=0.5, help="CSV rows every this t*")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default="docs/data")
     ap.add_argument("--tag", default="")
@@ -81,6 +83,9 @@ def main(argv=None) -> None:
             for method, eps in methods:
                 rows, states, wall, sim = run(base, method, eps)
                 for r in rows:
+                    q = r["t_star"] / args.csv_every
+                    if abs(q - round(q)) > 0.02 and r is not rows[-1]:
+                        continue
                     w.writerow([phi, method, "" if eps is None else f"{eps:g}",
                                 f"{r['t_star']:.6g}", r["N"], f"{r['mean_R_over_R_in']:.8g}",
                                 f"{r['z']:.6g}", f"{r['r_min_over_R_in']:.6g}"])

@@ -25,6 +25,7 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+BACKEND = [os.path.join(ROOT, "backend")]  # --backend: another source tree's
 
 STEP_CODE = """
 import json, resource, sys, time
@@ -65,7 +66,7 @@ print(json.dumps({{"wall_s": time.perf_counter() - t}}))
 def _run(code: str, threads: int) -> dict:
     env = dict(os.environ, NUMBA_NUM_THREADS=str(max(threads, 1)),
                OMP_NUM_THREADS=str(threads), OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               PYTHONPATH=os.path.join(ROOT, "backend"))
+               PYTHONPATH=BACKEND[0])
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=7200, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -157,7 +158,11 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--no-paper", action="store_true")
     ap.add_argument("--steps", type=int, default=100, help="--scaling: steps at every N")
+    ap.add_argument("--backend", default=None, help="the foamlab package's parent folder "
+                    "to measure (default: this tree's backend/)")
     a = ap.parse_args(argv)
+    if a.backend:
+        BACKEND[0] = a.backend
     if a.scaling:
         sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
         scaling(sizes, a.rounds, a.steps)

@@ -620,12 +620,14 @@ class PC2(Integrator):
                 clipped = False
             self.landed = landed
         shortened = landed is not None and h < min(self.h, self.dt_max)
-        # accept
+        # accept: the corrected arrays become the state and the state's arrays the next
+        # attempt's work arrays (a swap, not a copy: the same values, one pass less over x,
+        # V and R per step; nothing keeps a reference to the state's arrays across a step)
         if mx:
-            x[:] = xc
+            state.x, self._xc = xc, x
         if mv:
-            vol[:] = vc
-            rad[:] = rc
+            state.vol, self._vc = vc, vol
+            state.rad, self._rc = rc, rad
         state.t = t_limit if clipped else state.t + h
         self.stats.accept(h, clipped or shortened)
         self.h_prev = h

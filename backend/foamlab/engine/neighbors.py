@@ -27,7 +27,7 @@ from numba import njit, prange
 
 from .errors import DriftedState, NonFiniteState
 from .geometry import wrap_positions
-from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, threaded
+from .parallel import BUBBLE_BLOCK, GATHER_BLOCK, MIN_BUBBLES, MIN_PAIRS, threaded
 
 
 @njit(cache=True)
@@ -371,9 +371,9 @@ def max_shift(x, x_ref, rad, rad_ref):
 
 
 @njit(cache=True)
-def _incidence(n, pi, pj):
-    """CSR of the pairs of each bubble in pair-list order: (start [n + 1], entries [2p]) with
-    entry ``2q`` (the bubble is pair q's i) or ``2q + 1`` (its j)."""
+def _incidence(n, pi, pj, inc):
+    """CSR of the pairs of each bubble in pair-list order: (start [n + 1], entries inc [2p],
+    filled here) with entry ``2q`` (the bubble is pair q's i) or ``2q + 1`` (its j)."""
     p = pi.shape[0]
     start = np.zeros(n + 1, np.int64)
     for q in range(p):
@@ -382,7 +382,6 @@ def _incidence(n, pi, pj):
     for i in range(n):
         start[i + 1] += start[i]
     fill = start[:-1].copy()
-    inc = np.empty(2 * p, np.int64)
     for q in range(p):
         a = pi[q]
         inc[fill[a]] = 2 * q
@@ -470,7 +469,10 @@ class PairList:
         ``2q``: the bubble is pair q's i; ``2q + 1``: its j), for the threaded gathers
         (:mod:`foamlab.engine.parallel`); built once per list."""
         if self._inc is None or self._inc[0].shape[0] != n + 1:
-            self._inc = _incidence(n, self.pi, self.pj)
+            # int32 entries while they fit: the gathers stream them, half the bytes of int64
+            p2 = 2 * self.n_pairs
+            inc = np.empty(p2, np.int32 if p2 < 2**31 - 1 else np.int64)
+            self._inc = _incidence(n, self.pi, self.pj, inc)
         return self._inc
 
     def scratch(self) -> np.ndarray:
@@ -656,15 +658,16 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
             s[q] = rad[i] + rad[j]
 
 
-@njit(parallel=True, cache=True)
-def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
-    """:func:`pair_geometry` on threads (one pair per iteration: the same values)."""
+@njit(cache=True)
+def _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, lo, hi):
+    """Pairs [lo, hi) of :func:`pair_geometry` (the same expressions; unsigned index: no
+    wraparound tests, which a prange index costs)."""
     dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     sh = tilt * ly
     if dim == 2:
-        for q in prange(pi.shape[0]):
+        for q in range(np.uint64(lo), np.uint64(hi)):
             i = pi[q]
             j = pj[q]
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
@@ -675,7 +678,7 @@ def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
             s[q] = rad[i] + rad[j]
     else:
         lz = box[2]
-        for q in prange(pi.shape[0]):
+        for q in range(np.uint64(lo), np.uint64(hi)):
             i = pi[q]
             j = pj[q]
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
@@ -686,6 +689,16 @@ def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
             r[q, 2] = rz
             d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
             s[q] = rad[i] + rad[j]
+
+
+@njit(parallel=True, cache=True)
+def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
+    """:func:`pair_geometry` on threads, in chunks of GATHER_BLOCK pairs (the same values;
+    no sum across chunks, so the chunk only sets the load balance)."""
+    p = pi.shape[0]
+    for b in prange((p + GATHER_BLOCK - 1) // GATHER_BLOCK):
+        _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, b * GATHER_BLOCK,
+                             min(p, (b + 1) * GATHER_BLOCK))
 
 
 @njit(cache=True)

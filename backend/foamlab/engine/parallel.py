@@ -16,16 +16,30 @@ results bit-identical to its serial twin, whatever the thread count:
 
 So the choice of kernel (:func:`threaded`) may depend on the thread count and the size
 without changing a bit: small systems keep the serial kernels, which cost less there.
+
+Idle threads sleep (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets it, before numba
+loads its OpenMP threading layer): with OpenMP's default (spin, then sleep) a parallel region
+measured 12-23 ms instead of 0.2 ms at 10^5 bubbles whenever another process shared the cores,
+because the spinning thread takes the time slices of the thread that runs the serial part of
+the step (docs/benchmarks.md, "Threads"). ``OMP_WAIT_POLICY=ACTIVE`` saves the wake-up
+(~10-50 us a region) on cores nothing else uses.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 
-import numba
+# before numba's OpenMP layer is loaded (on the first parallel kernel or thread-count call):
+# libgomp reads the policy once, when it is loaded
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
 
 PAIR_BLOCK = 1 << 15  # pairs per block of a scalar sum over pairs
 BUBBLE_BLOCK = 1 << 15  # bubbles per block of a scalar sum (or max) over bubbles
+GATHER_BLOCK = 4096  # items per iteration of a threaded loop with no sum across iterations
+# (the gathers, the pair geometry): sets the load balance only, never a result
 
 # Sizes from which the threaded kernels are used when more than one thread is allowed
 # (measured crossovers on 2 cores, docs/benchmarks.md "Threads"): below, a kernel's threaded

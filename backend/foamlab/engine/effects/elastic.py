@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..laws import harmonic_energy, harmonic_force, overlap
-from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, threaded
+from ..parallel import GATHER_BLOCK, MIN_PAIRS, PAIR_BLOCK, n_blocks, threaded
 from .base import Effect, Evaluation
 
 
@@ -93,35 +93,45 @@ def _elastic_pair_terms(d, s, f0, c, g, eblk):
         eblk[b] = eb
 
 
+@njit(cache=True)
+def _elastic_gather_range(r, d, s, g, start, inc, c, out, lo, hi):
+    """Bubbles [lo, hi) of :func:`_elastic_gather`. Each bubble's sum runs in a register from
+    its current value (the serial scatter's sequence of additions, so its bits) and is stored
+    once; ``a - b`` is written ``a + (-1) b`` (the same number: negation is exact), which
+    removes the unpredictable branch on the pair's side; the index is unsigned (no
+    wraparound tests)."""
+    dim = out.shape[1]
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        ax = out[i, 0]
+        ay = out[i, 1]
+        az = out[i, 2] if dim == 3 else 0.0
+        for k in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            e = inc[k]
+            q = np.uint64(e >> 1)
+            sg = 1.0 if e & 1 else -1.0
+            gq = g[q]
+            if gq == gq:
+                ax += sg * (gq * r[q, 0])
+                ay += sg * (gq * r[q, 1])
+                if dim == 3:
+                    az += sg * (gq * r[q, 2])
+            else:  # coincident centres: pushed apart along +x
+                ax += sg * harmonic_force(overlap(d[q], s[q]), c)
+        out[i, 0] = ax
+        out[i, 1] = ay
+        if dim == 3:
+            out[i, 2] = az
+
+
 @njit(parallel=True, cache=True)
 def _elastic_gather(r, d, s, g, start, inc, c, out):
     """Threaded per-bubble pass: add each pair's force to its two bubbles in pair-list order
-    (the order of :func:`scaled_elastic_forces`' scatter, so the same bits)."""
-    n, dim = out.shape
-    for i in prange(n):
-        for k in range(start[i], start[i + 1]):
-            e = inc[k]
-            q = e >> 1
-            gq = g[q]
-            if gq == gq:
-                gx = gq * r[q, 0]
-                gy = gq * r[q, 1]
-                if e & 1 == 0:
-                    out[i, 0] -= gx
-                    out[i, 1] -= gy
-                    if dim == 3:
-                        out[i, 2] -= gq * r[q, 2]
-                else:
-                    out[i, 0] += gx
-                    out[i, 1] += gy
-                    if dim == 3:
-                        out[i, 2] += gq * r[q, 2]
-            else:
-                f = harmonic_force(overlap(d[q], s[q]), c)
-                if e & 1 == 0:
-                    out[i, 0] -= f
-                else:
-                    out[i, 0] += f
+    (the order of :func:`scaled_elastic_forces`' scatter, so the same bits), in blocks of
+    GATHER_BLOCK bubbles."""
+    n = out.shape[0]
+    for b in prange((n + GATHER_BLOCK - 1) // GATHER_BLOCK):
+        _elastic_gather_range(r, d, s, g, start, inc, c, out, b * GATHER_BLOCK,
+                              min(n, (b + 1) * GATHER_BLOCK))
 
 
 def elastic_forces_auto(r, d, s, pairs, f0, drag, out):

@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..laws import contact_area
-from ..parallel import MIN_PAIRS, threaded
+from ..parallel import GATHER_BLOCK, MIN_PAIRS, threaded
 from .base import Effect, Evaluation
 
 
@@ -48,19 +48,29 @@ def _film_pair_terms(d, s, pi, pj, rad, k_film, dim, flux):
             flux[q] = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
 
 
+@njit(cache=True)
+def _film_gather_range(flux, start, inc, dv, lo, hi):
+    """Bubbles [lo, hi) of :func:`_film_gather`: the sum in a register from the current value
+    (the serial sequence of additions), ``a - f`` written ``a + (-1) f`` (exact), unsigned
+    index."""
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        v = dv[i]
+        for k in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            e = inc[k]
+            f = flux[np.uint64(e >> 1)]
+            if f == f:
+                v += (-1.0 if e & 1 else 1.0) * f
+        dv[i] = v
+
+
 @njit(parallel=True, cache=True)
 def _film_gather(flux, start, inc, dv):
     """Threaded per-bubble pass: each bubble's fluxes in pair-list order (the bits of
-    :func:`film_rates`)."""
-    for i in prange(dv.shape[0]):
-        for k in range(start[i], start[i + 1]):
-            e = inc[k]
-            f = flux[e >> 1]
-            if f == f:
-                if e & 1 == 0:
-                    dv[i] += f
-                else:
-                    dv[i] -= f
+    :func:`film_rates`), in blocks of GATHER_BLOCK bubbles."""
+    n = dv.shape[0]
+    for b in prange((n + GATHER_BLOCK - 1) // GATHER_BLOCK):
+        _film_gather_range(flux, start, inc, dv, b * GATHER_BLOCK,
+                           min(n, (b + 1) * GATHER_BLOCK))
 
 
 def film_rates_auto(d, s, pairs, rad, k_film, dim, dv):

@@ -99,6 +99,9 @@ print(json.dumps({{"wall": w, "cpu": cp, "acc": acc, "builds": sim.pairs.n_build
 """
 
 
+THREADED = ("_elastic_pair_terms", "_elastic_gather", "_film_pair_terms", "_film_gather")
+
+
 def run(dim, n, steps, pc2, spec):
     force = spec.endswith("p")
     threads = int(spec.rstrip("p"))
@@ -158,6 +161,16 @@ def main(argv=None):
                                               for t in ts}))
         rows.append(("**step (wall)**", {t: [best[t]["wall"], a.steps] for t in ts}))
         rows.append(("step (process CPU)", {t: [best[t]["cpu"], a.steps] for t in ts}))
+        if "1p" in ts and "1" in ts:
+            # Amdahl from the clean one-thread figures: the threaded kernels' work shared
+            # by two idle cores (at best), the rest unchanged
+            acc1p = best["1p"]["acc"]
+            par = sum(v[0] for k, v in acc1p.items() if k.endswith("_par") or k in THREADED)
+            est = best["1p"]["wall"] - par / 2
+            print(f"# estimate for 2 idle cores: {1e6 * est / a.steps:.0f} µs/step, speed-up "
+                  f"{best['1']['wall'] / est:.2f} (threaded kernels {par / best['1p']['wall']:.0%}"
+                  f" of the 1p step; their work / the serial step "
+                  f"{best['1p']['wall'] / best['1']['wall']:.2f})")
         for k, v in rows:
             us = {t: 1e6 * v[t][0] / a.steps for t in ts}
             cells = [f"{us[t]:.0f} ({v[t][1] / a.steps:.2f})" for t in ts]

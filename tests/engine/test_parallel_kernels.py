@@ -138,3 +138,50 @@ def test_integrator_loops_and_shift():
         it._trapezoid_correct_par(y, f, fo, 0.05, yp, o2) == np.inf
     rr = rng.random(n)
     assert nb._max_shift(y, yp * 0, rr, rr * 0.9) == nb._max_shift_par(y, yp * 0, rr, rr * 0.9)
+
+
+def test_gathers_add_onto_what_is_there(system):
+    """The gathers sum each bubble in a register from its current value and drop skipped
+    pairs by a select: on rates that already hold other effects' terms, with a coincident
+    pair (pushed along +x) and pairs out of contact (no film flux), still the serial bits."""
+    dim, x, rad, box, tilt, pl = system
+    p = pl.n_pairs
+    x = x.copy()
+    i, j = int(pl.pi[p // 2]), int(pl.pj[p // 2])
+    x[j] = x[i]  # a coincident pair, kept in the list (same image: m = 0 for it after build)
+    pl2 = nb.PairList(pl.skin)
+    pl2.build(x, rad, box, tilt, wrap=True)
+    p = pl2.n_pairs
+    r, d, s = (np.empty((p, dim)), np.empty(p), np.empty(p))
+    nb.pair_geometry(x, rad, pl2.pi, pl2.pj, pl2.m, box, tilt, r, d, s)
+    assert (d == 0.0).any() and (d >= s).any()
+    rng = np.random.default_rng(3)
+    f0 = rng.normal(size=x.shape)
+    v0 = rng.normal(size=len(rad))
+    f_ser, v_ser = f0.copy(), v0.copy()
+    e_ser = el.scaled_elastic_forces(r, d, s, pl2.pi, pl2.pj, 1.3, 2.0, f_ser)
+    gf.film_rates(d, s, pl2.pi, pl2.pj, rad, 0.7, dim, v_ser)
+    with use_threads(numba.config.NUMBA_NUM_THREADS):
+        f_par, v_par = f0.copy(), v0.copy()
+        assert e_ser == el.elastic_forces_auto(r, d, s, pl2, 1.3, 2.0, f_par)
+        gf.film_rates_auto(d, s, pl2, rad, 0.7, dim, v_par)
+    assert same(f_ser, f_par) and same(v_ser, v_par)
+    start, inc = pl2.incidence(len(rad))
+    assert inc.dtype == np.int32 and start[-1] == 2 * p
+
+
+def test_idle_threads_sleep_by_default():
+    """Importing the engine sets OMP_WAIT_POLICY=PASSIVE unless the environment sets it (a
+    spinning OpenMP thread costs 12-23 ms a parallel region when the cores are shared)."""
+    import os
+    import subprocess
+    import sys
+
+    code = "import os, foamlab.engine.parallel; print(os.environ['OMP_WAIT_POLICY'])"
+    for given, want in ((None, "PASSIVE"), ("ACTIVE", "ACTIVE")):
+        env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+        if given:
+            env["OMP_WAIT_POLICY"] = given
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, check=True, timeout=120)
+        assert out.stdout.strip() == want

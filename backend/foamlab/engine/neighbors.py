@@ -27,7 +27,7 @@ from numba import njit, prange
 
 from .errors import DriftedState, NonFiniteState
 from .geometry import wrap_positions
-from .parallel import BUBBLE_BLOCK, GATHER_BLOCK, MIN_BUBBLES, MIN_PAIRS, threaded
+from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, threaded
 
 
 @njit(cache=True)
@@ -658,16 +658,15 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
             s[q] = rad[i] + rad[j]
 
 
-@njit(cache=True)
-def _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, lo, hi):
-    """Pairs [lo, hi) of :func:`pair_geometry` (the same expressions; unsigned index: no
-    wraparound tests, which a prange index costs)."""
+@njit(parallel=True, cache=True)
+def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
+    """:func:`pair_geometry` on threads (one pair per iteration: the same values)."""
     dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     sh = tilt * ly
     if dim == 2:
-        for q in range(np.uint64(lo), np.uint64(hi)):
+        for q in prange(pi.shape[0]):
             i = pi[q]
             j = pj[q]
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
@@ -678,7 +677,7 @@ def _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, lo, hi):
             s[q] = rad[i] + rad[j]
     else:
         lz = box[2]
-        for q in range(np.uint64(lo), np.uint64(hi)):
+        for q in prange(pi.shape[0]):
             i = pi[q]
             j = pj[q]
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
@@ -689,16 +688,6 @@ def _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, lo, hi):
             r[q, 2] = rz
             d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
             s[q] = rad[i] + rad[j]
-
-
-@njit(parallel=True, cache=True)
-def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
-    """:func:`pair_geometry` on threads, in chunks of GATHER_BLOCK pairs (the same values;
-    no sum across chunks, so the chunk only sets the load balance)."""
-    p = pi.shape[0]
-    for b in prange((p + GATHER_BLOCK - 1) // GATHER_BLOCK):
-        _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, b * GATHER_BLOCK,
-                             min(p, (b + 1) * GATHER_BLOCK))
 
 
 @njit(cache=True)

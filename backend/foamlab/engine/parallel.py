@@ -38,8 +38,8 @@ import numba  # noqa: E402
 
 PAIR_BLOCK = 1 << 15  # pairs per block of a scalar sum over pairs
 BUBBLE_BLOCK = 1 << 15  # bubbles per block of a scalar sum (or max) over bubbles
-GATHER_BLOCK = 4096  # items per iteration of a threaded loop with no sum across iterations
-# (the gathers, the pair geometry): sets the load balance only, never a result
+GATHER_BLOCK = 4096  # bubbles per iteration of the threaded gathers (no sum across them):
+# sets the load balance only, never a result
 
 # Sizes from which the threaded kernels are used when more than one thread is allowed
 # (measured crossovers on 2 cores, docs/benchmarks.md "Threads"): below, a kernel's threaded

@@ -136,7 +136,7 @@ def test_a_rerun_skips_finished_points_and_runs_an_unfinished_one(tiny, capsys):
 
 def test_plan_sizes():
     full = {s.name: s for s in study_plan("full")}
-    assert list(full) == ["main", "fine", "gstar", "quasistatic"]
+    assert list(full) == ["main", "gstar", "fine", "quasistatic"]
     assert full["main"].grid == {"phi": [0.86, 0.87, 0.88, 0.9, 0.95], "seed": [1, 2, 3]}
     assert full["main"].base["n"] == 3000 and full["main"].base["physics"]["epsilon"] == 1e-3
     assert full["main"].base["stages"][2]["until"] == {"n_below": 300, "t_star": 100}

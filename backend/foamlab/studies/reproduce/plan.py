@@ -6,13 +6,15 @@ the command runs each one into ``DIR/sweeps/<name>/`` as ``foamlab sweep`` would
 
 Modes (:data:`MODES`):
 
-- ``full``: the paper's sizes. ``main``: φ ∈ {0.86, 0.87, 0.88, 0.90, 0.95} × seeds, N = 3000
-  until N < 300 or t* = 100, G* probes at the ages :data:`FULL_AGES`; ``fine``: φ = 0.870 …
+- ``full``: the paper's sizes, four sweeps run in this order. ``main``: φ ∈ {0.86, 0.87,
+  0.88, 0.90, 0.95} × seeds, N = 3000 until N < 300 or t* = 100, G* probes at the ages
+  :data:`FULL_AGES`; ``gstar``: φ ∈ {0.875, 0.878} × seeds with the probes of ``main`` (with
+  ``main``'s φ ≥ 0.88 these are the ages and φ of the τr collapse); ``fine``: φ = 0.870 …
   0.880 in steps of 0.001 × seeds, N = 3000 until t* = 1000 (N < 30 stops it earlier), no G*;
-  ``gstar``: φ ∈ {0.875, 0.878} × seeds with the probes of ``main`` (with ``main``'s φ ≥ 0.88
-  these are the ages and φ of the τr collapse); ``quasistatic``: the ε → 0 limit beside the
-  explicit ε = 1e-3 run at reduced size (N = 300, φ ∈ {0.88, 0.90}, seed 1, until t* = 20),
-  because the quasistatic integrator costs ~100× the explicit one per unit t* (docs/benchmarks.md).
+  ``quasistatic``: the ε → 0 limit beside the explicit ε = 1e-3 run at reduced size (N = 300,
+  φ ∈ {0.88, 0.90}, seed 1, until t* = 20), because the quasistatic integrator costs more
+  than the explicit one per unit t*, and more so at larger N (docs/benchmarks.md). The
+  longest sweep (``fine``) comes after the two whose results most claims need.
 - ``quick``: N = 400, φ ∈ {0.87, 0.878, 0.90, 0.95} × 2 seeds until N < 40 or t* = 100, G* at
   ages {1, 3, 10, 30}; no fine scan and no quasistatic runs.
 - ``tiny``: a few seconds, for tests only (N = 60, ε = 1e-2, fast compression).
@@ -97,12 +99,13 @@ def study_plan(mode: str, seeds: int | None = None) -> list[SweepSpec]:
     return [
         SweepSpec("main", "the paper's φ scan: α, N and ⟨A⟩ scaling, τc, z, PDF, G*, τr",
                   main, {"phi": list(PAPER_PHIS), "seed": sd}),
-        SweepSpec("fine", "fine scan 0.870–0.880 to t* = 1000: when z crosses z_c, φc",
-                  fine, {"phi": FINE_PHIS, "seed": sd}),
         SweepSpec("gstar", "G* over age near φc (with main's φ ≥ 0.88: the τr collapse)",
                   main, {"phi": GSTAR_PHIS, "seed": sd}),
+        SweepSpec("fine", "fine scan 0.870–0.880 to t* = 1000: when z crosses z_c, φc",
+                  fine, {"phi": FINE_PHIS, "seed": sd}),
         SweepSpec("quasistatic", "explicit ε = 1e-3 beside the quasistatic limit (N = 300, "
-                  "t* ≤ 20: the quasistatic integrator costs ~100× per unit t*)",
+                  "t* ≤ 20: the quasistatic integrator costs more per unit t* than the "
+                  "explicit one, and more so at larger N)",
                   qs, {"phi": QUASISTATIC_PHIS, "integrator.method": ["pc2", "quasistatic"]},
                   analyse=True, tags={"by": "integrator.method"}),
     ]

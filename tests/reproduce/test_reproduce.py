@@ -107,6 +107,8 @@ def test_the_tiny_study_writes_summary_claims_and_figures(tiny):
     assert s["figures"]["png"] == [] and s["figures"]["png_note"] == "PNG not asked for"
     small = json.loads((out / "claims.json").read_text())
     assert small["claims"] == s["claims"] and small["mode"] == "tiny"
+    md = (out / "claims.md").read_text().splitlines()
+    assert len([r for r in md if r.startswith("| ") and "(`" in r]) == len(s["claims"])
     table = json.loads((out / "sweeps" / "main" / "sweep.json").read_text())
     assert [r["status"] for r in table["points"]] == ["completed"] * 4
 
@@ -132,6 +134,43 @@ def test_a_rerun_skips_finished_points_and_runs_an_unfinished_one(tiny, capsys):
     assert reproduce(out, "--seeds", "1") == 2
     assert "another plan" in capsys.readouterr().err
     assert (points[0] / "summary.json").is_file()
+
+
+def test_claims_table_markdown(tmp_path, capsys):
+    from foamlab.studies.reproduce.table import claims_markdown, fmt_ours
+    from foamlab.studies.reproduce.table import main as table_main
+
+    claims = [
+        C.claim("alpha_near_jamming", "α ≈ 0.45", 0.45,
+                [{"phi": 0.878, "value": 0.1367, "stderr": 0.02236, "n": 1, "agree": False},
+                 {"phi": 0.9, "value": 0.357, "stderr": 0.0537, "n": 2, "agree": True}],
+                False, "rule", "main"),
+        C.claim("phi_c", "φc | 0.873", 0.873, {"value": 0.8658, "stderr": 0.00384}, True,
+                "rule", "main"),
+        C.claim("z_fine_above", "z above", "all runs", [], None, "rule", "fine",
+                note="needs the fine scan"),
+        C.claim("gstar_age", "G′ falls", {"G0_slope": -0.45, "G2_slope": 0.0},
+                {"G0_slope": {"value": -0.91, "stderr": 0.23}}, True, "rule", "mechanics"),
+    ]
+    md = claims_markdown(claims)
+    rows = [r for r in md.splitlines() if r.startswith("| ") and "(`" in r]
+    assert len(rows) == 4
+    assert "φ = 0.878: 0.137 ± 0.022 (n = 1)<br>φ = 0.9: 0.357 ± 0.054 (n = 2)" in rows[0]
+    assert rows[0].count("**disagree**") == 1 and "| agree |" in rows[1]
+    assert "φc \\| 0.873" in rows[1]  # a '|' in a cell is escaped, the row keeps 5 cells
+    assert "not measured | undecided | needs the fine scan" in rows[2]
+    assert "G0_slope -0.45, G2_slope 0" in rows[3] and "G0_slope -0.91 ± 0.23" in rows[3]
+    assert md.rstrip().endswith("4 claims: 2 agree, 1 disagree, 1 undecided.")
+    assert fmt_ours({"value": None, "reason": "two φ"}) == "no value (two φ)"
+    # the command: from a folder's claims.json, and bad input exits 2 naming the file
+    (tmp_path / "claims.json").write_text(json.dumps({"claims": claims}))
+    assert table_main([str(tmp_path)]) == 0
+    assert capsys.readouterr().out == md
+    (tmp_path / "bad.json").write_text("{")
+    assert table_main([str(tmp_path / "bad.json")]) == 2
+    assert "bad.json: not valid JSON" in capsys.readouterr().err
+    assert table_main([str(tmp_path / "none.json")]) == 2
+    assert "none.json: cannot be read" in capsys.readouterr().err
 
 
 def test_plan_sizes():

@@ -10,6 +10,7 @@ Output::
     DIR/jamming/                      the jamming study without coarsening (quick and full)
     DIR/summary.json                  fitted quantities, run parameters, jamming, claims
     DIR/claims.json                   the claims, run parameters and timing alone (small)
+    DIR/claims.md                     the claims table in Markdown (claim, paper, ours, verdict)
     DIR/figures/*.html, *.png, data/  the figures (offline HTML; PNG where Chromium is found)
 
 Points run on ``--workers`` local processes or on the Dask cluster at ``--scheduler``, through
@@ -30,7 +31,7 @@ from .common import _fail
 from .sweep import run_points, write_sweep_table
 
 PLAN_JSON = "reproduce.json"
-OWNED = (PLAN_JSON, "summary.json", "claims.json")
+OWNED = (PLAN_JSON, "summary.json", "claims.json", "claims.md")
 OWNED_DIRS = ("sweeps", "figures", "jamming")
 
 

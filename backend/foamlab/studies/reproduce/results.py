@@ -9,6 +9,7 @@ from pathlib import Path
 
 from .claims import build_claims
 from .figures import collect_runs, figure_specs, jamming_specs, render
+from .table import claims_markdown
 
 SCHEMA = 1
 
@@ -242,6 +243,7 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
     }
     (out / "summary.json").write_text(dumps(summary, indent=1))
     (out / "claims.json").write_text(dumps(claims_document(summary), indent=1))
+    (out / "claims.md").write_text(claims_markdown(claims))
     return summary
 
 

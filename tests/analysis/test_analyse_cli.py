@@ -39,6 +39,32 @@ def test_sweep_folder(tmp_path, capsys):
     assert got["kind"] == "sweep" and got["by"] == "n" and got["groups"][0]["key"] == 800
 
 
+def test_folder_of_runs_analyses_the_finished_ones(tmp_path, capsys):
+    for i in range(2):
+        shutil.copytree(DATA, tmp_path / f"run{i}")
+    shutil.copytree(DATA, tmp_path / "running")
+    (tmp_path / "running" / "summary.json").unlink()  # a run still going: left out, listed
+    (tmp_path / "notes").mkdir()  # not a run folder: ignored
+    assert main(["analyse", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "folder" in out and "2 runs in 1 groups by phi" in out
+    assert "not analysed (not finished): running" in out
+    got = analyse_folder(tmp_path)
+    one = analyse_folder(DATA)["alpha"]
+    assert got["kind"] == "folder" and got["unfinished"] == ["running"]
+    assert got["groups"][0]["n_runs"] == 2
+    assert got["groups"][0]["alpha"]["value"] == pytest.approx(one["value"], rel=1e-12)
+    # a sweep whose sweep.json is not written yet: its points/ are analysed the same way
+    sweep = tmp_path / "sweep"
+    shutil.copytree(DATA, sweep / "points" / "000-phi=0.9")
+    assert analyse_folder(sweep)["n_runs"] == 1
+    # only unfinished runs: a clear error naming the folder
+    (tmp_path / "only").mkdir()
+    shutil.copytree(tmp_path / "running", tmp_path / "only" / "r")
+    assert main(["analyse", str(tmp_path / "only")]) == 2
+    assert "none has finished" in capsys.readouterr().err
+
+
 def test_neither_folder_exits_2(tmp_path, capsys):
     assert main(["analyse", str(tmp_path)]) == 2
     err = capsys.readouterr().err

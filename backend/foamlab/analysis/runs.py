@@ -205,7 +205,10 @@ def _sweep_by(doc: dict) -> str:
 def analyse_folder(path, **opts) -> dict:
     """A run folder (``series.csv``) → :func:`analyse_run`; a sweep folder (``sweep.json``
     and ``points/``) → :func:`analyse_runs` over its points, grouped by ``phi`` if the grid
-    has it (else its first field other than ``seed``; ``by=`` overrides). Raises
+    has it (else its first field other than ``seed``; ``by=`` overrides); a folder of run
+    folders (or a sweep's ``points/`` before its ``sweep.json`` is written) →
+    :func:`analyse_runs` over its finished runs (those with ``summary.json``; the others are
+    listed under ``unfinished``), grouped by ``phi`` unless ``by=`` says otherwise. Raises
     :class:`~foamlab.io.rundir.RunFolderError` (a ``ValueError``) for a folder that is
     neither."""
     path = Path(path)
@@ -228,5 +231,19 @@ def analyse_folder(path, **opts) -> dict:
     if (path / "series.csv").is_file():
         opts.pop("by", None)
         return analyse_run(path, **opts)
-    raise RunFolderError(f"{path} is neither a run folder (series.csv) nor a sweep folder "
-                         f"({SWEEP_JSON} with points/)")
+    # a folder of run folders, or a sweep still running (points/ before its sweep.json):
+    # the finished runs (summary.json written last), the unfinished ones counted
+    root = path / "points" if (path / "points").is_dir() else path
+    found = sorted(p for p in root.iterdir() if p.is_dir() and (p / "series.csv").is_file())
+    done = [p for p in found if (p / "summary.json").is_file()]
+    if done:
+        out = analyse_runs(done, by=opts.pop("by", None) or "phi", **opts)
+        out["kind"] = "folder"
+        out["path"] = str(path)
+        out["unfinished"] = [p.name for p in found if p not in done]
+        return out
+    if found:
+        raise RunFolderError(f"{path} holds {len(found)} run folder(s) but none has finished "
+                             "(no summary.json yet)")
+    raise RunFolderError(f"{path} is neither a run folder (series.csv), a sweep folder "
+                         f"({SWEEP_JSON} with points/) nor a folder of run folders")

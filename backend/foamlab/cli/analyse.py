@@ -1,5 +1,6 @@
 """``foamlab analyse PATH [--json]``: the analysis (:mod:`foamlab.analysis`) of a run folder
-(``foamlab run --out``) or a sweep folder (``foamlab sweep --out``): a short text summary, or
+(``foamlab run --out``), a sweep folder (``foamlab sweep --out``) or a folder of run folders:
+a short text summary, or
 the whole analysis as JSON (docs/analysis.md). Exit 2 for a folder that is neither."""
 
 from __future__ import annotations
@@ -63,6 +64,8 @@ def _runs_text(a: dict) -> list[str]:
                      f"{_pm(g['tau_c']['R2'], '.4g'):>18}  "
                      f"{_pm(g['tau_c']['N_half'], '.4g'):>18}  "
                      f"{g['z']['runs_below']}/{g['n_runs']}")
+    if a.get("unfinished"):
+        lines.append(f"  not analysed (not finished): {', '.join(a['unfinished'])}")
     mixed = sorted({f for g in a["groups"] for f in g.get("differs_in", [])})
     if mixed:
         lines.append(f"  note: runs within a group also differ in {', '.join(mixed)} "
@@ -103,8 +106,9 @@ def register(sub) -> None:
                                    "exponents, τc, z against z_c, the radius PDF's collapse, "
                                    "τr; for a sweep the seeds combined per group and the fits "
                                    "across groups (docs/analysis.md).")
-    p.add_argument("path", help="a run folder or a sweep folder")
+    p.add_argument("path", help="a run folder, a sweep folder, or a folder of run folders "
+                                "(its finished runs)")
     p.add_argument("--json", action="store_true", help="print the whole analysis as JSON")
-    p.add_argument("--by", help="sweep only: the scene field to group the points by "
-                                "(default phi if the grid has it)")
+    p.add_argument("--by", help="sweep or folder of runs: the scene field to group the runs "
+                                "by (default phi if the grid has it)")
     p.set_defaults(func=cmd_analyse)

@@ -201,6 +201,36 @@ def test_plan_sizes():
     assert expand_scenes(full["fine"].base, full["fine"].grid)[0][1].probes.gstar is None
 
 
+def _run(phi, alpha, window, tau_c, stderr=0.01):
+    return {"phi": phi, "alpha": {"value": alpha, "stderr": stderr, "window": list(window) if window else None},
+            "tau_c": {"R2": {"value": tau_c}}}
+
+
+def test_alpha_claims_count_only_runs_in_the_scaling_state():
+    runs = [_run(0.88, 0.34, (14, 50), 75), _run(0.88, 0.33, (14, 60), 80),  # before τc
+            _run(0.88, 0.46, (90, 400), 75), _run(0.88, 0.44, (100, 500), 80),
+            _run(0.9, 0.40, (11, 28), 37), _run(0.9, 0.43, (14, 45), 38),
+            _run(0.9, None, None, None), _run(0.95, 0.52, (5, 40), None)]  # no τc: left out
+    got = C.scaling_alpha({"runs": runs})
+    assert got[0.88]["value"] == pytest.approx(0.45) and got[0.88]["n"] == 2
+    assert got[0.88]["stderr"] == pytest.approx(0.01)  # std 0.01414 / √2
+    assert got[0.88]["n_before_tau_c"] == 2 and got[0.88]["alpha_all"]["n"] == 4
+    assert got[0.9]["n"] == 1 and got[0.9]["value"] == 0.43 and got[0.9]["stderr"] == 0.01
+    assert got[0.9]["n_runs"] == 3 and got[0.9]["n_with_window"] == 2
+    assert got[0.95]["n"] == 0 and got[0.95]["value"] is None
+    rows = C.build_claims({"main": {"groups": [], "runs": runs}}, [], None, "quick")
+    near = next(c for c in rows if c["id"] == "alpha_near_jamming")
+    assert near["agree"] is True and [d["phi"] for d in near["ours"]] == [0.88, 0.9]
+    assert "φ = 0.88: 2 of 4" in near["note"] and "φ = 0.9: 1 of 2" in near["note"]
+    trend = next(c for c in rows if c["id"] == "alpha_trend")
+    assert trend["agree"] is None  # no run at 0.95 reached τc: it cannot decide
+    # in full mode the fine scan's runs join main's (analysis all_phi)
+    rows = C.build_claims({"main": {"groups": [], "runs": runs[4:]},
+                           "all_phi": {"groups": [], "runs": runs}}, [], None, "full")
+    near = next(c for c in rows if c["id"] == "alpha_near_jamming")
+    assert near["ours"][0]["phi"] == 0.88 and near["source"].startswith("all_phi")
+
+
 def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False
@@ -210,10 +240,11 @@ def test_claim_agreement_rule():
     an = {"groups": [{"key": 0.9, "n_runs": 3, "alpha": {"value": 0.30, "stderr": 0.01, "n": 3},
                       "alpha_A": {"value": 0.3, "stderr": 0.01},
                       "alpha_N": {"value": 0.3, "stderr": 0.01},
-                      "z": {"runs_below": 0}}]}
+                      "z": {"runs_below": 0}}],
+          "runs": [_run(0.9, a, (10, 40), 30) for a in (0.29, 0.30, 0.31)]}
     rows = C.build_claims({"main": an}, [], None, "quick")
     near = next(c for c in rows if c["id"] == "alpha_near_jamming")
-    assert near["agree"] is False and near["ours"][0]["value"] == 0.30
+    assert near["agree"] is False and near["ours"][0]["value"] == pytest.approx(0.30)
     assert next(c for c in rows if c["id"] == "N_scaling")["agree"] is True
     jam = C.jamming_claims({"claims": [{"id": "phi_J_2d", "claim": "φ_J ≈ 0.84 in 2D",
                                          "paper": 0.84, "ours": {"value": 0.841},

@@ -117,6 +117,48 @@ def _trusted(rec: dict) -> bool:
                 and rec.get("shear_stable") is not False and rec.get("g_prime"))
 
 
+SCALING_RULE = ("a run counts when its α window reaches the coarsening time: window end ≥ τc "
+                "(τc by ⟨R⟩/R_in = 2), since the scaling form ⟨R⟩ ∝ (t*/τc)^α is for t* ≫ τc; "
+                "mean ± standard error over those runs")
+
+
+def scaling_alpha(an: dict | None) -> dict[float, dict]:
+    """Per φ, α over the runs of ``an`` (an :func:`foamlab.analysis.analyse_runs` output)
+    whose α window reaches τc (:data:`SCALING_RULE`), seeds combined; ``n_runs`` the runs with
+    an α window, ``n_before_tau_c`` those whose window ends before τc (or that never reach
+    ⟨R⟩/R_in = 2) and are left out, ``alpha_all`` α over every run with a window."""
+    from foamlab.analysis.runs import seed_mean
+
+    by: dict[float, list[dict]] = {}
+    for r in (an or {}).get("runs", []):
+        phi = _num(r.get("phi"))
+        if phi is not None:
+            by.setdefault(phi, []).append(r)
+    out = {}
+    for phi, rs in sorted(by.items()):
+        with_w = [r for r in rs if _v(r, "alpha", "value") is not None
+                  and _v(r, "alpha", "window")]
+        ok = [r for r in with_w if _num(_v(r, "tau_c", "R2", "value")) is not None
+              and _v(r, "alpha", "window")[1] >= _v(r, "tau_c", "R2", "value")]
+        m = seed_mean([_v(r, "alpha", "value") for r in ok],
+                      [_v(r, "alpha", "stderr") for r in ok])
+        every = seed_mean([_v(r, "alpha", "value") for r in with_w],
+                          [_v(r, "alpha", "stderr") for r in with_w])
+        out[phi] = {"phi": phi, "value": m["value"], "stderr": m["stderr"], "n": m["n"],
+                    "n_runs": len(rs), "n_with_window": len(with_w),
+                    "n_before_tau_c": len(with_w) - len(ok),
+                    "alpha_all": {"value": every["value"], "stderr": every["stderr"],
+                                  "n": every["n"]}}
+    return out
+
+
+def _not_scaling_note(per: list[dict]) -> str | None:
+    left = [f"φ = {d['phi']:g}: {d['n_before_tau_c']} of {d['n_with_window']}"
+            for d in per if d.get("n_before_tau_c")]
+    return ("runs whose α window ends before τc (not in the scaling state yet), left out: "
+            + ", ".join(left)) if left else None
+
+
 def gstar_shape(runs: list[dict], phi: float) -> dict:
     """From the spectra of the runs at ``phi`` (trusted ones only): the end slopes of G′
     (plateaus: slope → 0), G′ at the ends against G0 and G_aff, the slope of G′ where
@@ -193,29 +235,36 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
                      "broadens) before the scaling state", "qualitative (Fig. 2a, 3a)", ind,
                      _all(flags, ind), "at every φ: ⟨R⟩/R_in < 1.2 at t* = 1 and the scaling "
                      "window (α fit) starts at t* ≥ 1", "main"))
-    # α near jamming and well above
-    near = [p for p in phis if 0.875 < p <= 0.905]
+    # α near jamming and well above: over the runs that reach the scaling state
+    alpha_an = analyses.get("all_phi") or analyses.get("main")
+    a_runs = scaling_alpha(alpha_an)
+    a_phis = sorted(a_runs)
+    a_src = "all_phi (main + fine)" if analyses.get("all_phi") else "main"
+    near = [p for p in a_phis if 0.875 < p <= 0.905]
     if near:
-        per = _per_phi(main, lambda g: g["alpha"], near)
+        per = [a_runs[p] for p in near]
+        flags = [within(d["value"], d["stderr"], ALPHA_PAPER, 0.05) for d in per]
+        # a φ none of whose runs reached the scaling state is not a test of the claim
+        flags = [None if d["n"] == 0 else f for d, f in zip(per, flags, strict=True)]
         out.append(claim("alpha_near_jamming", "⟨R⟩ ∝ t*^α with α ≈ 0.45 near jamming (the φ "
-                         "that reach the scaling state)", ALPHA_PAPER, per,
-                         _all([within(d["value"], d["stderr"], ALPHA_PAPER, 0.05) for d in per],
-                              per),
-                         _rule(0.05) + " at each φ in (0.875, 0.905]", "main"))
-    far = [p for p in phis if p >= 0.94]
+                         "that reach the scaling state)", ALPHA_PAPER, per, _all(flags, per),
+                         _rule(0.05) + " at each φ in (0.875, 0.905]; " + SCALING_RULE,
+                         a_src, note=_not_scaling_note(per)))
+    far = [p for p in a_phis if p >= 0.94]
     if far:
-        per = _per_phi(main, lambda g: g["alpha"], far)
+        per = [a_runs[p] for p in far]
         trend = None
-        if near and per[0]["value"] is not None:
-            a_near = [d["value"] for d in _per_phi(main, lambda g: g["alpha"], near)
-                      if d["value"] is not None]
-            trend = bool(a_near) and per[0]["value"] > max(a_near)
-        agree = _all([within(d["value"], d["stderr"], ALPHA_DRY, 0.05) for d in per], per)
+        a_near = [a_runs[p]["value"] for p in near if a_runs[p]["value"] is not None]
+        if per[0]["value"] is not None and a_near:
+            trend = per[0]["value"] > max(a_near)
+        flags = [None if d["n"] == 0 else within(d["value"], d["stderr"], ALPHA_DRY, 0.05)
+                 for d in per]
+        notes = [x for x in (None if trend is None else f"α(φ = {far[0]}) > α near jamming: "
+                             f"{str(trend).lower()}", _not_scaling_note(per)) if x]
         out.append(claim("alpha_trend", "α grows towards the dry value ½ well above jamming "
-                         "(≈ 0.5 at φ = 0.95)", ALPHA_DRY, per, agree, _rule(0.05) +
-                         " at φ ≥ 0.94", "main",
-                         note=None if trend is None else f"α(φ = {far[0]}) > α near jamming: "
-                         f"{str(trend).lower()}"))
+                         "(≈ 0.5 at φ = 0.95)", ALPHA_DRY, per, _all(flags, per), _rule(0.05) +
+                         " at φ ≥ 0.94; " + SCALING_RULE, a_src,
+                         note="; ".join(notes) or None))
     # consistency exponents
     for cid, key, text in (("N_scaling", "alpha_N", "N ∝ t*^(−Dα) (D = 2: −2α)"),
                            ("A_scaling", "alpha_A", "⟨A⟩ ∝ t*^α")):

@@ -231,6 +231,27 @@ def test_alpha_claims_count_only_runs_in_the_scaling_state():
     assert near["ours"][0]["phi"] == 0.88 and near["source"].startswith("all_phi")
 
 
+def test_z_dip_checks_smoothed_and_relaxed_readings():
+    import numpy as np
+
+    t = np.arange(0, 100.01, 0.1)
+    z = np.where(t < 40, 4.3, 3.7)
+    z[(t > 20) & (t < 20.5)] = 3.5  # a short excursion below: the first row, not the curve
+    g = [{"t_star_target": a, "converged": True, "unjammed": a >= 50} for a in (1, 10, 50, 100)]
+    g.append({"t_star_target": 20, "converged": False, "unjammed": True})  # not a minimum
+    runs = [{"seed": 1, "series": {"t_star": t, "z": z}, "gstar": g},
+            {"seed": 2, "series": {"t_star": t, "z": np.full_like(t, 4.2)}, "gstar": g[:2]}]
+    got = C.z_dip_checks(runs)
+    # the mean over the preceding 10 t* first falls below 4 half way into the drop: t* = 45
+    assert got["first_below_smoothed"]["value"] == pytest.approx(45.0, abs=0.11)
+    assert got["first_below_smoothed"]["n"] == 1
+    rel = got["relaxed"]
+    assert rel["first_unjammed_age"]["value"] == 50 and rel["last_jammed_age"]["value"] == 10
+    assert rel["runs"][0]["jammed_ages"] == [1.0, 10.0]
+    assert rel["runs"][0]["unjammed_ages"] == [50.0, 100.0]
+    assert rel["runs"][1]["unjammed_ages"] == [] and rel["first_unjammed_age"]["n"] == 1
+
+
 def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False

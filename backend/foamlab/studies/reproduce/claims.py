@@ -159,6 +159,51 @@ def _not_scaling_note(per: list[dict]) -> str | None:
             + ", ".join(left)) if left else None
 
 
+Z_SMOOTH_DT = 10.0  # t*: the running mean of z that z_dip_checks reads, like a plotted curve
+
+
+def z_dip_checks(runs: list[dict], z_c: float = 4.0) -> dict:
+    """Two readings of "when z dips below z_c" besides the first row below it, per run
+    (seeds combined as mean ± standard error): ``first_below_smoothed``, the first t* at
+    which the mean of z over the preceding :data:`Z_SMOOTH_DT` (a curve read by eye, without
+    the row-to-row fluctuations) is below z_c; and ``relaxed``, the G* probes' states
+    relaxed to a force-balanced minimum at frozen radii (the quasistatic state, no lag of
+    the mechanics behind the gas): ``first_unjammed_age`` the first probe age whose
+    converged minimum is unjammed (G0 = 0), ``last_jammed_age`` the probe age before it,
+    and per run the ages of converged jammed / unjammed minima."""
+    from foamlab.analysis.runs import seed_mean
+
+    smooth, first_un, last_j, per_run = [], [], [], []
+    for r in runs:
+        t = np.asarray(r["series"].get("t_star", []), dtype=float)
+        z = np.asarray(r["series"].get("z", []), dtype=float)
+        ts = None
+        if t.size > 1 and z.size == t.size:
+            c = np.concatenate([[0.0], np.cumsum(z)])
+            lo = np.searchsorted(t, t - Z_SMOOTH_DT, side="left")
+            mean = (c[1:] - c[lo]) / (np.arange(1, t.size + 1) - lo)
+            ok = (t >= Z_SMOOTH_DT) & (mean < z_c)
+            ts = float(t[np.argmax(ok)]) if ok.any() else None
+        smooth.append(ts)
+        recs = sorted((g for g in r.get("gstar") or [] if g.get("converged")),
+                      key=lambda g: g.get("t_star_target") or g.get("t_star") or 0.0)
+        ages = [(float(g.get("t_star_target") or g.get("t_star")), bool(g.get("unjammed")))
+                for g in recs]
+        fu = next((a for a, un in ages if un), None)
+        lj = max((a for a, un in ages if not un and (fu is None or a < fu)), default=None)
+        first_un.append(fu)
+        last_j.append(lj if fu is not None else None)
+        per_run.append({"seed": r.get("seed"), "first_below_smoothed": ts,
+                        "jammed_ages": [a for a, un in ages if not un],
+                        "unjammed_ages": [a for a, un in ages if un]})
+    pick = ("value", "stderr", "n")
+    return {"first_below_smoothed": {k: seed_mean(smooth)[k] for k in pick},
+            "smoothing_dt_star": Z_SMOOTH_DT,
+            "relaxed": {"first_unjammed_age": {k: seed_mean(first_un)[k] for k in pick},
+                        "last_jammed_age": {k: seed_mean(last_j)[k] for k in pick},
+                        "runs": per_run}}
+
+
 def gstar_shape(runs: list[dict], phi: float) -> dict:
     """From the spectra of the runs at ``phi`` (trusted ones only): the end slopes of G′
     (plateaus: slope → 0), G′ at the ends against G0 and G_aff, the slope of G′ where
@@ -305,10 +350,12 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     g87 = main.get(_nearest([p for p in phis if p <= 0.872], 0.87) or -1)
     if g87:
         fb = _v(g87, "z", "first_below")
+        extra = z_dip_checks([r for r in runs if r["sweep"] == "main"
+                              and r["phi"] == g87["key"]])
         out.append(claim("z_0.87", "At φ = 0.87, z dips below z_c = 4 about half way through "
                          "the run (t* ≈ 50 of 100)", 50.0, {"phi": g87["key"], **(fb or {}),
                                                            "runs_below": _v(g87, "z", "runs_below"),
-                                                           "n_runs": g87["n_runs"]},
+                                                           "n_runs": g87["n_runs"], **extra},
                          None if _v(fb, "value") is None else bool(25 <= fb["value"] <= 75),
                          "first t* with z < z_c (mean over seeds) in [25, 75]", "main",
                          note=None if _v(fb, "value") is not None else

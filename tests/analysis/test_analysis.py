@@ -283,9 +283,11 @@ def test_committed_run_alpha_matches_an_independent_fit():
     # the PDF statistic on the snapshots in the window
     ks = a["radius_pdf"]["ks"]
     assert ks["n_ages"] >= 2 and 0 <= ks["value"] <= 1
-    # in the scaling state the PDF of R/<R> does not change: no pair differs at the 5 % level
+    # in the scaling state the PDF of R/<R> does not change: the pairs pass together at 5 %
     assert ks["self_similar"] is True
-    assert all(p["D"] < p["D_crit"] for p in ks["pairs"])
+    assert ks["p_family"] == pytest.approx(0.05 / len(ks["pairs"]))
+    assert all(p["p"] >= ks["p_family"] and p["D"] < p["D_crit_family"] for p in ks["pairs"])
+    assert all(p["D_crit_family"] > p["D_crit"] for p in ks["pairs"]) or len(ks["pairs"]) == 1
 
 
 def test_ks_tells_a_changing_pdf_from_a_steady_one():
@@ -300,6 +302,28 @@ def test_ks_tells_a_changing_pdf_from_a_steady_one():
                      for t, k in zip(ts, (8.0, 4.0, 2.0), strict=True)]  # broadening
     broad = analyse_run(run)["radius_pdf"]["ks"]
     assert broad["self_similar"] is False and broad["value"] > 0.1
+    assert broad["pairs_above_5pct"] == 3
+
+
+def test_ks_verdict_holds_its_level_over_many_steady_runs():
+    """Steady PDFs (the same distribution at every age) are called self-similar in ≥ 95 % of
+    runs: the family of a run's 15 pairs is tested at 5 %, not each pair (which would fail
+    ~ a third of such runs by chance)."""
+    from foamlab.analysis.run import ks_crit
+
+    assert ks_crit(0.05) == pytest.approx(1.358, abs=1e-3)
+    rng = np.random.default_rng(7)
+    run = synthetic()
+    ts = [10.0, 15.0, 20.0, 25.0, 30.0, 35.0]
+    verdicts, uncorrected = [], []
+    for _ in range(60):
+        run.snapshots = [{"t": 0.0, "t_star": t, "radii": rng.gamma(4.0, 1.0, 800)} for t in ts]
+        ks = analyse_run(run)["radius_pdf"]["ks"]
+        assert len(ks["pairs"]) == 15
+        verdicts.append(ks["self_similar"])
+        uncorrected.append(ks["pairs_above_5pct"] == 0)
+    assert sum(verdicts) >= 54  # ≥ 90 % of 60 (the level is 95 %; margin for 60 draws)
+    assert sum(uncorrected) < sum(verdicts)  # the per-pair rule fails steady runs more often
 
 
 def test_load_run_reads_every_file():

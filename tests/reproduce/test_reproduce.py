@@ -202,7 +202,8 @@ def test_plan_sizes():
 
 
 def _run(phi, alpha, window, tau_c, stderr=0.01):
-    return {"phi": phi, "alpha": {"value": alpha, "stderr": stderr, "window": list(window) if window else None},
+    w = list(window) if window else None
+    return {"phi": phi, "alpha": {"value": alpha, "stderr": stderr, "window": w},
             "tau_c": {"R2": {"value": tau_c}}}
 
 

@@ -21,6 +21,20 @@ SCHEMA = 1
 KS_MAX_AGES = 6          # ages of the PDF compared pairwise
 SMALL_FRACTION = 0.1     # bubbles below 0.1 R_max
 KS_C05 = 1.358           # two-sample KS: D_crit = 1.358 sqrt((n + m)/(n m)) at the 5 % level
+KS_LEVEL = 0.05          # the family-wise level of a run's self-similarity verdict
+SELF_SIMILAR_RULE = ("no pair's two-sample KS p-value below 0.05 / (number of pairs): the "
+                     "pairs of the run tested together at 5 % (Bonferroni)")
+
+
+def ks_crit(level: float) -> float:
+    """c(level) of the asymptotic two-sample KS critical value c √((n + m)/(n m)):
+    √(−ln(level/2)/2) (1.358 at 5 %)."""
+    return math.sqrt(-math.log(level / 2) / 2)
+
+
+def _sizes(snaps: list[dict], ages: list[float]) -> tuple[int, int]:
+    by = {float(s["t_star"]): s["radii"].size for s in snaps}
+    return by[ages[0]], by[ages[1]]
 
 
 def coarsening_rows(series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -205,9 +219,17 @@ def _radius_pdf(run: RunData, window: list | None) -> dict:
             pairs.append({"t_star": [float(inw[i]["t_star"]), float(inw[j]["t_star"])],
                           "D": float(r.statistic), "p": float(r.pvalue), "D_crit": crit})
     ds = np.array([p["D"] for p in pairs])
+    # one test per pair: the run's verdict holds the family of its pairs at 5 % (Bonferroni)
+    p_family = KS_LEVEL / len(pairs)
+    for pr in pairs:
+        n_a, n_b = _sizes(inw, pr["t_star"])
+        pr["D_crit_family"] = ks_crit(p_family) * math.sqrt((n_a + n_b) / (n_a * n_b))
     out["ks"] = {"value": float(ds.max()), "stderr": None, "median": float(np.median(ds)),
                  "min_p": float(min(p["p"] for p in pairs)), "n_ages": len(inw),
-                 "self_similar": bool(all(p["D"] < p["D_crit"] for p in pairs)),
+                 "p_family": p_family,
+                 "self_similar": bool(all(p["p"] >= p_family for p in pairs)),
+                 "self_similar_rule": SELF_SIMILAR_RULE,
+                 "pairs_above_5pct": int(sum(p["D"] >= p["D_crit"] for p in pairs)),
                  "pairs": pairs, "reason": None}
     sm = [a["small_fraction"] for a in ages if t0 <= a["t_star"] <= t1]
     out["small_fraction_window"] = {"value": float(np.mean(sm)),

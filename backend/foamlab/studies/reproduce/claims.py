@@ -404,13 +404,16 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
         per.append({"phi": phi, "value": _v(main.get(phi), "ks", "value"),
                     "stderr": _v(main.get(phi), "ks", "stderr"), "n": len(ks),
                     "runs_self_similar": sum(f is True for f in flags),
+                    "pairs_above_5pct": sum(int(k.get("pairs_above_5pct") or 0) for k in ks),
+                    "pairs": sum(len(k.get("pairs") or []) for k in ks),
                     "flag": None if any(f is None for f in flags) else all(flags)})
     out.append(claim("pdf_self_similar", "The radius PDF of R/⟨R⟩ stops evolving in the scaling "
                      "state", "self-similar", per,
                      _all([d.pop("flag") for d in per], per) if per else None,
-                     "in every run with a scaling window, every pair of snapshot ages in it has "
-                     "a two-sample KS distance D below its 5 % critical value 1.358 √((n+m)/nm) "
-                     "(value: the largest D, mean over seeds)", "main",
+                     "in every run with a scaling window, the two-sample KS tests between "
+                     "every pair of snapshot ages in it pass at a family-wise 5 % (no p below "
+                     "0.05 / pairs, Bonferroni) (value: the largest D, mean over seeds; "
+                     "pairs_above_5pct: pairs above their own uncorrected 5 % value)", "main",
                      None if per else "no φ reached a scaling window"))
     per = _per_phi(main, lambda g: g.get("small_fraction"), phis)
     out.append(claim("pdf_small_bubbles", "Many small bubbles (rattlers) of size ≈ 0.1 R_max in "

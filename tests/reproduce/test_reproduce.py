@@ -253,6 +253,28 @@ def test_z_dip_checks_smoothed_and_relaxed_readings():
     assert rel["runs"][1]["unjammed_ages"] == [] and rel["first_unjammed_age"]["n"] == 1
 
 
+def test_crossover_slope_binned_by_plateau_ratio():
+    import numpy as np
+
+    w = np.logspace(-4, 2, 61)
+
+    def spectrum(g0, ga, tau):  # a crossover G0 -> G_aff through an omega^(1/2) regime
+        x = (w * tau) ** 0.5
+        gp = g0 + (ga - g0) * x / (1 + x)
+        return {"omega": w.tolist(), "g_prime": gp.tolist(), "g0": g0, "g_aff": ga,
+                "converged": True, "unjammed": False, "shear_stable": True, "tau_r": 1.0}
+
+    runs = [{"phi": 0.9, "gstar": [spectrum(1.0, 5.0, 1.0), spectrum(1.0, 6.0, 3.0)]},
+            {"phi": 0.875, "gstar": [spectrum(0.01, 5.0, 1.0)]},
+            {"phi": 0.88, "gstar": [{**spectrum(0.1, 5.0, 1.0), "converged": False}]}]
+    got = C.crossover_by_ratio(runs)
+    assert [b["ratio"] for b in got] == [[3.0, 10.0], [100.0, 1000.0]]
+    assert got[0]["n"] == 2 and got[0]["phis"] == [0.9] and got[1]["n"] == 1
+    # plateaus far apart: the slope at √(G0 G_aff) tends to the ω^½ of the crossover
+    assert got[1]["slope"]["value"] == pytest.approx(0.5, abs=0.06)  # on a 0.1-decade grid
+    assert got[0]["slope"]["value"] < got[1]["slope"]["value"] - 0.1
+
+
 def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False

@@ -244,6 +244,39 @@ def gstar_shape(runs: list[dict], phi: float) -> dict:
             "g2_age_slope": _log_slope(ages, gdd), "reason": None}
 
 
+RATIO_BINS = (1.0, 3.0, 10.0, 30.0, 100.0, 1000.0, math.inf)
+
+
+def crossover_by_ratio(runs: list[dict]) -> list[dict]:
+    """The crossover slope d ln G′/d ln ω where G′ = √(G0 G_aff), over every trusted spectrum
+    of ``runs`` (all φ and ages), binned by the plateau ratio G_aff/G0 (:data:`RATIO_BINS`):
+    per bin ``ratio`` [lo, hi), ``n``, ``slope`` (mean ± standard error) and ``phis``. The
+    ω^½ regime needs plateaus far apart; this shows how the slope moves as they separate."""
+    rows = []
+    for r in runs:
+        for g in r.get("gstar") or []:
+            g0, ga = _num(g.get("g0")), _num(g.get("g_aff"))
+            if not _trusted(g) or not g0 or g0 <= 0 or not ga or ga <= g0:
+                continue
+            w = np.asarray(g["omega"], float)
+            lg = np.log(np.maximum(np.asarray(g["g_prime"], float), 1e-300))
+            s = np.gradient(lg, np.log(w))
+            k = int(np.argmin(np.abs(lg - 0.5 * math.log(g0 * ga))))
+            rows.append((ga / g0, float(s[k]), float(r["phi"])))
+    out = []
+    for lo, hi in zip(RATIO_BINS[:-1], RATIO_BINS[1:], strict=True):
+        sel = [x for x in rows if lo <= x[0] < hi]
+        if not sel:
+            continue
+        v = [x[1] for x in sel]
+        out.append({"ratio": [lo, None if math.isinf(hi) else hi], "n": len(v),
+                    "slope": {"value": float(np.mean(v)), "stderr":
+                              float(np.std(v, ddof=1) / math.sqrt(len(v))) if len(v) > 1
+                              else None},
+                    "phis": sorted({x[2] for x in sel})})
+    return out
+
+
 def _nearest(phis, target):
     return min(phis, key=lambda p: abs(p - target)) if phis else None
 
@@ -423,8 +456,8 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     # G*
     probed = sorted({r["phi"] for r in runs if r["gstar"] and r["method"] == "pc2"})
     gphi = _nearest(probed, 0.878)
-    shape = gstar_shape([r for r in runs if r["method"] == "pc2"], gphi) if gphi else \
-        {"reason": "no G* spectra"}
+    mech_runs = [r for r in runs if r["method"] == "pc2" and r["gstar"]]
+    shape = gstar_shape(mech_runs, gphi) if gphi else {"reason": "no G* spectra"}
     if gphi is not None:
         lo, hi = _v(shape, "slope_low", "value"), _v(shape, "slope_high", "value")
         out.append(claim("gstar_plateaus", f"G′ has a low-frequency plateau G0 and a "
@@ -435,10 +468,14 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
                          None if lo is None else bool(abs(lo) < 0.1 and abs(hi) < 0.1),
                          "mean d ln G′/d ln ω over the 3 lowest and the 3 highest frequencies "
                          "both below 0.1 in size", "mechanics"))
-        sc = shape.get("slope_crossover") or {}
+        sc = dict(shape.get("slope_crossover") or {})
+        sc["by_plateau_ratio"] = crossover_by_ratio(mech_runs)
         out.append(claim("gstar_sqrt", "G′ ∼ G″ ∼ ω^½ in the crossover near φc", 0.5, sc,
                          within(sc.get("value"), sc.get("stderr"), 0.5, 0.1),
-                         "d ln G′/d ln ω where G′ = √(G0 G_aff): " + _rule(0.1), "mechanics"))
+                         "d ln G′/d ln ω where G′ = √(G0 G_aff): " + _rule(0.1) +
+                         " (by_plateau_ratio, not used for the verdict: the same slope over "
+                         "every trusted spectrum of the study, binned by G_aff/G0)",
+                         "mechanics"))
         g0s, g2s = shape.get("g0_age_slope"), shape.get("g2_age_slope")
         agree = None
         if g0s and g2s:

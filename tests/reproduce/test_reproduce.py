@@ -275,6 +275,16 @@ def test_crossover_slope_binned_by_plateau_ratio():
     assert got[0]["slope"]["value"] < got[1]["slope"]["value"] - 0.1
 
 
+def test_beta_with_phi_c_held_at_the_papers_value():
+    phi = [0.87, 0.875, 0.88, 0.90, 0.95]
+    tau = [40.0] + [3.0 * (p - 0.873) ** -0.45 for p in phi[1:]]
+    got = C.beta_at_phi_c(phi, tau)
+    assert got["value"] == pytest.approx(0.45, abs=1e-12) and got["phi"] == phi[1:]
+    assert got["stderr"] == pytest.approx(0.0, abs=1e-9)  # an exact power law
+    assert all(x["beta"] == pytest.approx(0.45) for x in got["local"])
+    assert C.beta_at_phi_c([0.87, 0.88], [40.0, 10.0])["value"] is None
+
+
 def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False

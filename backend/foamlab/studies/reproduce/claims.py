@@ -277,6 +277,24 @@ def crossover_by_ratio(runs: list[dict]) -> list[dict]:
     return out
 
 
+def beta_at_phi_c(phi, tau, phi_c: float = PHI_C_PAPER) -> dict:
+    """β of ``tau ∝ (phi − phi_c)^(−β)`` with φc held at ``phi_c`` (a straight line in log-log
+    over the φ above it): ``{"value", "stderr", "phi_c", "phi", "local"}``, ``local`` the
+    exponent between neighbouring φ (how far the points are from one power law)."""
+    from foamlab.analysis.fits import power_fit
+
+    pts = sorted((float(p), float(t)) for p, t in zip(phi, tau, strict=False)
+                 if _num(p) is not None and _num(t) and p > phi_c + 1e-9 and t > 0)
+    out = {"value": None, "stderr": None, "phi_c": phi_c, "phi": [p for p, _ in pts]}
+    f = power_fit([p - phi_c for p, _ in pts], [t for _, t in pts]) if len(pts) >= 2 else None
+    if f is None:
+        return {**out, "reason": f"{len(pts)} φ above φc = {phi_c} with a finite τc"}
+    local = [{"phi": [a[0], b[0]], "beta": -math.log(b[1] / a[1]) /
+              math.log((b[0] - phi_c) / (a[0] - phi_c))}
+             for a, b in zip(pts[:-1], pts[1:], strict=True)]
+    return {**out, "value": -f["slope"], "stderr": f["stderr"], "local": local}
+
+
 def _nearest(phis, target):
     return min(phis, key=lambda p: abs(p - target)) if phis else None
 
@@ -375,9 +393,12 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
         bs = _v(f, "bootstrap", "beta_stderr")
         if b.get("value") is not None and bs is not None:
             b["stderr"] = max(b.get("stderr") or 0.0, bs)
+        b["at_paper_phi_c"] = beta_at_phi_c(f.get("phi") or [], f.get("tau_c") or [])
         out.append(claim(f"beta_{crit}", f"τc ∝ Δφ^(−0.45), τc by {label}", ALPHA_PAPER, b,
                          within(b.get("value"), b.get("stderr"), ALPHA_PAPER, 0.1),
-                         _rule(0.1) + " (the paper: \"reasonably fit\", deviations at small Δφ)",
+                         _rule(0.1) + " (the paper: \"reasonably fit\", deviations at small Δφ;"
+                         " at_paper_phi_c, not used for the verdict: β of a fit with φc held at "
+                         "the paper's 0.873)",
                          "all_phi" if "all_phi" in analyses else "main", note=f.get("reason")))
     # z against z_c
     g87 = main.get(_nearest([p for p in phis if p <= 0.872], 0.87) or -1)

@@ -17,7 +17,7 @@ from foamlab.studies.reproduce import figures, study_plan
 
 SUMMARY_KEYS = {"schema", "kind", "mode", "paper", "parameters", "sweeps", "analysis",
                 "jamming", "claims", "claims_agree", "quasistatic_comparison", "figures",
-                "timing"}
+                "timing", "partial"}
 CLAIM_KEYS = {"id", "claim", "paper", "ours", "agree", "criterion", "source", "note"}
 FIGURE_NAMES = {"radius", "number", "area", "coordination", "tau_c", "radius_pdf", "gstar",
                 "tau_r", "tau_r_collapse"}
@@ -80,7 +80,8 @@ def test_the_tiny_study_writes_summary_claims_and_figures(tiny):
     assert s["timing"]["points_run"] == {"main": 4}
     assert s["timing"]["per_sweep"]["main"]["points"] == 4
     assert s["sweeps"]["main"] == {"folder": "sweeps/main", "points": 4, "completed": 4,
-                                   "failed": []}
+                                   "failed": [], "not_run": 0}
+    assert s["partial"] is None
     main_an = s["analysis"]["main"]
     assert main_an["kind"] == "runs" and main_an["n_runs"] == 4
     assert [g["key"] for g in main_an["groups"]] == [0.88, 0.95]
@@ -130,6 +131,31 @@ def test_a_rerun_skips_finished_points_and_runs_an_unfinished_one(tiny, capsys):
     after = {p.name: os.stat(p / "summary.json").st_mtime_ns for p in points}
     assert {k: v for k, v in after.items() if k != points[1].name} == \
         {k: v for k, v in before.items() if k != points[1].name}
+    # --report-only: the summary from the finished points; an unfinished one is left alone
+    (points[2] / "summary.json").unlink()
+    partial_series = (points[2] / "series.csv").read_bytes()
+    capsys.readouterr()
+    assert reproduce(out, "--report-only") == 0
+    err = capsys.readouterr().err
+    assert "main: 3 of 4 points finished" in err
+    assert (points[2] / "series.csv").read_bytes() == partial_series  # not removed, not run
+    assert not (points[2] / "summary.json").exists()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["partial"] == {"points_not_finished": {"main": 1}, "total": 1}
+    assert s["sweeps"]["main"]["not_run"] == 1 and s["sweeps"]["main"]["failed"] == []
+    assert s["analysis"]["main"]["n_runs"] == 3
+    assert json.loads((out / "claims.json").read_text())["partial"]["total"] == 1
+    table = json.loads((out / "sweeps" / "main" / "sweep.json").read_text())
+    assert [r["status"] for r in table["points"]] == ["completed"] * 4  # the run's own table
+    assert reproduce(out, "--report-only", "--force") == 2
+    assert "--report-only and --force" in capsys.readouterr().err
+    assert reproduce(out.parent / "elsewhere", "--report-only") == 2
+    assert "holds no reproduce.json" in capsys.readouterr().err
+    assert reproduce(out, "--report-only", "--seeds", "1") == 2
+    assert "another plan" in capsys.readouterr().err
+    assert reproduce(out) == 0  # the real run finishes the point
+    assert "4 points, 3 already done, 1 to run" in capsys.readouterr().err
+    assert json.loads((out / "summary.json").read_text())["partial"] is None
     # another plan in the same folder is refused, naming the options; --force starts again
     assert reproduce(out, "--seeds", "1") == 2
     assert "another plan" in capsys.readouterr().err

@@ -76,6 +76,26 @@ def _claim(out: Path, plan_doc: dict, force: bool) -> str | None:
     return None
 
 
+def finished_rows(spec, sweep_dir: Path) -> list[dict]:
+    """The rows of ``spec``'s points as they stand, running and touching nothing: finished
+    points ``completed`` (or ``failed`` / ``cancelled`` from their summary), the others
+    ``not run`` (``--report-only``)."""
+    from ..scene import load_scene
+    from ..studies.sweep import expand_scenes
+    from ..studies.sweep.table import point_row
+
+    rows = []
+    for p, s in expand_scenes(spec.base, spec.grid):
+        scene = s.model_dump(mode="json")
+        summary = _finished(sweep_dir / "points" / p.folder, scene)
+        status = ("not run" if summary is None else "completed" if summary.get("ok") else
+                  "cancelled" if summary.get("stop_reason") == "cancelled" else "failed")
+        rows.append(point_row(p.index, p.label, p.values, status, f"points/{p.folder}",
+                              summary, []))
+    load_scene(spec.base)  # the base scene is valid (as run_sweep checks it)
+    return rows
+
+
 def run_sweep(spec, sweep_dir: Path, *, workers, scheduler, say,
               ran: dict | None = None) -> tuple[list[dict], int]:
     """Run the points of ``spec`` not finished yet into ``sweep_dir`` and write its table;
@@ -142,6 +162,9 @@ def cmd_reproduce(args) -> int:
     if out.exists() and not out.is_dir():
         return _fail(f"--out {args.out!r} exists and is not a folder")
     plan_doc = plan_document(mode, seeds, plan)
+    say = (lambda *a: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
+    if args.report_only:
+        return _report_only(args, out, mode, plan, plan_doc, say)
     refused = _claim(out, plan_doc, args.force)
     if refused:
         return _fail(refused)
@@ -149,7 +172,6 @@ def cmd_reproduce(args) -> int:
     from ..io.rundir import dumps
 
     (out / PLAN_JSON).write_text(dumps(plan_doc, indent=1))
-    say = (lambda *a: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     t0 = time.perf_counter()
     tables: dict = {}
     ran: dict = {}
@@ -177,6 +199,36 @@ def cmd_reproduce(args) -> int:
     return 1 if failed else 0
 
 
+def _report_only(args, out: Path, mode: str, plan, plan_doc: dict, say) -> int:
+    """``--report-only``: summary, claims and figures from the points finished so far; runs
+    no point and leaves the sweep folders (and a study still running into them) alone."""
+    from ..studies.reproduce import write_results
+
+    if args.force:
+        return _fail("--report-only and --force exclude each other (--report-only removes "
+                     "nothing)")
+    if not (out / PLAN_JSON).is_file():
+        return _fail(f"--report-only: {str(out)!r} holds no {PLAN_JSON}; it reports on a "
+                     "folder where this study was started")
+    refused = _claim(out, plan_doc, False)
+    if refused:
+        return _fail(refused)
+    t0 = time.perf_counter()
+    tables = {spec.name: finished_rows(spec, out / "sweeps" / spec.name) for spec in plan}
+    missing = {n: sum(r["status"] == "not run" for r in rows) for n, rows in tables.items()}
+    for n, rows in tables.items():
+        say(f"{n}: {len(rows) - missing[n]} of {len(rows)} points finished")
+    summary = write_results(out, mode, plan, tables, workers=args.workers,
+                            scheduler=args.scheduler, say=say, png=not args.no_png,
+                            timing={"report_only": True}, partial=missing)
+    if not args.quiet:
+        left = sum(missing.values())
+        print(f"reproduce ({mode}, report only): {left} points not finished yet, "
+              f"{len(summary.get('claims', []))} claims; {time.perf_counter() - t0:.0f} s; "
+              f"results in {out}")
+    return 0
+
+
 def register(sub) -> None:
     import argparse
 
@@ -199,5 +251,8 @@ def register(sub) -> None:
                    help="start again: remove the study's files in --out first")
     r.add_argument("--no-png", action="store_true",
                    help="HTML figures only (PNG needs Chromium and playwright)")
+    r.add_argument("--report-only", action="store_true",
+                   help="write the summary, claims and figures from the points finished so "
+                        "far; run nothing (a study still running into DIR is not disturbed)")
     r.add_argument("--quiet", action="store_true", help="no progress lines")
     r.set_defaults(func=cmd_reproduce)

@@ -93,7 +93,7 @@ def _collapse_phi_c(res: dict, sw: dict) -> None:
         res[col_key] = redone
 
 
-def _jamming(out: Path, mode: str, workers, scheduler, say) -> dict:
+def _jamming(out: Path, mode: str, workers, scheduler, say, run: bool = True) -> dict:
     if mode == "tiny":
         return {"skipped": "the tiny test study runs no jamming study"}
     try:
@@ -112,6 +112,8 @@ def _jamming(out: Path, mode: str, workers, scheduler, say) -> dict:
             say("jamming study: already done (jamming/summary.json)")
             prev["reused"] = True
             return prev
+    if not run:
+        return {"skipped": "not run yet (a report on the points finished so far)"}
     say("jamming study" + (" (quick)" if mode == "quick" else ""))
     t0 = time.perf_counter()
     try:
@@ -198,16 +200,19 @@ def quasistatic_comparison(analyses: dict, runs: list[dict]) -> dict:
 
 
 def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, scheduler=None,
-                  say=lambda m: None, timing: dict | None = None, png: bool = True) -> dict:
+                  say=lambda m: None, timing: dict | None = None, png: bool = True,
+                  partial: dict | None = None) -> dict:
     """Analyse, run the jamming study, build the claims and figures, and write
-    ``out/summary.json``; returns the summary."""
+    ``out/summary.json``; returns the summary. ``partial`` (``--report-only``: points not
+    finished per sweep) reports on what is finished: the jamming study is reused when done
+    and not run otherwise, and the summary says ``partial``."""
     from foamlab.io.rundir import dumps
 
     t0 = time.perf_counter()
     say("analysis")
     analyses = analyses_of(out, plan)
     t_an = time.perf_counter() - t0
-    jam = _jamming(out, mode, workers, scheduler, say)
+    jam = _jamming(out, mode, workers, scheduler, say, run=partial is None)
     runs = collect_runs({s.name: out / "sweeps" / s.name for s in plan})
     claims = build_claims(analyses, runs, jam, mode)
     say("figures")
@@ -226,7 +231,9 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
         rows = tables.get(s.name, [])
         sweeps[s.name] = {"folder": f"sweeps/{s.name}", "points": len(rows),
                           "completed": sum(r["status"] == "completed" for r in rows),
-                          "failed": [r["label"] for r in rows if r["status"] != "completed"]}
+                          "failed": [r["label"] for r in rows
+                                     if r["status"] not in ("completed", "not run")],
+                          "not_run": sum(r["status"] == "not run" for r in rows)}
     summary = {
         "schema": SCHEMA, "kind": "reproduce", "mode": mode,
         "paper": "Khakalo, Baumgarten, Tighe, Puisto: Coarsening and mechanics in the bubble "
@@ -238,6 +245,8 @@ def write_results(out: Path, mode: str, plan, tables: dict, *, workers=None, sch
                          "false": sum(c["agree"] is False for c in claims),
                          "null": sum(c["agree"] is None for c in claims)},
         "figures": {**figs, "folder": "figures"},
+        "partial": None if partial is None else
+        {"points_not_finished": dict(partial), "total": sum(partial.values())},
         "timing": _timing(tables, {**(timing or {}), "analysis_wall_s": t_an,
                                    "figures_wall_s": t_fig}),
     }
@@ -255,4 +264,5 @@ def claims_document(summary: dict) -> dict:
             "paper": summary["paper"], "claims": summary["claims"],
             "claims_agree": summary["claims_agree"], "parameters": params,
             "sweeps": summary["sweeps"], "timing": summary["timing"],
-            "jamming_wall_s": (summary.get("jamming") or {}).get("wall_s")}
+            "jamming_wall_s": (summary.get("jamming") or {}).get("wall_s"),
+            "partial": summary.get("partial")}

@@ -32,7 +32,7 @@ def prepared(n: int, phi: float, seed: int):
     return base
 
 
-def variant(base, method: str, epsilon: float, window: float, qs: dict):
+def variant(base, method: str, epsilon: float, window: float, qs: dict, flow=None):
     from foamlab.scene import load_scene
 
     d = base.model_dump()
@@ -40,6 +40,8 @@ def variant(base, method: str, epsilon: float, window: float, qs: dict):
     if method == "quasistatic":
         d["stages"][0]["integrator"] = {"method": "quasistatic"}
         d["integrator"]["quasistatic"].update(qs)
+        if flow:
+            d["integrator"]["quasistatic"]["flow"] = flow
     else:
         d["physics"]["epsilon"] = epsilon
     return load_scene(d)
@@ -68,12 +70,17 @@ def main(argv=None) -> None:
     ap.add_argument("--qs-backends", default="",
                     help="comma-separated Hessian backends (pardiso, native, scipy), each a "
                          "quasistatic row; default: $FOAMLAB_QS_BACKEND or auto")
+    ap.add_argument("--qs-flows", default="",
+                    help="comma-separated integrator.quasistatic.flow values (implicit, "
+                         "explicit), each a quasistatic row; default: the scene default")
     args = ap.parse_args(argv)
     eps = [float(e) for e in args.epsilons.split(",") if e]
     base = prepared(args.n, args.phi, 1)
     qs = {"tol": args.qs_tol, "ftol": args.qs_ftol}
     backends = [b for b in args.qs_backends.split(",") if b] or [None]
-    methods = [("pc2", e) for e in eps] + [("quasistatic", None, b) for b in backends]
+    flows = [f for f in args.qs_flows.split(",") if f] or [None]
+    methods = [("pc2", e) for e in eps] + [("quasistatic", None, b, fl) for b in backends
+                                           for fl in flows]
     env0 = os.environ.get("FOAMLAB_QS_BACKEND")
 
     def use_backend(m):
@@ -85,14 +92,15 @@ def main(argv=None) -> None:
 
     for m in methods[len(eps):]:
         use_backend(m)
-        run(variant(base, "quasistatic", 1e-3, 0.01, qs))  # compile the kernels
+        run(variant(base, "quasistatic", 1e-3, 0.01, qs, m[3]))  # compile the kernels
     walls: dict = {m: [] for m in methods}
     cpus: dict = {m: [] for m in methods}
     last: dict = {}
     for _ in range(args.rounds):
         for m in methods:
             use_backend(m)
-            d = run(variant(base, m[0], m[1] or 1e-3, args.window, qs))
+            d = run(variant(base, m[0], m[1] or 1e-3, args.window, qs,
+                            m[3] if len(m) > 3 else None))
             walls[m].append(d["bench_wall"] / args.window)
             cpus[m].append(d["bench_cpu"] / args.window)
             last[m] = d
@@ -108,11 +116,12 @@ def main(argv=None) -> None:
         note = ""
         if m[0] == "quasistatic":
             q = d["integrator"].get("quasistatic", {})
-            note = (f"backend {m[2] or 'default'}, equilibrations {q.get('relaxations')}, "
+            note = (f"backend {m[2] or 'default'}, flow {m[3] or 'default'}, "
+                    f"equilibrations {q.get('relaxations')}, "
                     f"Newton {q.get('newton_steps')}, "
                     f"flows {q.get('flows')}, flow steps {q.get('flow_steps')}, "
                     f"factorisations {q.get('factorizations')}, analyses {q.get('analyses')}, "
-                    f"events {q.get('events')}")
+                    f"events {q.get('events')}, explicit steps {q.get('explicit_steps')}")
         st = d["stages"][-1]
         print(f"{m[0]:<12}{(m[1] if m[1] else float('nan')):>9.0e}"
               f"{statistics.median(walls[m]):>11.2f}{statistics.median(cpus[m]):>10.2f}"

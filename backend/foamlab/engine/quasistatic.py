@@ -62,7 +62,7 @@ from .errors import StateOutOfRange, StepSizeFloor
 from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
-from .neighbors import PairList
+from .neighbors import PairList, max_shift, pair_geometry
 from .rheology.direct import SymmetricFactor, pardiso_available
 from .sparse_cholesky import CholeskyPattern
 from .state import State
@@ -234,6 +234,66 @@ def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
     return data
 
 
+#: the gradient flows an equilibration may follow where Newton continuation gives up
+FLOWS = ("explicit", "implicit")
+
+
+@njit(cache=True)
+def _euler_chunk(x, rad, pi, pj, m, box, tilt, f0, c, nmax, slack, r, d, s, f, touch):
+    """Up to ``nmax`` explicit Euler steps of the gradient flow ``dx/dtau = F(x)`` at frozen
+    radii (the overdamped dynamics with ``tau = t / mu0``), in place. Each step is
+    ``c / L`` with ``L = max_i 2 sum_j (k_ij + |t_ij|)`` over bubble i's contacts (normal
+    stiffness ``k = F0/s`` and tension term ``t = -k (s - d)/d`` of the pair's Hessian block):
+    a Gershgorin bound on the Hessian's largest eigenvalue, so ``c < 2`` is stable. Stops
+    before a step that would take a bubble further than ``slack`` from where the chunk began
+    (the pair list's validity). ``touch`` [p] holds which pairs touch on entry and is updated;
+    returns ``(steps taken, contacts born or lost on the way, pseudo-time travelled)``.
+    On return ``f`` holds the forces at the last state the steps started from (not the
+    final one)."""
+    n, dim = x.shape
+    x0 = x.copy()
+    lam = np.empty(n)
+    flips = 0
+    tau = 0.0
+    slack2 = slack * slack
+    for step in range(nmax):
+        pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s)
+        f[:] = 0.0
+        elastic_forces(r, d, s, pi, pj, f0, f)
+        lam[:] = 0.0
+        for q in range(pi.shape[0]):
+            dq = d[q]
+            sq = s[q]
+            t = dq < sq
+            if t != touch[q]:
+                flips += 1
+                touch[q] = t
+            if t and dq > 1e-14 * sq:
+                k = f0 / sq
+                v = k + k * (sq - dq) / dq
+                lam[pi[q]] += v
+                lam[pj[q]] += v
+        big = 0.0
+        for i in range(n):
+            if lam[i] > big:
+                big = lam[i]
+        if big <= 0.0:
+            return step, flips, tau
+        h = c / (2.0 * big)
+        for i in range(n):
+            acc = 0.0
+            for a in range(dim):
+                y = x[i, a] + h * f[i, a] - x0[i, a]
+                acc += y * y
+            if acc > slack2:
+                return step, flips, tau
+        for i in range(n):
+            for a in range(dim):
+                x[i, a] += h * f[i, a]
+        tau += h
+    return nmax, flips, tau
+
+
 #: environment variable choosing the Hessian factorisation: ``auto`` (PARDISO where the mkl
 #: package is installed, else the native sparse Cholesky), ``pardiso``, ``native``, ``scipy``
 #: (SuperLU)
@@ -297,7 +357,9 @@ class Equilibrium:
 
     def __init__(self, pairs: PairList, f0: float, r_in: float, *, ftol: float,
                  max_steps: int, newton_steps: int = 8, reach: float = 0.2,
-                 flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0):
+                 flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0,
+                 flow: str = "implicit", polish_force: float = 1e-3, chunk: int = 50,
+                 euler_factor: float = 1.0):
         self.pairs = pairs
         self.f0 = float(f0)
         self.ftol = float(ftol)
@@ -329,6 +391,13 @@ class Equilibrium:
         self._curvature = None  # the most negative pivot Newton met (the flow's first shift)
         self.factorizations = 0
         self.flows = 0  # equilibrations that followed the gradient flow
+        if flow not in FLOWS:
+            raise ValueError(f"flow must be one of {FLOWS}, got {flow!r}")
+        self.flow = flow
+        self.polish_force = float(polish_force)  # explicit flow: try Newton below this (F0)
+        self.chunk = int(chunk)  # explicit Euler steps per flow step
+        self.euler_factor = float(euler_factor)  # explicit step: this / Gershgorin bound
+        self.explicit_steps = 0  # explicit Euler steps over the run (statistics)
 
     def _forces(self, x, rad, box, tilt, f):
         pl = self.pairs
@@ -652,10 +721,81 @@ class Equilibrium:
         self.total_steps += steps
         return done and fmax < self.ftol, steps, fmax, energy
 
+    def _slack(self, x, rad, box, tilt) -> float:
+        """How far any bubble may still move before the pair list may miss a contact (its
+        validity test, :meth:`PairList.is_valid`, at an unchanged box), less a margin;
+        the list is rebuilt here when that is short."""
+        pl = self.pairs
+        pl.ensure(x, rad, box, tilt)
+        for _ in range(2):
+            same_box = (pl._x_ref is not None and pl._x_ref.shape == x.shape
+                        and tilt == pl._tilt_ref and np.array_equal(box, pl._box_ref))
+            if same_box:
+                slack = 0.45 * pl.skin - max_shift(x, pl._x_ref, rad, pl._rad_ref)
+                if slack > 0.1 * pl.skin:
+                    return slack
+            pl.build(x, rad, box, tilt)
+        return 0.0
+
+    def _explicit_flow(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
+        """Follow the gradient flow ``dx/dtau = F(x)`` at frozen radii explicitly (the
+        overdamped dynamics itself: :func:`_euler_chunk`, O(N) per step on the pair list,
+        no factorisation) in flow steps of ``chunk`` Euler steps each, until a flow step
+        opens or closes no contact and ends with the largest force below ``polish_force``
+        F0; then Newton (:meth:`_newton`) polishes to ``ftol`` (the soft modes, slow in the
+        explicit flow). A polish that gives up (the Hessian is not positive definite there,
+        or it would move a bubble further than ``reach``: the flow is still on its way) is
+        dropped, and the flow goes on, the next polish waiting for a force 4x lower. After
+        ``budget`` (else ``max_relax_steps``) flow steps it stops unconverged. Returns
+        ``(converged, flow steps, max force / F0, energy)``."""
+        f = np.zeros_like(x)
+        self._curvature = None
+        self.flows += 1
+        pl = self.pairs
+        box = np.asarray(box, dtype=np.float64)
+        fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+        touch = d < s
+        limit = self.max_steps if budget is None else min(self.max_steps, int(budget))
+        steps = 0
+        done = False
+        while steps < limit:
+            steps += 1
+            slack = self._slack(x, rad, box, tilt)
+            if touch.shape[0] != pl.n_pairs:  # the list was rebuilt
+                r, d, s = pl.geometry(x, rad, box, tilt)
+                touch = d < s
+            taken, flips, _ = _euler_chunk(x, rad, pl.pi, pl.pj, pl.m, box, float(tilt),
+                                           self.f0, self.euler_factor, self.chunk, slack,
+                                           r, d, s, f, touch)
+            self.explicit_steps += taken
+            fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+            if touch.shape[0] == d.shape[0]:
+                flips += int(np.count_nonzero(touch != (d < s)))
+            touch = d < s
+            if fmax < self.ftol or (flips == 0 and taken == self.chunk
+                                    and fmax < self.polish_force):
+                x_try = x.copy()
+                ok, fm, en = self._newton(x_try, rad, box, tilt)
+                if ok:
+                    x[:] = x_try
+                    fmax, energy = fm, en
+                    done = True
+                    break
+                self._drop_kept()
+                # not a minimum nearby (a saddle: the flow leaves it along a soft direction
+                # of negative curvature, slow explicitly): the implicit flow from here
+                self.total_steps += steps
+                self.flows -= 1
+                ok, more, fmax, energy = self._flow(x, rad, box, tilt, limit - steps)
+                return ok, steps + more, fmax, energy
+        self.total_steps += steps
+        return done, steps, fmax, energy
+
     def state_dict(self) -> dict:
         """The kept factorisation's matrix (upper-triangle values and pattern; refactored on
         load: the factorisations are deterministic)."""
-        counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses])}
+        counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses,
+                                         self.explicit_steps])}
         if self._kept is None:
             return counts
         indptr, indices = self._kept_pat
@@ -688,6 +828,7 @@ class Equilibrium:
             c = d["eq_counts"]
             self.factorizations, self.flows = int(c[0]), int(c[1])
             self.analyses = int(c[2]) if len(c) > 2 else 0
+            self.explicit_steps = int(c[3]) if len(c) > 3 else 0
 
     def relax(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
@@ -704,6 +845,8 @@ class Equilibrium:
                 return True, 0, fmax, energy
             x[:] = x0
             self._drop_kept()
+        if self.flow == "explicit":
+            return self._explicit_flow(x, rad, box, tilt, budget)
         return self._flow(x, rad, box, tilt, budget)
 
 
@@ -731,7 +874,10 @@ class Quasistatic(Integrator):
         self.f0 = float(f0)
         self.eq = Equilibrium(pairs, f0, r_in, ftol=cfg.ftol, max_steps=cfg.max_relax_steps,
                               newton_steps=cfg.newton_steps, reach=cfg.jump,
-                              flow_step=cfg.flow_step)
+                              flow_step=cfg.flow_step,
+                              **{k: getattr(cfg, k2) for k, k2 in
+                                 (("flow", "flow"), ("polish_force", "polish_force"),
+                                  ("chunk", "flow_chunk")) if hasattr(cfg, k2)})
         self.fv_prev = None
         self.fmax = 0.0  # largest net force / F0 of the current state
         self.events = 0  # accepted steps that took a rearrangement (a jump beyond `jump`)
@@ -975,4 +1121,5 @@ class Quasistatic(Integrator):
                                 "analyses": self.eq.analyses,
                                 "flows": self.eq.flows,
                                 "flow_steps": self.eq.total_steps,
+                                "explicit_steps": self.eq.explicit_steps,
                                 "events": self.events, "max_force": self.fmax}}

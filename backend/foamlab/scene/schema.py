@@ -184,6 +184,19 @@ class QuasistaticParams(Strict):
     max_relax_steps: Int = Field(5000, ge=10, le=10**8, description="gradient-flow steps "
                                  "allowed per equilibration; a step whose equilibration needs "
                                  "more is rejected and shrunk (steps; 10 to 1e8)")
+    flow: Literal["explicit", "implicit"] = Field(
+        "implicit", description="the gradient flow followed where Newton continuation gives "
+        "up (a rearrangement): 'explicit' (the overdamped dynamics at frozen radii by "
+        "explicit Euler steps, O(N) each, a flow step being flow_chunk of them, polished by "
+        "Newton once the contacts stop changing and the largest force is below polish_force) "
+        "or 'implicit' (linearly implicit Euler steps of at most flow_step, one "
+        "factorisation each)")
+    flow_chunk: Int = Field(50, ge=1, le=10**6, description="explicit flow: Euler steps per "
+                            "flow step (what max_relax_steps and avalanche_steps count; "
+                            "1 to 1e6)")
+    polish_force: Float = Field(1e-3, ge=1e-13, le=1.0, description="explicit flow: Newton "
+                                "polishes the flow's end once a flow step changed no contact "
+                                "and left the largest force below this (F0; 1e-13 to 1)")
 
     @model_validator(mode="after")
     def _order(self):

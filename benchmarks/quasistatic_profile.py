@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import math
 import os
 import time
 
@@ -178,6 +179,12 @@ def main(argv=None):
         print(f"contacts per accepted step: born mean {born.mean():.2f} max {born.max()}, "
               f"lost mean {lost.mean():.2f} max {lost.max()}; steps with a change "
               f"{int(((born + lost) > 0).sum())} of {len(changes)}")
+    with_flow = [x for x in acc if x[4]]
+    rej_flow = [x for x in log if not x[3] and x[4]]
+    ratio = np.array([x[1] / qs["tol"] for x in acc if math.isfinite(x[1])]) if acc else [0]
+    print(f"accepted steps that followed the flow {len(with_flow)} of {len(acc)}; rejected "
+          f"attempts that did {len(rej_flow)} of {len(log) - len(acc)}; accepted err/tol "
+          f"median {np.median(ratio):.2f}")
     hs = np.array([x[0] for x in acc]) if acc else np.zeros(1)
     print(f"accepted dt*: median {np.median(hs):.3g}, min {hs.min():.3g}, max {hs.max():.3g}")
     print("RESULT " + json.dumps({"n": done["n_final"], "cpu": cpu, "wall": wall,

@@ -125,3 +125,74 @@ def test_unknown_flow_is_refused_naming_the_field():
     locs = [loc for loc, _ in exc.value.errors]
     assert any("integrator.quasistatic.flow" in loc for loc in locs), exc.value.errors
     assert load_scene(protocol()).integrator.quasistatic.flow == "implicit"
+
+
+def test_a_step_rejected_across_a_rearrangement_shrinks_in_proportion_and_caps_the_next():
+    # a step whose equilibration followed the flow (the rates jump inside it) has an error
+    # estimate first order in h: the retry is shrunk by 0.9 tol/err (not its cube root, which
+    # took 3-5 retries, each following the flow again), and the steps up to the rejected
+    # step's end are capped at that size (growing from a step that stopped short of the
+    # rearrangement would cross it too long again)
+    log = []
+    attempt, land = qm.Quasistatic._attempt, qm.Quasistatic._land
+
+    def logged(self, dyn, state, h):
+        err, why = attempt(self, dyn, state, h)
+        ok = (err <= self.tol or self._event_taken) and not why
+        log.append((state.t, h, err, why, ok, self._flow_used > 0, self._landing, state.n))
+        return err, why
+
+    def landing(self, *a):
+        self._landing = True
+        try:
+            return land(self, *a)
+        finally:
+            self._landing = False
+
+    qm.Quasistatic._landing = False
+    sim = Simulation(load_scene(protocol(n=40, t_star=1.0, ftol=1e-9, tol=1e-6)))
+    try:
+        qm.Quasistatic._attempt, qm.Quasistatic._land = logged, landing
+        done = [f for f in sim.frames() if f.kind == "done"][0].data
+    finally:
+        qm.Quasistatic._attempt, qm.Quasistatic._land = attempt, land
+        del qm.Quasistatic._landing
+    assert done["ok"], done["message"]
+    tol = 1e-6
+    seen = 0
+    steps = [e for e in log if not e[6]]  # the landing retakes are not step control's
+    for k, (t, h, err, why, ok, flowed, _, n) in enumerate(steps[:-1]):
+        if ok or why or not flowed:
+            continue
+        seen += 1
+        cap = h * max(0.2, 0.9 * tol / err)
+        nxt = steps[k + 1]
+        assert nxt[0] == t and nxt[1] <= cap * (1 + 1e-12), (h, err, nxt[1], cap)
+        for later in steps[k + 1:]:
+            if later[0] >= t + h or later[7] != n:  # passed, or a removal restarted
+                break
+            assert later[1] <= cap * (1 + 1e-12), (t, h, later)
+    assert seen >= 3
+
+
+def test_resume_with_a_step_cap_pending_is_bit_identical():
+    from foamlab.runner import stream
+
+    sc = protocol(n=40, t_star=0.15, ftol=1e-9, tol=1e-6)
+    full = [f for f in stream(sc, chunk_seconds=0.0) if f.kind != "progress"]
+    blobs = [f.data["blob"] for f in stream(sc, chunk_seconds=0.0, checkpoint_every=0.0)
+             if f.kind == "checkpoint"]
+    pending = None
+    for blob in blobs:
+        sim = Simulation(load_scene(sc), resume=blob)
+        if sim.stage_index == 2 and sim.integrator.members["quasistatic"].event_caps:
+            pending = blob
+            break
+    assert pending is not None  # a checkpoint taken while a cap was pending
+    resumed = [f for f in stream(sc, resume=pending, chunk_seconds=0.0)
+               if f.kind not in ("progress", "checkpoint")]
+    last_full = [f for f in full if f.kind == "snapshot"][-1].data
+    last_res = [f for f in resumed if f.kind == "snapshot"][-1].data
+    assert np.array_equal(last_full["positions"], last_res["positions"])
+    assert np.array_equal(last_full["radii"], last_res["radii"])
+    assert full[-1].data["integrator"]["accepted"] == resumed[-1].data["integrator"]["accepted"]

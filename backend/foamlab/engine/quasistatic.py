@@ -870,6 +870,10 @@ class Quasistatic(Integrator):
         self.avalanche = int(cfg.avalanche_steps)
         self._flow_used = 0
         self._event_taken = False  # the last attempt took a rearrangement at dt_star_event
+        # rearrangements ahead: a step that followed the flow was rejected for its error;
+        # until the clock passes that step's end, steps are capped at the size its retry
+        # had: [(end, cap)] in mechanical time, one per such rejection still ahead
+        self.event_caps = []
         self.ftol = float(cfg.ftol)
         self.f0 = float(f0)
         self.eq = Equilibrium(pairs, f0, r_in, ftol=cfg.ftol, max_steps=cfg.max_relax_steps,
@@ -886,6 +890,7 @@ class Quasistatic(Integrator):
     def reset(self) -> None:
         super().reset()
         self.fv_prev = None
+        self.event_caps = []
 
     def _reorder_history(self, perm: np.ndarray | None) -> None:
         if perm is None:
@@ -1030,8 +1035,11 @@ class Quasistatic(Integrator):
         returns its size in mechanical-time units (``dt*/epsilon``)."""
         self._ensure_current(dyn, state)
         self.landed = None
+        self.event_caps = [c for c in self.event_caps if state.t < c[0]]
         while True:
             h = min(self.h, self.dt_max)
+            for _, cap in self.event_caps:
+                h = min(h, cap)
             clipped = False
             if state.t + h >= t_limit:
                 h = t_limit - state.t
@@ -1046,6 +1054,16 @@ class Quasistatic(Integrator):
             self.stats.rejected += 1
             if why in ("relax", "jump", "negative"):
                 factor = 0.25
+            elif self._flow_used:
+                # the equilibration followed the flow (a rearrangement inside the step): the
+                # rates jump there, and the estimate is first order in h (h/2 times the jump),
+                # not third: shrink in proportion, not by the cube root (which took 3-5
+                # retries, each following the rearrangement again)
+                factor = max(0.2, 0.9 * self.tol / err)
+                # and the steps that follow, up to this one's end, are capped at that size
+                # (one of them will cross the rearrangement; growing from a shorter step
+                # that stopped before it would cross it too long and be rejected again)
+                self.event_caps.append((state.t + h, h * factor))
             else:
                 factor = max(0.2, 0.9 * (self.tol / err) ** (1 / 3))
             self.h = h * factor
@@ -1097,6 +1115,8 @@ class Quasistatic(Integrator):
         d = super().state_dict()
         d["qs_scalars"] = np.array([self.h, self.h_prev, self.fmax, self.events,
                                     self.eq.total_steps, self.eq.calls, self.eq.newton_total])
+        if self.event_caps:
+            d["qs_event_caps"] = np.array(self.event_caps, dtype=np.float64)
         if self.fv_prev is not None:
             d["qs_fv_prev"] = self.fv_prev
         d.update(self.eq.state_dict())
@@ -1108,6 +1128,8 @@ class Quasistatic(Integrator):
         self.h, self.h_prev, self.fmax = float(a[0]), float(a[1]), float(a[2])
         self.events, self.eq.total_steps, self.eq.calls = int(a[3]), int(a[4]), int(a[5])
         self.eq.newton_total = int(a[6])
+        self.event_caps = ([(float(e), float(c)) for e, c in d["qs_event_caps"]]
+                           if "qs_event_caps" in d else [])
         self.fv_prev = np.array(d["qs_fv_prev"]) if "qs_fv_prev" in d else None
         self.eq.load_state_dict(d)
 

@@ -117,3 +117,38 @@ def test_flow_budget_stops_the_gradient_flow_there():
     xb = x.copy()
     ok, steps, fmax, _ = eq.relax(xb, rad, box, 0.0)
     assert ok and steps > 3 and fmax < 1e-10
+
+
+@pytest.mark.parametrize("xi", [3e-4, 3e-3, 3e-2, 0.3])
+def test_bracket_locates_the_most_negative_curvature_within_a_factor_of_four(xi):
+    # a small bubble squeezed between two big ones on a line at overlap xi: the tension terms
+    # across the contacts make the Hessian indefinite; the Cholesky bracket (which replaced
+    # SuperLU's pivots for the flow's first shift) puts the lowest eigenvalue within
+    # (2c, c/2], or beyond 0.25 sigma0 gives -0.25 sigma0 (the flow then starts at sigma0,
+    # its largest first shift, as before)
+    import scipy.sparse as sp
+
+    from foamlab.engine.neighbors import PairList
+    from foamlab.engine.quasistatic import Equilibrium
+
+    box = np.array([8.0, 8.0])
+    gap = (1.0 + 0.3) * (1.0 - xi)
+    x = np.array([[4.0 - gap, 4.0], [4.0, 4.0], [4.0 + gap, 4.0]])
+    rad = np.array([1.0, 0.3, 1.0])
+    pl = PairList(0.3)
+    pl.build(x, rad, box, 0.0)
+    eq = Equilibrium(pl, 1.0, 1.0, ftol=1e-10, max_steps=100)
+    r, d, s = pl.geometry(x, rad, box, 0.0)
+    data = eq._matrix(x, r, d, s, 0.0)
+    indptr, indices = eq._pat[3], eq._pat[4]
+    m = indptr.shape[0] - 1
+    up = sp.csr_matrix((data, indices, indptr), shape=(m, m)).toarray()
+    dense = up + np.triu(up, 1).T
+    lam = float(np.linalg.eigvalsh(dense).min())
+    assert lam < -2.5e-4 * eq.sigma
+    c = eq._bracket(data)
+    if lam > -0.25 * eq.sigma:
+        assert 0.5 <= lam / c < 2.0, (lam, c)
+    else:
+        assert c == -0.25 * eq.sigma
+    assert eq._factor(x, r, d, s, np.zeros_like(x)) == -1 and eq._curvature == c

@@ -479,11 +479,35 @@ class Equilibrium:
         except RuntimeError:  # singular factor
             return None
 
-    def _factor(self, x, r, d, s, f) -> int:
-        """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite
-        (or indefinite only along directions the force ``f`` has no component on: a saddle
-        held by symmetry), 0 if singular, -1 if indefinite (not a minimum: left to the
-        flow)."""
+    #: shifts (sigma0) tried by :meth:`_bracket`, each 4x the last
+    BRACKET = tuple(2.5e-4 * 4.0 ** k for k in range(5)) + (0.25,)
+
+    def _bracket(self, data) -> float:
+        """The most negative curvature of the matrix with values ``data`` (not positive
+        definite), to within a factor of 4, as the flow's first shift needs it: the first
+        shift ``b`` of :attr:`BRACKET` for which ``data + b sigma0 I`` factors by Cholesky
+        puts it in ``(b/4, b]``; returns ``-b/2``, or ``-0.25 sigma0`` beyond the last
+        (the flow's first shift, 4x that capped at sigma0, is then sigma0 as from the exact
+        curvature). Below ``2.5e-4 sigma0`` the flow starts at its smallest shift anyway.
+        Costs one Cholesky factorisation per shift tried (mostly one: most curvatures met
+        are small), where SuperLU's inertia cost ~5."""
+        diag = self._pat[3][:-1]
+        for b in self.BRACKET:
+            shifted = data.copy()
+            shifted[diag] += b * self.sigma
+            fac, ok = self._try_factor(shifted)
+            self._release(fac)
+            if ok:
+                return -0.5 * b * self.sigma
+        return -0.25 * self.sigma
+
+    def _factor(self, x, r, d, s, f, inertia: bool = False) -> int:
+        """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite,
+        -1 if not (not a minimum: left to the flow; the most negative curvature is bracketed
+        for the flow's first shift, :meth:`_bracket`). With ``inertia``, where Cholesky fails
+        SuperLU reads the inertia instead: 1 also where the Hessian is indefinite only along
+        directions the force ``f`` has no component on (a saddle held by symmetry), 0 if
+        singular."""
         data = self._matrix(x, r, d, s, 0.0)
         fac, ok = self._try_factor(data)
         if ok:
@@ -491,6 +515,9 @@ class Equilibrium:
             return 1
         self._release(fac)
         self._drop_kept()
+        if not inertia:
+            self._curvature = self._bracket(data)
+            return -1
         lu = self._superlu(data)
         if lu is None:
             return 0
@@ -561,7 +588,7 @@ class Equilibrium:
                 # converged on a factor made on another contact set (a contact opened or
                 # closed since): is this still a minimum (a bubble left with two contacts is
                 # a saddle)?
-                if self._factor(x, r, d, s, f) <= 0:
+                if self._factor(x, r, d, s, f, inertia=True) <= 0:
                     return False, fmax, energy
                 return True, fmax, energy
             if _ == self.newton_steps:

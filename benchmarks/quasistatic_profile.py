@@ -77,6 +77,9 @@ def main(argv=None):
                     help="integrator.quasistatic field=value (repeatable)")
     ap.add_argument("--no-timers", action="store_true", help="counts only (no wrappers)")
     ap.add_argument("--warm", action="store_true", help="compile on a short run first")
+    ap.add_argument("--pc2", type=float, default=0.0,
+                    help="run explicit pc2 at this epsilon instead (CPU and wall only)")
+    ap.add_argument("--save", default="", help="write the end state (ids, radii, z) here")
     args = ap.parse_args(argv)
     from bench_quasistatic import variant
 
@@ -85,6 +88,16 @@ def main(argv=None):
     from foamlab.engine.simulation import Simulation
 
     base = prepared(args.n, args.phi, 1, args.state)
+    if args.pc2:
+        sim = Simulation(variant(base, "pc2", args.pc2, args.window, {}))
+        c0, w0 = time.process_time(), time.perf_counter()
+        done = [f for f in sim.frames() if f.kind == "done"][0].data
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        st = done["stages"][-1]
+        print("RESULT " + json.dumps({"n": done["n_final"], "cpu": cpu, "wall": wall,
+                                      "acc": st["steps_accepted"],
+                                      "rej": st["steps_rejected"]}))
+        return
     qs = {"tol": 1e-6, "ftol": 1e-8}
     for kv in args.set:
         k, v = kv.split("=", 1)
@@ -151,8 +164,13 @@ def main(argv=None):
     qm.Quasistatic.step = step
     sim = Simulation(variant(base, "quasistatic", 1e-3, args.window, qs))
     c0, w0 = time.process_time(), time.perf_counter()
-    done = [f for f in sim.frames() if f.kind == "done"][0].data
+    frames = list(sim.frames())
+    done = [f for f in frames if f.kind == "done"][0].data
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    if args.save:
+        rows = [f.data for f in frames if f.kind == "series"]
+        np.savez(args.save, ids=sim.state.ids, rad=sim.state.rad, r_in=sim.r_in,
+                 row=json.dumps(rows[-1], default=float))
     q = done["integrator"]["quasistatic"]
     st = done["stages"][-1]
     print(f"N = {args.n} phi = {args.phi} window {args.window} t*  settings {qs}  "

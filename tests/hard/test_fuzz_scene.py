@@ -42,7 +42,8 @@ def base_scene() -> dict:
                                        "dt_star_min": 1e-10, "dt_star_max": 0.1, "jump": 0.2,
                                        "avalanche_steps": 1000, "dt_star_event": 1e-4,
                                        "newton_steps": 8, "max_relax_steps": 10000,
-                                       "flow_step": 0.05}},
+                                       "flow_step": 0.05, "flow_chunk": 50,
+                                       "polish_force": 1e-3}},
         "stages": [
             {"effects": ["elastic", "compress"],
              "compress": {"phi_start": 0.5, "phi_target": 0.9, "rate": 1.0},

@@ -32,7 +32,10 @@ What makes the right-hand side non-smooth is handled by step control:
   avalanche is then taken, whatever the error estimate says (it measures the rates' jump),
   located in t* to within that resolution; above it the flow stops once it has taken
   ``avalanche_steps`` steps (the step is rejected anyway); a smaller rearrangement is
-  accepted where the error estimate allows (it bounds the jump's misplacement in t*);
+  accepted where the error estimate allows (it bounds the jump's misplacement in t*); the
+  estimate is then first order in h, so a step that followed the flow and is rejected on it
+  is retried at ``max(0.2, 0.9 tol/err)`` of its size (not the cube-root factor), and the
+  steps up to its end are capped at that size (``event_caps``);
 - an equilibration that does not reach ``ftol`` within ``max_relax_steps`` gradient-flow
   steps rejects the step (shrunk by 1/4);
 - removals: a step that takes a bubble below the removal volume is landed on the crossing

@@ -152,7 +152,8 @@ class QuasistaticParams(Strict):
                         "relaxed until the largest net force is below ftol F0 (F0; 1e-13 to "
                         "1e-2)")
     tol: Float = Field(1e-6, ge=1e-12, le=1.0, description="error tolerance of a volume "
-                       "step: max |R_predicted - R_corrected| (<R_in>; 1e-12 to 1)")
+                       "step: the root mean square over bubbles of |R_predicted - "
+                       "R_corrected| (<R_in>; 1e-12 to 1)")
     dt_star_initial: Float = Field(1e-3, ge=1e-12, le=1e6, description="first step (t*; "
                                    "1e-12 to 1e6)")
     dt_star_min: Float = Field(1e-10, ge=1e-14, le=1.0, description="step floor (t*; "

@@ -32,7 +32,10 @@ What makes the right-hand side non-smooth is handled by step control:
   avalanche is then taken, whatever the error estimate says (it measures the rates' jump),
   located in t* to within that resolution; above it the flow stops once it has taken
   ``avalanche_steps`` steps (the step is rejected anyway); a smaller rearrangement is
-  accepted where the error estimate allows (it bounds the jump's misplacement in t*);
+  accepted where the error estimate allows (it bounds the jump's misplacement in t*); the
+  estimate is then first order in h, so a step that followed the flow and is rejected on it
+  is retried at ``max(0.2, 0.9 tol/err)`` of its size (not the cube-root factor), and the
+  steps up to its end are capped at that size (``event_caps``);
 - an equilibration that does not reach ``ftol`` within ``max_relax_steps`` gradient-flow
   steps rejects the step (shrunk by 1/4);
 - removals: a step that takes a bubble below the removal volume is landed on the crossing
@@ -62,7 +65,7 @@ from .errors import StateOutOfRange, StepSizeFloor
 from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
-from .neighbors import PairList
+from .neighbors import PairList, max_shift, pair_geometry
 from .rheology.direct import SymmetricFactor, pardiso_available
 from .sparse_cholesky import CholeskyPattern
 from .state import State
@@ -234,6 +237,66 @@ def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
     return data
 
 
+#: the gradient flows an equilibration may follow where Newton continuation gives up
+FLOWS = ("explicit", "implicit")
+
+
+@njit(cache=True)
+def _euler_chunk(x, rad, pi, pj, m, box, tilt, f0, c, nmax, slack, r, d, s, f, touch):
+    """Up to ``nmax`` explicit Euler steps of the gradient flow ``dx/dtau = F(x)`` at frozen
+    radii (the overdamped dynamics with ``tau = t / mu0``), in place. Each step is
+    ``c / L`` with ``L = max_i 2 sum_j (k_ij + |t_ij|)`` over bubble i's contacts (normal
+    stiffness ``k = F0/s`` and tension term ``t = -k (s - d)/d`` of the pair's Hessian block):
+    a Gershgorin bound on the Hessian's largest eigenvalue, so ``c < 2`` is stable. Stops
+    before a step that would take a bubble further than ``slack`` from where the chunk began
+    (the pair list's validity). ``touch`` [p] holds which pairs touch on entry and is updated;
+    returns ``(steps taken, contacts born or lost on the way, pseudo-time travelled)``.
+    On return ``f`` holds the forces at the last state the steps started from (not the
+    final one)."""
+    n, dim = x.shape
+    x0 = x.copy()
+    lam = np.empty(n)
+    flips = 0
+    tau = 0.0
+    slack2 = slack * slack
+    for step in range(nmax):
+        pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s)
+        f[:] = 0.0
+        elastic_forces(r, d, s, pi, pj, f0, f)
+        lam[:] = 0.0
+        for q in range(pi.shape[0]):
+            dq = d[q]
+            sq = s[q]
+            t = dq < sq
+            if t != touch[q]:
+                flips += 1
+                touch[q] = t
+            if t and dq > 1e-14 * sq:
+                k = f0 / sq
+                v = k + k * (sq - dq) / dq
+                lam[pi[q]] += v
+                lam[pj[q]] += v
+        big = 0.0
+        for i in range(n):
+            if lam[i] > big:
+                big = lam[i]
+        if big <= 0.0:
+            return step, flips, tau
+        h = c / (2.0 * big)
+        for i in range(n):
+            acc = 0.0
+            for a in range(dim):
+                y = x[i, a] + h * f[i, a] - x0[i, a]
+                acc += y * y
+            if acc > slack2:
+                return step, flips, tau
+        for i in range(n):
+            for a in range(dim):
+                x[i, a] += h * f[i, a]
+        tau += h
+    return nmax, flips, tau
+
+
 #: environment variable choosing the Hessian factorisation: ``auto`` (PARDISO where the mkl
 #: package is installed, else the native sparse Cholesky), ``pardiso``, ``native``, ``scipy``
 #: (SuperLU)
@@ -297,7 +360,9 @@ class Equilibrium:
 
     def __init__(self, pairs: PairList, f0: float, r_in: float, *, ftol: float,
                  max_steps: int, newton_steps: int = 8, reach: float = 0.2,
-                 flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0):
+                 flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0,
+                 flow: str = "implicit", polish_force: float = 1e-3, chunk: int = 50,
+                 euler_factor: float = 1.0):
         self.pairs = pairs
         self.f0 = float(f0)
         self.ftol = float(ftol)
@@ -329,6 +394,13 @@ class Equilibrium:
         self._curvature = None  # the most negative pivot Newton met (the flow's first shift)
         self.factorizations = 0
         self.flows = 0  # equilibrations that followed the gradient flow
+        if flow not in FLOWS:
+            raise ValueError(f"flow must be one of {FLOWS}, got {flow!r}")
+        self.flow = flow
+        self.polish_force = float(polish_force)  # explicit flow: try Newton below this (F0)
+        self.chunk = int(chunk)  # explicit Euler steps per flow step
+        self.euler_factor = float(euler_factor)  # explicit step: this / Gershgorin bound
+        self.explicit_steps = 0  # explicit Euler steps over the run (statistics)
 
     def _forces(self, x, rad, box, tilt, f):
         pl = self.pairs
@@ -410,11 +482,35 @@ class Equilibrium:
         except RuntimeError:  # singular factor
             return None
 
-    def _factor(self, x, r, d, s, f) -> int:
-        """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite
-        (or indefinite only along directions the force ``f`` has no component on: a saddle
-        held by symmetry), 0 if singular, -1 if indefinite (not a minimum: left to the
-        flow)."""
+    #: shifts (sigma0) tried by :meth:`_bracket`, each 4x the last
+    BRACKET = tuple(2.5e-4 * 4.0 ** k for k in range(5)) + (0.25,)
+
+    def _bracket(self, data) -> float:
+        """The most negative curvature of the matrix with values ``data`` (not positive
+        definite), to within a factor of 4, as the flow's first shift needs it: the first
+        shift ``b`` of :attr:`BRACKET` for which ``data + b sigma0 I`` factors by Cholesky
+        puts it in ``(b/4, b]``; returns ``-b/2``, or ``-0.25 sigma0`` beyond the last
+        (the flow's first shift, 4x that capped at sigma0, is then sigma0 as from the exact
+        curvature). Below ``2.5e-4 sigma0`` the flow starts at its smallest shift anyway.
+        Costs one Cholesky factorisation per shift tried (mostly one: most curvatures met
+        are small), where SuperLU's inertia cost ~5."""
+        diag = self._pat[3][:-1]
+        for b in self.BRACKET:
+            shifted = data.copy()
+            shifted[diag] += b * self.sigma
+            fac, ok = self._try_factor(shifted)
+            self._release(fac)
+            if ok:
+                return -0.5 * b * self.sigma
+        return -0.25 * self.sigma
+
+    def _factor(self, x, r, d, s, f, inertia: bool = False) -> int:
+        """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite,
+        -1 if not (not a minimum: left to the flow; the most negative curvature is bracketed
+        for the flow's first shift, :meth:`_bracket`). With ``inertia``, where Cholesky fails
+        SuperLU reads the inertia instead: 1 also where the Hessian is indefinite only along
+        directions the force ``f`` has no component on (a saddle held by symmetry), 0 if
+        singular."""
         data = self._matrix(x, r, d, s, 0.0)
         fac, ok = self._try_factor(data)
         if ok:
@@ -422,6 +518,9 @@ class Equilibrium:
             return 1
         self._release(fac)
         self._drop_kept()
+        if not inertia:
+            self._curvature = self._bracket(data)
+            return -1
         lu = self._superlu(data)
         if lu is None:
             return 0
@@ -492,7 +591,7 @@ class Equilibrium:
                 # converged on a factor made on another contact set (a contact opened or
                 # closed since): is this still a minimum (a bubble left with two contacts is
                 # a saddle)?
-                if self._factor(x, r, d, s, f) <= 0:
+                if self._factor(x, r, d, s, f, inertia=True) <= 0:
                     return False, fmax, energy
                 return True, fmax, energy
             if _ == self.newton_steps:
@@ -652,10 +751,81 @@ class Equilibrium:
         self.total_steps += steps
         return done and fmax < self.ftol, steps, fmax, energy
 
+    def _slack(self, x, rad, box, tilt) -> float:
+        """How far any bubble may still move before the pair list may miss a contact (its
+        validity test, :meth:`PairList.is_valid`, at an unchanged box), less a margin;
+        the list is rebuilt here when that is short."""
+        pl = self.pairs
+        pl.ensure(x, rad, box, tilt)
+        for _ in range(2):
+            same_box = (pl._x_ref is not None and pl._x_ref.shape == x.shape
+                        and tilt == pl._tilt_ref and np.array_equal(box, pl._box_ref))
+            if same_box:
+                slack = 0.45 * pl.skin - max_shift(x, pl._x_ref, rad, pl._rad_ref)
+                if slack > 0.1 * pl.skin:
+                    return slack
+            pl.build(x, rad, box, tilt)
+        return 0.0
+
+    def _explicit_flow(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
+        """Follow the gradient flow ``dx/dtau = F(x)`` at frozen radii explicitly (the
+        overdamped dynamics itself: :func:`_euler_chunk`, O(N) per step on the pair list,
+        no factorisation) in flow steps of ``chunk`` Euler steps each, until a flow step
+        opens or closes no contact and ends with the largest force below ``polish_force``
+        F0; then Newton (:meth:`_newton`) polishes to ``ftol`` (the soft modes, slow in the
+        explicit flow). A polish that gives up (the Hessian is not positive definite there,
+        or it would move a bubble further than ``reach``: the flow is still on its way) is
+        dropped, and the flow goes on, the next polish waiting for a force 4x lower. After
+        ``budget`` (else ``max_relax_steps``) flow steps it stops unconverged. Returns
+        ``(converged, flow steps, max force / F0, energy)``."""
+        f = np.zeros_like(x)
+        self._curvature = None
+        self.flows += 1
+        pl = self.pairs
+        box = np.asarray(box, dtype=np.float64)
+        fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+        touch = d < s
+        limit = self.max_steps if budget is None else min(self.max_steps, int(budget))
+        steps = 0
+        done = False
+        while steps < limit:
+            steps += 1
+            slack = self._slack(x, rad, box, tilt)
+            if touch.shape[0] != pl.n_pairs:  # the list was rebuilt
+                r, d, s = pl.geometry(x, rad, box, tilt)
+                touch = d < s
+            taken, flips, _ = _euler_chunk(x, rad, pl.pi, pl.pj, pl.m, box, float(tilt),
+                                           self.f0, self.euler_factor, self.chunk, slack,
+                                           r, d, s, f, touch)
+            self.explicit_steps += taken
+            fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+            if touch.shape[0] == d.shape[0]:
+                flips += int(np.count_nonzero(touch != (d < s)))
+            touch = d < s
+            if fmax < self.ftol or (flips == 0 and taken == self.chunk
+                                    and fmax < self.polish_force):
+                x_try = x.copy()
+                ok, fm, en = self._newton(x_try, rad, box, tilt)
+                if ok:
+                    x[:] = x_try
+                    fmax, energy = fm, en
+                    done = True
+                    break
+                self._drop_kept()
+                # not a minimum nearby (a saddle: the flow leaves it along a soft direction
+                # of negative curvature, slow explicitly): the implicit flow from here
+                self.total_steps += steps
+                self.flows -= 1
+                ok, more, fmax, energy = self._flow(x, rad, box, tilt, limit - steps)
+                return ok, steps + more, fmax, energy
+        self.total_steps += steps
+        return done, steps, fmax, energy
+
     def state_dict(self) -> dict:
         """The kept factorisation's matrix (upper-triangle values and pattern; refactored on
         load: the factorisations are deterministic)."""
-        counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses])}
+        counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses,
+                                         self.explicit_steps])}
         if self._kept is None:
             return counts
         indptr, indices = self._kept_pat
@@ -688,6 +858,7 @@ class Equilibrium:
             c = d["eq_counts"]
             self.factorizations, self.flows = int(c[0]), int(c[1])
             self.analyses = int(c[2]) if len(c) > 2 else 0
+            self.explicit_steps = int(c[3]) if len(c) > 3 else 0
 
     def relax(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
@@ -704,6 +875,8 @@ class Equilibrium:
                 return True, 0, fmax, energy
             x[:] = x0
             self._drop_kept()
+        if self.flow == "explicit":
+            return self._explicit_flow(x, rad, box, tilt, budget)
         return self._flow(x, rad, box, tilt, budget)
 
 
@@ -727,11 +900,18 @@ class Quasistatic(Integrator):
         self.avalanche = int(cfg.avalanche_steps)
         self._flow_used = 0
         self._event_taken = False  # the last attempt took a rearrangement at dt_star_event
+        # rearrangements ahead: a step that followed the flow was rejected for its error;
+        # until the clock passes that step's end, steps are capped at the size its retry
+        # had: [(end, cap)] in mechanical time, one per such rejection still ahead
+        self.event_caps = []
         self.ftol = float(cfg.ftol)
         self.f0 = float(f0)
         self.eq = Equilibrium(pairs, f0, r_in, ftol=cfg.ftol, max_steps=cfg.max_relax_steps,
                               newton_steps=cfg.newton_steps, reach=cfg.jump,
-                              flow_step=cfg.flow_step)
+                              flow_step=cfg.flow_step,
+                              **{k: getattr(cfg, k2) for k, k2 in
+                                 (("flow", "flow"), ("polish_force", "polish_force"),
+                                  ("chunk", "flow_chunk")) if hasattr(cfg, k2)})
         self.fv_prev = None
         self.fmax = 0.0  # largest net force / F0 of the current state
         self.events = 0  # accepted steps that took a rearrangement (a jump beyond `jump`)
@@ -740,6 +920,7 @@ class Quasistatic(Integrator):
     def reset(self) -> None:
         super().reset()
         self.fv_prev = None
+        self.event_caps = []
 
     def _reorder_history(self, perm: np.ndarray | None) -> None:
         if perm is None:
@@ -884,8 +1065,11 @@ class Quasistatic(Integrator):
         returns its size in mechanical-time units (``dt*/epsilon``)."""
         self._ensure_current(dyn, state)
         self.landed = None
+        self.event_caps = [c for c in self.event_caps if state.t < c[0]]
         while True:
             h = min(self.h, self.dt_max)
+            for _, cap in self.event_caps:
+                h = min(h, cap)
             clipped = False
             if state.t + h >= t_limit:
                 h = t_limit - state.t
@@ -900,6 +1084,16 @@ class Quasistatic(Integrator):
             self.stats.rejected += 1
             if why in ("relax", "jump", "negative"):
                 factor = 0.25
+            elif self._flow_used:
+                # the equilibration followed the flow (a rearrangement inside the step): the
+                # rates jump there, and the estimate is first order in h (h/2 times the jump),
+                # not third: shrink in proportion, not by the cube root (which took 3-5
+                # retries, each following the rearrangement again)
+                factor = max(0.2, 0.9 * self.tol / err)
+                # and the steps that follow, up to this one's end, are capped at that size
+                # (one of them will cross the rearrangement; growing from a shorter step
+                # that stopped before it would cross it too long and be rejected again)
+                self.event_caps.append((state.t + h, h * factor))
             else:
                 factor = max(0.2, 0.9 * (self.tol / err) ** (1 / 3))
             self.h = h * factor
@@ -951,6 +1145,8 @@ class Quasistatic(Integrator):
         d = super().state_dict()
         d["qs_scalars"] = np.array([self.h, self.h_prev, self.fmax, self.events,
                                     self.eq.total_steps, self.eq.calls, self.eq.newton_total])
+        if self.event_caps:
+            d["qs_event_caps"] = np.array(self.event_caps, dtype=np.float64)
         if self.fv_prev is not None:
             d["qs_fv_prev"] = self.fv_prev
         d.update(self.eq.state_dict())
@@ -962,6 +1158,8 @@ class Quasistatic(Integrator):
         self.h, self.h_prev, self.fmax = float(a[0]), float(a[1]), float(a[2])
         self.events, self.eq.total_steps, self.eq.calls = int(a[3]), int(a[4]), int(a[5])
         self.eq.newton_total = int(a[6])
+        self.event_caps = ([(float(e), float(c)) for e, c in d["qs_event_caps"]]
+                           if "qs_event_caps" in d else [])
         self.fv_prev = np.array(d["qs_fv_prev"]) if "qs_fv_prev" in d else None
         self.eq.load_state_dict(d)
 
@@ -975,4 +1173,5 @@ class Quasistatic(Integrator):
                                 "analyses": self.eq.analyses,
                                 "flows": self.eq.flows,
                                 "flow_steps": self.eq.total_steps,
+                                "explicit_steps": self.eq.explicit_steps,
                                 "events": self.events, "max_force": self.fmax}}

@@ -123,6 +123,19 @@ def test_a_rerun_skips_finished_points_and_runs_an_unfinished_one(tiny, capsys):
     assert "4 points, 4 already done, 0 to run" in capsys.readouterr().err
     assert json.loads((out / "summary.json").read_text())["timing"]["points_run"] == {"main": 0}
     assert {p.name: os.stat(p / "summary.json").st_mtime_ns for p in points} == before
+    # a point run by an older version, whose scene.json lacks a field added since (at its
+    # default): still this point, not run again
+    old = json.loads((points[0] / "scene.json").read_text())
+    del old["integrator"]["quasistatic"]["polish_force"]
+    (points[0] / "scene.json").write_text(json.dumps(old))
+    assert reproduce(out) == 0
+    assert "4 points, 4 already done, 0 to run" in capsys.readouterr().err
+    # ... but a stored scene that differs in a value is another point: it runs again
+    old["integrator"]["quasistatic"]["polish_force"] = 0.5
+    (points[0] / "scene.json").write_text(json.dumps(old))
+    assert reproduce(out) == 0
+    assert "4 points, 3 already done, 1 to run" in capsys.readouterr().err
+    before[points[0].name] = os.stat(points[0] / "summary.json").st_mtime_ns
     # an interrupted point (no summary.json: a run writes it last) runs again, alone
     (points[1] / "summary.json").unlink()
     assert reproduce(out) == 0

@@ -36,14 +36,24 @@ OWNED_DIRS = ("sweeps", "figures", "jamming")
 
 
 def _finished(folder: Path, scene: dict) -> dict | None:
-    """The summary of a finished point at ``folder`` whose scene is ``scene``, else None."""
+    """The summary of a finished point at ``folder`` whose scene is ``scene``, else None.
+    The stored scene is read through the current schema first, so a field added since the
+    point ran (with its default, which keeps the old behaviour) does not make it run again."""
+    from ..scene import load_scene
+
     try:
         summary = json.loads((folder / "summary.json").read_text())
         done_scene = json.loads((folder / "scene.json").read_text())
     except (OSError, ValueError):
         return None
-    if done_scene != json.loads(json.dumps(scene)):
-        return None
+    want = json.loads(json.dumps(scene))
+    if done_scene != want:
+        try:
+            done_scene = load_scene(done_scene).model_dump(mode="json")
+        except ValueError:  # a scene the current schema refuses: not this point
+            return None
+        if json.loads(json.dumps(done_scene)) != want:
+            return None
     return summary if isinstance(summary, dict) else None
 
 

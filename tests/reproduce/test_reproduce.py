@@ -324,6 +324,25 @@ def test_beta_with_phi_c_held_at_the_papers_value():
     assert C.beta_at_phi_c([0.87, 0.88], [40.0, 10.0])["value"] is None
 
 
+def test_pdf_claim_counts_only_runs_in_the_scaling_state():
+    def with_ks(r, similar, d):
+        return {**r, "radius_pdf": {"ks": {"value": d, "self_similar": similar,
+                                           "pairs_above_5pct": 0 if similar else 3,
+                                           "pairs": [{}] * 15}}}
+
+    runs = [with_ks(_run(0.87, 0.2, (14, 45), None), False, 0.09),  # crossover: not counted
+            with_ks(_run(0.9, 0.43, (14, 45), 38), True, 0.04),
+            with_ks(_run(0.9, 0.45, (15, 50), 37), True, 0.06)]
+    rows = C.build_claims({"main": {"groups": [], "runs": runs}}, [], None, "quick")
+    pdf = next(c for c in rows if c["id"] == "pdf_self_similar")
+    assert pdf["agree"] is True and [d["phi"] for d in pdf["ours"]] == [0.9]
+    assert pdf["ours"][0]["value"] == pytest.approx(0.05) and pdf["ours"][0]["n"] == 2
+    assert "φ = 0.87: 0 of 1 self-similar" in pdf["note"]
+    runs[2] = with_ks(runs[2], False, 0.12)  # a run in the scaling state that drifts
+    rows = C.build_claims({"main": {"groups": [], "runs": runs}}, [], None, "quick")
+    assert next(c for c in rows if c["id"] == "pdf_self_similar")["agree"] is False
+
+
 def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False

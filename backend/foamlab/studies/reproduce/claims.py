@@ -122,6 +122,12 @@ SCALING_RULE = ("a run counts when its α window reaches the coarsening time: wi
                 "mean ± standard error over those runs")
 
 
+def in_scaling_state(run: dict) -> bool:
+    """A run's analysis whose α window reaches its τc (:data:`SCALING_RULE`)."""
+    w, tc = _v(run, "alpha", "window"), _num(_v(run, "tau_c", "R2", "value"))
+    return bool(w) and _v(run, "alpha", "value") is not None and tc is not None and w[1] >= tc
+
+
 def scaling_alpha(an: dict | None) -> dict[float, dict]:
     """Per φ, α over the runs of ``an`` (an :func:`foamlab.analysis.analyse_runs` output)
     whose α window reaches τc (:data:`SCALING_RULE`), seeds combined; ``n_runs`` the runs with
@@ -138,8 +144,7 @@ def scaling_alpha(an: dict | None) -> dict[float, dict]:
     for phi, rs in sorted(by.items()):
         with_w = [r for r in rs if _v(r, "alpha", "value") is not None
                   and _v(r, "alpha", "window")]
-        ok = [r for r in with_w if _num(_v(r, "tau_c", "R2", "value")) is not None
-              and _v(r, "alpha", "window")[1] >= _v(r, "tau_c", "R2", "value")]
+        ok = [r for r in with_w if in_scaling_state(r)]
         m = seed_mean([_v(r, "alpha", "value") for r in ok],
                       [_v(r, "alpha", "stderr") for r in ok])
         every = seed_mean([_v(r, "alpha", "value") for r in with_w],
@@ -446,29 +451,40 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
                      all((zrow(p)["runs_returning"] or 0) > 0 for p in fm) if fm else None,
                      "at each φ in [0.873, 0.876] some run goes below z_c and back above",
                      "fine", fine_note))
-    # the radius PDF
-    per = []
-    for phi in phis:
-        ks = [_v(a, "radius_pdf", "ks") for a in (analyses.get("main") or {}).get("runs", [])
-              if a.get("phi") == phi]
-        ks = [k for k in ks if _v(k, "value") is not None]
+    # the radius PDF, in the runs that reached the scaling state (the rule of the α claims)
+    pdf_an = analyses.get("all_phi") or analyses.get("main") or {}
+    per, crossover = [], []
+    for phi in sorted({_num(a.get("phi")) for a in pdf_an.get("runs", [])} - {None}):
+        rs = [a for a in pdf_an.get("runs", []) if a.get("phi") == phi
+              and _v(a, "radius_pdf", "ks", "value") is not None]
+        ks = [_v(a, "radius_pdf", "ks") for a in rs if in_scaling_state(a)]
+        early = [_v(a, "radius_pdf", "ks") for a in rs if not in_scaling_state(a)]
+        if early:
+            crossover.append(f"φ = {phi:g}: {sum(k.get('self_similar') is True for k in early)}"
+                             f" of {len(early)} self-similar")
         if not ks:
             continue
         flags = [k.get("self_similar") for k in ks]
-        per.append({"phi": phi, "value": _v(main.get(phi), "ks", "value"),
-                    "stderr": _v(main.get(phi), "ks", "stderr"), "n": len(ks),
+        ds = [k["value"] for k in ks]
+        per.append({"phi": phi, "value": float(np.mean(ds)),
+                    "stderr": float(np.std(ds, ddof=1) / math.sqrt(len(ds))) if len(ds) > 1
+                    else None, "n": len(ks),
                     "runs_self_similar": sum(f is True for f in flags),
                     "pairs_above_5pct": sum(int(k.get("pairs_above_5pct") or 0) for k in ks),
                     "pairs": sum(len(k.get("pairs") or []) for k in ks),
                     "flag": None if any(f is None for f in flags) else all(flags)})
+    note = ("runs not in the scaling state (α window ending before τc), not counted: "
+            + ", ".join(crossover)) if crossover else None
     out.append(claim("pdf_self_similar", "The radius PDF of R/⟨R⟩ stops evolving in the scaling "
                      "state", "self-similar", per,
                      _all([d.pop("flag") for d in per], per) if per else None,
-                     "in every run with a scaling window, the two-sample KS tests between "
-                     "every pair of snapshot ages in it pass at a family-wise 5 % (no p below "
-                     "0.05 / pairs, Bonferroni) (value: the largest D, mean over seeds; "
-                     "pairs_above_5pct: pairs above their own uncorrected 5 % value)", "main",
-                     None if per else "no φ reached a scaling window"))
+                     "in every run in the scaling state (" + SCALING_RULE.split(";")[0] +
+                     "), the two-sample KS tests between every pair of snapshot ages in its α "
+                     "window pass at a family-wise 5 % (no p below 0.05 / pairs, Bonferroni) "
+                     "(value: the largest D, mean ± standard error over those runs; "
+                     "pairs_above_5pct: pairs above their own uncorrected 5 % value)",
+                     "all_phi (main + fine)" if analyses.get("all_phi") else "main",
+                     note if per else "no run reached the scaling state"))
     per = _per_phi(main, lambda g: g.get("small_fraction"), phis)
     out.append(claim("pdf_small_bubbles", "Many small bubbles (rattlers) of size ≈ 0.1 R_max in "
                      "the scaling state", "qualitative (no number)", per, None,

@@ -343,6 +343,19 @@ def test_pdf_claim_counts_only_runs_in_the_scaling_state():
     assert next(c for c in rows if c["id"] == "pdf_self_similar")["agree"] is False
 
 
+def test_coordination_figure_leaves_a_gap_where_every_bubble_is_a_rattler():
+    import numpy as np
+
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    run = {"phi": 0.86, "seed": 1, "dim": 2, "sweep": "main", "method": "pc2", "n0": 100,
+           "gstar": [], "pdfs": [],
+           "series": {"t_star": t, "z": np.array([4.4, 4.1, 0.0, 3.6]),
+                      "rattler_fraction": np.array([0.1, 0.2, 1.0, 0.4])}}
+    spec = next(f for f in figures.figure_specs([run], {}) if f["name"] == "coordination")
+    assert spec["traces"][0]["y"] == [4.1, None, 3.6]  # t* > 0 rows; the z = 0 row is a gap
+    assert "Gaps" in spec["caption"]
+
+
 def test_claim_agreement_rule():
     assert C.within(0.46, 0.01, 0.45, 0.05) is True
     assert C.within(0.60, 0.01, 0.45, 0.05) is False

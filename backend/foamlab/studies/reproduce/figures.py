@@ -91,14 +91,18 @@ def _colors(phis) -> dict[float, str]:
     return {p: PALETTE[i % len(PALETTE)] for i, p in enumerate(sorted(set(phis)))}
 
 
-def _series_figure(name, title, caption, runs, col, ylabel, *, log_y=True, lines=None):
+def _series_figure(name, title, caption, runs, col, ylabel, *, log_y=True, lines=None,
+                   all_rattlers_gap=False):
     col_of = _colors(r["phi"] for r in runs)
     traces, shown = [], set()
     for r in sorted(runs, key=lambda r: (r["phi"], r["seed"])):
         s = r["series"]
         if col not in s or "t_star" not in s:
             continue
-        t, y = _thin(np.asarray(s["t_star"]), np.asarray(s[col], dtype=float))
+        y = np.asarray(s[col], dtype=float)
+        if all_rattlers_gap and "rattler_fraction" in s:  # z undefined: no force network
+            y = np.where(np.asarray(s["rattler_fraction"], dtype=float) >= 1.0, np.nan, y)
+        t, y = _thin(np.asarray(s["t_star"]), y)
         traces.append({"name": f"φ = {r['phi']:g}", "x": t, "y": y, "mode": "lines",
                        "color": col_of[r["phi"]], "group": f"{r['phi']:g}",
                        "legend": r["phi"] not in shown, "hover": f"seed {r['seed']}"})
@@ -179,7 +183,9 @@ def figure_specs(runs: list[dict], analysis: dict | None = None) -> list[dict]:
             continue
         f = _series_figure(name, f"Coordination z against t* (rattlers removed); z_c = {zc}"
                            + (" — fine scan" if name.endswith("fine") else ""),
-                           "Dotted: z_c = 2D.", rs, "z", "z", log_y=False)
+                           "Dotted: z_c = 2D. Gaps: every bubble a rattler (no force "
+                           "network, z undefined; the series column holds 0 there).", rs, "z",
+                           "z", log_y=False, all_rattlers_gap=True)
         f["traces"].append({"name": f"z_c = {zc}", "x": [1e-2, 1e3], "y": [zc, zc],
                             "mode": "lines", "dash": "dot", "color": "#000", "legend": True})
         specs.append(f)

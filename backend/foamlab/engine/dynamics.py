@@ -87,6 +87,7 @@ class StageDynamics:
         cell) and, every few builds for large N, the bubbles are reordered by cell
         (:meth:`PairList.wants_sort`: keeps the pair loop's memory access local). Returns what
         an integrator must do to the rates it stores (:class:`Reindex`), or None."""
+        self.last = None  # its pair arrays and geometry are freed before a rebuild's
         if self.deformers:
             box, tilt = self.box_at(state.t, state.box, state.tilt)
             state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
@@ -114,6 +115,7 @@ class StageDynamics:
         ``dx = F / mu0 + v_bg``: the force effects' forces over the drag, then the background
         velocities.
         ``check_pairs=False`` when the caller has just made the pair list valid for x."""
+        self.last = None  # (see upkeep)
         box, tilt = self.box_at(t, box, tilt)
         pl = self.pairs
         if self.needs_pairs and check_pairs:

@@ -246,10 +246,10 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     if w < hi_cap:
                         pi[w] = i
                         pj[w] = j
-                        m[w, 0] = np.int32(kx)
-                        m[w, 1] = np.int32(ky)
+                        m[w, 0] = np.int8(kx)
+                        m[w, 1] = np.int8(ky)
                         if dim == 3:
-                            m[w, 2] = np.int32(kz)
+                            m[w, 2] = np.int8(kz)
                     count += 1 if d2 < cut * cut else 0
     return count
 
@@ -263,7 +263,7 @@ def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, 
     n, dim = x.shape
     pi = np.empty(cap, np.int32)
     pj = np.empty(cap, np.int32)
-    m = np.empty((cap, dim), np.int32)
+    m = np.empty((cap, dim), np.int8)  # each image component is -1, 0 or 1 here
     rmax = 0.0
     for i in range(n):
         if rad[i] > rmax:
@@ -282,14 +282,16 @@ BUILD_CHUNK = 4096  # bubbles per chunk of the threaded pair-list build
 def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
     """:func:`_pairs_from_cells` on threads: the bubbles in chunks of BUILD_CHUNK, each chunk's
     pairs in its own region of the output, then joined in chunk order (the serial order).
-    Returns (count, pi, pj, m, need): ``need`` > 0 (the capacity to retry with) when a
-    chunk's region overflowed."""
+    Each chunk's region holds ``cap`` pairs in proportion to its bubbles. Returns (count, pi,
+    pj, m, need): ``need`` > 0 (the capacity to retry with) when a chunk's region
+    overflowed."""
     n, dim = x.shape
     nch = (n + BUILD_CHUNK - 1) // BUILD_CHUNK
-    per = cap // nch
+    full = min(BUILD_CHUNK, n)  # bubbles of a full chunk
+    per = max(1, (cap * full + n - 1) // n)  # each chunk's region: cap in proportion to it
     bpi = np.empty(per * nch, np.int32)
     bpj = np.empty(per * nch, np.int32)
-    bm = np.empty((per * nch, dim), np.int32)
+    bm = np.empty((per * nch, dim), np.int8)  # each image component is -1, 0 or 1 here
     counts = np.zeros(nch, np.int64)
     rmax = 0.0
     for i in range(n):
@@ -311,10 +313,10 @@ def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, ord
         total += counts[c]
         offs[c + 1] = total
     if worst > per:
-        return total, bpi[:0], bpj[:0], bm[:0], worst * nch
+        return total, bpi[:0], bpj[:0], bm[:0], (worst * n + full - 1) // full
     pi = np.empty(total, np.int32)
     pj = np.empty(total, np.int32)
-    m = np.empty((total, dim), np.int32)
+    m = np.empty((total, dim), np.int8)
     for c in prange(nch):
         lo = c * per
         for k in range(counts[c]):
@@ -390,6 +392,22 @@ def _incidence(n, pi, pj, inc):
         inc[fill[b]] = 2 * q + 1
         fill[b] += 1
     return start, inc
+
+
+@njit(cache=True)
+def _shift_images(m, k, pi, pj):
+    """m[q] += k[pi[q]] - k[pj[q]] in place (int8 image vectors, int64 shifts); False (m then
+    partly shifted) when a component leaves [-127, 127]."""
+    dim = m.shape[1]
+    for q in range(pi.shape[0]):
+        i = pi[q]
+        j = pj[q]
+        for a in range(dim):
+            v = np.int64(m[q, a]) + k[i, a] - k[j, a]
+            if v > 127 or v < -127:
+                return False
+            m[q, a] = np.int8(v)
+    return True
 
 
 def check_finite_state(x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> None:
@@ -492,11 +510,13 @@ class PairList:
         n, dim = x.shape
         box = np.asarray(box, dtype=np.float64)
         check_finite_state(x, rad, box, tilt)
+        self._release()
         xw = wrap_positions(x, box, tilt)
         self.wrapped_any = False
         if wrap:
             self.wrapped_any = not np.array_equal(x, xw)
             x[:] = xw
+            xw = x  # the same values: one copy less in memory during the scan
         rmax = float(rad.max()) if n else 0.0
         cutoff = 2.0 * rmax + self.skin
         widths = perpendicular_widths(box, tilt)
@@ -519,7 +539,9 @@ class PairList:
         np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
         cell_of, start, order = build_cells(s, ncell)
         self.cell_order = order  # particles in cell order: a space-filling-ish sort
-        cap = max(self._cap, 8 * n, 16)
+        # the build's buffers: sized from the last build's count (the list changes little
+        # between builds), 8 per bubble at the first; an overflow rebuilds, never truncates
+        cap = self._cap if self._cap else max(8 * n, 16)
         if threaded(n, MIN_BUBBLES):
             while True:
                 count, pi, pj, m, need = _pairs_from_cells_par(
@@ -527,8 +549,6 @@ class PairList:
                 if not need:
                     break
                 cap = int(need * 1.25) + 16  # a chunk overflowed: grow and rebuild
-            self._cap = cap
-            self.pi, self.pj = pi, pj
         else:
             while True:
                 count, pi, pj, m = _pairs_from_cells(
@@ -537,23 +557,38 @@ class PairList:
                 if count <= cap:
                     break
                 cap = int(count * 1.25) + 16  # overflow: grow and rebuild (never truncate)
-            self._cap = cap
-            self.pi, self.pj, m = pi[:count].copy(), pj[:count].copy(), m[:count]
-        self._inc = None
+            pi, pj, m = pi[:count].copy(), pj[:count].copy(), m[:count].copy()
+        del s, cell_of, start
+        self._cap = int(count * 1.25) + 1024
         if not wrap:
             # images of the given (unwrapped) positions: x = xw + H k  =>  m += k_i - k_j
-            k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int32)
-            m = m + k[self.pi] - k[self.pj]
-        if m.size and int(np.abs(m).max()) > 127:
-            raise DriftedState("pair image vector beyond int8: positions drifted more than 100 "
-                               "boxes in one step; the integration step is far too large")
-        self.m = np.ascontiguousarray(m, dtype=np.int8)
+            k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int64)
+            del xw
+            if not _shift_images(m, k, pi, pj):
+                raise DriftedState("pair image vector beyond int8: positions drifted more than "
+                                   "100 boxes in one step; the integration step is far too "
+                                   "large")
+        self.pi, self.pj, self.m = pi, pj, m
         self._x_ref = x.copy()
         self._rad_ref = np.array(rad, dtype=np.float64, copy=True)
         self._box_ref = box.copy()
         self._tilt_ref = float(tilt)
         self._rmax_ref = rmax
         self.n_builds += 1
+
+    def _release(self) -> None:
+        """Drop the current list and everything derived from it, before a build allocates the
+        next (one generation in memory at a time; an interrupted build leaves the list
+        invalid, so the next :meth:`ensure` rebuilds)."""
+        dim = self.m.shape[1]
+        self._geom = None
+        self._inc = None
+        self._scratch = None
+        self._x_ref = None
+        self._rad_ref = None
+        self.pi = np.empty(0, np.int32)
+        self.pj = np.empty(0, np.int32)
+        self.m = np.empty((0, dim), np.int8)
 
     def is_valid(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> bool:
         """Can any pair have come within contact without being listed?

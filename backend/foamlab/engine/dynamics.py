@@ -58,6 +58,9 @@ class StageDynamics:
         self.moves_volumes = bool(self.volume_effects)
         self.needs_pairs = any(e.needs_pairs for e in effects)
         self.exchanges_gas = any(e.exchanges_gas for e in effects)
+        # one effect reads the pair list: it may compute the pair geometry on the fly
+        # (:func:`foamlab.engine.effects.elastic.fused_elastic_forces`)
+        self.sole_pair_user = sum(bool(e.needs_pairs) for e in effects) == 1
         self.n_evaluations = 0
         self.last = None  # the last Evaluation (energy of the last state seen)
 
@@ -121,6 +124,7 @@ class StageDynamics:
         if self.needs_pairs and check_pairs:
             pl.ensure(x, rad, box, tilt)
         ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m, pl)
+        ev.sole_pair_user = self.sole_pair_user
         if self.moves_positions:
             dx[:] = 0.0
             for e in self.force_effects:

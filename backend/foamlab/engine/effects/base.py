@@ -54,6 +54,9 @@ class Evaluation:
     pairs: Any = None
     energy: float = 0.0
     _geom: Any = None
+    #: no other effect of this evaluation reads the pair geometry (set by the stage's
+    #: dynamics): an effect may then compute it on the fly instead of storing it
+    sole_pair_user: bool = False
 
     def geometry(self):
         """(r_ij [p, dim], d [p], s = R_i + R_j [p]) of the listed pairs, computed once per

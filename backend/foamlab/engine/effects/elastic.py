@@ -8,6 +8,8 @@ Pair law (docs/model.md §1, Durian PRL 75, 4780 (1995), doi:10.1103/PhysRevLett
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -72,6 +74,70 @@ def scaled_elastic_forces(r, d, s, pi, pj, f0, drag, out):
         energy += _elastic_range(r, d, s, pi, pj, c, f0, out, b * PAIR_BLOCK,
                                  min(p, (b + 1) * PAIR_BLOCK))
     return energy
+
+
+@njit(cache=True)
+def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi):
+    """Pairs [lo, hi) of :func:`fused_elastic_forces`: :func:`_elastic_range` on the pair
+    geometry of :func:`foamlab.engine.neighbors.pair_geometry`, computed here in registers
+    (the same expressions, so the same bits)."""
+    dim = out.shape[1]
+    energy = 0.0
+    for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        i = pi[q]
+        j = pj[q]
+        rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+        ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+        if dim == 3:
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+            dq = math.sqrt(rx * rx + ry * ry + rz * rz)
+        else:
+            rz = 0.0
+            dq = math.sqrt(rx * rx + ry * ry)
+        sq = rad[i] + rad[j]
+        xi = overlap(dq, sq)
+        energy += harmonic_energy(xi, sq, f0)
+        if dq > 1e-14 * sq:
+            g = harmonic_force(xi, c) / dq
+            gx = g * rx
+            gy = g * ry
+            out[i, 0] -= gx
+            out[i, 1] -= gy
+            out[j, 0] += gx
+            out[j, 1] += gy
+            if dim == 3:
+                gz = g * rz
+                out[i, 2] -= gz
+                out[j, 2] += gz
+        else:
+            out[i, 0] -= harmonic_force(xi, c)
+            out[j, 0] += harmonic_force(xi, c)
+    return energy
+
+
+@njit(cache=True)
+def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
+    """:func:`scaled_elastic_forces` of the pair geometry of ``x`` without storing it (one
+    pass over the pairs instead of two, and no r, d, s arrays to write and read back: 40
+    bytes per pair in 3D); the same bits. Measured 1.25-1.5x faster than the two passes
+    from about 2.5e5 pairs on, where those arrays leave the caches, and 5-15% slower below
+    (docs/benchmarks.md), so :class:`Elastic` uses it from :data:`FUSE_MIN_PAIRS` when no
+    other effect of the stage reads the geometry."""
+    c = f0 / drag
+    p = pi.shape[0]
+    dim = x.shape[1]
+    lx = box[0]
+    ly = box[1]
+    lz = box[2] if dim == 3 else 1.0
+    sh = tilt * ly
+    energy = 0.0
+    for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
+        energy += _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
+                               min(p, (b + 1) * PAIR_BLOCK))
+    return energy
+
+
+FUSE_MIN_PAIRS = 250_000  # pair lists from which the one-thread elastic pass is fused
 
 
 @njit(parallel=True, cache=True)
@@ -167,5 +233,13 @@ class Elastic(Effect):
     needs_pairs = True
 
     def add_forces(self, ev: Evaluation, out, drag) -> None:
+        pl = ev.pairs
+        p = pl.n_pairs
+        if (ev.sole_pair_user and ev._geom is None and p >= FUSE_MIN_PAIRS
+                and not threaded(p, MIN_PAIRS)):
+            ev.energy = fused_elastic_forces(ev.x, ev.rad, pl.pi, pl.pj, pl.m,
+                                             np.asarray(ev.box, dtype=np.float64),
+                                             float(ev.tilt), self.consts.f0, drag, out)
+            return
         r, d, s = ev.geometry()
-        ev.energy = elastic_forces_auto(r, d, s, ev.pairs, self.consts.f0, drag, out)
+        ev.energy = elastic_forces_auto(r, d, s, pl, self.consts.f0, drag, out)

@@ -1,0 +1,82 @@
+"""The fused elastic pass (pair geometry computed in registers) gives the two-pass kernel's
+bits, and a stage whose only pair effect is elastic uses it on long pair lists without
+changing a trajectory."""
+
+import numpy as np
+import pytest
+
+from foamlab.engine import neighbors as nb
+from foamlab.engine.effects import elastic as el
+from foamlab.engine.parallel import PAIR_BLOCK, n_blocks, use_threads
+
+
+def foam(dim, n, tilt, seed=3):
+    rng = np.random.default_rng(seed)
+    rad = rng.normal(1.0, 0.2, n).clip(0.3)
+    c = np.pi if dim == 2 else 4 * np.pi / 3
+    side = (c * (rad**dim).sum() / 0.9) ** (1 / dim)
+    box = np.full(dim, side)
+    x = rng.random((n, dim)) * side
+    pl = nb.PairList(0.3)
+    pl.build(x, rad, box, tilt, wrap=True)
+    return x, rad, box, pl
+
+
+@pytest.mark.parametrize("dim,n,tilt", [(2, 18000, 0.0), (3, 8000, 0.0), (2, 18000, 0.3)],
+                         ids=["2d", "3d", "2d-sheared"])
+def test_fused_kernel_gives_the_two_pass_bits(dim, n, tilt):
+    x, rad, box, pl = foam(dim, n, tilt)
+    assert n_blocks(pl.n_pairs, PAIR_BLOCK) >= 2
+    q = 7  # a coincident pair: pushed apart along +x by both
+    x[pl.pj[q]] = x[pl.pi[q]] - (box * pl.m[q]) if tilt == 0.0 else x[pl.pj[q]]
+    rng = np.random.default_rng(0)
+    start = rng.normal(size=x.shape)
+    p = pl.n_pairs
+    r, d, s = np.empty((p, dim)), np.empty(p), np.empty(p)
+    nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, tilt, r, d, s)
+    if tilt == 0.0:
+        assert d[q] == 0.0
+    a, b = start.copy(), start.copy()
+    ea = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.3, 0.7, a)
+    eb = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, tilt, 1.3, 0.7, b)
+    assert ea == eb and a.tobytes() == b.tobytes()
+
+
+def _run(dim, effects, integ, fuse_min, monkeypatch, calls):
+    from foamlab.engine.simulation import Simulation
+    from foamlab.scene import load_scene
+
+    monkeypatch.setattr(el, "FUSE_MIN_PAIRS", fuse_min)
+    orig = el.fused_elastic_forces
+
+    def spy(*a):
+        calls.append(1)
+        return orig(*a)
+    monkeypatch.setattr(el, "fused_elastic_forces", spy)
+    stage = {"effects": effects, "until": {"steps": 60}}
+    if "shear" in effects:
+        stage["shear"] = {"rate": 2e-3}
+    sc = load_scene({"n": 300, "dim": dim, "phi": 0.9 if dim == 2 else 0.75, "seed": 4,
+                     "integrator": integ, "physics": {"epsilon": 1e-2},
+                     "stages": [stage], "output": {"snapshots": 0}})
+    sim = Simulation(sc)
+    with use_threads(1):
+        for _ in sim.frames():
+            pass
+    return sim.state.x.copy(), sim.state.vol.copy()
+
+
+@pytest.mark.parametrize("dim,effects,integ,fused", [
+    (2, ["elastic"], {"method": "euler", "dt": 0.1}, True),
+    (3, ["elastic"], {"method": "pc2", "tol": 1e-5}, True),
+    (2, ["elastic", "shear"], {"method": "pc2", "tol": 1e-5}, True),
+    (2, ["elastic", "gas_film"], {"method": "pc2", "tol": 1e-5}, False),
+], ids=["euler2d", "pc2-3d", "shear", "film-shares-geometry"])
+def test_stage_trajectory_is_the_same_with_the_fused_pass(dim, effects, integ, fused,
+                                                          monkeypatch):
+    calls: list = []
+    x0, v0 = _run(dim, effects, integ, 10**12, monkeypatch, calls)
+    assert not calls
+    x1, v1 = _run(dim, effects, integ, 0, monkeypatch, calls)
+    assert bool(calls) == fused
+    assert x0.tobytes() == x1.tobytes() and v0.tobytes() == v1.tobytes()

@@ -165,6 +165,7 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
     wx = ncx >= 3
     wy = ncy >= 3
     wz = dim == 3 and ncz >= 3
+    all_wrap = wx and wy and (wz or dim == 2)
     nox = 3 if wx else 1
     noy = 3 if wy else 1
     noz = 3 if wz else 1
@@ -226,6 +227,35 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     continue  # the whole cell is beyond R_i + R_max + skin
                 nc = nx + ncx * (ny + ncy * nz)
                 q0 = _first_after(order, start[nc], start[nc + 1], i)
+                if all_wrap:
+                    # every axis has 3 or more cells: the images are the cell's; the same
+                    # values as the general loop below, without its per-candidate selects
+                    dxc = kxc * lx  # (added in the general loop's order: the same bits)
+                    dxt = kyc * tilt * ly
+                    dyc = kyc * ly
+                    dzc = kzc * lz
+                    mx = np.int8(kxc)
+                    my = np.int8(kyc)
+                    mz = np.int8(kzc)
+                    for q in range(q0, start[nc + 1]):
+                        j = order[q]
+                        dx = x[j, 0] - xi0 + dxc + dxt
+                        dy = x[j, 1] - xi1 + dyc
+                        d2 = dx * dx + dy * dy
+                        if dim == 3:
+                            dz = x[j, 2] - xi2 + dzc
+                            d2 += dz * dz
+                        cut = ri + rad[j] + skin
+                        w = lo_cap + count
+                        if w < hi_cap:
+                            pi[w] = i
+                            pj[w] = j
+                            m[w, 0] = mx
+                            m[w, 1] = my
+                            if dim == 3:
+                                m[w, 2] = mz
+                        count += 1 if d2 < cut * cut else 0
+                    continue
                 for q in range(q0, start[nc + 1]):
                     j = order[q]
                     ky = kyc if wy else -np.rint(s[j, 1] - s[i, 1])

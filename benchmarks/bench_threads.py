@@ -10,6 +10,9 @@ the threaded runs wait for each other's time slices). Options: ``--threads 1,2``
 ``python benchmarks/bench_threads.py --scaling [--sizes 1000,...,1000000]``: one thread,
 euler elastic, 2D and 3D, particle-steps per second (wall and process CPU) against N, and the
 memory increment per bubble ``(RSS(N_max) - RSS(10^4)) / (N_max - 10^4)`` of peak RSS.
+With ``--ab OLD_BACKEND`` (``--sizes``, ``--dims``, ``--rounds``, ``--steps``): another source
+tree against this one, interleaved, per-core rates side by side and whether the two end on the
+same positions bit for bit.
 
 Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
 differs. Rates are the best of the rounds; ``spread`` is best / worst.
@@ -28,7 +31,7 @@ ROOT = os.path.dirname(HERE)
 BACKEND = [os.path.join(ROOT, "backend")]  # --backend: another source tree's
 
 STEP_CODE = """
-import json, resource, sys, time
+import hashlib, json, resource, sys, time
 sys.path.insert(0, {here!r})
 import numba
 from foamlab.engine.parallel import use_threads
@@ -47,7 +50,8 @@ with use_threads(k):
     w, cp = time.perf_counter() - t, time.process_time() - c
 print(json.dumps({{"wall_ps": n * steps / w, "cpu_ps": n * steps / cp, "wall_s": w,
                   "builds": sim.pairs.n_builds - b0, "pairs_per_bubble": sim.pairs.n_pairs / n,
-                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}}))
+                  "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                  "x_hash": hashlib.sha1(sim.state.x.tobytes()).hexdigest()[:12]}}))
 """
 
 PAPER_CODE = """
@@ -63,19 +67,20 @@ print(json.dumps({{"wall_s": time.perf_counter() - t}}))
 """
 
 
-def _run(code: str, threads: int) -> dict:
+def _run(code: str, threads: int, backend: str | None = None) -> dict:
     env = dict(os.environ, NUMBA_NUM_THREADS=str(max(threads, 1)),
                OMP_NUM_THREADS=str(threads), OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               PYTHONPATH=BACKEND[0])
+               PYTHONPATH=backend or BACKEND[0])
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=7200, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def step_rate(dim: int, n: int, threads: int, pc2: bool, steps: int | None = None) -> dict:
+def step_rate(dim: int, n: int, threads: int, pc2: bool, steps: int | None = None,
+              backend: str | None = None) -> dict:
     steps = steps or max(20, min(2000, 3_000_000 // n))
     return _run(STEP_CODE.format(here=HERE, dim=dim, n=n, steps=steps, pc2=pc2,
-                                 threads=threads), threads)
+                                 threads=threads), threads, backend)
 
 
 def load() -> str:
@@ -150,6 +155,34 @@ def scaling(sizes, rounds, steps) -> None:
                   f"{(rss[hi] - rss[lo]) / (hi - lo):.0f} bytes per bubble", flush=True)
 
 
+def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3)) -> None:
+    """One thread, euler elastic: ``old`` (another source tree's backend folder) against this
+    tree, a fresh process each, taking turns in every round (old first in even rounds);
+    per-core rates from process CPU time, best of the rounds, and whether both end on the
+    same positions (bit for bit)."""
+    print(f"# one thread, euler elastic; {steps} steps after 20; rounds {rounds}; old = {old}",
+          flush=True)
+    print("| dim | N | old per core (CPU, best) | new per core | new/old | old wall | new wall | "
+          "same bits | old peak RSS | new peak RSS | load average |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for dim in dims:
+        for n in sizes:
+            before = load()
+            res = {"old": [], "new": []}
+            for r in range(rounds):
+                for tag in (("old", "new") if r % 2 == 0 else ("new", "old")):
+                    be = old if tag == "old" else BACKEND[0]
+                    res[tag].append(step_rate(dim, n, 1, False, steps, backend=be))
+            cpu = {k: max(x["cpu_ps"] for x in v) for k, v in res.items()}
+            wall = {k: max(x["wall_ps"] for x in v) for k, v in res.items()}
+            rss = {k: min(x["rss"] for x in v) / 2**20 for k, v in res.items()}
+            same = len({x["x_hash"] for v in res.values() for x in v}) == 1
+            print(f"| {dim}D | {n} | {_g(cpu['old'])} | {_g(cpu['new'])} | "
+                  f"{cpu['new'] / cpu['old']:.2f} | {_g(wall['old'])} | {_g(wall['new'])} | "
+                  f"{'yes' if same else 'NO'} | {rss['old']:.0f} MiB | {rss['new']:.0f} MiB | "
+                  f"{before} → {load()} |", flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--scaling", action="store_true")
@@ -160,10 +193,17 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100, help="--scaling: steps at every N")
     ap.add_argument("--backend", default=None, help="the foamlab package's parent folder "
                     "to measure (default: this tree's backend/)")
+    ap.add_argument("--ab", default=None, metavar="OLD_BACKEND",
+                    help="--scaling: also run this other source tree's backend folder, "
+                    "interleaved, and compare (rates, bits, peak RSS)")
+    ap.add_argument("--dims", default="2,3", help="--scaling --ab: the dimensions")
     a = ap.parse_args(argv)
     if a.backend:
         BACKEND[0] = a.backend
-    if a.scaling:
+    if a.scaling and a.ab:
+        sizes = [int(s) for s in (a.sizes or "10000,100000").split(",")]
+        scaling_ab(a.ab, sizes, a.rounds, a.steps, [int(d) for d in a.dims.split(",")])
+    elif a.scaling:
         sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
         scaling(sizes, a.rounds, a.steps)
     else:

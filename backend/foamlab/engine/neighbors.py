@@ -701,8 +701,10 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
     sh = tilt * ly
     if dim == 2:
         for q in range(pi.shape[0]):
-            i = pi[q]
-            j = pj[q]
+            # unsigned bubble indices (no wraparound tests): 1.4x faster in 2D (in 3D they
+            # measured 0.8-1.0x, and stay signed there)
+            i = np.uint64(pi[q])
+            j = np.uint64(pj[q])
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
             ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
             r[q, 0] = rx

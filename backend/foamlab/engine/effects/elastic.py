@@ -119,10 +119,10 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi):
 def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     """:func:`scaled_elastic_forces` of the pair geometry of ``x`` without storing it (one
     pass over the pairs instead of two, and no r, d, s arrays to write and read back: 40
-    bytes per pair in 3D); the same bits. Measured 1.25-1.5x faster than the two passes
-    from about 2.5e5 pairs on, where those arrays leave the caches, and 5-15% slower below
-    (docs/benchmarks.md), so :class:`Elastic` uses it from :data:`FUSE_MIN_PAIRS` when no
-    other effect of the stage reads the geometry."""
+    bytes per pair in 3D); the same bits. Measured 1.03-1.2x faster than the two passes at
+    2.6e5 pairs and 1.25-1.5x from 5e5 on, where those arrays leave the caches, and 2-15%
+    slower below 2e5 (docs/benchmarks.md), so :class:`Elastic` uses it from
+    :data:`FUSE_MIN_PAIRS` when no other effect of the stage reads the geometry."""
     c = f0 / drag
     p = pi.shape[0]
     dim = x.shape[1]

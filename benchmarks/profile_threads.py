@@ -62,6 +62,7 @@ for n in ("_pair_geometry_par", "pair_geometry", "_max_shift", "_max_shift_par",
 wrap(neighbors.PairList, "build", "PairList.build (rest)")
 for n in ("elastic_forces_auto", "_elastic_pair_terms", "_elastic_gather"):
     wrap(elastic, n)
+wrap(elastic, "fused_elastic_forces")
 for n in ("film_rates_auto", "_film_pair_terms", "_film_gather"):
     wrap(gas_film, n)
 for n in dir(integrators):

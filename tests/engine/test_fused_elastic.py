@@ -80,3 +80,20 @@ def test_stage_trajectory_is_the_same_with_the_fused_pass(dim, effects, integ, f
     x1, v1 = _run(dim, effects, integ, 0, monkeypatch, calls)
     assert bool(calls) == fused
     assert x0.tobytes() == x1.tobytes() and v0.tobytes() == v1.tobytes()
+
+
+def test_fused_pass_gives_the_threaded_gathers_bits():
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one thread here")
+    x, rad, box, pl = foam(3, 8000, 0.0)
+    p = pl.n_pairs
+    r, d, s = np.empty((p, 3)), np.empty(p), np.empty(p)
+    nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, r, d, s)
+    start = np.random.default_rng(2).normal(size=x.shape)
+    a, b = start.copy(), start.copy()
+    with use_threads(2):  # pair terms + gather over the incidence
+        ea = el.elastic_forces_auto(r, d, s, pl, 1.1, 0.9, a)
+    eb = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, 1.1, 0.9, b)
+    assert ea == eb and a.tobytes() == b.tobytes()

@@ -58,6 +58,9 @@ class StageDynamics:
         self.moves_volumes = bool(self.volume_effects)
         self.needs_pairs = any(e.needs_pairs for e in effects)
         self.exchanges_gas = any(e.exchanges_gas for e in effects)
+        # one effect reads the pair list: it may compute the pair geometry on the fly
+        # (:func:`foamlab.engine.effects.elastic.fused_elastic_forces`)
+        self.sole_pair_user = sum(bool(e.needs_pairs) for e in effects) == 1
         self.n_evaluations = 0
         self.last = None  # the last Evaluation (energy of the last state seen)
 
@@ -87,6 +90,7 @@ class StageDynamics:
         cell) and, every few builds for large N, the bubbles are reordered by cell
         (:meth:`PairList.wants_sort`: keeps the pair loop's memory access local). Returns what
         an integrator must do to the rates it stores (:class:`Reindex`), or None."""
+        self.last = None  # its pair arrays and geometry are freed before a rebuild's
         if self.deformers:
             box, tilt = self.box_at(state.t, state.box, state.tilt)
             state.box, state.tilt = np.array(box, dtype=np.float64), float(tilt)
@@ -114,11 +118,13 @@ class StageDynamics:
         ``dx = F / mu0 + v_bg``: the force effects' forces over the drag, then the background
         velocities.
         ``check_pairs=False`` when the caller has just made the pair list valid for x."""
+        self.last = None  # (see upkeep)
         box, tilt = self.box_at(t, box, tilt)
         pl = self.pairs
         if self.needs_pairs and check_pairs:
             pl.ensure(x, rad, box, tilt)
         ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m, pl)
+        ev.sole_pair_user = self.sole_pair_user
         if self.moves_positions:
             dx[:] = 0.0
             for e in self.force_effects:

@@ -37,3 +37,21 @@ def reference_contact_area(d, ri, rj, dim):
     else:
         h2 = max(ri**2 - ((d * d + ri * ri - rj * rj) / (2 * d)) ** 2, 0.0)
     return 2 * math.sqrt(h2) if dim == 2 else math.pi * h2
+
+
+def random_foam(dim, n, *, seed, phi=0.9, skin=None, tilt=0.0):
+    """n bubbles of radii N(1, 0.2) (clipped at 0.3) at random in a periodic box filled to
+    ``phi``: (positions, radii, box), and a pair list built on them when ``skin`` is given."""
+    from foamlab.engine import neighbors as nb
+
+    rng = np.random.default_rng(seed)
+    rad = rng.normal(1.0, 0.2, n).clip(0.3)
+    c = np.pi if dim == 2 else 4 * np.pi / 3
+    side = (c * (rad**dim).sum() / phi) ** (1 / dim)
+    box = np.full(dim, side)
+    x = rng.random((n, dim)) * side
+    if skin is None:
+        return x, rad, box
+    pl = nb.PairList(skin)
+    pl.build(x, rad, box, tilt, wrap=True)
+    return x, rad, box, pl

@@ -12,15 +12,11 @@ from foamlab.engine import neighbors as nb
 from foamlab.engine.errors import DriftedState
 from foamlab.engine.parallel import use_threads
 
+from .helpers import random_foam
+
 
 def foam(dim, n, seed=5):
-    rng = np.random.default_rng(seed)
-    rad = rng.normal(1.0, 0.2, n).clip(0.3)
-    c = np.pi if dim == 2 else 4 * np.pi / 3
-    side = (c * (rad**dim).sum() / 0.85) ** (1 / dim)
-    box = np.full(dim, side)
-    x = rng.random((n, dim)) * side
-    return x, rad, box
+    return random_foam(dim, n, seed=seed, phi=0.85)
 
 
 def same(a, b):

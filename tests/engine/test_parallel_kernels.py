@@ -16,17 +16,11 @@ from foamlab.engine.effects import gas_film as gf
 from foamlab.engine.geometry import _radii_from_volumes, _radii_from_volumes_par
 from foamlab.engine.parallel import PAIR_BLOCK, n_blocks, use_threads
 
+from .helpers import random_foam
+
 
 def foam(dim, n, seed=4, tilt=0.0):
-    rng = np.random.default_rng(seed)
-    rad = rng.normal(1.0, 0.2, n).clip(0.3)
-    c = np.pi if dim == 2 else 4 * np.pi / 3
-    side = (c * (rad**dim).sum() / 0.9) ** (1 / dim)
-    box = np.full(dim, side)
-    x = rng.random((n, dim)) * side
-    pl = nb.PairList(0.3)
-    pl.build(x, rad, box, tilt, wrap=True)
-    return x, rad, box, pl
+    return random_foam(dim, n, seed=seed, skin=0.3, tilt=tilt)
 
 
 def same(a, b):

@@ -37,6 +37,9 @@ export class Sweeps {
     this.table = null;
     this.es = null;
     this.timer = null;
+    this.pending = Promise.resolve(); // the last reload
+    this.deleting = null; // the sweep being deleted: no more requests for it
+    this.analysing = Promise.resolve(); // the analysis request the last reload started
     this.axes = [{ field: "phi", values: "0.86, 0.9" }, { field: "seed", values: "1, 2" }];
     this.renderAxes();
     $("sw-add").addEventListener("click", () => { this.axes.push({ field: "", values: "" }); this.renderAxes(true); });
@@ -160,6 +163,7 @@ export class Sweeps {
 
   close() {
     if (this.es) { this.es.close(); this.es = null; }
+    if (this.timer) { clearTimeout(this.timer); this.timer = null; }
     this.sweep = null;
     this.series.clear();
     this.table = null;
@@ -179,7 +183,7 @@ export class Sweeps {
     try {
       localStorage.setItem("foamlab.sweep", id);
     } catch { /* private mode */ }
-    await this.reload(id);
+    await this.track(this.reload(id));
     if (!this.sweep) return;
     const dl = $("sw-downloads");
     for (const [fmt, text] of [["csv", "sweep.csv"], ["json", "sweep.json"]]) {
@@ -193,12 +197,15 @@ export class Sweeps {
 
   follow(id) {
     this.es = new EventSource(`/api/sweeps/${id}/events`);
-    const soon = () => { if (!this.timer) this.timer = setTimeout(() => { this.timer = null; this.reload(id); }, 400); };
+    const soon = () => { if (!this.timer) this.timer = setTimeout(() => { this.timer = null; this.track(this.reload(id)); }, 400); };
     for (const kind of ["point_status", "point_progress", "point_done"]) this.es.addEventListener(kind, soon);
-    this.es.addEventListener("done", () => { if (this.es) this.es.close(); this.es = null; this.reload(id); });
+    this.es.addEventListener("done", () => { if (this.es) this.es.close(); this.es = null; this.track(this.reload(id)); });
   }
 
+  track(p) { this.pending = p.catch(() => {}); return p; }
+
   async reload(id) {
+    if (this.deleting === id) return;
     let sw;
     try { sw = await call("GET", `/api/sweeps/${id}`); } catch (err) {
       if (err instanceof ApiError && err.status === 404) { this.close(); this.refreshList(); }
@@ -225,7 +232,7 @@ export class Sweeps {
     }
     this.drawOverlay();
     this.drawSummary();
-    this.onReload(sw);
+    this.analysing = Promise.resolve(this.onReload(sw)).catch(() => {});
     if (TERMINAL.has(sw.status)) this.refreshList();
   }
 
@@ -352,13 +359,20 @@ export class Sweeps {
     try { await call("POST", `/api/sweeps/${this.sweep.id}/cancel`); } catch (err) {
       $("sw-note").textContent = `cancel: ${err.message}`;
     }
-    this.reload(this.sweep.id);
+    this.track(this.reload(this.sweep.id));
   }
 
   async remove() {
     if (!this.sweep) return;
     const id = this.sweep.id;
+    // no request for this sweep after it is gone: stop following it, wait for the last one
+    this.deleting = id;
+    if (this.timer) { clearTimeout(this.timer); this.timer = null; }
+    if (this.es) { this.es.close(); this.es = null; }
+    await this.pending;
+    await this.analysing;
     try { await call("DELETE", `/api/sweeps/${id}`); } catch (err) {
+      this.deleting = null;
       $("sw-note").textContent = `delete: ${err.message}`;
       return;
     }

@@ -18,6 +18,29 @@ from ..parallel import GATHER_BLOCK, MIN_PAIRS, PAIR_BLOCK, n_blocks, threaded
 from .base import Effect, Evaluation
 
 
+@njit(cache=True, inline="always")
+def _push(out, i, j, xi, dq, sq, c, rx, ry, rz, dim):
+    """Add the scaled pair force of pair (i, j) (overlap xi, centre distance dq, contact
+    distance sq, r_ij = (rx, ry, rz)) to out: -F on i, +F on j. Coincident centres
+    (d = 0) are pushed apart along +x. Inlined into both pair loops."""
+    if dq > 1e-14 * sq:
+        g = harmonic_force(xi, c) / dq
+        # components written out: a loop over dim measured 1.5x slower in 2D
+        gx = g * rx
+        gy = g * ry
+        out[i, 0] -= gx
+        out[i, 1] -= gy
+        out[j, 0] += gx
+        out[j, 1] += gy
+        if dim == 3:
+            gz = g * rz
+            out[i, 2] -= gz
+            out[j, 2] += gz
+    else:
+        out[i, 0] -= harmonic_force(xi, c)
+        out[j, 0] += harmonic_force(xi, c)
+
+
 @njit(cache=True)
 def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi):
     """Pairs [lo, hi) of :func:`scaled_elastic_forces`: adds their scaled forces to out,
@@ -31,22 +54,7 @@ def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi):
         sq = s[q]
         xi = overlap(dq, sq)
         energy += harmonic_energy(xi, sq, f0)
-        if dq > 1e-14 * sq:
-            g = harmonic_force(xi, c) / dq
-            # components written out: a loop over dim measured 1.5x slower in 2D
-            gx = g * r[q, 0]
-            gy = g * r[q, 1]
-            out[i, 0] -= gx
-            out[i, 1] -= gy
-            out[j, 0] += gx
-            out[j, 1] += gy
-            if dim == 3:
-                gz = g * r[q, 2]
-                out[i, 2] -= gz
-                out[j, 2] += gz
-        else:
-            out[i, 0] -= harmonic_force(xi, c)
-            out[j, 0] += harmonic_force(xi, c)
+        _push(out, i, j, xi, dq, sq, c, r[q, 0], r[q, 1], r[q, 2] if dim == 3 else 0.0, dim)
     return energy
 
 
@@ -97,21 +105,7 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi):
         sq = rad[i] + rad[j]
         xi = overlap(dq, sq)
         energy += harmonic_energy(xi, sq, f0)
-        if dq > 1e-14 * sq:
-            g = harmonic_force(xi, c) / dq
-            gx = g * rx
-            gy = g * ry
-            out[i, 0] -= gx
-            out[i, 1] -= gy
-            out[j, 0] += gx
-            out[j, 1] += gy
-            if dim == 3:
-                gz = g * rz
-                out[i, 2] -= gz
-                out[j, 2] += gz
-        else:
-            out[i, 0] -= harmonic_force(xi, c)
-            out[j, 0] += harmonic_force(xi, c)
+        _push(out, i, j, xi, dq, sq, c, rx, ry, rz, dim)
     return energy
 
 

@@ -228,6 +228,67 @@ def test_collapse_exponent_recovers_a():
     assert col["stderr"] is not None and col["stderr"] > 0
 
 
+def test_collapse_costs_at_once_equal_one_at_a_time():
+    rng = np.random.default_rng(3)
+    groups = [(d, np.exp(rng.uniform(0, 4, 15)), np.exp(rng.normal(0, 1, 15)))
+              for d in (0.005, 0.02, 0.08)]
+    grid = np.arange(0, 2.0001, 0.05)
+    one = np.array([fits.collapse_cost(a, groups) for a in grid])
+    np.testing.assert_allclose(fits.collapse_costs(grid, groups), one, rtol=1e-10)
+
+
+def _collapse_runs(a0=0.55, induction=None, seeds=(1, 2, 3), noise=0.0):
+    """Run analyses (only what the collapse reads) whose trusted τr follow the master curve
+    τr = τc 𝒯(t*/τc), τc = Δφ^(−a0); with ``induction``, τr is instead a constant 0.02
+    (independent of φ) at ages before the run's α window, which starts at ``induction``."""
+    rng = np.random.default_rng(7)
+    keyed = []
+    for phi in (0.88, 0.89, 0.90, 0.95):
+        tc = (phi - PHI_C) ** (-a0)
+        runs = []
+        for _ in seeds:
+            t = np.geomspace(0.5, 300, 10)
+            x = t / tc
+            tau = tc * x / (1 + x) ** 0.55 * np.exp(noise * rng.normal(size=t.size))
+            if induction is not None:
+                tau = np.where(t < induction, 0.02, tau)
+            recs = [{"t_star": float(a), "tau_r": float(b), "tau_r_t_star": float(b)}
+                    for a, b in zip(t, tau, strict=True)]
+            runs.append({"phi": phi, "alpha": {"window": [induction or 0.5, 300.0]},
+                         "tau_r": {"records": recs}})
+        keyed.append((phi, runs))
+    return keyed
+
+
+def test_tau_r_collapse_of_runs_with_a_bootstrap_over_runs():
+    from foamlab.analysis.runs import tau_r_collapse
+
+    col = tau_r_collapse(_collapse_runs(noise=0.1), PHI_C, n_boot=60)
+    assert abs(col["value"] - 0.55) < 0.1 and col["phi_c"] == PHI_C
+    boot = col["bootstrap"]
+    assert boot["n"] >= 30 and boot["stderr"] > 0
+    assert boot["ci95"][0] <= col["value"] <= boot["ci95"][1]
+    # the same records of one run at every φ (no scatter between runs): the bootstrap cannot
+    # move a, unlike the fit's error, which reads the ages as independent
+    exact = tau_r_collapse(_collapse_runs(seeds=(1,)), PHI_C, n_boot=20)
+    assert exact["bootstrap"]["stderr"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_tau_r_collapse_after_the_induction_period():
+    from foamlab.analysis.runs import tau_r_collapse
+
+    keyed = _collapse_runs(induction=10.0)
+    every = tau_r_collapse(keyed, PHI_C, n_boot=0)
+    late = tau_r_collapse(keyed, PHI_C, after_induction=True, n_boot=0)
+    # a τr independent of φ before the window pulls the all-ages exponent down; the records
+    # from each run's window start recover the master curve's a
+    assert every["value"] < 0.45
+    assert abs(late["value"] - 0.55) < 0.03
+    assert late["n_points"] < every["n_points"] and late["records"].startswith("after")
+    no_window = [(phi, [{**r, "alpha": {"window": None}} for r in runs]) for phi, runs in keyed]
+    assert tau_r_collapse(no_window, PHI_C, after_induction=True)["value"] is None
+
+
 def test_collapse_needs_two_groups():
     col = fits.collapse_exponent([(0.01, [1, 2, 3, 4, 5], [1, 2, 3, 4, 5])])
     assert col["value"] is None and "2 groups" in col["reason"]

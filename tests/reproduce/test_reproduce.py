@@ -324,6 +324,36 @@ def test_beta_with_phi_c_held_at_the_papers_value():
     assert C.beta_at_phi_c([0.87, 0.88], [40.0, 10.0])["value"] is None
 
 
+def test_collapse_claim_readings_and_its_error():
+    import numpy as np
+
+    from foamlab.analysis.runs import tau_r_collapse
+
+    runs = []
+    for phi in (0.875, 0.88, 0.90, 0.95):  # τr independent of φ in the induction, t* < 10
+        tc = (phi - 0.873) ** -0.55
+        for seed in (1, 2):
+            t = np.geomspace(1, 100, 7) * (1 + 0.01 * seed)
+            tau = np.where(t < 10, 0.03, 0.01 * tc * (t / tc) / (1 + t / tc) ** 0.55)
+            runs.append({"phi": phi, "seed": seed, "alpha": {"window": [10.0, 100.0]},
+                         "tau_r": {"records": [{"t_star": a, "tau_r": b, "tau_r_t_star": b}
+                                               for a, b in zip(t, tau, strict=True)]}})
+    keyed = [(p, [r for r in runs if r["phi"] == p]) for p in (0.875, 0.88, 0.90, 0.95)]
+    col = tau_r_collapse(keyed, 0.870)
+    mech = {"groups": [], "runs": runs, "across": {"tau_r_collapse": col}}
+    rows = C.build_claims({"main": mech, "mechanics": mech}, [], None, "quick")
+    got = next(c for c in rows if c["id"] == "tau_r_collapse")
+    ours = got["ours"]
+    assert ours["value"] == col["value"] and ours["phi_c"] == 0.870
+    assert ours["stderr"] == max(col["stderr"], col["bootstrap"]["stderr"])
+    # the verdict's all-ages reading is pulled down by the induction; the others are not
+    assert ours["value"] < 0.4 and got["agree"] is False
+    late = ours["at_paper_phi_c"]["after_induction"]
+    assert late["value"] == pytest.approx(0.55, abs=0.03) and late["phi_c"] == 0.873
+    assert ours["after_induction"]["phi_c"] == 0.870
+    assert ours["at_paper_phi_c"]["all_ages"]["n_points"] > late["n_points"]
+
+
 def test_pdf_claim_counts_only_runs_in_the_scaling_state():
     def with_ks(r, similar, d):
         return {**r, "radius_pdf": {"ks": {"value": d, "self_similar": similar,

@@ -271,8 +271,29 @@ def collapse_cost(a: float, groups: list[tuple[float, np.ndarray, np.ndarray]],
     return float((res ** 2).sum() / (x.size - degree - 1))
 
 
+def collapse_costs(a_values, groups: list[tuple[float, np.ndarray, np.ndarray]],
+                   degree: int = 2) -> np.ndarray:
+    """:func:`collapse_cost` at every ``a`` of ``a_values`` at once (the least-squares
+    polynomials by their normal equations in X centred and scaled per ``a``)."""
+    a = np.asarray(a_values, dtype=np.float64)[:, None]
+    la = np.concatenate([np.full(t.size, math.log(d)) for d, t, _ in groups])
+    x0 = np.concatenate([np.log(t) for _, t, _ in groups])
+    y0 = np.concatenate([np.log(tau) for _, _, tau in groups])
+    x = x0[None, :] + a * la[None, :]
+    y = y0[None, :] + a * la[None, :]
+    x = x - x.mean(axis=1, keepdims=True)
+    sc = np.abs(x).max(axis=1, keepdims=True)
+    x = x / np.where(sc > 0, sc, 1.0)
+    v = np.stack([x ** k for k in range(degree + 1)], axis=2)          # (na, n, p)
+    coef = np.linalg.solve(np.einsum("anp,anq->apq", v, v),
+                           np.einsum("anp,an->ap", v, y)[:, :, None])[:, :, 0]
+    res = y - np.einsum("anp,ap->an", v, coef)
+    return (res ** 2).sum(axis=1) / (x0.size - degree - 1)
+
+
 def collapse_exponent(groups: list[tuple[float, Sequence[float], Sequence[float]]], *,
-                      a_range: tuple[float, float] = (0.0, 2.0), degree: int = 2) -> dict:
+                      a_range: tuple[float, float] = (0.0, 2.0), degree: int = 2,
+                      refine: bool = True) -> dict:
     """The exponent ``a`` minimising :func:`collapse_cost` over ``a_range`` (grid of step
     0.01, then a bounded scalar minimisation), with ``stderr`` from the curvature of the
     residual sum of squares S(a) = cost·(n − p): σ_a = sqrt(2 s² / S''(a*)), s² = cost(a*)
@@ -296,11 +317,11 @@ def collapse_exponent(groups: list[tuple[float, Sequence[float], Sequence[float]
                                 f"points: the collapse needs 2 groups and {degree + 3} "
                                 "points")}
     grid = np.arange(a_range[0], a_range[1] + 1e-9, 0.01)
-    costs = np.array([collapse_cost(a, gs, degree) for a in grid])
+    costs = collapse_costs(grid, gs, degree)
     k = int(np.argmin(costs))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     best = float(grid[k])
-    if hi > lo:
+    if refine and hi > lo:
         r = minimize_scalar(lambda a: collapse_cost(a, gs, degree), bounds=(lo, hi),
                             method="bounded", options={"xatol": 1e-6})
         if r.success and r.fun <= costs[k]:

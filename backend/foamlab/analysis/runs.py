@@ -167,10 +167,8 @@ def analyse_runs(runs_or_paths, by: str = "phi", *, phi_c: float | None = None,
         if pc is None:
             across["tau_r_collapse"] = nofit("no φc (give phi_c, or a τc fit is needed)")
         else:
-            cg = [(float(g["key"]) - pc, [p["t_star"] for p in g["tau_r"]["points"]],
-                   [p["tau_r"] for p in g["tau_r"]["points"]]) for g in out_groups]
-            col = fits.collapse_exponent(cg)
-            col["phi_c"] = pc
+            keyed = [(float(g["key"]), [a for _, a in groups[g["key"]]]) for g in out_groups]
+            col = tau_r_collapse(keyed, pc, rng_seed=0)
             col["phi_c_source"] = "given" if phi_c is not None else "fit (R2 criterion)"
             across["tau_r_collapse"] = col
     else:
@@ -179,6 +177,58 @@ def analyse_runs(runs_or_paths, by: str = "phi", *, phi_c: float | None = None,
         g.pop("_tau_c")
     return {"schema": SCHEMA, "kind": "runs", "by": by, "n_runs": len(runs),
             "groups": out_groups, "across": across, "runs": analyses}
+
+
+def _collapse_groups(keyed, pc: float, after_induction: bool) -> list:
+    out = []
+    for key, ans in keyed:
+        t, tau = [], []
+        for a in ans:
+            start = None
+            if after_induction:
+                w = _val(a, "alpha", "window")
+                if not w:
+                    continue  # no α window: no end of the induction period to cut at
+                start = float(w[0])
+            for rec in _val(a, "tau_r", "records") or []:
+                if start is None or rec["t_star"] >= start:
+                    t.append(rec["t_star"])
+                    tau.append(rec.get("tau_r_t_star") or rec["tau_r"])
+        out.append((key - pc, t, tau))
+    return out
+
+
+def tau_r_collapse(keyed: list[tuple[float, list[dict]]], phi_c: float, *,
+                   after_induction: bool = False, n_boot: int = BOOTSTRAP,
+                   rng_seed: int = 0) -> dict:
+    """The τr collapse exponent (:func:`fits.collapse_exponent`, docs/analysis.md) over the
+    trusted τr records of run analyses grouped by φ (``keyed``: ``[(phi, [analysis, …])]``),
+    Δφ = φ − ``phi_c``. ``after_induction``: only the records at or after the start of their
+    run's α window (runs without one are left out). ``bootstrap``: the runs of each φ
+    resampled with replacement ``n_boot`` times (grid minimum, step 0.01): the standard
+    deviation of ``a`` and its 2.5–97.5 % range, an error that, unlike the fit's, does not
+    treat the ages of one run as independent."""
+    col = fits.collapse_exponent(_collapse_groups(keyed, phi_c, after_induction))
+    col["phi_c"] = phi_c
+    col["records"] = "after the start of each run's α window" if after_induction else "all ages"
+    boot = None
+    if col.get("value") is not None and n_boot > 0:
+        rng = np.random.default_rng(rng_seed)
+        vals = []
+        for _ in range(n_boot):
+            res = [(k, [ans[i] for i in rng.integers(0, len(ans), len(ans))] if ans else [])
+                   for k, ans in keyed]
+            v = fits.collapse_exponent(_collapse_groups(res, phi_c, after_induction),
+                                       refine=False).get("value")
+            if v is not None:
+                vals.append(v)
+        if len(vals) >= max(2, n_boot // 2):
+            boot = {"n": len(vals), "stderr": float(np.std(vals, ddof=1)),
+                    "ci95": [float(np.percentile(vals, 2.5)), float(np.percentile(vals, 97.5))]}
+        else:
+            boot = {"n": len(vals), "stderr": None, "ci95": None}
+    col["bootstrap"] = boot
+    return col
 
 
 SWEEP_JSON = "sweep.json"

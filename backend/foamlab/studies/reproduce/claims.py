@@ -282,6 +282,41 @@ def crossover_by_ratio(runs: list[dict]) -> list[dict]:
     return out
 
 
+def _collapse_entry(col: dict) -> dict:
+    boot = col.get("bootstrap") or {}
+    errs = [e for e in (col.get("stderr"), boot.get("stderr")) if e is not None]
+    return {"value": col.get("value"), "stderr": max(errs) if errs else None,
+            "stderr_fit": col.get("stderr"), "stderr_bootstrap": boot.get("stderr"),
+            "ci95_bootstrap": boot.get("ci95"), "phi_c": col.get("phi_c"),
+            "n_groups": col.get("n_groups"), "n_points": col.get("n_points"),
+            "reason": col.get("reason")}
+
+
+def collapse_readings(mech: dict | None, col: dict) -> dict:
+    """The τr collapse claim's ``ours``: the analysis's collapse over every trusted τr (the
+    verdict's), and, at the same φc and at the paper's 0.873, the collapse over the records
+    after the induction period (each run's ages from the start of its α window)."""
+    from foamlab.analysis.runs import tau_r_collapse
+
+    ours = _collapse_entry(col)
+    by: dict = {}
+    for a in (mech or {}).get("runs", []):
+        if _num(a.get("phi")) is not None:
+            by.setdefault(float(a["phi"]), []).append(a)
+    keyed = sorted(by.items())
+    if not keyed:
+        return ours
+    pc = _num(col.get("phi_c"))
+    if pc is not None:
+        ours["after_induction"] = _collapse_entry(tau_r_collapse(keyed, pc,
+                                                                 after_induction=True))
+    ours["at_paper_phi_c"] = {
+        "all_ages": _collapse_entry(tau_r_collapse(keyed, PHI_C_PAPER)),
+        "after_induction": _collapse_entry(tau_r_collapse(keyed, PHI_C_PAPER,
+                                                          after_induction=True))}
+    return ours
+
+
 def beta_at_phi_c(phi, tau, phi_c: float = PHI_C_PAPER) -> dict:
     """β of ``tau ∝ (phi − phi_c)^(−β)`` with φc held at ``phi_c`` (a straight line in log-log
     over the φ above it): ``{"value", "stderr", "phi_c", "phi", "local"}``, ``local`` the
@@ -542,12 +577,14 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
                      "fall with age: its Fig. 6a and its words say τr grows; we test growth "
                      "as t*^α" + ("" if per else "; no φ had 3 trusted τr")))
     col = _v(mech, "across", "tau_r_collapse") or {}
+    ours = collapse_readings(mech, col)
     out.append(claim("tau_r_collapse", "τr Δφ^a against t* Δφ^a collapses, best a ≈ 0.55",
-                     COLLAPSE_PAPER, {k: col.get(k) for k in ("value", "stderr", "phi_c",
-                                                                "n_groups", "n_points")},
-                     within(col.get("value"), col.get("stderr"), COLLAPSE_PAPER, 0.1),
-                     _rule(0.1) + " (the paper: 0.45 also collapses φ < 0.95)", "mechanics",
-                     col.get("reason")))
+                     COLLAPSE_PAPER, ours,
+                     within(ours.get("value"), ours.get("stderr"), COLLAPSE_PAPER, 0.1),
+                     _rule(0.1) + " over every trusted τr, σ the larger of the fit's and the "
+                     "bootstrap over runs (the paper: 0.45 also collapses φ < 0.95); "
+                     "`after_induction` and `at_paper_phi_c` are other readings, not used for "
+                     "the verdict", "mechanics", col.get("reason")))
     out += jamming_claims(jamming)
     return out
 

@@ -240,10 +240,35 @@ def test_plan_sizes():
     assert expand_scenes(full["fine"].base, full["fine"].grid)[0][1].probes.gstar is None
 
 
-def _run(phi, alpha, window, tau_c, stderr=0.01):
+def _run(phi, alpha, window, tau_c, stderr=0.01, n_ratio=1.0, a_ratio=1.0):
     w = list(window) if window else None
+    cons = {k: {"value": None if alpha is None else q * alpha, "stderr": 0.01}
+            for k, q in (("alpha_N", n_ratio), ("alpha_A", a_ratio))}
     return {"phi": phi, "alpha": {"value": alpha, "stderr": stderr, "window": w},
-            "tau_c": {"R2": {"value": tau_c}}}
+            "tau_c": {"R2": {"value": tau_c}}, "consistency": cons}
+
+
+def test_consistency_claims_count_only_runs_in_the_scaling_state():
+    runs = [_run(0.87, 0.3, (10, 40), 200, a_ratio=-2.0),  # before τc: ⟨A⟩ still falling
+            _run(0.9, 0.45, (10, 60), 30, a_ratio=1.02, n_ratio=0.97),
+            _run(0.9, 0.44, (12, 70), 32, a_ratio=0.98, n_ratio=1.03)]
+    an = {"groups": [{"key": p, "n_runs": 1, "alpha": {"value": 0.4, "stderr": 0.01},
+                      "alpha_A": {"value": -0.8, "stderr": 0.1} if p == 0.87 else
+                      {"value": 0.4, "stderr": 0.01}, "alpha_N": {"value": 0.4, "stderr": 0.01},
+                      "z": {"runs_below": 0}} for p in (0.87, 0.9)], "runs": runs}
+    rows = C.build_claims({"main": an}, [], None, "quick")
+    a = next(c for c in rows if c["id"] == "A_scaling")
+    by = {d["phi"]: d for d in a["ours"]}
+    assert by[0.87]["n"] == 0 and by[0.87]["agree"] is None  # no run in the scaling state
+    assert by[0.87]["all_runs"]["value"] == pytest.approx(-2.0)  # reported, not judged
+    assert by[0.9]["value"] == pytest.approx(1.0) and by[0.9]["n"] == 2
+    assert by[0.9]["stderr"] == pytest.approx(0.02)  # std 0.0283 / √2
+    assert a["agree"] is None and "φ = 0.87: 1 of 1" in a["note"]
+    n = next(c for c in rows if c["id"] == "N_scaling")
+    assert {d["phi"]: d["value"] for d in n["ours"]}[0.9] == pytest.approx(1.0)
+    runs[0] = _run(0.87, 0.3, (10, 400), 200, a_ratio=0.5)  # in the scaling state, off by ½
+    rows = C.build_claims({"main": {**an, "runs": runs}}, [], None, "quick")
+    assert next(c for c in rows if c["id"] == "A_scaling")["agree"] is False
 
 
 def test_alpha_claims_count_only_runs_in_the_scaling_state():

@@ -153,8 +153,26 @@ def scaling_alpha(an: dict | None) -> dict[float, dict]:
                     "n_runs": len(rs), "n_with_window": len(with_w),
                     "n_before_tau_c": len(with_w) - len(ok),
                     "alpha_all": {"value": every["value"], "stderr": every["stderr"],
-                                  "n": every["n"]}}
+                                  "n": every["n"]},
+                    "ratios": {key: _run_ratios(ok, key) for key in ("alpha_N", "alpha_A")}}
     return out
+
+
+def _run_ratios(runs: list[dict], key: str) -> dict:
+    """Per run, the consistency exponent ``key`` over α's window divided by α; seeds combined
+    (one run: its error propagated from the two fits')."""
+    from foamlab.analysis.runs import seed_mean
+
+    vals, errs = [], []
+    for r in runs:
+        a, sa = _v(r, "alpha", "value"), _v(r, "alpha", "stderr") or 0.0
+        b, sb = _v(r, "consistency", key, "value"), _v(r, "consistency", key, "stderr") or 0.0
+        if a and b is not None:
+            q = b / a
+            vals.append(q)
+            errs.append(math.hypot(sb / a, q * sa / a))
+    m = seed_mean(vals, errs)
+    return {"value": m["value"], "stderr": m["stderr"], "n": m["n"]}
 
 
 def _not_scaling_note(per: list[dict]) -> str | None:
@@ -404,13 +422,22 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     # consistency exponents
     for cid, key, text in (("N_scaling", "alpha_N", "N ∝ t*^(−Dα) (D = 2: −2α)"),
                            ("A_scaling", "alpha_A", "⟨A⟩ ∝ t*^α")):
-        per = [{"phi": p, **_ratio(main[p], key)} for p in phis]
-        per = [d for d in per if d["value"] is not None]
-        out.append(claim(cid, text, 1.0, per, _all([within(d["value"], d["stderr"], 1.0, 0.1)
-                                                   for d in per], per),
-                         "the exponent over α's window divided by α: " + _rule(0.1) +
-                         " at each φ with a scaling window", "main",
-                         note=None if per else "no φ reached a scaling window"))
+        per = []
+        for p in a_phis:
+            every = _ratio(main[p], key) if p in main else {"value": None}
+            d = {"phi": p, **a_runs[p]["ratios"][key], "n_before_tau_c":
+                 a_runs[p]["n_before_tau_c"], "n_with_window": a_runs[p]["n_with_window"],
+                 "all_runs": {k: every.get(k) for k in ("value", "stderr", "n")}}
+            if d["n"] or every["value"] is not None:
+                per.append(d)
+        flags = [None if not d["n"] else within(d["value"], d["stderr"], 1.0, 0.1)
+                 for d in per]
+        out.append(claim(cid, text, 1.0, per, _all(flags, per) if per else None,
+                         "the exponent over α's window divided by α, per run: " + _rule(0.1) +
+                         " at each φ; " + SCALING_RULE + " (`all_runs`: every run of main "
+                         "with a window, not used for the verdict)", a_src,
+                         note=_not_scaling_note(per) if per else
+                         "no φ reached a scaling window"))
     # φc and β from τc
     div = _v(div_an, "across", "tau_c_divergence") or {}
     r2 = div.get("R2") or {}

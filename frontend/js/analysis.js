@@ -185,8 +185,10 @@ export class Analysis {
         f.reason || `${f.n_points} groups`, `fit-${crit}`]);
     }
     if (across.tau_r_collapse) {
-      entries.push(["τr collapse exponent a", pm(across.tau_r_collapse),
-                    across.tau_r_collapse.reason || "", "collapse"]);
+      const col = across.tau_r_collapse, boot = col.bootstrap || {};
+      const bs = boot.stderr === null || boot.stderr === undefined ? ""
+        : ` (bootstrap over runs ± ${parseFloat(Number(boot.stderr).toPrecision(3))})`;
+      entries.push(["τr collapse exponent a", pm(col) + bs, col.reason || "", "collapse"]);
     }
     rows($("an-sweep-table"), entries);
     $("an-sweep-note").textContent = `${a.n_runs} runs in ${a.groups.length} groups by ${by}; seeds combined as mean ± standard error.`;

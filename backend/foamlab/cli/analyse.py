@@ -79,7 +79,9 @@ def _runs_text(a: dict) -> list[str]:
                          f"β = {_pm(f['beta'])}, {f['n_points']} groups")
     col = ac.get("tau_r_collapse")
     if col is not None:
-        lines.append(f"  τr collapse exponent a = {_pm(col)}")
+        boot = (col.get("bootstrap") or {}).get("stderr")
+        lines.append(f"  τr collapse exponent a = {_pm(col)}"
+                     + (f" (bootstrap over runs ± {boot:.2g})" if boot is not None else ""))
     return lines
 
 

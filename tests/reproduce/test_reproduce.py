@@ -317,6 +317,30 @@ def test_z_dip_checks_smoothed_and_relaxed_readings():
     assert rel["runs"][1]["unjammed_ages"] == [] and rel["first_unjammed_age"]["n"] == 1
 
 
+def test_fine_scan_z_claims_read_z_as_a_curve_too():
+    import numpy as np
+
+    t = np.arange(0, 1000.01, 0.1)
+    dips = np.where((t > 300) & (t < 302), 3.9, 4.2)        # one short dip: rows, not a curve
+    swings = np.where((t > 100) & (t < 400), 3.8, 4.2)       # below for 300 t*, then back
+    runs = [{"sweep": "fine", "phi": p, "seed": 1, "method": "pc2", "gstar": [], "pdfs": [],
+             "series": {"t_star": t, "z": z}} for p, z in ((0.878, dips), (0.874, swings))]
+    a = C.smoothed_z_crossings(runs[0])
+    assert a["first_below"] is None and a["returns_above"] is False and a["fraction_below"] == 0
+    b = C.smoothed_z_crossings(runs[1])
+    assert b["first_below"] == pytest.approx(105.0, abs=0.11) and b["returns_above"] is True
+    assert b["fraction_below"] == pytest.approx(300 / 990, abs=2e-3)
+    fine = {"groups": [{"key": p, "n_runs": 1, "z": {"runs_below": 1, "runs_returning": 1,
+                                                     "first_below": {"value": v}}}
+                       for p, v in ((0.874, 100.1), (0.878, 300.1))]}
+    rows = C.build_claims({"main": {"groups": [], "runs": []}, "fine": fine}, runs, None, "full")
+    above = next(c for c in rows if c["id"] == "z_fine_above")
+    assert above["agree"] is False  # the verdict reads rows: one row below is below
+    assert above["ours"][0]["smoothed"]["runs_below"] == 0
+    between = next(c for c in rows if c["id"] == "z_fine_between")
+    assert between["ours"][0]["smoothed"]["runs_returning"] == 1
+
+
 def test_crossover_slope_binned_by_plateau_ratio():
     import numpy as np
 

@@ -185,6 +185,31 @@ def _not_scaling_note(per: list[dict]) -> str | None:
 Z_SMOOTH_DT = 10.0  # t*: the running mean of z that z_dip_checks reads, like a plotted curve
 
 
+def smoothed_z_crossings(run: dict, z_c: float = 4.0) -> dict:
+    """z of one run read as a curve: the mean of z over the preceding :data:`Z_SMOOTH_DT`
+    (rows from t* ≥ Z_SMOOTH_DT on); ``first_below`` the first t* where it is below z_c,
+    ``returns_above`` whether it is above z_c again at a later t*, ``fraction_below`` the
+    fraction of those rows below z_c (all null without a z series)."""
+    t = np.asarray(run["series"].get("t_star", []), dtype=float)
+    z = np.asarray(run["series"].get("z", []), dtype=float)
+    out = {"first_below": None, "returns_above": None, "fraction_below": None}
+    if t.size > 1 and z.size == t.size:
+        c = np.concatenate([[0.0], np.cumsum(z)])
+        lo = np.searchsorted(t, t - Z_SMOOTH_DT, side="left")
+        mean = (c[1:] - c[lo]) / (np.arange(1, t.size + 1) - lo)
+        use = t >= Z_SMOOTH_DT
+        below = use & (mean < z_c)
+        if use.any():
+            out["fraction_below"] = float(below.sum() / use.sum())
+        if below.any():
+            k = int(np.argmax(below))
+            out["first_below"] = float(t[k])
+            out["returns_above"] = bool((use[k:] & (mean[k:] >= z_c)).any())
+        else:
+            out["returns_above"] = False
+    return out
+
+
 def z_dip_checks(runs: list[dict], z_c: float = 4.0) -> dict:
     """Two readings of "when z dips below z_c" besides the first row below it, per run
     (seeds combined as mean ± standard error): ``first_below_smoothed``, the first t* at
@@ -198,15 +223,7 @@ def z_dip_checks(runs: list[dict], z_c: float = 4.0) -> dict:
 
     smooth, first_un, last_j, per_run = [], [], [], []
     for r in runs:
-        t = np.asarray(r["series"].get("t_star", []), dtype=float)
-        z = np.asarray(r["series"].get("z", []), dtype=float)
-        ts = None
-        if t.size > 1 and z.size == t.size:
-            c = np.concatenate([[0.0], np.cumsum(z)])
-            lo = np.searchsorted(t, t - Z_SMOOTH_DT, side="left")
-            mean = (c[1:] - c[lo]) / (np.arange(1, t.size + 1) - lo)
-            ok = (t >= Z_SMOOTH_DT) & (mean < z_c)
-            ts = float(t[np.argmax(ok)]) if ok.any() else None
+        ts = smoothed_z_crossings(r, z_c)["first_below"]
         smooth.append(ts)
         recs = sorted((g for g in r.get("gstar") or [] if g.get("converged")),
                       key=lambda g: g.get("t_star_target") or g.get("t_star") or 0.0)
@@ -495,10 +512,20 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     fm = [p for p in sorted(fine) if 0.8725 < p < 0.8765]
 
     def zrow(p):
+        from foamlab.analysis.runs import seed_mean
+
+        sm = [smoothed_z_crossings(r) for r in runs
+              if r["sweep"] == "fine" and abs(r["phi"] - p) < 1e-9]
         return {"phi": p, "runs_below": _v(fine[p], "z", "runs_below"),
                 "runs_returning": _v(fine[p], "z", "runs_returning"),
                 "n_runs": fine[p]["n_runs"],
-                "first_below": _v(fine[p], "z", "first_below", "value")}
+                "first_below": _v(fine[p], "z", "first_below", "value"),
+                "smoothed": {"runs_below": sum(x["first_below"] is not None for x in sm),
+                             "runs_returning": sum(bool(x["returns_above"]) for x in sm),
+                             "first_below": seed_mean([x["first_below"] for x in sm])["value"],
+                             "fraction_below": seed_mean([x["fraction_below"]
+                                                          for x in sm])["value"],
+                             "n_runs": len(sm)}}
 
     out.append(claim("z_fine_below", "φ ≤ 0.872: z drops below z_c within t* = 1000",
                      "all runs", [zrow(p) for p in fl],
@@ -507,7 +534,8 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     out.append(claim("z_fine_above", "φ ≥ 0.877: z stays above z_c to t* = 1000", "all runs",
                      [zrow(p) for p in fh],
                      all(zrow(p)["runs_below"] == 0 for p in fh) if fh else None,
-                     "no run at φ ≥ 0.877 has a row with z < z_c", "fine", fine_note))
+                     "no run at φ ≥ 0.877 has a row with z < z_c (`smoothed`: z read as a curve, the mean "
+                     "over the preceding 10 t*, not used for the verdict)", "fine", fine_note))
     out.append(claim("z_fine_between", "0.873 ≤ φ ≤ 0.876: z fluctuates on either side of z_c",
                      "fluctuates", [zrow(p) for p in fm],
                      all((zrow(p)["runs_returning"] or 0) > 0 for p in fm) if fm else None,

@@ -534,8 +534,9 @@ def build_claims(analyses: dict, runs: list[dict], jamming: dict | None, mode: s
     out.append(claim("z_fine_above", "φ ≥ 0.877: z stays above z_c to t* = 1000", "all runs",
                      [zrow(p) for p in fh],
                      all(zrow(p)["runs_below"] == 0 for p in fh) if fh else None,
-                     "no run at φ ≥ 0.877 has a row with z < z_c (`smoothed`: z read as a curve, the mean "
-                     "over the preceding 10 t*, not used for the verdict)", "fine", fine_note))
+                     "no run at φ ≥ 0.877 has a row with z < z_c (`smoothed`: z read as a "
+                     "curve, the mean over the preceding 10 t*, not used for the verdict)",
+                     "fine", fine_note))
     out.append(claim("z_fine_between", "0.873 ≤ φ ≤ 0.876: z fluctuates on either side of z_c",
                      "fluctuates", [zrow(p) for p in fm],
                      all((zrow(p)["runs_returning"] or 0) > 0 for p in fm) if fm else None,

@@ -212,6 +212,21 @@ def test_groups_say_what_else_differs():
     assert g["differs_in"] == ["physics.epsilon"]
 
 
+def test_a_field_added_since_a_run_was_written_is_not_a_difference():
+    import copy
+
+    from foamlab.analysis.runs import differs_in
+    from foamlab.scene import load_scene
+    from foamlab.scene.presets import paper_scene
+
+    new = load_scene(paper_scene(0.9, n=100)).model_dump(mode="json")
+    old = copy.deepcopy(new)
+    del old["integrator"]["quasistatic"]  # as stored before those fields existed
+    assert differs_in([old, new], ("seed",)) == []
+    old["physics"]["epsilon"] = 0.01
+    assert differs_in([old, new], ("seed",)) == ["physics.epsilon"]
+
+
 def test_collapse_exponent_recovers_a():
     a0 = 0.55
     groups = []

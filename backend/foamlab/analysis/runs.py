@@ -64,10 +64,22 @@ def _flat(d, prefix: str = "") -> dict:
     return out
 
 
+def _normalised(scenes: list[dict]) -> list[dict]:
+    """The scenes as the current schema reads them (defaults filled in), so that a run
+    written before a field existed does not differ from a newer one in that field's default;
+    the stored dicts themselves when any of them no longer validates."""
+    from ..scene import load_scene
+
+    try:
+        return [load_scene(s, max_n=10**9).model_dump(mode="json") for s in scenes]
+    except (ValueError, TypeError):
+        return scenes
+
+
 def differs_in(scenes: list[dict], ignore: tuple[str, ...]) -> list[str]:
-    """The scene fields (dotted) whose values differ among ``scenes``, except ``ignore``
-    and ``name``: what a group mixes besides its seeds."""
-    flats = [_flat(s) for s in scenes]
+    """The scene fields (dotted) whose values differ among ``scenes`` read through the current
+    schema, except ``ignore`` and ``name``: what a group mixes besides its seeds."""
+    flats = [_flat(s) for s in _normalised(scenes)]
     keys = set().union(*flats) if flats else set()
     return sorted(k for k in keys if k not in (*ignore, "name")
                   and len({json.dumps(f.get(k), sort_keys=True) for f in flats}) > 1)

@@ -60,7 +60,8 @@ for n in ("_pair_geometry_par", "pair_geometry", "_max_shift", "_max_shift_par",
     if hasattr(neighbors, n):
         wrap(neighbors, n)
 wrap(neighbors.PairList, "build", "PairList.build (rest)")
-for n in ("elastic_forces_auto", "_elastic_pair_terms", "_elastic_gather"):
+for n in ("elastic_forces_auto", "_elastic_pair_terms", "_elastic_gather",
+          "fused_elastic_threaded", "_fused_pair_terms", "_vector_gather"):
     wrap(elastic, n)
 wrap(elastic, "fused_elastic_forces")
 for n in ("film_rates_auto", "_film_pair_terms", "_film_gather"):

@@ -91,3 +91,25 @@ def test_fused_pass_gives_the_threaded_gathers_bits():
         ea = el.elastic_forces_auto(r, d, s, pl, 1.1, 0.9, a)
     eb = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, 1.1, 0.9, b)
     assert ea == eb and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("dim,n,tilt", [(2, 18000, 0.0), (3, 8000, 0.0), (2, 18000, 0.3)],
+                         ids=["2d", "3d", "2d-sheared"])
+def test_threaded_fused_pass_gives_the_serial_bits(dim, n, tilt):
+    """The threaded fused pass (force vectors per pair, then a gather) adds the serial
+    scatter's terms in its order: the same forces and energy, byte for byte, on 1 and 2
+    threads, a coincident pair included."""
+    x, rad, box, pl = foam(dim, n, tilt)
+    assert n_blocks(pl.n_pairs, PAIR_BLOCK) >= 2
+    q = 11
+    if tilt == 0.0:
+        x[pl.pj[q]] = x[pl.pi[q]] - (box * pl.m[q])
+    start = np.random.default_rng(5).normal(size=x.shape)
+    ref = start.copy()
+    e_ref = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, tilt, 1.3, 0.7, ref)
+    for k in (1, 2):
+        got = start.copy()
+        with use_threads(k):
+            e = el.fused_elastic_threaded(x, rad, pl, box, tilt, 1.3, 0.7, got)
+        assert e == e_ref and got.tobytes() == ref.tobytes()
+    assert np.any(got != start)

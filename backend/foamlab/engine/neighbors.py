@@ -491,6 +491,7 @@ class PairList:
         self._scratch = None
         self.wrapped_any = False  # did the last build move a bubble to another image?
         self._cap = 0
+        self._chunk_margin = 1.0  # threaded build: chunk region / its share of the capacity
         self._x_ref = None
         self._rad_ref = None
         self._box_ref = None
@@ -524,11 +525,14 @@ class PairList:
             self._inc = _incidence(n, self.pi, self.pj, inc)
         return self._inc
 
-    def scratch(self) -> np.ndarray:
-        """A reusable float buffer of one value per listed pair (the gathers' pair terms)."""
+    def scratch(self, cols: int = 0) -> np.ndarray:
+        """A reusable float buffer of one value per listed pair (the gathers' pair terms), or
+        of ``cols`` values per pair (pair vectors) with ``cols`` > 0."""
         p = self.n_pairs
-        if self._scratch is None or self._scratch.shape[0] != p:
-            self._scratch = np.empty(p)
+        shape = (p, cols) if cols else (p,)
+        if self._scratch is None or self._scratch.shape != shape:
+            self._scratch = None  # (one buffer at a time: freed before the next)
+            self._scratch = np.empty(shape)
         return self._scratch
 
     def build(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
@@ -573,12 +577,20 @@ class PairList:
         # between builds), 8 per bubble at the first; an overflow rebuilds, never truncates
         cap = self._cap if self._cap else max(8 * n, 16)
         if threaded(n, MIN_BUBBLES):
+            # each chunk's region is its share of cap, times the margin that the chunks'
+            # spread needed before: the densest chunk holds more than its share, and an
+            # overflow repeats the whole scan (3D N = 10^5: 4 of 17 builds before the margin
+            # was kept); the pairs found do not depend on it
+            cap_par = int(cap * self._chunk_margin)
             while True:
                 count, pi, pj, m, need = _pairs_from_cells_par(
-                    xw, s, rad, box, float(tilt), ncell, self.skin, cell_of, start, order, cap)
+                    xw, s, rad, box, float(tilt), ncell, self.skin, cell_of, start, order,
+                    cap_par)
                 if not need:
                     break
-                cap = int(need * 1.25) + 16  # a chunk overflowed: grow and rebuild
+                cap_par = int(need * 1.25) + 16  # a chunk overflowed: grow and rebuild
+                self._chunk_margin = min(4.0, max(self._chunk_margin,
+                                                  1.1 * need / max(count, 1)))
         else:
             while True:
                 count, pi, pj, m = _pairs_from_cells(

@@ -134,6 +134,108 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
 FUSE_MIN_PAIRS = 250_000  # pair lists from which the one-thread elastic pass is fused
 
 
+@njit(cache=True)
+def _fused_terms_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, t, lo, hi):
+    """Pairs [lo, hi) of :func:`_fused_pair_terms`: the pair geometry in registers (the
+    expressions of :func:`_fused_range`), the scaled pair force vector ``g r_ij`` stored in
+    t[q] (coincident centres: ``t[q, 0]`` the force along +x and ``t[q, 1]`` NaN); returns
+    the block's energy, a running sum in pair order."""
+    dim = x.shape[1]
+    energy = 0.0
+    for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        i = pi[q]
+        j = pj[q]
+        rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+        ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+        if dim == 3:
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+            dq = math.sqrt(rx * rx + ry * ry + rz * rz)
+        else:
+            rz = 0.0
+            dq = math.sqrt(rx * rx + ry * ry)
+        sq = rad[i] + rad[j]
+        xi = overlap(dq, sq)
+        energy += harmonic_energy(xi, sq, f0)
+        if dq > 1e-14 * sq:
+            g = harmonic_force(xi, c) / dq
+            t[q, 0] = g * rx
+            t[q, 1] = g * ry
+            if dim == 3:
+                t[q, 2] = g * rz
+        else:
+            t[q, 0] = harmonic_force(xi, c)
+            t[q, 1] = np.nan
+    return energy
+
+
+@njit(parallel=True, cache=True)
+def _fused_pair_terms(x, rad, pi, pj, m, box, tilt, c, f0, t, eblk):
+    """Threaded pair pass of :func:`fused_elastic_threaded`: every pair's scaled force vector
+    in t [p, dim], the energy of each block of PAIR_BLOCK pairs in eblk."""
+    p = pi.shape[0]
+    dim = x.shape[1]
+    lx = box[0]
+    ly = box[1]
+    lz = box[2] if dim == 3 else 1.0
+    sh = tilt * ly
+    for b in prange(eblk.shape[0]):
+        eblk[b] = _fused_terms_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, t,
+                                     b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK))
+
+
+@njit(cache=True)
+def _vector_gather_range(t, start, inc, out, lo, hi):
+    """Bubbles [lo, hi) of :func:`_vector_gather`: as :func:`_elastic_gather_range`, from the
+    stored force vectors (``a - b`` written ``a + (-1) b``: the same number)."""
+    dim = out.shape[1]
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        ax = out[i, 0]
+        ay = out[i, 1]
+        az = out[i, 2] if dim == 3 else 0.0
+        for k in range(np.uint64(start[i]), np.uint64(start[i + 1])):
+            e = inc[k]
+            q = np.uint64(e >> 1)
+            sg = 1.0 if e & 1 else -1.0
+            ty = t[q, 1]
+            ax += sg * t[q, 0]
+            if ty == ty:
+                ay += sg * ty
+                if dim == 3:
+                    az += sg * t[q, 2]
+        out[i, 0] = ax
+        out[i, 1] = ay
+        if dim == 3:
+            out[i, 2] = az
+
+
+@njit(parallel=True, cache=True)
+def _vector_gather(t, start, inc, out):
+    """Threaded per-bubble pass: add each pair's stored force vector to its two bubbles in
+    pair-list order (the scatter's order, so its bits), in blocks of GATHER_BLOCK bubbles."""
+    n = out.shape[0]
+    for b in prange((n + GATHER_BLOCK - 1) // GATHER_BLOCK):
+        _vector_gather_range(t, start, inc, out, b * GATHER_BLOCK,
+                             min(n, (b + 1) * GATHER_BLOCK))
+
+
+def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
+    """:func:`fused_elastic_forces` on threads (the same bits): one threaded pass over the
+    pairs computes the geometry in registers and stores each pair's force vector (D values a
+    pair instead of the D + 2 of the stored geometry and the pair term), then every bubble
+    gathers its pairs' vectors in pair-list order."""
+    p = pairs.n_pairs
+    dim = x.shape[1]
+    t = pairs.scratch(dim)
+    eblk = np.empty(n_blocks(p, PAIR_BLOCK))
+    _fused_pair_terms(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, t, eblk)
+    start, inc = pairs.incidence(out.shape[0])
+    _vector_gather(t, start, inc, out)
+    energy = 0.0
+    for e in eblk:
+        energy += float(e)
+    return energy
+
+
 @njit(parallel=True, cache=True)
 def _elastic_pair_terms(d, s, f0, c, g, eblk):
     """Threaded pair pass: g[q] = F0/drag (1 - d/s) / d (NaN for coincident centres), the
@@ -229,11 +331,16 @@ class Elastic(Effect):
     def add_forces(self, ev: Evaluation, out, drag) -> None:
         pl = ev.pairs
         p = pl.n_pairs
-        if (ev.sole_pair_user and ev._geom is None and p >= FUSE_MIN_PAIRS
-                and not threaded(p, MIN_PAIRS)):
-            ev.energy = fused_elastic_forces(ev.x, ev.rad, pl.pi, pl.pj, pl.m,
-                                             np.asarray(ev.box, dtype=np.float64),
-                                             float(ev.tilt), self.consts.f0, drag, out)
-            return
+        if ev.sole_pair_user and ev._geom is None:
+            if threaded(p, MIN_PAIRS):
+                ev.energy = fused_elastic_threaded(ev.x, ev.rad, pl,
+                                                   np.asarray(ev.box, dtype=np.float64),
+                                                   float(ev.tilt), self.consts.f0, drag, out)
+                return
+            if p >= FUSE_MIN_PAIRS:
+                ev.energy = fused_elastic_forces(ev.x, ev.rad, pl.pi, pl.pj, pl.m,
+                                                 np.asarray(ev.box, dtype=np.float64),
+                                                 float(ev.tilt), self.consts.f0, drag, out)
+                return
         r, d, s = ev.geometry()
         ev.energy = elastic_forces_auto(r, d, s, pl, self.consts.f0, drag, out)

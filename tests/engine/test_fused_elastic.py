@@ -76,11 +76,12 @@ def test_stage_trajectory_is_the_same_with_the_fused_pass(dim, effects, integ, f
     assert x0.tobytes() == x1.tobytes() and v0.tobytes() == v1.tobytes()
 
 
-def test_fused_pass_gives_the_threaded_gathers_bits():
+def test_fused_pass_gives_the_threaded_gathers_bits(monkeypatch):
     import numba
 
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("one thread here")
+    monkeypatch.setattr(el, "MIN_PAIRS", 8000)  # this list takes the threaded path
     x, rad, box, pl = foam(3, 8000, 0.0)
     p = pl.n_pairs
     r, d, s = np.empty((p, 3)), np.empty(p), np.empty(p)

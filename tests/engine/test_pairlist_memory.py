@@ -42,7 +42,8 @@ seen_refs: list = []
 def test_rebuild_frees_the_previous_list_before_it_scans(monkeypatch, dim, threads):
     if threads > numba.config.NUMBA_NUM_THREADS:
         pytest.skip("one thread here")
-    n = 9000  # above MIN_BUBBLES: the threaded build runs with 2 threads
+    n = 9000  # above MIN_BUBBLES (set here): the threaded build runs with 2 threads
+    monkeypatch.setattr(nb, "MIN_BUBBLES", 8000)
     x, rad, box = foam(dim, n)
     pl = nb.PairList(0.3)
     with use_threads(threads):

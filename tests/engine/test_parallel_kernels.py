@@ -19,6 +19,18 @@ from foamlab.engine.parallel import PAIR_BLOCK, n_blocks, use_threads
 from .helpers import random_foam
 
 
+@pytest.fixture(autouse=True)
+def small_minima(monkeypatch):
+    """Foams of test size take the threaded kernels (the engine's minima are set for speed;
+    the kernels are what is tested here)."""
+    from foamlab.engine import geometry as ge
+
+    for mod in (el, gf, gb, nb, ob, it, ge):
+        for name, v in (("MIN_PAIRS", 8000), ("MIN_BUBBLES", 8000), ("MIN_VALUES", 30000)):
+            if hasattr(mod, name):
+                monkeypatch.setattr(mod, name, v)
+
+
 def foam(dim, n, seed=4, tilt=0.0):
     return random_foam(dim, n, seed=seed, skin=0.3, tilt=tilt)
 
@@ -179,3 +191,28 @@ def test_idle_threads_sleep_by_default():
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                              text=True, check=True, timeout=120)
         assert out.stdout.strip() == want
+
+
+@pytest.mark.parametrize("value,expect", [("123,456,789", "123 456 789"),
+                                          ("", None), ("1,2", "error"), ("a,b,c", "error"),
+                                          ("0,5,5", "error")])
+def test_thread_minima_from_the_environment(value, expect):
+    """FOAMLAB_THREAD_MINIMA sets the sizes from which threaded kernels run; a bad value is
+    refused with a message naming the variable."""
+    import os
+    import subprocess
+    import sys
+
+    from foamlab.engine import parallel
+
+    env = dict(os.environ, FOAMLAB_THREAD_MINIMA=value)
+    code = ("from foamlab.engine import parallel as p; "
+            "print(p.MIN_PAIRS, p.MIN_BUBBLES, p.MIN_VALUES)")
+    res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=120)
+    if expect == "error":
+        assert res.returncode != 0 and "FOAMLAB_THREAD_MINIMA" in res.stderr
+    else:
+        assert res.returncode == 0, res.stderr
+        want = expect or " ".join(str(v) for v in parallel.DEFAULT_MINIMA)
+        assert res.stdout.split() == want.split()

@@ -16,6 +16,8 @@ THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
 def _probe(threads: int, *extra: str) -> list[str]:
     env = dict(os.environ)
     env.update({v: str(threads) for v in THREAD_VARS})
+    # foams of test size take the threaded kernels (the default minima are set for speed)
+    env["FOAMLAB_THREAD_MINIMA"] = "8000,8000,30000"
     res = subprocess.run([sys.executable, str(TESTS / "hard" / "_thread_probe.py"), str(TESTS),
                           *extra], env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-2000:]

@@ -41,12 +41,33 @@ BUBBLE_BLOCK = 1 << 15  # bubbles per block of a scalar sum (or max) over bubble
 GATHER_BLOCK = 4096  # bubbles per iteration of the threaded gathers (no sum across them):
 # sets the load balance only, never a result
 
-# Sizes from which the threaded kernels are used when more than one thread is allowed
-# (measured crossovers on 2 cores, docs/benchmarks.md "Threads"): below, a kernel's threaded
-# start-up (~10-20 us per parallel region) costs more than it saves.
-MIN_PAIRS = 8000
-MIN_BUBBLES = 8000
-MIN_VALUES = 30000  # flat per-coordinate loops of the integrators
+# Sizes from which the threaded kernels are used when more than one thread is allowed: below,
+# a kernel's threaded start-up (waking the sleeping threads: 30-50 us per parallel region
+# measured on a 2-core virtual machine) and the threaded path's extra work cost more than the
+# second thread saves. With the earlier minima (8000 pairs and bubbles, 30 000 values) the
+# paper preset (2D, N = 3000, whose preparation lists 8000-10 000 pairs) took the threaded
+# kernels in a fifth of its calls and ran 1.3x slower on 2 threads than on 1
+# (docs/benchmarks.md "Threads, fifth round"). ``FOAMLAB_THREAD_MINIMA="pairs,bubbles,values"``
+# sets them for another machine (the results do not depend on them, only the speed).
+THREAD_MINIMA_VAR = "FOAMLAB_THREAD_MINIMA"
+DEFAULT_MINIMA = (100_000, 40_000, 80_000)
+
+
+def _minima() -> tuple[int, int, int]:
+    raw = os.environ.get(THREAD_MINIMA_VAR, "").strip()
+    if not raw:
+        return DEFAULT_MINIMA
+    try:
+        vals = tuple(int(v) for v in raw.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or min(vals) < 1:
+        raise ValueError(f"{THREAD_MINIMA_VAR}: three positive integers 'pairs,bubbles,values' "
+                         f"expected, got {raw!r}")
+    return vals  # type: ignore[return-value]
+
+
+MIN_PAIRS, MIN_BUBBLES, MIN_VALUES = _minima()  # (values: flat per-coordinate loops)
 
 
 def n_blocks(size: int, block: int) -> int:

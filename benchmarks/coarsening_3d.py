@@ -12,6 +12,9 @@ t* and N at the stop, the local exponents of ⟨R⟩ and of N in windows of t* (
 α from N = −d ln N / (3 d ln t*): equal in a scaling state), the largest bubble against the
 box from the snapshots, the removed fraction at fixed ages (to compare ε), and
 ``foamlab.analysis``'s α with its fit window.
+
+``python benchmarks/coarsening_3d.py export DIR DEST [--every 0.5]`` copies a run's scene and
+summary and its series thinned to a row per 0.5 t* (docs/data/coarsening-3d/).
 """
 
 from __future__ import annotations
@@ -126,6 +129,32 @@ def _fmt(v) -> str:
     return "-" if v is None else f"{v:.3g}"
 
 
+def cmd_export(a) -> None:
+    """The run's scene, summary and series thinned to one row per ``--every`` of t* (the
+    first and last rows kept) into DEST (docs/data/coarsening-3d/<name>)."""
+    import shutil
+
+    src = Path(a.dir)
+    run = src / "run" if (src / "run").is_dir() else src
+    dest = Path(a.dest)
+    dest.mkdir(parents=True, exist_ok=True)
+    shutil.copy(run / "scene.json", dest / "scene.json")
+    summ = json.loads((run / "summary.json").read_text())
+    if (src / "wall.json").exists():
+        summ["study_wall"] = json.loads((src / "wall.json").read_text())
+    (dest / "summary.json").write_text(json.dumps(summ, indent=1))
+    lines = (run / "series.csv").read_text().splitlines()
+    col = lines[0].split(",").index("t_star")
+    keep, last = [lines[0]], -math.inf
+    for i, line in enumerate(lines[1:]):
+        t = float(line.split(",")[col])
+        if t >= last + a.every or i == len(lines) - 2:
+            keep.append(line)
+            last = t
+    (dest / "series.csv").write_text("\n".join(keep) + "\n")
+    print(f"{dest}: {len(keep) - 1} of {len(lines) - 1} rows")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -139,8 +168,12 @@ def main(argv=None) -> None:
     r.add_argument("--out", required=True)
     an = sub.add_parser("analyse")
     an.add_argument("dirs", nargs="+")
+    ex = sub.add_parser("export")
+    ex.add_argument("dir")
+    ex.add_argument("dest")
+    ex.add_argument("--every", type=float, default=0.5, help="t* between kept rows")
     a = ap.parse_args(argv)
-    cmd_run(a) if a.cmd == "run" else cmd_analyse(a)
+    {"run": cmd_run, "analyse": cmd_analyse, "export": cmd_export}[a.cmd](a)
 
 
 if __name__ == "__main__":

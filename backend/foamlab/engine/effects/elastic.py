@@ -139,7 +139,9 @@ def _fused_terms_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, t, lo, hi):
     """Pairs [lo, hi) of :func:`_fused_pair_terms`: the pair geometry in registers (the
     expressions of :func:`_fused_range`), the scaled pair force vector ``g r_ij`` stored in
     t[q] (coincident centres: ``t[q, 0]`` the force along +x and ``t[q, 1]`` NaN); returns
-    the block's energy, a running sum in pair order."""
+    the block's energy, a running sum in pair order. The geometry lines are those of
+    :func:`_fused_range`, written out again on purpose: the same lines in an inlined helper
+    returning them as a tuple made both passes 3-4x slower (2D and 3D, N = 10^5, measured)."""
     dim = x.shape[1]
     energy = 0.0
     for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound

@@ -198,7 +198,8 @@ def test_idle_threads_sleep_by_default():
                                           ("0,5,5", "error")])
 def test_thread_minima_from_the_environment(value, expect):
     """FOAMLAB_THREAD_MINIMA sets the sizes from which threaded kernels run; a bad value is
-    refused with a message naming the variable."""
+    refused with a message naming the variable: a run does not start, the command line exits
+    2 without a traceback."""
     import os
     import subprocess
     import sys
@@ -207,11 +208,15 @@ def test_thread_minima_from_the_environment(value, expect):
 
     env = dict(os.environ, FOAMLAB_THREAD_MINIMA=value)
     code = ("from foamlab.engine import parallel as p; "
-            "print(p.MIN_PAIRS, p.MIN_BUBBLES, p.MIN_VALUES)")
+            "print(p.MIN_PAIRS, p.MIN_BUBBLES, p.MIN_VALUES); p.use_threads(1)")
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=120)
     if expect == "error":
-        assert res.returncode != 0 and "FOAMLAB_THREAD_MINIMA" in res.stderr
+        assert res.returncode != 0 and "ValueError: FOAMLAB_THREAD_MINIMA" in res.stderr
+        cli = subprocess.run([sys.executable, "-m", "foamlab.cli", "presets"], env=env,
+                             capture_output=True, text=True, timeout=120)
+        assert cli.returncode == 2 and "Traceback" not in cli.stderr
+        assert cli.stderr.startswith("foamlab: FOAMLAB_THREAD_MINIMA:")
     else:
         assert res.returncode == 0, res.stderr
         want = expect or " ".join(str(v) for v in parallel.DEFAULT_MINIMA)

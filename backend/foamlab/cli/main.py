@@ -37,6 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from ..engine.parallel import MINIMA_ERROR
+
+    if MINIMA_ERROR:  # an engine setting from the environment that no run could use
+        print(f"foamlab: {MINIMA_ERROR}", file=sys.stderr)
+        return 2
     ap = build_parser()
     try:
         args = ap.parse_args(argv)

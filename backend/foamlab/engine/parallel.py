@@ -53,21 +53,24 @@ THREAD_MINIMA_VAR = "FOAMLAB_THREAD_MINIMA"
 DEFAULT_MINIMA = (100_000, 40_000, 80_000)
 
 
-def _minima() -> tuple[int, int, int]:
+def _minima() -> tuple[tuple[int, int, int], str | None]:
+    """The minima from the environment, and the message for a value that is not three
+    positive integers (then the defaults, and every run refuses to start: :class:`use_threads`
+    raises it, the command line exits 2 with it)."""
     raw = os.environ.get(THREAD_MINIMA_VAR, "").strip()
     if not raw:
-        return DEFAULT_MINIMA
+        return DEFAULT_MINIMA, None
     try:
         vals = tuple(int(v) for v in raw.split(","))
     except ValueError:
         vals = ()
     if len(vals) != 3 or min(vals) < 1:
-        raise ValueError(f"{THREAD_MINIMA_VAR}: three positive integers 'pairs,bubbles,values' "
-                         f"expected, got {raw!r}")
-    return vals  # type: ignore[return-value]
+        return DEFAULT_MINIMA, (f"{THREAD_MINIMA_VAR}: three positive integers "
+                                f"'pairs,bubbles,values' expected, got {raw!r}")
+    return vals, None  # type: ignore[return-value]
 
 
-MIN_PAIRS, MIN_BUBBLES, MIN_VALUES = _minima()  # (values: flat per-coordinate loops)
+(MIN_PAIRS, MIN_BUBBLES, MIN_VALUES), MINIMA_ERROR = _minima()  # (values: flat loops)
 
 
 def n_blocks(size: int, block: int) -> int:
@@ -109,6 +112,8 @@ class use_threads:  # noqa: N801 - used like a function: ``with use_threads(k): 
     raises ValueError naming the limit."""
 
     def __init__(self, k: int):
+        if MINIMA_ERROR:
+            raise ValueError(MINIMA_ERROR)
         k = int(k)
         if not 1 <= k <= max_threads():
             raise ValueError(f"resources.threads: at most {max_threads()} here (the cores, or "

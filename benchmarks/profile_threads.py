@@ -55,16 +55,16 @@ def wrap(mod, name, label=None):
     setattr(mod, name, w)
 
 for n in ("_pair_geometry_par", "pair_geometry", "_max_shift", "_max_shift_par", "_incidence",
-          "build_cells", "_cell_of_par", "_pairs_from_cells",
+          "build_cells", "_cell_of_par", "_pairs_from_cells", "_owner_partition",
           "_pairs_from_cells_par", "check_finite_state", "wrap_positions"):
     if hasattr(neighbors, n):
         wrap(neighbors, n)
 wrap(neighbors.PairList, "build", "PairList.build (rest)")
-for n in ("elastic_forces_auto", "_elastic_pair_terms", "_elastic_gather",
-          "fused_elastic_threaded", "_fused_pair_terms", "_vector_gather"):
+for n in ("elastic_forces_auto", "_elastic_owned", "fused_elastic_threaded", "_fused_owned",
+          "_stitch"):
     wrap(elastic, n)
 wrap(elastic, "fused_elastic_forces")
-for n in ("film_rates_auto", "_film_pair_terms", "_film_gather"):
+for n in ("film_rates_auto", "_film_owned"):
     wrap(gas_film, n)
 for n in dir(integrators):
     if n.startswith("_") and (n.endswith("_par") or n in (
@@ -101,7 +101,7 @@ print(json.dumps({{"wall": w, "cpu": cp, "acc": acc, "builds": sim.pairs.n_build
 """
 
 
-THREADED = ("_elastic_pair_terms", "_elastic_gather", "_film_pair_terms", "_film_gather")
+THREADED = ("_elastic_owned", "_fused_owned", "_film_owned")
 
 
 def run(dim, n, steps, pc2, spec):

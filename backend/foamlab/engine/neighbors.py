@@ -27,7 +27,7 @@ from numba import njit, prange
 
 from .errors import DriftedState, NonFiniteState
 from .geometry import wrap_positions
-from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, threaded
+from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, PAIR_BLOCK, threaded
 
 
 @njit(cache=True)
@@ -424,6 +424,98 @@ def _incidence(n, pi, pj, inc):
     return start, inc
 
 
+@njit(parallel=True, cache=True)
+def _owner_partition(n, pi, pj, nblk, block):
+    """The owner blocks of :meth:`PairList.owners` (see there). Returns (ok, bb, qq, sb,
+    rstart, recv, estart, xin); ok is False when the list is not sorted by i with i < j, or
+    a bubble's pairs reach across a whole sum block (then the serial kernels serve). One
+    threaded pass over the pairs finds the cross pairs; the rest works on them only."""
+    p = pi.shape[0]
+    nsum = max(1, -(-p // block))  # sum blocks
+    nblk = max(1, min(nblk, nsum))
+    bb = np.zeros(nblk + 1, np.int64)
+    qq = np.zeros(nblk + 1, np.int64)
+    sb = np.zeros(nblk + 1, np.int64)
+    bb[nblk] = n
+    qq[nblk] = p
+    sb[nblk] = nsum
+    bad = (False, bb, qq, sb, sb, sb, sb, pi[:0].copy())
+    for c in range(1, nblk):
+        sb[c] = (c * nsum) // nblk  # this owner's first sum block
+        b0 = sb[c] * block
+        qa = b0
+        while qa > 0 and pi[qa - 1] == pi[b0] and b0 - qa < block:
+            qa -= 1
+        if b0 - qa >= block:
+            return bad
+        bb[c] = pi[b0]
+        qq[c] = qa
+        if bb[c] <= bb[c - 1]:
+            return bad
+    # each owner's cross pairs (its j held by a later owner) in its own region of xbuf
+    xbuf = np.empty(p, pi.dtype)
+    cnt = np.zeros(nblk, np.int64)
+    okb = np.ones(nblk, np.bool_)
+    for o in prange(nblk):
+        hi = bb[o + 1]
+        k = qq[o]
+        good = True
+        for q in range(qq[o], qq[o + 1]):
+            i = pi[q]
+            j = pj[q]
+            if i >= j or i < bb[o] or (q > 0 and i < pi[q - 1]):
+                good = False
+            if j >= hi:
+                xbuf[k] = q
+                k += 1
+        cnt[o] = k - qq[o]
+        okb[o] = good
+    for o in range(nblk):
+        if not okb[o]:
+            return bad
+    # each bubble's cross pairs as j, in pair order
+    xstart = np.zeros(n + 1, np.int64)
+    nc = 0
+    for o in range(nblk):
+        nc += cnt[o]
+        for k in range(qq[o], qq[o] + cnt[o]):
+            xstart[pj[xbuf[k]] + 1] += 1
+    for i in range(n):
+        xstart[i + 1] += xstart[i]
+    xin = np.empty(nc, pi.dtype)
+    fill = xstart[:-1].copy()
+    for o in range(nblk):
+        for k in range(qq[o], qq[o] + cnt[o]):
+            q = xbuf[k]
+            j = pj[q]
+            xin[fill[j]] = q
+            fill[j] += 1
+    # the bubbles that receive cross pairs (receivers), by owner, and where their entries
+    # start: an owner visits its receivers only, not all its bubbles
+    nr = 0
+    for i in range(n):
+        if xstart[i + 1] > xstart[i]:
+            nr += 1
+    recv = np.empty(nr, np.int64)
+    estart = np.empty(nr + 1, np.int64)
+    rstart = np.zeros(nblk + 1, np.int64)
+    w = 0
+    o = 0
+    for i in range(n):
+        while i >= bb[o + 1]:
+            o += 1
+            rstart[o] = w
+        if xstart[i + 1] > xstart[i]:
+            recv[w] = i
+            estart[w] = xstart[i]
+            w += 1
+    while o < nblk:
+        o += 1
+        rstart[o] = w
+    estart[nr] = nc
+    return True, bb, qq, sb, rstart, recv, estart, xin
+
+
 @njit(cache=True)
 def _shift_images(m, k, pi, pj):
     """m[q] += k[pi[q]] - k[pj[q]] in place (int8 image vectors, int64 shifts); False (m then
@@ -488,6 +580,7 @@ class PairList:
         self.cell_order = np.empty(0, np.int64)
         self._geom = None
         self._inc = None  # (start, entries) of :meth:`incidence`, for this list
+        self._own = None  # (key, partition) of :meth:`owners`, for this list
         self._scratch = None
         self.wrapped_any = False  # did the last build move a bubble to another image?
         self._cap = 0
@@ -524,6 +617,35 @@ class PairList:
             inc = np.empty(p2, np.int32 if p2 < 2**31 - 1 else np.int64)
             self._inc = _incidence(n, self.pi, self.pj, inc)
         return self._inc
+
+    def owners(self, n: int, nblk: int):
+        """The owner blocks of the threaded scatters (:mod:`foamlab.engine.parallel`), built
+        once per list and ``nblk``: the pair list (sorted by i, i < j) cut into ``nblk``
+        ranges of whole sum blocks (:data:`PAIR_BLOCK` pairs each; at most one owner per sum
+        block), every cut moved back to the first pair of its bubble, so that owner c holds
+        the bubbles ``[bb[c], bb[c+1])`` and exactly their pairs as i, ``[qq[c], qq[c+1])``,
+        and its first sum block is ``sb[c]``. A pair whose j a later owner holds is a *cross*
+        pair: ``xin`` lists them by j, in pair order; the bubbles that are the j of a cross
+        pair (receivers) are ``recv`` (owner c's: ``recv[rstart[c]:rstart[c+1]]``), receiver
+        r's cross pairs ``xin[estart[r]:estart[r+1]]``. None when the list does not allow
+        it (not sorted by i, or a bubble with a whole sum block of pairs): the callers then
+        run their serial kernels (the same bits)."""
+        key = (n, int(nblk))
+        if self._own is None or self._own[0] != key:
+            self._own = None  # (and its buffers) before the next is built
+            ok, *part = _owner_partition(n, self.pi, self.pj, int(nblk), PAIR_BLOCK)
+            self._own = (key, tuple(part) if ok else None, {})
+        return self._own[1]
+
+    def cross_buffer(self, cols: int) -> np.ndarray:
+        """A reusable float buffer of ``cols`` values per cross pair of the current
+        :meth:`owners` partition (one value with ``cols`` = 0), for the first pass's terms
+        (force vectors, fluxes); one per ``cols``, so the elastic and the film scatters of a
+        step do not reallocate."""
+        bufs, nc = self._own[2], self._own[1][-1].shape[0]
+        if cols not in bufs:
+            bufs[cols] = np.empty((nc, cols) if cols else nc)
+        return bufs[cols]
 
     def scratch(self, cols: int = 0) -> np.ndarray:
         """A reusable float buffer of one value per listed pair (the gathers' pair terms), or
@@ -625,6 +747,7 @@ class PairList:
         dim = self.m.shape[1]
         self._geom = None
         self._inc = None
+        self._own = None
         self._scratch = None
         self._x_ref = None
         self._rad_ref = None
@@ -675,6 +798,7 @@ class PairList:
         if self._x_ref is None:
             return
         self._inc = None
+        self._own = None
         keep = (self.pi != k) & (self.pj != k)
         pi, pj = self.pi[keep], self.pj[keep]
         self.pi = (pi - (pi > k)).astype(np.int32)
@@ -694,6 +818,7 @@ class PairList:
 
     def load_state_dict(self, d: dict) -> None:
         self._inc = None
+        self._own = None
         self.pi, self.pj, self.m = d["nl_pi"], d["nl_pj"], d["nl_m"]
         self._x_ref, self._rad_ref, self._box_ref = d["nl_x_ref"], d["nl_rad_ref"], d["nl_box_ref"]
         sc = d["nl_scalars"]
@@ -702,17 +827,14 @@ class PairList:
 
 
 @njit(cache=True)
-def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
-    """For every listed pair: r_ij [p, dim], d = |r_ij| [p], s = R_i + R_j [p] (in place).
-
-    Computed once per right-hand-side evaluation and shared by the effects that need it.
-    """
+def _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, lo, hi):
+    """Pairs [lo, hi) of :func:`pair_geometry`."""
     dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     sh = tilt * ly
     if dim == 2:
-        for q in range(pi.shape[0]):
+        for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
             # unsigned bubble indices (no wraparound tests): 1.4x faster in 2D (in 3D they
             # measured 0.8-1.0x, and stay signed there)
             i = np.uint64(pi[q])
@@ -725,7 +847,7 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
             s[q] = rad[i] + rad[j]
     else:
         lz = box[2]
-        for q in range(pi.shape[0]):
+        for q in range(np.uint64(lo), np.uint64(hi)):
             i = pi[q]
             j = pj[q]
             rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
@@ -736,38 +858,29 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
             r[q, 2] = rz
             d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
             s[q] = rad[i] + rad[j]
+
+
+@njit(cache=True)
+def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
+    """For every listed pair: r_ij [p, dim], d = |r_ij| [p], s = R_i + R_j [p] (in place).
+
+    Computed once per right-hand-side evaluation and shared by the effects that need it.
+    """
+    _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, 0, pi.shape[0])
+
+
+GEOMETRY_BLOCK = 8192  # pairs per iteration of the threaded pair geometry (the speed only)
 
 
 @njit(parallel=True, cache=True)
 def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
-    """:func:`pair_geometry` on threads (one pair per iteration: the same values)."""
-    dim = x.shape[1]
-    lx = box[0]
-    ly = box[1]
-    sh = tilt * ly
-    if dim == 2:
-        for q in prange(pi.shape[0]):
-            i = pi[q]
-            j = pj[q]
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            r[q, 0] = rx
-            r[q, 1] = ry
-            d[q] = math.sqrt(rx * rx + ry * ry)
-            s[q] = rad[i] + rad[j]
-    else:
-        lz = box[2]
-        for q in prange(pi.shape[0]):
-            i = pi[q]
-            j = pj[q]
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
-            r[q, 0] = rx
-            r[q, 1] = ry
-            r[q, 2] = rz
-            d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
-            s[q] = rad[i] + rad[j]
+    """:func:`pair_geometry` on threads, in blocks of GEOMETRY_BLOCK pairs, each the serial
+    loop (the same values; one pair per prange iteration measured 1.5x the serial loop's
+    work in 2D, N = 10^5)."""
+    p = pi.shape[0]
+    for b in prange((p + GEOMETRY_BLOCK - 1) // GEOMETRY_BLOCK):
+        _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, b * GEOMETRY_BLOCK,
+                             min(p, (b + 1) * GEOMETRY_BLOCK))
 
 
 @njit(cache=True)

@@ -14,14 +14,15 @@ import numpy as np
 from numba import njit, prange
 
 from ..laws import harmonic_energy, harmonic_force, overlap
-from ..parallel import GATHER_BLOCK, MIN_PAIRS, PAIR_BLOCK, n_blocks, threaded
+from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
 
 @njit(cache=True, inline="always")
-def _push(out, i, j, xi, dq, sq, c, rx, ry, rz, dim):
+def _push(out, i, j, jhi, xi, dq, sq, c, rx, ry, rz, dim):
     """Add the scaled pair force of pair (i, j) (overlap xi, centre distance dq, contact
-    distance sq, r_ij = (rx, ry, rz)) to out: -F on i, +F on j. Coincident centres
+    distance sq, r_ij = (rx, ry, rz)) to out: -F on i, +F on j if ``j < jhi`` (a threaded
+    scatter's owner adds the others' later, :func:`_incoming_vectors`). Coincident centres
     (d = 0) are pushed apart along +x. Inlined into both pair loops."""
     if dq > 1e-14 * sq:
         g = harmonic_force(xi, c) / dq
@@ -30,23 +31,27 @@ def _push(out, i, j, xi, dq, sq, c, rx, ry, rz, dim):
         gy = g * ry
         out[i, 0] -= gx
         out[i, 1] -= gy
-        out[j, 0] += gx
-        out[j, 1] += gy
+        if j < jhi:
+            out[j, 0] += gx
+            out[j, 1] += gy
         if dim == 3:
             gz = g * rz
             out[i, 2] -= gz
-            out[j, 2] += gz
+            if j < jhi:
+                out[j, 2] += gz
     else:
         out[i, 0] -= harmonic_force(xi, c)
-        out[j, 0] += harmonic_force(xi, c)
+        if j < jhi:
+            out[j, 0] += harmonic_force(xi, c)
 
 
 @njit(cache=True)
-def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi):
-    """Pairs [lo, hi) of :func:`scaled_elastic_forces`: adds their scaled forces to out,
-    returns their energy (a running sum in pair order)."""
+def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi, jhi):
+    """Pairs [lo, hi) of :func:`scaled_elastic_forces`: adds their scaled forces to out (to
+    a pair's j only if ``j < jhi``), returns their energy (a running sum in pair order)."""
     dim = out.shape[1]
     energy = 0.0
+    jhi = np.uint64(jhi)
     for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         i = np.uint64(pi[q])  # (the bubble indices too: 1.05-1.18x faster, 2D and 3D)
         j = np.uint64(pj[q])
@@ -54,7 +59,8 @@ def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi):
         sq = s[q]
         xi = overlap(dq, sq)
         energy += harmonic_energy(xi, sq, f0)
-        _push(out, i, j, xi, dq, sq, c, r[q, 0], r[q, 1], r[q, 2] if dim == 3 else 0.0, dim)
+        _push(out, i, j, jhi, xi, dq, sq, c, r[q, 0], r[q, 1], r[q, 2] if dim == 3 else 0.0,
+              dim)
     return energy
 
 
@@ -80,12 +86,12 @@ def scaled_elastic_forces(r, d, s, pi, pj, f0, drag, out):
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _elastic_range(r, d, s, pi, pj, c, f0, out, b * PAIR_BLOCK,
-                                 min(p, (b + 1) * PAIR_BLOCK))
+                                 min(p, (b + 1) * PAIR_BLOCK), out.shape[0])
     return energy
 
 
 @njit(cache=True)
-def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi):
+def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi):
     """Pairs [lo, hi) of :func:`fused_elastic_forces`: :func:`_elastic_range` on the pair
     geometry of :func:`foamlab.engine.neighbors.pair_geometry`, computed here in registers
     (the same expressions, so the same bits)."""
@@ -105,7 +111,7 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi):
         sq = rad[i] + rad[j]
         xi = overlap(dq, sq)
         energy += harmonic_energy(xi, sq, f0)
-        _push(out, i, j, xi, dq, sq, c, rx, ry, rz, dim)
+        _push(out, i, j, jhi, xi, dq, sq, c, rx, ry, rz, dim)
     return energy
 
 
@@ -127,24 +133,27 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
-                               min(p, (b + 1) * PAIR_BLOCK))
+                               min(p, (b + 1) * PAIR_BLOCK), out.shape[0])
     return energy
 
 
 FUSE_MIN_PAIRS = 250_000  # pair lists from which the one-thread elastic pass is fused
 
 
+CROSS_CHUNK = 4096  # cross pairs per iteration of a threaded scatter's first pass
+
+
 @njit(cache=True)
-def _fused_terms_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, t, lo, hi):
-    """Pairs [lo, hi) of :func:`_fused_pair_terms`: the pair geometry in registers (the
-    expressions of :func:`_fused_range`), the scaled pair force vector ``g r_ij`` stored in
-    t[q] (coincident centres: ``t[q, 0]`` the force along +x and ``t[q, 1]`` NaN); returns
-    the block's energy, a running sum in pair order. The geometry lines are those of
+def _fused_terms_idx(x, rad, pi, pj, m, lx, ly, lz, sh, c, xin, t, lo, hi):
+    """Entries [lo, hi) of the first pass of :func:`_fused_owned`: for cross pair
+    ``q = xin[e]``, the pair geometry in registers (the expressions of :func:`_fused_range`)
+    and the scaled pair force vector ``g r_ij`` stored in t[e] (coincident centres:
+    ``t[e, 0]`` the force along +x and ``t[e, 1]`` NaN). The geometry lines are those of
     :func:`_fused_range`, written out again on purpose: the same lines in an inlined helper
     returning them as a tuple made both passes 3-4x slower (2D and 3D, N = 10^5, measured)."""
     dim = x.shape[1]
-    energy = 0.0
-    for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+    for e in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        q = xin[e]
         i = pi[q]
         j = pj[q]
         rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
@@ -157,161 +166,164 @@ def _fused_terms_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, t, lo, hi):
             dq = math.sqrt(rx * rx + ry * ry)
         sq = rad[i] + rad[j]
         xi = overlap(dq, sq)
-        energy += harmonic_energy(xi, sq, f0)
         if dq > 1e-14 * sq:
             g = harmonic_force(xi, c) / dq
-            t[q, 0] = g * rx
-            t[q, 1] = g * ry
+            t[e, 0] = g * rx
+            t[e, 1] = g * ry
             if dim == 3:
-                t[q, 2] = g * rz
+                t[e, 2] = g * rz
         else:
-            t[q, 0] = harmonic_force(xi, c)
-            t[q, 1] = np.nan
+            t[e, 0] = harmonic_force(xi, c)
+            t[e, 1] = np.nan
+
+
+@njit(cache=True)
+def _incoming_vectors(t, recv, estart, out, lo, hi):
+    """Receivers [lo, hi) of an owner block (bubbles that are the j of a cross pair, its i
+    in an earlier owner): add the stored force vectors of their cross pairs
+    (``t[estart[r]:estart[r+1]]``, in pair order) before the owner's own pairs: the serial
+    scatter's sequence of additions, so its bits. A NaN in ``t[e, 1]`` marks coincident
+    centres (the force along +x only)."""
+    dim = out.shape[1]
+    for r in range(np.uint64(lo), np.uint64(hi)):
+        k = np.uint64(recv[r])
+        for e in range(np.uint64(estart[r]), np.uint64(estart[r + 1])):
+            ty = t[e, 1]
+            out[k, 0] += t[e, 0]
+            if ty == ty:
+                out[k, 1] += ty
+                if dim == 3:
+                    out[k, 2] += t[e, 2]
+
+
+@njit(cache=True)
+def _stitch(eblk, head, qq, sb):
+    """The energy of a threaded scatter: the running sum of the sum block in which an owner
+    starts is continued by the pairs that owner computed before its first block (its head,
+    one value a pair), then the block sums are added in block order (the serial kernels'
+    sum, bit for bit)."""
+    for o in range(1, qq.shape[0] - 1):
+        b = sb[o] - 1
+        for h in range(sb[o] * PAIR_BLOCK - qq[o]):
+            eblk[b] += head[o, h]
+    energy = 0.0
+    for b in range(eblk.shape[0]):
+        energy += eblk[b]
     return energy
 
 
 @njit(parallel=True, cache=True)
-def _fused_pair_terms(x, rad, pi, pj, m, box, tilt, c, f0, t, eblk):
-    """Threaded pair pass of :func:`fused_elastic_threaded`: every pair's scaled force vector
-    in t [p, dim], the energy of each block of PAIR_BLOCK pairs in eblk."""
+def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, t, bb, qq, sb, rstart, recv, estart,
+                 xin, eblk, head, out):
+    """Threaded passes of :func:`fused_elastic_threaded`: the force vectors of the cross
+    pairs into t, then every owner block adds its incoming vectors and scatters its own
+    pairs, each sum block's energy into eblk (the owner's head pairs one by one into head)."""
     p = pi.shape[0]
     dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     lz = box[2] if dim == 3 else 1.0
     sh = tilt * ly
-    for b in prange(eblk.shape[0]):
-        eblk[b] = _fused_terms_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, t,
-                                     b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK))
+    nc = xin.shape[0]
+    for k in prange((nc + CROSS_CHUNK - 1) // CROSS_CHUNK):
+        _fused_terms_idx(x, rad, pi, pj, m, lx, ly, lz, sh, c, xin, t, k * CROSS_CHUNK,
+                         min(nc, (k + 1) * CROSS_CHUNK))
+    for o in prange(bb.shape[0] - 1):
+        _incoming_vectors(t, recv, estart, out, rstart[o], rstart[o + 1])
+        jhi = bb[o + 1]
+        qa = qq[o]
+        qb = qq[o + 1]
+        q0 = sb[o] * PAIR_BLOCK
+        for q in range(qa, q0):
+            head[o, q - qa] = _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
+                                           q, q + 1, jhi)
+        for b in range(sb[o], sb[o + 1]):
+            eblk[b] = _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
+                                   max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
+                                   jhi)
 
 
-@njit(cache=True)
-def _vector_gather_range(t, start, inc, out, lo, hi):
-    """Bubbles [lo, hi) of :func:`_vector_gather`: as :func:`_elastic_gather_range`, from the
-    stored force vectors (``a - b`` written ``a + (-1) b``: the same number)."""
-    dim = out.shape[1]
-    for i in range(np.uint64(lo), np.uint64(hi)):
-        ax = out[i, 0]
-        ay = out[i, 1]
-        az = out[i, 2] if dim == 3 else 0.0
-        for k in range(np.uint64(start[i]), np.uint64(start[i + 1])):
-            e = inc[k]
-            q = np.uint64(e >> 1)
-            sg = 1.0 if e & 1 else -1.0
-            ty = t[q, 1]
-            ax += sg * t[q, 0]
-            if ty == ty:
-                ay += sg * ty
-                if dim == 3:
-                    az += sg * t[q, 2]
-        out[i, 0] = ax
-        out[i, 1] = ay
-        if dim == 3:
-            out[i, 2] = az
-
-
-@njit(parallel=True, cache=True)
-def _vector_gather(t, start, inc, out):
-    """Threaded per-bubble pass: add each pair's stored force vector to its two bubbles in
-    pair-list order (the scatter's order, so its bits), in blocks of GATHER_BLOCK bubbles."""
-    n = out.shape[0]
-    for b in prange((n + GATHER_BLOCK - 1) // GATHER_BLOCK):
-        _vector_gather_range(t, start, inc, out, b * GATHER_BLOCK,
-                             min(n, (b + 1) * GATHER_BLOCK))
+def _owners(pairs, n):
+    """(partition, head buffer, eblk) of a threaded scatter over ``pairs``, or None (the
+    serial kernel then serves: the same bits)."""
+    p = pairs.n_pairs
+    part = pairs.owners(n, owner_count(p, threads()))
+    if part is None or part[0].shape[0] < 3:
+        return None
+    qq, sb = part[1], part[2]
+    head = np.empty((qq.shape[0] - 1, max(1, int((sb[:-1] * PAIR_BLOCK - qq[:-1]).max()))))
+    return part, head, np.empty(n_blocks(p, PAIR_BLOCK))
 
 
 def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
-    """:func:`fused_elastic_forces` on threads (the same bits): one threaded pass over the
-    pairs computes the geometry in registers and stores each pair's force vector (D values a
-    pair instead of the D + 2 of the stored geometry and the pair term), then every bubble
-    gathers its pairs' vectors in pair-list order."""
-    p = pairs.n_pairs
-    dim = x.shape[1]
-    t = pairs.scratch(dim)
-    eblk = np.empty(n_blocks(p, PAIR_BLOCK))
-    _fused_pair_terms(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, t, eblk)
-    start, inc = pairs.incidence(out.shape[0])
-    _vector_gather(t, start, inc, out)
-    energy = 0.0
-    for e in eblk:
-        energy += float(e)
-    return energy
-
-
-@njit(parallel=True, cache=True)
-def _elastic_pair_terms(d, s, f0, c, g, eblk):
-    """Threaded pair pass: g[q] = F0/drag (1 - d/s) / d (NaN for coincident centres), the
-    energy of each block of PAIR_BLOCK pairs in eblk."""
-    p = d.shape[0]
-    for b in prange(eblk.shape[0]):
-        eb = 0.0
-        for q in range(b * PAIR_BLOCK, min(p, (b + 1) * PAIR_BLOCK)):
-            dq = d[q]
-            sq = s[q]
-            xi = overlap(dq, sq)
-            eb += harmonic_energy(xi, sq, f0)
-            if dq > 1e-14 * sq:
-                g[q] = harmonic_force(xi, c) / dq
-            else:
-                g[q] = np.nan
-        eblk[b] = eb
+    """:func:`fused_elastic_forces` on threads, the same bits. The pair list is cut into
+    owner blocks (:meth:`foamlab.engine.neighbors.PairList.owners`), each scattering its
+    pairs into its own bubbles. A pair whose j another owner holds (a "cross" pair: a few
+    per cent of the pairs once the bubbles are sorted by cell) has its force vector computed
+    and stored first, by j; the owner of j adds them before its own pairs, which is the
+    order the serial scatter adds them in."""
+    own = _owners(pairs, out.shape[0])
+    if own is None:
+        return fused_elastic_forces(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
+                                    out)
+    (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
+    _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0,
+                 pairs.cross_buffer(x.shape[1]), bb, qq, sb, rstart, recv, estart, xin, eblk,
+                 head, out)
+    return _stitch(eblk, head, qq, sb)
 
 
 @njit(cache=True)
-def _elastic_gather_range(r, d, s, g, start, inc, c, out, lo, hi):
-    """Bubbles [lo, hi) of :func:`_elastic_gather`. Each bubble's sum runs in a register from
-    its current value (the serial scatter's sequence of additions, so its bits) and is stored
-    once; ``a - b`` is written ``a + (-1) b`` (the same number: negation is exact), which
-    removes the unpredictable branch on the pair's side; the index is unsigned (no
-    wraparound tests)."""
-    dim = out.shape[1]
-    for i in range(np.uint64(lo), np.uint64(hi)):
-        ax = out[i, 0]
-        ay = out[i, 1]
-        az = out[i, 2] if dim == 3 else 0.0
-        for k in range(np.uint64(start[i]), np.uint64(start[i + 1])):
-            e = inc[k]
-            q = np.uint64(e >> 1)
-            sg = 1.0 if e & 1 else -1.0
-            gq = g[q]
-            if gq == gq:
-                ax += sg * (gq * r[q, 0])
-                ay += sg * (gq * r[q, 1])
-                if dim == 3:
-                    az += sg * (gq * r[q, 2])
-            else:  # coincident centres: pushed apart along +x
-                ax += sg * harmonic_force(overlap(d[q], s[q]), c)
-        out[i, 0] = ax
-        out[i, 1] = ay
-        if dim == 3:
-            out[i, 2] = az
+def _pair_terms_idx(r, d, s, c, xin, t, lo, hi):
+    """:func:`_fused_terms_idx` from the stored pair geometry."""
+    dim = r.shape[1]
+    for e in range(np.uint64(lo), np.uint64(hi)):
+        q = xin[e]
+        dq = d[q]
+        sq = s[q]
+        if dq > 1e-14 * sq:
+            g = harmonic_force(overlap(dq, sq), c) / dq
+            t[e, 0] = g * r[q, 0]
+            t[e, 1] = g * r[q, 1]
+            if dim == 3:
+                t[e, 2] = g * r[q, 2]
+        else:
+            t[e, 0] = harmonic_force(overlap(dq, sq), c)
+            t[e, 1] = np.nan
 
 
 @njit(parallel=True, cache=True)
-def _elastic_gather(r, d, s, g, start, inc, c, out):
-    """Threaded per-bubble pass: add each pair's force to its two bubbles in pair-list order
-    (the order of :func:`scaled_elastic_forces`' scatter, so the same bits), in blocks of
-    GATHER_BLOCK bubbles."""
-    n = out.shape[0]
-    for b in prange((n + GATHER_BLOCK - 1) // GATHER_BLOCK):
-        _elastic_gather_range(r, d, s, g, start, inc, c, out, b * GATHER_BLOCK,
-                              min(n, (b + 1) * GATHER_BLOCK))
+def _elastic_owned(r, d, s, pi, pj, c, f0, t, bb, qq, sb, rstart, recv, estart, xin, eblk,
+                   head, out):
+    """:func:`_fused_owned` on the stored pair geometry."""
+    p = pi.shape[0]
+    nc = xin.shape[0]
+    for k in prange((nc + CROSS_CHUNK - 1) // CROSS_CHUNK):
+        _pair_terms_idx(r, d, s, c, xin, t, k * CROSS_CHUNK, min(nc, (k + 1) * CROSS_CHUNK))
+    for o in prange(bb.shape[0] - 1):
+        _incoming_vectors(t, recv, estart, out, rstart[o], rstart[o + 1])
+        jhi = bb[o + 1]
+        qa = qq[o]
+        qb = qq[o + 1]
+        q0 = sb[o] * PAIR_BLOCK
+        for q in range(qa, q0):
+            head[o, q - qa] = _elastic_range(r, d, s, pi, pj, c, f0, out, q, q + 1, jhi)
+        for b in range(sb[o], sb[o + 1]):
+            eblk[b] = _elastic_range(r, d, s, pi, pj, c, f0, out, max(b * PAIR_BLOCK, q0),
+                                     min(p, (b + 1) * PAIR_BLOCK, qb), jhi)
 
 
 def elastic_forces_auto(r, d, s, pairs, f0, drag, out):
-    """:func:`scaled_elastic_forces`, threaded for large pair lists (the same result)."""
+    """:func:`scaled_elastic_forces`, threaded for large pair lists (the same result, as
+    :func:`fused_elastic_threaded`)."""
     p = pairs.n_pairs
-    if not threaded(p, MIN_PAIRS):
+    own = _owners(pairs, out.shape[0]) if threaded(p, MIN_PAIRS) else None
+    if own is None:
         return scaled_elastic_forces(r, d, s, pairs.pi, pairs.pj, f0, drag, out)
-    g = pairs.scratch()
-    eblk = np.empty(n_blocks(p, PAIR_BLOCK))
-    _elastic_pair_terms(d, s, f0, f0 / drag, g, eblk)
-    start, inc = pairs.incidence(out.shape[0])
-    _elastic_gather(r, d, s, g, start, inc, f0 / drag, out)
-    energy = 0.0
-    for e in eblk:
-        energy += float(e)
-    return energy
+    (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
+    _elastic_owned(r, d, s, pairs.pi, pairs.pj, f0 / drag, f0, pairs.cross_buffer(r.shape[1]), bb,
+                   qq, sb, rstart, recv, estart, xin, eblk, head, out)
+    return _stitch(eblk, head, qq, sb)
 
 
 @njit(cache=True)

@@ -13,77 +13,94 @@ import numpy as np
 from numba import njit, prange
 
 from ..laws import contact_area
-from ..parallel import GATHER_BLOCK, MIN_PAIRS, threaded
+from ..parallel import MIN_PAIRS, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
 
 @njit(cache=True)
-def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
-    """Add the film flux of every touching listed pair to dv [n] (d, s as in the pair
-    geometry)."""
-    for q in range(pi.shape[0]):
+def _film_range(d, s, pi, pj, rad, k_film, dim, dv, lo, hi, jhi):
+    """Pairs [lo, hi) of :func:`film_rates` (a pair's j only if ``j < jhi``: a threaded
+    owner adds the others' first, :func:`_film_incoming`). Unsigned indices (no wraparound
+    tests): 1.07x faster than signed ones, 2D N = 10^5."""
+    jhi = np.uint64(jhi)
+    for q in range(np.uint64(lo), np.uint64(hi)):
         if d[q] >= s[q]:
             continue
-        i = pi[q]
-        j = pj[q]
+        i = np.uint64(pi[q])
+        j = np.uint64(pj[q])
         ri = rad[i]
         rj = rad[j]
         if ri <= 0.0 or rj <= 0.0:
             continue
         flux = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
         dv[i] += flux
-        dv[j] -= flux
-
-
-@njit(parallel=True, cache=True)
-def _film_pair_terms(d, s, pi, pj, rad, k_film, dim, flux):
-    """Threaded pair pass: each pair's film flux (into its i), NaN where
-    :func:`film_rates` skips the pair."""
-    for q in prange(pi.shape[0]):
-        ri = rad[pi[q]]
-        rj = rad[pj[q]]
-        if d[q] >= s[q] or ri <= 0.0 or rj <= 0.0:
-            flux[q] = np.nan
-        else:
-            flux[q] = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+        if j < jhi:
+            dv[j] -= flux
 
 
 @njit(cache=True)
-def _film_gather_range(flux, start, inc, dv, lo, hi):
-    """Bubbles [lo, hi) of :func:`_film_gather`: the sum in a register from the current value
-    (the serial sequence of additions), ``a - f`` written ``a + (-1) f`` (exact), a skipped
-    pair (NaN) dropped by a select instead of a branch (a quarter to a third of the listed
-    pairs are not in contact, in no predictable pattern: the branch measured 1.8-3x slower),
-    unsigned index."""
-    for i in range(np.uint64(lo), np.uint64(hi)):
-        v = dv[i]
-        for k in range(np.uint64(start[i]), np.uint64(start[i + 1])):
-            e = inc[k]
-            f = flux[np.uint64(e >> 1)]
-            t = v + (-1.0 if e & 1 else 1.0) * f
-            v = t if f == f else v
-        dv[i] = v
+def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
+    """Add the film flux of every touching listed pair to dv [n] (d, s as in the pair
+    geometry)."""
+    _film_range(d, s, pi, pj, rad, k_film, dim, dv, 0, pi.shape[0], dv.shape[0])
+
+
+CROSS_CHUNK = 4096  # cross pairs per iteration of the threaded scatter's first pass
+
+
+@njit(cache=True)
+def _flux_idx(d, s, pi, pj, rad, k_film, dim, xin, flux, lo, hi):
+    """Entries [lo, hi) of the first pass of :func:`_film_owned`: the film flux (into its i)
+    of cross pair ``xin[e]`` in flux[e], NaN where :func:`film_rates` skips the pair."""
+    for e in range(np.uint64(lo), np.uint64(hi)):
+        q = np.uint64(xin[e])
+        ri = rad[np.uint64(pi[q])]
+        rj = rad[np.uint64(pj[q])]
+        if d[q] >= s[q] or ri <= 0.0 or rj <= 0.0:
+            flux[e] = np.nan
+        else:
+            flux[e] = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+
+
+@njit(cache=True)
+def _film_incoming(flux, recv, estart, dv, lo, hi):
+    """Receivers [lo, hi) of an owner block: subtract the fluxes of their cross pairs (the
+    bubble is the pair's j) in pair order, before the owner's own pairs (the serial sequence
+    of additions); a skipped pair (NaN) adds nothing."""
+    for r in range(np.uint64(lo), np.uint64(hi)):
+        k = np.uint64(recv[r])
+        for e in range(np.uint64(estart[r]), np.uint64(estart[r + 1])):
+            f = flux[e]
+            if f == f:
+                dv[k] -= f
 
 
 @njit(parallel=True, cache=True)
-def _film_gather(flux, start, inc, dv):
-    """Threaded per-bubble pass: each bubble's fluxes in pair-list order (the bits of
-    :func:`film_rates`), in blocks of GATHER_BLOCK bubbles."""
-    n = dv.shape[0]
-    for b in prange((n + GATHER_BLOCK - 1) // GATHER_BLOCK):
-        _film_gather_range(flux, start, inc, dv, b * GATHER_BLOCK,
-                           min(n, (b + 1) * GATHER_BLOCK))
+def _film_owned(d, s, pi, pj, rad, k_film, dim, flux, bb, qq, rstart, recv, estart, xin,
+                dv):
+    """Threaded :func:`film_rates` over owner blocks (as the elastic scatter,
+    :func:`foamlab.engine.effects.elastic.fused_elastic_threaded`): the cross pairs' fluxes
+    first, then every owner its incoming fluxes and its own pairs."""
+    nc = xin.shape[0]
+    for k in prange((nc + CROSS_CHUNK - 1) // CROSS_CHUNK):
+        _flux_idx(d, s, pi, pj, rad, k_film, dim, xin, flux, k * CROSS_CHUNK,
+                  min(nc, (k + 1) * CROSS_CHUNK))
+    for o in prange(bb.shape[0] - 1):
+        _film_incoming(flux, recv, estart, dv, rstart[o], rstart[o + 1])
+        _film_range(d, s, pi, pj, rad, k_film, dim, dv, qq[o], qq[o + 1], bb[o + 1])
 
 
 def film_rates_auto(d, s, pairs, rad, k_film, dim, dv):
     """:func:`film_rates`, threaded for large pair lists (the same result)."""
-    if not threaded(pairs.n_pairs, MIN_PAIRS):
+    part = None
+    if threaded(pairs.n_pairs, MIN_PAIRS):
+        part = pairs.owners(dv.shape[0], owner_count(pairs.n_pairs, threads()))
+    if part is None or part[0].shape[0] < 3:
         film_rates(d, s, pairs.pi, pairs.pj, rad, k_film, dim, dv)
         return
-    flux = pairs.scratch()
-    _film_pair_terms(d, s, pairs.pi, pairs.pj, rad, k_film, dim, flux)
-    start, inc = pairs.incidence(dv.shape[0])
-    _film_gather(flux, start, inc, dv)
+    bb, qq, _, rstart, recv, estart, xin = part
+    _film_owned(d, s, pairs.pi, pairs.pj, rad, k_film, dim, pairs.cross_buffer(0), bb, qq,
+                rstart, recv, estart, xin, dv)
 
 
 class GasFilm(Effect):

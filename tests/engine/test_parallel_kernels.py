@@ -177,17 +177,23 @@ def test_gathers_add_onto_what_is_there(system):
 
 
 def test_idle_threads_sleep_by_default():
-    """Importing the engine sets OMP_WAIT_POLICY=PASSIVE unless the environment sets it (a
-    spinning OpenMP thread costs 12-23 ms a parallel region when the cores are shared)."""
+    """Importing the engine sets OMP_WAIT_POLICY=PASSIVE unless the environment sets it or a
+    spin count (a spinning OpenMP thread costs 12-23 ms a parallel region when the cores are
+    shared)."""
     import os
     import subprocess
     import sys
 
-    code = "import os, foamlab.engine.parallel; print(os.environ['OMP_WAIT_POLICY'])"
-    for given, want in ((None, "PASSIVE"), ("ACTIVE", "ACTIVE")):
-        env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    code = ("import os, foamlab.engine.parallel; "
+            "print(os.environ.get('OMP_WAIT_POLICY', 'unset'))")
+    for given, spin, want in ((None, None, "PASSIVE"), ("ACTIVE", None, "ACTIVE"),
+                              (None, "20000", "unset")):  # a spin count is left to act
+        env = {k: v for k, v in os.environ.items()
+               if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
         if given:
             env["OMP_WAIT_POLICY"] = given
+        if spin:
+            env["GOMP_SPINCOUNT"] = spin
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                              text=True, check=True, timeout=120)
         assert out.stdout.strip() == want

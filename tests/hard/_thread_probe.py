@@ -36,9 +36,11 @@ if len(sys.argv) > 2 and sys.argv[2] == "big":
             for _ in range(12):
                 sim.integrator.step(dyn, sim.state)
             st = sim.state
+            own = sim.pairs._own  # the owner blocks of the threaded scatters, if built
             used.append(threaded(sim.pairs.n_pairs, MIN_PAIRS) and threaded(st.x.size,
                                                                              MIN_VALUES)
-                        and n_blocks(sim.pairs.n_pairs, PAIR_BLOCK) > 1)
+                        and n_blocks(sim.pairs.n_pairs, PAIR_BLOCK) > 1
+                        and own is not None and own[1] is not None and len(own[1][0]) > 2)
             row = observe(st, sim.pairs, sim.consts, 0.0)
             for a in (st.x, st.vol, st.rad, sim.pairs.pi, sim.pairs.pj, sim.pairs.m):
                 h.update(np.ascontiguousarray(a).tobytes())

@@ -37,6 +37,7 @@ def test_results_do_not_depend_on_the_thread_count():
 def test_threaded_kernels_give_the_serial_bits():
     one, two, three = _probe(1, "big"), _probe(2, "big"), _probe(3, "big")
     assert one[-2] == "threaded=False"  # one thread: the serial kernels
-    assert two[-2] == three[-2] == "threaded=True"  # several blocks, on threads
+    # several blocks, on threads, the forces and film rates scattered by owner blocks
+    assert two[-2] == three[-2] == "threaded=True"
     assert len(one[-1]) == 64
     assert one[-1] == two[-1] == three[-1]

@@ -4,10 +4,16 @@ Every kernel that numba runs on several threads (``prange``, ``NUMBA_NUM_THREADS
 results bit-identical to its serial twin, whatever the thread count:
 
 - per-bubble and per-pair loops write disjoint elements (naturally deterministic);
-- a per-bubble sum over pairs (forces, gas rates, free surfaces) is a *gather*: the pair pass
-  stores each pair's term, then every bubble adds the terms of its pairs in pair-list order
-  (:meth:`foamlab.engine.neighbors.PairList.incidence`), which is the order the serial
-  scatter loop adds them in, so the serial and the threaded kernels agree bit for bit;
+- a per-bubble sum over pairs is added in the serial scatter's order, so the serial and the
+  threaded kernels agree bit for bit. The forces and the film rates (the step's hot loops)
+  *scatter by owner blocks* (:meth:`foamlab.engine.neighbors.PairList.owners`): the pair list,
+  sorted by i, is cut at bubble boundaries into a few ranges, each owning its bubbles and
+  their pairs as i. A pair whose j another owner holds (a cross pair: 1-5% of the pairs once
+  the bubbles are in cell order) has its term computed first and stored by j; then every owner
+  adds its bubbles' incoming terms (in pair order: all come from pairs listed before its own)
+  and scatters its own pairs, as the serial loop would. The other sums (free surfaces, gas
+  bulk) are *gathers*: the pair pass stores each pair's term, then every bubble adds the
+  terms of its pairs in pair-list order (:meth:`foamlab.engine.neighbors.PairList.incidence`);
 - a scalar sum (energy, virial, gas-bulk means) is cut into blocks of :data:`PAIR_BLOCK`
   pairs (or :data:`BUBBLE_BLOCK` bubbles), a number that depends on the size only, summed
   block by block and the block sums added in block order; the serial kernels sum the same
@@ -21,8 +27,11 @@ Idle threads sleep (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets it, 
 loads its OpenMP threading layer): with OpenMP's default (spin, then sleep) a parallel region
 measured 12-23 ms instead of 0.2 ms at 10^5 bubbles whenever another process shared the cores,
 because the spinning thread takes the time slices of the thread that runs the serial part of
-the step (docs/benchmarks.md, "Threads"). ``OMP_WAIT_POLICY=ACTIVE`` saves the wake-up
-(~10-50 us a region) on cores nothing else uses.
+the step (docs/benchmarks.md, "Threads"). On cores nothing else uses, a short spin before
+sleeping saves the wake-ups (~10-50 us a region, dozens of regions a step):
+``GOMP_SPINCOUNT=20000`` (then no policy is set here) measured 2D pc2 at N = 10^5 1.61x one
+thread against 1.23x with PASSIVE, but 0.39x against 0.85x beside one other busy process
+(docs/benchmarks.md, "Threads, sixth round").
 """
 
 from __future__ import annotations
@@ -31,15 +40,15 @@ import os
 import threading
 
 # before numba's OpenMP layer is loaded (on the first parallel kernel or thread-count call):
-# libgomp reads the policy once, when it is loaded
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# libgomp reads the policy once, when it is loaded. A spin count set in the environment
+# (GOMP_SPINCOUNT, for cores the run has to itself) is left to act: PASSIVE would override it.
+if "GOMP_SPINCOUNT" not in os.environ:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numba  # noqa: E402
 
 PAIR_BLOCK = 1 << 15  # pairs per block of a scalar sum over pairs
 BUBBLE_BLOCK = 1 << 15  # bubbles per block of a scalar sum (or max) over bubbles
-GATHER_BLOCK = 4096  # bubbles per iteration of the threaded gathers (no sum across them):
-# sets the load balance only, never a result
 
 # Sizes from which the threaded kernels are used when more than one thread is allowed: below,
 # a kernel's threaded start-up (waking the sleeping threads: 30-50 us per parallel region

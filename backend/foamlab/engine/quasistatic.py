@@ -55,6 +55,7 @@ import math
 import os
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
@@ -237,6 +238,68 @@ def _hessian_values(r, d, s, pi, pj, rank, indptr, n, f0, shift):
     return data
 
 
+@njit(cache=True)
+def _local_hessian(r, d, s, pi, pj, loc, m, f0, shift):
+    """The dense Hessian block of the ``m`` active bubbles (``loc[i]`` the local index of
+    bubble i, -1 for a bubble held fixed), plus ``shift`` on the diagonal: the rows and columns
+    of :func:`_hessian_values`'s matrix that belong to active bubbles (a pair between an active
+    and a fixed bubble adds its block to the active bubble's diagonal only)."""
+    dim = r.shape[1]
+    md = m * dim
+    h = np.zeros((md, md))
+    for k in range(md):
+        h[k, k] = shift
+    kab = np.empty((dim, dim))
+    for q in range(pi.shape[0]):
+        dq = d[q]
+        sq = s[q]
+        i = pi[q]
+        j = pj[q]
+        if dq >= sq or dq <= 1e-14 * sq or i == j:
+            continue
+        li = loc[i]
+        lj = loc[j]
+        if li < 0 and lj < 0:
+            continue
+        _pair_block(r, q, dq, sq, f0, kab)
+        for a in range(dim):
+            for b in range(dim):
+                v = kab[a, b]
+                if li >= 0:
+                    h[li * dim + a, li * dim + b] += v
+                if lj >= 0:
+                    h[lj * dim + a, lj * dim + b] += v
+                if li >= 0 and lj >= 0:
+                    h[li * dim + a, lj * dim + b] -= v
+                    h[lj * dim + a, li * dim + b] -= v
+    return h
+
+
+@njit(cache=True)
+def _block_curvature(r, d, s, pi, pj, n, f0):
+    """Per bubble, the lowest eigenvalue of its own D x D Hessian block (its neighbours held
+    fixed): negative where the bubble alone is unstable (e.g. squeezed between two contacts)."""
+    dim = r.shape[1]
+    blocks = np.zeros((n, dim, dim))
+    kab = np.empty((dim, dim))
+    for q in range(pi.shape[0]):
+        dq = d[q]
+        sq = s[q]
+        i = pi[q]
+        j = pj[q]
+        if dq >= sq or dq <= 1e-14 * sq or i == j:
+            continue
+        _pair_block(r, q, dq, sq, f0, kab)
+        for a in range(dim):
+            for b in range(dim):
+                blocks[i, a, b] += kab[a, b]
+                blocks[j, a, b] += kab[a, b]
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = np.linalg.eigvalsh(blocks[i])[0]
+    return out
+
+
 #: the gradient flows an equilibration may follow where Newton continuation gives up
 FLOWS = ("explicit", "implicit")
 
@@ -362,7 +425,7 @@ class Equilibrium:
                  max_steps: int, newton_steps: int = 8, reach: float = 0.2,
                  flow_step: float = 0.05, reuse_steps: int = 4, reuse_shift: float = 4.0,
                  flow: str = "implicit", polish_force: float = 1e-3, chunk: int = 50,
-                 euler_factor: float = 1.0):
+                 euler_factor: float = 1.0, local_hops: int = 0):
         self.pairs = pairs
         self.f0 = float(f0)
         self.ftol = float(ftol)
@@ -401,6 +464,16 @@ class Equilibrium:
         self.chunk = int(chunk)  # explicit Euler steps per flow step
         self.euler_factor = float(euler_factor)  # explicit step: this / Gershgorin bound
         self.explicit_steps = 0  # explicit Euler steps over the run (statistics)
+        # local relaxation (:meth:`_local_relax`): the implicit flow on the bubbles near the
+        # rearrangement (seeds and ``local_hops`` contact hops around them), the others held
+        # fixed, then one global Newton polish; 0: the flow of the whole foam
+        self.local_hops = int(local_hops)
+        self.local_flows = 0  # equilibrations relaxed locally, then polished (statistics)
+        self.local_fallbacks = 0  # of which the polish failed: the global flow decided
+        self.local_grows = 0  # active sets grown during a local flow
+        self._mode = None  # the soft mode met by the last bracket (:meth:`_soft_mode`)
+        self._free = None  # the bubbles that touch nothing (:meth:`_free_of`)
+        self._gave_up = ""  # why the last Newton continuation gave up (:meth:`_newton`)
 
     def _forces(self, x, rad, box, tilt, f):
         pl = self.pairs
@@ -499,10 +572,47 @@ class Equilibrium:
             shifted = data.copy()
             shifted[diag] += b * self.sigma
             fac, ok = self._try_factor(shifted)
+            if ok and self.local_hops:
+                self._mode = self._soft_mode(fac)
             self._release(fac)
             if ok:
                 return -0.5 * b * self.sigma
         return -0.25 * self.sigma
+
+    #: inverse iterations of :meth:`_soft_mode`
+    MODE_ITERATIONS = 8
+
+    def _soft_mode(self, fac):
+        """Where the most negative curvature lives: a few inverse iterations with the
+        bracket's factor of ``H + b I`` (``b`` just above that curvature's size, so its mode
+        dominates), from a fixed start vector (the run stays deterministic), the zero modes
+        projected out at each (the translations of the whole foam, the bubbles that touch
+        nothing: they would spread the vector over the foam). The local flow's seeds
+        (:meth:`_local_relax`)."""
+        m = self._pat[3].shape[0] - 1
+        free = self._free
+        v = np.cos(np.arange(m) * 2.399963229728653 + 0.5)
+        for _ in range(self.MODE_ITERATIONS):
+            v = np.asarray(fac.solve(v), dtype=np.float64).reshape(-1)
+            if free is not None and m % free.shape[0] == 0:
+                w = v.reshape(free.shape[0], -1)
+                w[free] = 0.0
+                w -= w.mean(axis=0)
+                w[free] = 0.0
+            big = float(np.abs(v).max()) if v.size else 0.0
+            if not (big > 0.0 and math.isfinite(big)):
+                return None
+            v /= big
+        return v
+
+    def _free_of(self, d, s, n: int) -> None:
+        """Which bubbles touch nothing (for :meth:`_soft_mode`)."""
+        if not self.local_hops:
+            return
+        pl = self.pairs
+        touch = (d < s) & (pl.pi != pl.pj)
+        deg = np.bincount(pl.pi[touch], minlength=n) + np.bincount(pl.pj[touch], minlength=n)
+        self._free = deg == 0
 
     def _factor(self, x, r, d, s, f, inertia: bool = False) -> int:
         """Factor the Hessian at ``x`` (kept for later equilibrations); 1 if positive definite,
@@ -519,6 +629,7 @@ class Equilibrium:
         self._release(fac)
         self._drop_kept()
         if not inertia:
+            self._free_of(d, s, x.shape[0])
             self._curvature = self._bracket(data)
             return -1
         lu = self._superlu(data)
@@ -528,6 +639,9 @@ class Equilibrium:
             self._keep(_LUSolve(lu), data, self._signature(d, s))
             return 1
         self._curvature = float(lu.U.diagonal().min()) - self.reg
+        if self.local_hops:
+            self._free_of(d, s, x.shape[0])
+            self._bracket(data)  # where the negative curvature lives (the local flow's seeds)
         return -1
 
     def _signature(self, d, s):
@@ -565,7 +679,7 @@ class Equilibrium:
             return None  # no force along it (a saddle by symmetry): the flow stays there
         return w if slope > 0.0 else -w
 
-    def _newton(self, x, rad, box, tilt) -> tuple[bool, float, float]:
+    def _newton(self, x, rad, box, tilt, refresh=False) -> tuple[bool, float, float]:
         """Newton continuation: iterations on the sparse Hessian (regularised by ``1e-9
         sigma0`` for rattlers and zero modes), each step scaled to move no bubble more than
         ``newton_cap`` and halved (up to 12 times) until it passes an Armijo test on the
@@ -584,6 +698,7 @@ class Equilibrium:
         x0 = x.copy()
         x_old = np.empty_like(x)
         fresh = False
+        self._gave_up = ""
         for _ in range(self.newton_steps + 1):
             if fmax < self.ftol:
                 if self._same_contacts(d, s):
@@ -592,18 +707,21 @@ class Equilibrium:
                 # closed since): is this still a minimum (a bubble left with two contacts is
                 # a saddle)?
                 if self._factor(x, r, d, s, f, inertia=True) <= 0:
+                    self._gave_up = "saddle"
                     return False, fmax, energy
                 return True, fmax, energy
             if _ == self.newton_steps:
+                self._gave_up = "iterations"
                 break
             if (self._kept is None or self._kept_pat[0].shape[0] != n * dim + 1
-                    or (not fresh and not self._same_contacts(d, s))):
+                    or ((not fresh or refresh) and not self._same_contacts(d, s))):
                 # no factor, or one made on another contact set: a contact born since has no
                 # stiffness in it, and its force would be answered by the regularisation
                 # alone (a step of F / 1e-6 sigma0, capped at newton_cap, that throws the
                 # pair apart instead of leaving it touching at zero force, as the flow does)
                 self._drop_kept()
                 if self._factor(x, r, d, s, f) <= 0:
+                    self._gave_up = "indefinite"
                     break
                 fresh = True
             dx = self._kept.solve(f.reshape(-1)).reshape(n, dim)
@@ -611,6 +729,7 @@ class Equilibrium:
             slope = float(np.vdot(dx, f))  # -dE/dalpha at alpha = 0
             if not (math.isfinite(big) and slope > 0.0):
                 if fresh:
+                    self._gave_up = "descent"
                     break  # not a descent direction: leave it to the flow
                 self._drop_kept()  # the kept factor is stale: refactor here
                 continue
@@ -631,12 +750,14 @@ class Equilibrium:
                 x[:] = x_old
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 if fresh:
+                    self._gave_up = "descent"
                     break
                 self._drop_kept()
                 continue
             if float(np.abs(x - x0).max()) > self.reach:
+                self._gave_up = "reach"
                 break  # moving far: a rearrangement, whose outcome the flow decides
-            if not fresh and not fmax_new < fmax / 3.0:
+            if (not fresh or refresh) and not fmax_new < fmax / 3.0:
                 self._drop_kept()  # slow chord convergence: refactor at the next iteration
             fmax, energy = fmax_new, energy_new
         return fmax < self.ftol, fmax, energy
@@ -821,11 +942,255 @@ class Equilibrium:
         self.total_steps += steps
         return done, steps, fmax, energy
 
+    # -- local relaxation --------------------------------------------------------------
+    #: seeds of the active set: bubbles whose net force exceeds this fraction of the largest,
+    #: or that Newton's failed attempt moved by more than this fraction of its largest move,
+    #: or whose share of the soft mode (:meth:`_soft_mode`) exceeds this fraction of its
+    #: largest
+    SEED_FRACTION = 0.25
+    #: a bubble outside the active set whose net force changed by more than this (F0) since
+    #: the local flow began joins it, with its contact neighbours
+    GROW_FORCE = 5e-3
+    #: the active set may hold at most this many bubbles and this fraction of the foam (a
+    #: larger one is left to the global flow)
+    LOCAL_CAP = 200
+    LOCAL_FRACTION = 0.6
+    #: local flows and polishes tried, the set grown by the polish's soft mode between them,
+    #: before the global flow decides
+    LOCAL_ROUNDS = 3
+    #: where the local relaxation gives up, the flow of the whole foam starts from the
+    #: equilibration's start (as without it), not from where the local rounds stopped
+    FALLBACK_FROM_START = True
+    #: relax saddles locally (else only the polish of a slow Newton continuation)
+    LOCAL_SADDLES = True
+
+    def _hops(self, mask, d, s, hops: int):
+        """``mask`` widened by ``hops`` rings of the contact graph (touching listed pairs)."""
+        pl = self.pairs
+        touch = (d < s) & (pl.pi != pl.pj)
+        a = pl.pi[touch]
+        b = pl.pj[touch]
+        out = mask.copy()
+        for _ in range(hops):
+            new = out.copy()
+            new[b[out[a]]] = True
+            new[a[out[b]]] = True
+            out = new
+        return out
+
+    def _cap(self, n: int) -> int:
+        return max(1, min(self.LOCAL_CAP, int(self.LOCAL_FRACTION * n)))
+
+    def _local_relax(self, x, x0, rad, box, tilt, budget, moved):
+        """Relax where Newton continuation gave up (``x`` where it stopped, ``x0`` where it
+        began, ``moved`` how far it moved each bubble) without the flow of the whole foam:
+        rounds of the implicit flow of :meth:`_flow` restricted to an active set of bubbles
+        (:meth:`_local_flow`: the others held fixed, their forces on active bubbles
+        included), each followed by a Newton polish of the whole foam (:meth:`_newton`,
+        refactored at every iteration that does not divide the largest force by 3), which
+        must reach ``ftol`` everywhere (and a positive definite Hessian).
+
+        - Newton stopped on negative curvature (a saddle, the usual case: a contact born or
+          lost): the seeds are the bubbles that carry the soft mode (:meth:`_soft_mode`), the
+          set is the seeds and ``local_hops`` rings of contact neighbours, and the local flow
+          starts where Newton stopped (the smooth response to the radii's change is relaxed
+          there; the flow of the whole foam relaxes it first too, the stiff modes being
+          fast). A polish that meets negative curvature again adds its mode's seeds (with
+          their hops) and another round follows from where it stopped, up to
+          ``LOCAL_ROUNDS``.
+        - Newton ran out of iterations without meeting negative curvature (chord steps
+          converging slowly after a contact changed): the polish alone, from where it stopped.
+        - Newton would have moved a bubble further than ``reach``: the seeds are the bubbles
+          carrying a large share of the largest force or of its move, from ``x0``.
+
+        Returns what :meth:`relax` returns, or None where the flow of the whole foam must
+        decide (the set outgrew its cap, the local flow did not converge, or the polish gave
+        up without negative curvature)."""
+        n = x.shape[0]
+        f = np.zeros_like(x)
+        active = np.zeros(n, dtype=bool)
+        if self._gave_up == "reach":
+            x[:] = x0
+            fmax, _, (r, d, s) = self._forces(x, rad, box, tilt, f)
+            fn = np.sqrt((f * f).sum(axis=1)) / self.f0
+            seeds = (fn > self.SEED_FRACTION * fmax) | (
+                moved > self.SEED_FRACTION * float(moved.max()))
+            active = self._hops(seeds, d, s, self.local_hops)
+            if int(active.sum()) > self._cap(n):
+                return None
+        elif self._gave_up not in ("indefinite", "saddle", "iterations") or (
+                not self.LOCAL_SADDLES and self._gave_up != "iterations"):
+            return None
+        steps = 0
+        for k in range(self.LOCAL_ROUNDS):
+            if self._mode is not None and self._mode.shape[0] == x.size:
+                f[:] = 0.0
+                _, _, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                pl = self.pairs
+                w = np.sqrt((self._mode.reshape(x.shape) ** 2).sum(axis=1))
+                seeds = w > self.SEED_FRACTION * float(w.max())
+                # and the bubbles unstable on their own (their block of the Hessian)
+                seeds |= _block_curvature(r, d, s, pl.pi, pl.pj, n, self.f0) < -self.marginal
+                grown = active | self._hops(seeds, d, s, self.local_hops)
+                if active.any() and np.array_equal(grown, active):
+                    # the polish met negative curvature within the set: the mode reaches
+                    # beyond it (the fixed bubbles stiffen it); another ring
+                    grown = self._hops(active, d, s, 1)
+                if int(grown.sum()) > self._cap(n):
+                    if k == 0:
+                        return None  # too large from the start: the flow of the whole foam
+                    break
+                self.local_grows += int(active.any())
+                active = grown
+            if k == 0:
+                self.local_flows += 1
+            self._mode = None
+            if active.any():
+                f[:] = 0.0
+                self._forces(x, rad, box, tilt, f)
+                left = None if budget is None else max(int(budget) - steps, 1)
+                ok, more, fmax, energy, exhausted = self._local_flow(x, rad, box, tilt, active,
+                                                                     f, left)
+                steps += more
+                if not ok:
+                    if exhausted and budget is not None:
+                        return False, steps, fmax, energy  # rejected anyway (an avalanche)
+                    break
+            ok, fmax, energy = self._newton(x, rad, box, tilt, refresh=True)
+            if ok:
+                return True, steps, fmax, energy
+            self._drop_kept()
+            if self._mode is None:
+                break  # no negative curvature to follow: the flow of the whole foam decides
+        self.local_fallbacks += 1
+        return None
+
+    def _local_factor(self, r, d, s, loc, m, shift):
+        """A solve with ``H_AA + (reg + shift) I`` on the ``m`` active bubbles (dense
+        Cholesky of :func:`_local_hessian`), or None where it is not positive definite."""
+        pl = self.pairs
+        hm = _local_hessian(r, d, s, pl.pi, pl.pj, loc, m, self.f0, self.reg + shift)
+        try:
+            cho = sla.cho_factor(hm, lower=True, check_finite=False)
+        except sla.LinAlgError:
+            return None
+        return lambda rhs: sla.cho_solve(cho, rhs, check_finite=False)
+
+    def _local_flow(self, x, rad, box, tilt, active, f_start, budget=None):
+        """The implicit gradient flow of :meth:`_flow` on the active bubbles only (``active``,
+        a mask, grown in place): ``(H_AA + I/tau) dx_A = F_A`` with the dense block of the
+        active rows and columns (:func:`_local_hessian`, Cholesky), the other bubbles fixed;
+        at a stationary point of the active set the block's spectrum tells a minimum from a
+        saddle, left along its softest eigenvector. A fixed bubble whose net force has
+        changed by more than ``GROW_FORCE`` F0 from ``f_start`` (the flow has reached it)
+        joins the set with its contact neighbours. Returns ``(converged, steps, largest active
+        force / F0, energy, steps exhausted)``."""
+        n, dim = x.shape
+        pl = self.pairs
+        f = np.zeros_like(x)
+        c = self._curvature
+        shift = self.sigma if c is None else min(self.sigma, max(-4.0 * c, 1e-3 * self.sigma))
+        self._curvature = None
+        self.flows += 1
+        cap = self._cap(n)
+        steps = 0
+        _, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+        idx = np.flatnonzero(active)
+        loc = np.full(n, -1, np.int64)
+        loc[idx] = np.arange(idx.size)
+        fmax = _max_norm(f[idx]) / self.f0
+        cur = None  # [Cholesky of H_AA + shift I, its shift, steps taken on it]
+        done = False
+        limit = self.max_steps if budget is None else min(self.max_steps, int(budget))
+        while steps < limit:
+            steps += 1
+            m = idx.size
+            if fmax < self.ftol:
+                hm = _local_hessian(r, d, s, pl.pi, pl.pj, loc, m, self.f0, self.reg)
+                try:
+                    sla.cho_factor(hm, lower=True, check_finite=False)
+                    done = True  # positive definite: a minimum of the active set
+                    break
+                except sla.LinAlgError:
+                    pass
+                lam, vec = np.linalg.eigh(hm)
+                if lam.size == 0 or lam[0] > 0.0:
+                    done = True
+                    break
+                w = vec[:, 0].reshape(m, dim)
+                big = float(np.abs(w).max())
+                slope = float(np.vdot(w, f[idx]))
+                if not big > 0.0 or slope == 0.0:
+                    done = True  # a saddle held by symmetry: the flow stays there too
+                    break
+                w *= (0.2 * self.flow_dx / big) * (1.0 if slope > 0.0 else -1.0)
+                x[idx] += w
+                _, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                fmax = _max_norm(f[idx]) / self.f0
+                shift = max(shift, 1e-3 * self.sigma)
+                cur = None
+                continue
+            reused = (cur is not None and shift <= cur[1] <= self.reuse_shift * shift
+                      and cur[2] < self.reuse_steps)
+            if not reused:
+                cur = None
+                solve = self._local_factor(r, d, s, loc, m, shift)
+                if solve is None:
+                    shift = 4.0 * shift + self.sigma * 1e-6
+                    continue
+                cur = [solve, shift, 0]
+            dx = cur[0](f[idx].reshape(-1)).reshape(m, dim)
+            big = float(np.abs(dx).max()) if dx.size else 0.0
+            if not math.isfinite(big) or big > self.flow_dx:
+                if reused:
+                    cur[2] = self.reuse_steps
+                    continue
+                grow = 2.0 * big / self.flow_dx if math.isfinite(big) else 4.0
+                shift = min(max(grow, 2.0), 16.0) * shift + self.sigma * 1e-6
+                continue
+            x_old = x[idx].copy()
+            x[idx] += dx
+            _, energy_new, (r2, d2, s2) = self._forces(x, rad, box, tilt, f)
+            fmax_new = _max_norm(f[idx]) / self.f0
+            if energy_new > energy + 1e-13 * abs(energy) and not fmax_new < fmax:
+                x[idx] = x_old
+                _, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
+                fmax = _max_norm(f[idx]) / self.f0
+                if reused:
+                    cur[2] = self.reuse_steps
+                    continue
+                shift = 4.0 * shift + self.sigma * 1e-6
+                continue
+            cur[2] += 1
+            ratio = fmax_new / fmax if fmax > 0.0 else 0.0
+            energy, (r, d, s) = energy_new, (r2, d2, s2)
+            fmax = fmax_new
+            cut = min(ratio, 2.0 * big / self.flow_dx)
+            shift *= min(1.0, max(cut, 1.25 * big / self.flow_dx, 1e-3))
+            if shift < 1e-12 * self.sigma:
+                shift = 0.0
+            # has the flow reached a fixed bubble? (its force changed: it would move too)
+            reached = ~active & ((((f - f_start) ** 2).sum(axis=1))
+                                 > (self.GROW_FORCE * self.f0) ** 2)
+            if reached.any():
+                active |= self._hops(reached, d, s, 1)
+                self.local_grows += 1
+                idx = np.flatnonzero(active)
+                if idx.size > cap:
+                    break
+                loc[:] = -1
+                loc[idx] = np.arange(idx.size)
+                fmax = _max_norm(f[idx]) / self.f0
+                cur = None
+        self.total_steps += steps
+        return done and fmax < self.ftol, steps, fmax, energy, steps >= limit
+
     def state_dict(self) -> dict:
         """The kept factorisation's matrix (upper-triangle values and pattern; refactored on
         load: the factorisations are deterministic)."""
         counts = {"eq_counts": np.array([self.factorizations, self.flows, self.analyses,
-                                         self.explicit_steps])}
+                                         self.explicit_steps, self.local_flows,
+                                         self.local_fallbacks, self.local_grows])}
         if self._kept is None:
             return counts
         indptr, indices = self._kept_pat
@@ -859,6 +1224,9 @@ class Equilibrium:
             self.factorizations, self.flows = int(c[0]), int(c[1])
             self.analyses = int(c[2]) if len(c) > 2 else 0
             self.explicit_steps = int(c[3]) if len(c) > 3 else 0
+            if len(c) > 6:
+                self.local_flows, self.local_fallbacks = int(c[4]), int(c[5])
+                self.local_grows = int(c[6])
 
     def relax(self, x, rad, box, tilt, budget=None) -> tuple[bool, int, float, float]:
         """Relax ``x`` in place; returns ``(converged, gradient-flow steps, max force / F0,
@@ -870,10 +1238,23 @@ class Equilibrium:
         self.calls += 1
         if self.newton_steps:
             x0 = x.copy()
+            self._mode = None
             ok, fmax, energy = self._newton(x, rad, box, tilt)
             if ok:
                 return True, 0, fmax, energy
-            x[:] = x0
+            if self.local_hops and self.flow == "implicit":
+                curvature = self._curvature
+                moved = np.sqrt(((x - x0) ** 2).sum(axis=1))  # where Newton's attempt went
+                self._drop_kept()
+                out = self._local_relax(x, x0, rad, box, tilt, budget, moved)
+                self._mode = None
+                if out is not None:
+                    return out
+                self._curvature = curvature
+                if not self.FALLBACK_FROM_START:
+                    self._drop_kept()
+                    return self._flow(x, rad, box, tilt, budget)
+            x[:] = x0  # the flow of the whole foam from the same start
             self._drop_kept()
         if self.flow == "explicit":
             return self._explicit_flow(x, rad, box, tilt, budget)
@@ -911,7 +1292,8 @@ class Quasistatic(Integrator):
                               flow_step=cfg.flow_step,
                               **{k: getattr(cfg, k2) for k, k2 in
                                  (("flow", "flow"), ("polish_force", "polish_force"),
-                                  ("chunk", "flow_chunk")) if hasattr(cfg, k2)})
+                                  ("chunk", "flow_chunk"), ("local_hops", "local_hops"))
+                                 if hasattr(cfg, k2)})
         self.fv_prev = None
         self.fmax = 0.0  # largest net force / F0 of the current state
         self.events = 0  # accepted steps that took a rearrangement (a jump beyond `jump`)
@@ -1174,4 +1556,6 @@ class Quasistatic(Integrator):
                                 "flows": self.eq.flows,
                                 "flow_steps": self.eq.total_steps,
                                 "explicit_steps": self.eq.explicit_steps,
+                                "local_flows": self.eq.local_flows,
+                                "local_fallbacks": self.eq.local_fallbacks,
                                 "events": self.events, "max_force": self.fmax}}

@@ -198,6 +198,13 @@ class QuasistaticParams(Strict):
     polish_force: Float = Field(1e-3, ge=1e-13, le=1.0, description="explicit flow: Newton "
                                 "polishes the flow's end once a flow step changed no contact "
                                 "and left the largest force below this (F0; 1e-13 to 1)")
+    local_hops: Int = Field(0, ge=0, le=1000, description="implicit flow: relax a "
+                            "rearrangement on the bubbles near it only (those carrying the "
+                            "largest forces, Newton's failed move or the softest mode, widened "
+                            "by this many rings of contact neighbours, grown while the flow "
+                            "reaches fixed bubbles), the others held fixed, then Newton on the "
+                            "whole foam; where that fails, the flow of the whole foam "
+                            "(hops; 0: always the flow of the whole foam; 0 to 1000)")
 
     @model_validator(mode="after")
     def _order(self):

@@ -43,7 +43,7 @@ def base_scene() -> dict:
                                        "avalanche_steps": 1000, "dt_star_event": 1e-4,
                                        "newton_steps": 8, "max_relax_steps": 10000,
                                        "flow_step": 0.05, "flow_chunk": 50,
-                                       "polish_force": 1e-3}},
+                                       "polish_force": 1e-3, "local_hops": 0}},
         "stages": [
             {"effects": ["elastic", "compress"],
              "compress": {"phi_start": 0.5, "phi_target": 0.9, "rate": 1.0},

@@ -419,7 +419,9 @@ class Equilibrium:
     the flow's, and the flow itself is followed (:meth:`_flow`): linearly implicit Euler in
     pseudo-time ``tau`` (``(H + I/tau) dx = F``, L-stable, so the stiff contact modes relax as
     they do in the flow), each step moving no bubble further than ``flow_step`` ``<R_in>``,
-    ``tau`` growing while the steps stay short: near the minimum it becomes Newton."""
+    ``tau`` growing while the steps stay short: near the minimum it becomes Newton. With
+    ``local_hops`` > 0 the flow is first followed on the bubbles near the cause only, then
+    certified by Newton on the whole foam (:meth:`_local_relax`)."""
 
     def __init__(self, pairs: PairList, f0: float, r_in: float, *, ftol: float,
                  max_steps: int, newton_steps: int = 8, reach: float = 0.2,
@@ -691,7 +693,10 @@ class Equilibrium:
         little from one step to the next: a chord iteration, whose first step from the
         previous equilibrium is the tangent predictor ``dx = H^-1 (dF/dR) dR``), and
         refactored at the current point when the kept one fails to give a descent step or to
-        divide the largest force by 3."""
+        divide the largest force by 3. With ``refresh`` (the polish after a local relaxation,
+        :meth:`_local_relax`) the first factorisation is not kept as a chord either: it is
+        refactored where the contacts changed or the force fell less than 3x. Why it gave up
+        is left in ``_gave_up`` ("indefinite", "saddle", "reach", "descent", "iterations")."""
         n, dim = x.shape
         f = np.zeros_like(x)
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
@@ -948,6 +953,8 @@ class Equilibrium:
     #: or whose share of the soft mode (:meth:`_soft_mode`) exceeds this fraction of its
     #: largest
     SEED_FRACTION = 0.25
+    #: after a polish that met negative curvature again, the mode's share that joins the set
+    REGROW_FRACTION = 0.05
     #: a bubble outside the active set whose net force changed by more than this (F0) since
     #: the local flow began joins it, with its contact neighbours
     GROW_FORCE = 5e-3
@@ -1028,7 +1035,8 @@ class Equilibrium:
                 _, _, (r, d, s) = self._forces(x, rad, box, tilt, f)
                 pl = self.pairs
                 w = np.sqrt((self._mode.reshape(x.shape) ** 2).sum(axis=1))
-                seeds = w > self.SEED_FRACTION * float(w.max())
+                seeds = w > (self.SEED_FRACTION if k == 0 else self.REGROW_FRACTION) * float(
+                    w.max())
                 # and the bubbles unstable on their own (their block of the Hessian)
                 seeds |= _block_curvature(r, d, s, pl.pi, pl.pj, n, self.f0) < -self.marginal
                 grown = active | self._hops(seeds, d, s, self.local_hops)

@@ -8,7 +8,10 @@ dt_star_event 1e-5); each row's error is the largest difference over the series 
 (<R> in <R_in>, N, z; rows interpolated onto the reference's t*). CPU seconds (process time)
 per t*. ``polish`` is ``local_hops = 2`` with the local flow used only after a Newton
 continuation that ran out of iterations (``Equilibrium.LOCAL_SADDLES = False``: an internal
-switch, for this measurement).
+switch, for this measurement). ``--local-attrs`` sets other class attributes of
+``Equilibrium`` for the ``local`` row (the variants of that section's second table, e.g.
+``'{"LOCAL_ROUNDS": 1}'``), ``--hops`` its ``local_hops``; ``--tols defaults`` and ``--no-ref``
+skip the loose rows and the reference.
 Run: ``python benchmarks/quasistatic_local.py --n 300 --window 1.0 --rounds 2``.
 """
 
@@ -74,11 +77,17 @@ def main(argv=None):
     ap.add_argument("--rows", default="global,local,polish")
     ap.add_argument("--tols", default="defaults,loose")
     ap.add_argument("--json", default="")
+    ap.add_argument("--local-attrs", default="{}")
+    ap.add_argument("--hops", type=int, default=2)
+    ap.add_argument("--no-ref", action="store_true")
     args = ap.parse_args(argv)
+    ROWS["local"] = ({"local_hops": args.hops}, json.loads(args.local_attrs))
     base = prepared(args.n, 0.9, 1)
     run(base, 0.01, {"local_hops": 2}, {})  # compile
-    cpu, _, ref = run(base, args.window, {"tol": 1e-8, "dt_star_event": 1e-5}, {})
-    print(f"reference (global flow, tol 1e-8, event 1e-5): {cpu:.1f} CPU s", flush=True)
+    ref = None
+    if not args.no_ref:
+        cpu, _, ref = run(base, args.window, {"tol": 1e-8, "dt_star_event": 1e-5}, {})
+        print(f"reference (global flow, tol 1e-8, event 1e-5): {cpu:.1f} CPU s", flush=True)
     out = []
     for rnd in range(args.rounds):
         for tname in args.tols.split(","):
@@ -87,8 +96,10 @@ def main(argv=None):
                 cpu, done, ser = run(base, args.window, {**TOLS[tname], **qs}, attrs)
                 q = done["integrator"]["quasistatic"]
                 st = done["stages"][-1]
+                err = errors(ser, ref) if ref is not None else {"R": np.nan, "N": np.nan,
+                                                                "z": np.nan}
                 rec = {"round": rnd, "tols": tname, "row": name, "cpu_per_tstar":
-                       cpu / args.window, "err": errors(ser, ref), "steps":
+                       cpu / args.window, "err": err, "steps":
                        st["steps_accepted"], "rejected": st["steps_rejected"],
                        "stop": done["stop_reason"], **{k: q.get(k) for k in (
                            "flows", "flow_steps", "factorizations", "local_flows",

@@ -21,9 +21,11 @@ from .base import Effect, Evaluation
 @njit(cache=True, inline="always")
 def _push(out, i, j, jhi, xi, dq, sq, c, rx, ry, rz, dim):
     """Add the scaled pair force of pair (i, j) (overlap xi, centre distance dq, contact
-    distance sq, r_ij = (rx, ry, rz)) to out: -F on i, +F on j if ``j < jhi`` (a threaded
-    scatter's owner adds the others' later, :func:`_incoming_vectors`). Coincident centres
-    (d = 0) are pushed apart along +x. Inlined into both pair loops."""
+    distance sq, r_ij = (rx, ry, rz)) to out: -F on i, +F on j if ``jhi`` is None or
+    ``j < jhi`` (a threaded scatter's owner: the other owners' j get it as incoming terms,
+    :func:`_incoming_vectors`). None compiles without the test (the serial kernels: with it
+    they measured 2-10% slower). Coincident centres (d = 0) are pushed apart along +x.
+    Inlined into both pair loops."""
     if dq > 1e-14 * sq:
         g = harmonic_force(xi, c) / dq
         # components written out: a loop over dim measured 1.5x slower in 2D
@@ -31,27 +33,27 @@ def _push(out, i, j, jhi, xi, dq, sq, c, rx, ry, rz, dim):
         gy = g * ry
         out[i, 0] -= gx
         out[i, 1] -= gy
-        if j < jhi:
+        if jhi is None or j < jhi:
             out[j, 0] += gx
             out[j, 1] += gy
         if dim == 3:
             gz = g * rz
             out[i, 2] -= gz
-            if j < jhi:
+            if jhi is None or j < jhi:
                 out[j, 2] += gz
     else:
         out[i, 0] -= harmonic_force(xi, c)
-        if j < jhi:
+        if jhi is None or j < jhi:
             out[j, 0] += harmonic_force(xi, c)
 
 
 @njit(cache=True)
 def _elastic_range(r, d, s, pi, pj, c, f0, out, lo, hi, jhi):
     """Pairs [lo, hi) of :func:`scaled_elastic_forces`: adds their scaled forces to out (to
-    a pair's j only if ``j < jhi``), returns their energy (a running sum in pair order)."""
+    a pair's j only if ``jhi`` is None or ``j < jhi``, an unsigned bound), returns their
+    energy (a running sum in pair order)."""
     dim = out.shape[1]
     energy = 0.0
-    jhi = np.uint64(jhi)
     for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         i = np.uint64(pi[q])  # (the bubble indices too: 1.05-1.18x faster, 2D and 3D)
         j = np.uint64(pj[q])
@@ -86,7 +88,7 @@ def scaled_elastic_forces(r, d, s, pi, pj, f0, drag, out):
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _elastic_range(r, d, s, pi, pj, c, f0, out, b * PAIR_BLOCK,
-                                 min(p, (b + 1) * PAIR_BLOCK), out.shape[0])
+                                 min(p, (b + 1) * PAIR_BLOCK), None)
     return energy
 
 
@@ -133,7 +135,7 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
-                               min(p, (b + 1) * PAIR_BLOCK), out.shape[0])
+                               min(p, (b + 1) * PAIR_BLOCK), None)
     return energy
 
 
@@ -307,10 +309,11 @@ def _elastic_owned(r, d, s, pi, pj, c, f0, t, bb, qq, sb, rstart, recv, estart, 
         qb = qq[o + 1]
         q0 = sb[o] * PAIR_BLOCK
         for q in range(qa, q0):
-            head[o, q - qa] = _elastic_range(r, d, s, pi, pj, c, f0, out, q, q + 1, jhi)
+            head[o, q - qa] = _elastic_range(r, d, s, pi, pj, c, f0, out, q, q + 1,
+                                             np.uint64(jhi))
         for b in range(sb[o], sb[o + 1]):
             eblk[b] = _elastic_range(r, d, s, pi, pj, c, f0, out, max(b * PAIR_BLOCK, q0),
-                                     min(p, (b + 1) * PAIR_BLOCK, qb), jhi)
+                                     min(p, (b + 1) * PAIR_BLOCK, qb), np.uint64(jhi))
 
 
 def elastic_forces_auto(r, d, s, pairs, f0, drag, out):

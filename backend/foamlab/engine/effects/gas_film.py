@@ -19,10 +19,10 @@ from .base import Effect, Evaluation
 
 @njit(cache=True)
 def _film_range(d, s, pi, pj, rad, k_film, dim, dv, lo, hi, jhi):
-    """Pairs [lo, hi) of :func:`film_rates` (a pair's j only if ``j < jhi``: a threaded
-    owner adds the others' first, :func:`_film_incoming`). Unsigned indices (no wraparound
-    tests): 1.07x faster than signed ones, 2D N = 10^5."""
-    jhi = np.uint64(jhi)
+    """Pairs [lo, hi) of :func:`film_rates` (a pair's j only if ``jhi`` is None or
+    ``j < jhi``, an unsigned bound: a threaded owner adds the others' first,
+    :func:`_film_incoming`; None compiles without the test). Unsigned indices (no
+    wraparound tests): 1.07x faster than signed ones, 2D N = 10^5."""
     for q in range(np.uint64(lo), np.uint64(hi)):
         if d[q] >= s[q]:
             continue
@@ -34,7 +34,7 @@ def _film_range(d, s, pi, pj, rad, k_film, dim, dv, lo, hi, jhi):
             continue
         flux = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
         dv[i] += flux
-        if j < jhi:
+        if jhi is None or j < jhi:
             dv[j] -= flux
 
 
@@ -42,7 +42,7 @@ def _film_range(d, s, pi, pj, rad, k_film, dim, dv, lo, hi, jhi):
 def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
     """Add the film flux of every touching listed pair to dv [n] (d, s as in the pair
     geometry)."""
-    _film_range(d, s, pi, pj, rad, k_film, dim, dv, 0, pi.shape[0], dv.shape[0])
+    _film_range(d, s, pi, pj, rad, k_film, dim, dv, 0, pi.shape[0], None)
 
 
 CROSS_CHUNK = 4096  # cross pairs per iteration of the threaded scatter's first pass
@@ -87,7 +87,7 @@ def _film_owned(d, s, pi, pj, rad, k_film, dim, flux, bb, qq, rstart, recv, esta
                   min(nc, (k + 1) * CROSS_CHUNK))
     for o in prange(bb.shape[0] - 1):
         _film_incoming(flux, recv, estart, dv, rstart[o], rstart[o + 1])
-        _film_range(d, s, pi, pj, rad, k_film, dim, dv, qq[o], qq[o + 1], bb[o + 1])
+        _film_range(d, s, pi, pj, rad, k_film, dim, dv, qq[o], qq[o + 1], np.uint64(bb[o + 1]))
 
 
 def film_rates_auto(d, s, pairs, rad, k_film, dim, dv):

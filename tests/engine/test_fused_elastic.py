@@ -76,7 +76,7 @@ def test_stage_trajectory_is_the_same_with_the_fused_pass(dim, effects, integ, f
     assert x0.tobytes() == x1.tobytes() and v0.tobytes() == v1.tobytes()
 
 
-def test_fused_pass_gives_the_threaded_gathers_bits(monkeypatch):
+def test_fused_pass_gives_the_threaded_stored_geometry_bits(monkeypatch):
     import numba
 
     if numba.config.NUMBA_NUM_THREADS < 2:
@@ -88,7 +88,7 @@ def test_fused_pass_gives_the_threaded_gathers_bits(monkeypatch):
     nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, r, d, s)
     start = np.random.default_rng(2).normal(size=x.shape)
     a, b = start.copy(), start.copy()
-    with use_threads(2):  # pair terms + gather over the incidence
+    with use_threads(2):  # the owner-block scatter on the stored geometry
         ea = el.elastic_forces_auto(r, d, s, pl, 1.1, 0.9, a)
     eb = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, 1.1, 0.9, b)
     assert ea == eb and a.tobytes() == b.tobytes()
@@ -97,7 +97,7 @@ def test_fused_pass_gives_the_threaded_gathers_bits(monkeypatch):
 @pytest.mark.parametrize("dim,n,tilt", [(2, 18000, 0.0), (3, 8000, 0.0), (2, 18000, 0.3)],
                          ids=["2d", "3d", "2d-sheared"])
 def test_threaded_fused_pass_gives_the_serial_bits(dim, n, tilt):
-    """The threaded fused pass (force vectors per pair, then a gather) adds the serial
+    """The threaded fused pass (owner blocks; the cross pairs' force vectors first) adds the serial
     scatter's terms in its order: the same forces and energy, byte for byte, on 1 and 2
     threads, a coincident pair included."""
     x, rad, box, pl = foam(dim, n, tilt)

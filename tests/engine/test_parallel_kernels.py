@@ -76,7 +76,7 @@ def test_forces_rates_statistics(system):
     r2, d2, s2 = (np.empty((p, dim)), np.empty(p), np.empty(p))
     nb._pair_geometry_par(x, rad, pl.pi, pl.pj, pl.m, box, tilt, r2, d2, s2)
     assert same(r, r2) and same(d, d2) and same(s, s2)
-    # forces: scatter and gather
+    # forces: the serial scatter and the owner-block scatter
     f_ser = np.zeros_like(x)
     e_ser = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.3, 2.0, f_ser)
     with use_threads(numba.config.NUMBA_NUM_THREADS):
@@ -146,9 +146,9 @@ def test_integrator_loops_and_shift():
     assert nb._max_shift(y, yp * 0, rr, rr * 0.9) == nb._max_shift_par(y, yp * 0, rr, rr * 0.9)
 
 
-def test_gathers_add_onto_what_is_there(system):
-    """The gathers sum each bubble in a register from its current value and drop skipped
-    pairs by a select: on rates that already hold other effects' terms, with a coincident
+def test_threaded_sums_add_onto_what_is_there(system):
+    """The threaded sums (owner-block scatters) add each bubble's terms onto its current
+    value and drop skipped pairs: on rates that already hold other effects' terms, with a coincident
     pair (pushed along +x) and pairs out of contact (no film flux), still the serial bits."""
     dim, x, rad, box, tilt, pl = system
     p = pl.n_pairs

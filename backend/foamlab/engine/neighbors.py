@@ -632,20 +632,10 @@ class PairList:
         run their serial kernels (the same bits)."""
         key = (n, int(nblk))
         if self._own is None or self._own[0] != key:
-            self._own = None  # (and its buffers) before the next is built
+            self._own = None  # before the next is built
             ok, *part = _owner_partition(n, self.pi, self.pj, int(nblk), PAIR_BLOCK)
-            self._own = (key, tuple(part) if ok else None, {})
+            self._own = (key, tuple(part) if ok else None)
         return self._own[1]
-
-    def cross_buffer(self, cols: int) -> np.ndarray:
-        """A reusable float buffer of ``cols`` values per cross pair of the current
-        :meth:`owners` partition (one value with ``cols`` = 0), for the first pass's terms
-        (force vectors, fluxes); one per ``cols``, so the elastic and the film scatters of a
-        step do not reallocate."""
-        bufs, nc = self._own[2], self._own[1][-1].shape[0]
-        if cols not in bufs:
-            bufs[cols] = np.empty((nc, cols) if cols else nc)
-        return bufs[cols]
 
     def scratch(self, cols: int = 0) -> np.ndarray:
         """A reusable float buffer of one value per listed pair (the gathers' pair terms), or

@@ -142,60 +142,48 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
 FUSE_MIN_PAIRS = 250_000  # pair lists from which the one-thread elastic pass is fused
 
 
-CROSS_CHUNK = 4096  # cross pairs per iteration of a threaded scatter's first pass
-
-
 @njit(cache=True)
-def _fused_terms_idx(x, rad, pi, pj, m, lx, ly, lz, sh, c, xin, t, lo, hi):
-    """Entries [lo, hi) of the first pass of :func:`_fused_owned`: for cross pair
-    ``q = xin[e]``, the pair geometry in registers (the expressions of :func:`_fused_range`)
-    and the scaled pair force vector ``g r_ij`` stored in t[e] (coincident centres:
-    ``t[e, 0]`` the force along +x and ``t[e, 1]`` NaN). The geometry lines are those of
-    :func:`_fused_range`, written out again on purpose: the same lines in an inlined helper
-    returning them as a tuple made both passes 3-4x slower (2D and 3D, N = 10^5, measured)."""
+def _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out, lo, hi):
+    """Receivers [lo, hi) of an owner block (bubbles that are the j of a cross pair, whose i
+    an earlier owner holds): compute each of their cross pairs' scaled force (the pair
+    geometry in registers, the expressions of :func:`_fused_range`) and add it, in pair
+    order, before the owner's own pairs: the serial scatter's sequence of additions, so its
+    bits. Only positions and radii are read, and only the owner's bubbles written, so no
+    pass before it is needed. The geometry lines are those of :func:`_fused_range`, written
+    out again on purpose: the same lines in an inlined helper returning them as a tuple made
+    the passes 3-4x slower (2D and 3D, N = 10^5, measured)."""
     dim = x.shape[1]
-    for e in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
-        q = xin[e]
-        i = pi[q]
-        j = pj[q]
-        rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-        ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-        if dim == 3:
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
-            dq = math.sqrt(rx * rx + ry * ry + rz * rz)
-        else:
-            rz = 0.0
-            dq = math.sqrt(rx * rx + ry * ry)
-        sq = rad[i] + rad[j]
-        xi = overlap(dq, sq)
-        if dq > 1e-14 * sq:
-            g = harmonic_force(xi, c) / dq
-            t[e, 0] = g * rx
-            t[e, 1] = g * ry
-            if dim == 3:
-                t[e, 2] = g * rz
-        else:
-            t[e, 0] = harmonic_force(xi, c)
-            t[e, 1] = np.nan
-
-
-@njit(cache=True)
-def _incoming_vectors(t, recv, estart, out, lo, hi):
-    """Receivers [lo, hi) of an owner block (bubbles that are the j of a cross pair, its i
-    in an earlier owner): add the stored force vectors of their cross pairs
-    (``t[estart[r]:estart[r+1]]``, in pair order) before the owner's own pairs: the serial
-    scatter's sequence of additions, so its bits. A NaN in ``t[e, 1]`` marks coincident
-    centres (the force along +x only)."""
-    dim = out.shape[1]
     for r in range(np.uint64(lo), np.uint64(hi)):
         k = np.uint64(recv[r])
+        ax = out[k, 0]
+        ay = out[k, 1]
+        az = out[k, 2] if dim == 3 else 0.0
         for e in range(np.uint64(estart[r]), np.uint64(estart[r + 1])):
-            ty = t[e, 1]
-            out[k, 0] += t[e, 0]
-            if ty == ty:
-                out[k, 1] += ty
+            q = xin[e]
+            i = pi[q]
+            j = pj[q]
+            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+            if dim == 3:
+                rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+                dq = math.sqrt(rx * rx + ry * ry + rz * rz)
+            else:
+                rz = 0.0
+                dq = math.sqrt(rx * rx + ry * ry)
+            sq = rad[i] + rad[j]
+            xi = overlap(dq, sq)
+            if dq > 1e-14 * sq:
+                g = harmonic_force(xi, c) / dq
+                ax += g * rx
+                ay += g * ry
                 if dim == 3:
-                    out[k, 2] += t[e, 2]
+                    az += g * rz
+            else:  # coincident centres: pushed apart along +x
+                ax += harmonic_force(xi, c)
+        out[k, 0] = ax
+        out[k, 1] = ay
+        if dim == 3:
+            out[k, 2] = az
 
 
 @njit(cache=True)
@@ -215,23 +203,20 @@ def _stitch(eblk, head, qq, sb):
 
 
 @njit(parallel=True, cache=True)
-def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, t, bb, qq, sb, rstart, recv, estart,
-                 xin, eblk, head, out):
-    """Threaded passes of :func:`fused_elastic_threaded`: the force vectors of the cross
-    pairs into t, then every owner block adds its incoming vectors and scatters its own
-    pairs, each sum block's energy into eblk (the owner's head pairs one by one into head)."""
+def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, estart, xin,
+                 eblk, head, out):
+    """The threaded pass of :func:`fused_elastic_threaded`, one parallel region: every owner
+    block adds its receivers' incoming forces, then scatters its own pairs, each sum block's
+    energy into eblk (the owner's head pairs one by one into head)."""
     p = pi.shape[0]
     dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     lz = box[2] if dim == 3 else 1.0
     sh = tilt * ly
-    nc = xin.shape[0]
-    for k in prange((nc + CROSS_CHUNK - 1) // CROSS_CHUNK):
-        _fused_terms_idx(x, rad, pi, pj, m, lx, ly, lz, sh, c, xin, t, k * CROSS_CHUNK,
-                         min(nc, (k + 1) * CROSS_CHUNK))
     for o in prange(bb.shape[0] - 1):
-        _incoming_vectors(t, recv, estart, out, rstart[o], rstart[o + 1])
+        _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out,
+                        rstart[o], rstart[o + 1])
         jhi = bb[o + 1]
         qa = qq[o]
         qb = qq[o + 1]
@@ -261,49 +246,53 @@ def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
     """:func:`fused_elastic_forces` on threads, the same bits. The pair list is cut into
     owner blocks (:meth:`foamlab.engine.neighbors.PairList.owners`), each scattering its
     pairs into its own bubbles. A pair whose j another owner holds (a "cross" pair: a few
-    per cent of the pairs once the bubbles are sorted by cell) has its force vector computed
-    and stored first, by j; the owner of j adds them before its own pairs, which is the
-    order the serial scatter adds them in."""
+    per cent of the pairs once the bubbles are sorted by cell) is computed twice: by the
+    owner of j, which adds it before its own pairs (the order the serial scatter adds them
+    in), and by the owner of i, in its own pairs."""
     own = _owners(pairs, out.shape[0])
     if own is None:
         return fused_elastic_forces(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
                                     out)
     (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
-    _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0,
-                 pairs.cross_buffer(x.shape[1]), bb, qq, sb, rstart, recv, estart, xin, eblk,
-                 head, out)
+    _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, bb, qq, sb,
+                 rstart, recv, estart, xin, eblk, head, out)
     return _stitch(eblk, head, qq, sb)
 
 
 @njit(cache=True)
-def _pair_terms_idx(r, d, s, c, xin, t, lo, hi):
-    """:func:`_fused_terms_idx` from the stored pair geometry."""
-    dim = r.shape[1]
-    for e in range(np.uint64(lo), np.uint64(hi)):
-        q = xin[e]
-        dq = d[q]
-        sq = s[q]
-        if dq > 1e-14 * sq:
-            g = harmonic_force(overlap(dq, sq), c) / dq
-            t[e, 0] = g * r[q, 0]
-            t[e, 1] = g * r[q, 1]
-            if dim == 3:
-                t[e, 2] = g * r[q, 2]
-        else:
-            t[e, 0] = harmonic_force(overlap(dq, sq), c)
-            t[e, 1] = np.nan
+def _incoming_stored(r, d, s, c, recv, estart, xin, out, lo, hi):
+    """:func:`_fused_incoming` from the stored pair geometry."""
+    dim = out.shape[1]
+    for e0 in range(np.uint64(lo), np.uint64(hi)):
+        k = np.uint64(recv[e0])
+        ax = out[k, 0]
+        ay = out[k, 1]
+        az = out[k, 2] if dim == 3 else 0.0
+        for e in range(np.uint64(estart[e0]), np.uint64(estart[e0 + 1])):
+            q = np.uint64(xin[e])
+            dq = d[q]
+            sq = s[q]
+            if dq > 1e-14 * sq:
+                g = harmonic_force(overlap(dq, sq), c) / dq
+                ax += g * r[q, 0]
+                ay += g * r[q, 1]
+                if dim == 3:
+                    az += g * r[q, 2]
+            else:  # coincident centres: pushed apart along +x
+                ax += harmonic_force(overlap(dq, sq), c)
+        out[k, 0] = ax
+        out[k, 1] = ay
+        if dim == 3:
+            out[k, 2] = az
 
 
 @njit(parallel=True, cache=True)
-def _elastic_owned(r, d, s, pi, pj, c, f0, t, bb, qq, sb, rstart, recv, estart, xin, eblk,
-                   head, out):
+def _elastic_owned(r, d, s, pi, pj, c, f0, bb, qq, sb, rstart, recv, estart, xin, eblk, head,
+                   out):
     """:func:`_fused_owned` on the stored pair geometry."""
     p = pi.shape[0]
-    nc = xin.shape[0]
-    for k in prange((nc + CROSS_CHUNK - 1) // CROSS_CHUNK):
-        _pair_terms_idx(r, d, s, c, xin, t, k * CROSS_CHUNK, min(nc, (k + 1) * CROSS_CHUNK))
     for o in prange(bb.shape[0] - 1):
-        _incoming_vectors(t, recv, estart, out, rstart[o], rstart[o + 1])
+        _incoming_stored(r, d, s, c, recv, estart, xin, out, rstart[o], rstart[o + 1])
         jhi = bb[o + 1]
         qa = qq[o]
         qb = qq[o + 1]
@@ -324,8 +313,8 @@ def elastic_forces_auto(r, d, s, pairs, f0, drag, out):
     if own is None:
         return scaled_elastic_forces(r, d, s, pairs.pi, pairs.pj, f0, drag, out)
     (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
-    _elastic_owned(r, d, s, pairs.pi, pairs.pj, f0 / drag, f0, pairs.cross_buffer(r.shape[1]), bb,
-                   qq, sb, rstart, recv, estart, xin, eblk, head, out)
+    _elastic_owned(r, d, s, pairs.pi, pairs.pj, f0 / drag, f0, bb, qq, sb, rstart, recv, estart,
+                   xin, eblk, head, out)
     return _stitch(eblk, head, qq, sb)
 
 

@@ -45,48 +45,34 @@ def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
     _film_range(d, s, pi, pj, rad, k_film, dim, dv, 0, pi.shape[0], None)
 
 
-CROSS_CHUNK = 4096  # cross pairs per iteration of the threaded scatter's first pass
-
-
 @njit(cache=True)
-def _flux_idx(d, s, pi, pj, rad, k_film, dim, xin, flux, lo, hi):
-    """Entries [lo, hi) of the first pass of :func:`_film_owned`: the film flux (into its i)
-    of cross pair ``xin[e]`` in flux[e], NaN where :func:`film_rates` skips the pair."""
-    for e in range(np.uint64(lo), np.uint64(hi)):
-        q = np.uint64(xin[e])
-        ri = rad[np.uint64(pi[q])]
-        rj = rad[np.uint64(pj[q])]
-        if d[q] >= s[q] or ri <= 0.0 or rj <= 0.0:
-            flux[e] = np.nan
-        else:
-            flux[e] = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
-
-
-@njit(cache=True)
-def _film_incoming(flux, recv, estart, dv, lo, hi):
+def _film_incoming(d, s, pi, pj, rad, k_film, dim, recv, estart, xin, dv, lo, hi):
     """Receivers [lo, hi) of an owner block: subtract the fluxes of their cross pairs (the
-    bubble is the pair's j) in pair order, before the owner's own pairs (the serial sequence
-    of additions); a skipped pair (NaN) adds nothing."""
-    for r in range(np.uint64(lo), np.uint64(hi)):
-        k = np.uint64(recv[r])
-        for e in range(np.uint64(estart[r]), np.uint64(estart[r + 1])):
-            f = flux[e]
-            if f == f:
-                dv[k] -= f
+    bubble is the pair's j; computed here from the stored geometry) in pair order, before
+    the owner's own pairs (the serial sequence of additions)."""
+    for e0 in range(np.uint64(lo), np.uint64(hi)):
+        k = np.uint64(recv[e0])
+        v = dv[k]
+        for e in range(np.uint64(estart[e0]), np.uint64(estart[e0 + 1])):
+            q = np.uint64(xin[e])
+            if d[q] >= s[q]:
+                continue
+            ri = rad[np.uint64(pi[q])]
+            rj = rad[k]
+            if ri <= 0.0 or rj <= 0.0:
+                continue
+            v -= k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+        dv[k] = v
 
 
 @njit(parallel=True, cache=True)
-def _film_owned(d, s, pi, pj, rad, k_film, dim, flux, bb, qq, rstart, recv, estart, xin,
-                dv):
+def _film_owned(d, s, pi, pj, rad, k_film, dim, bb, qq, rstart, recv, estart, xin, dv):
     """Threaded :func:`film_rates` over owner blocks (as the elastic scatter,
-    :func:`foamlab.engine.effects.elastic.fused_elastic_threaded`): the cross pairs' fluxes
-    first, then every owner its incoming fluxes and its own pairs."""
-    nc = xin.shape[0]
-    for k in prange((nc + CROSS_CHUNK - 1) // CROSS_CHUNK):
-        _flux_idx(d, s, pi, pj, rad, k_film, dim, xin, flux, k * CROSS_CHUNK,
-                  min(nc, (k + 1) * CROSS_CHUNK))
+    :func:`foamlab.engine.effects.elastic.fused_elastic_threaded`), one parallel region:
+    every owner its receivers' incoming fluxes, then its own pairs."""
     for o in prange(bb.shape[0] - 1):
-        _film_incoming(flux, recv, estart, dv, rstart[o], rstart[o + 1])
+        _film_incoming(d, s, pi, pj, rad, k_film, dim, recv, estart, xin, dv, rstart[o],
+                       rstart[o + 1])
         _film_range(d, s, pi, pj, rad, k_film, dim, dv, qq[o], qq[o + 1], np.uint64(bb[o + 1]))
 
 
@@ -99,8 +85,8 @@ def film_rates_auto(d, s, pairs, rad, k_film, dim, dv):
         film_rates(d, s, pairs.pi, pairs.pj, rad, k_film, dim, dv)
         return
     bb, qq, _, rstart, recv, estart, xin = part
-    _film_owned(d, s, pairs.pi, pairs.pj, rad, k_film, dim, pairs.cross_buffer(0), bb, qq,
-                rstart, recv, estart, xin, dv)
+    _film_owned(d, s, pairs.pi, pairs.pj, rad, k_film, dim, bb, qq, rstart, recv, estart, xin,
+                dv)
 
 
 class GasFilm(Effect):

@@ -97,7 +97,7 @@ def test_fused_pass_gives_the_threaded_stored_geometry_bits(monkeypatch):
 @pytest.mark.parametrize("dim,n,tilt", [(2, 18000, 0.0), (3, 8000, 0.0), (2, 18000, 0.3)],
                          ids=["2d", "3d", "2d-sheared"])
 def test_threaded_fused_pass_gives_the_serial_bits(dim, n, tilt):
-    """The threaded fused pass (owner blocks; the cross pairs' force vectors first) adds the serial
+    """The threaded fused pass (owner blocks; the incoming cross pairs first) adds the serial
     scatter's terms in its order: the same forces and energy, byte for byte, on 1 and 2
     threads, a coincident pair included."""
     x, rad, box, pl = foam(dim, n, tilt)

@@ -11,9 +11,10 @@ results bit-identical to its serial twin, whatever the thread count:
   their pairs as i. A pair whose j another owner holds (a cross pair: 1-5% of the pairs once
   the bubbles are in cell order) is computed by both owners: the owner of j adds it first
   (its bubbles' incoming terms, in pair order: all come from pairs listed before its own),
-  then every owner scatters its own pairs, as the serial loop would. The other sums (free surfaces, gas
-  bulk) are *gathers*: the pair pass stores each pair's term, then every bubble adds the
-  terms of its pairs in pair-list order (:meth:`foamlab.engine.neighbors.PairList.incidence`);
+  then every owner scatters its own pairs, as the serial loop would. The other sums (free
+  surfaces, gas bulk) are *gathers*: the pair pass stores each pair's term, then every
+  bubble adds the terms of its pairs in pair-list order
+  (:meth:`foamlab.engine.neighbors.PairList.incidence`);
 - a scalar sum (energy, virial, gas-bulk means) is cut into blocks of :data:`PAIR_BLOCK`
   pairs (or :data:`BUBBLE_BLOCK` bubbles), a number that depends on the size only, summed
   block by block and the block sums added in block order; the serial kernels sum the same

@@ -637,14 +637,12 @@ class PairList:
             self._own = (key, tuple(part) if ok else None)
         return self._own[1]
 
-    def scratch(self, cols: int = 0) -> np.ndarray:
-        """A reusable float buffer of one value per listed pair (the gathers' pair terms), or
-        of ``cols`` values per pair (pair vectors) with ``cols`` > 0."""
+    def scratch(self) -> np.ndarray:
+        """A reusable float buffer of one value per listed pair (the gathers' pair terms)."""
         p = self.n_pairs
-        shape = (p, cols) if cols else (p,)
-        if self._scratch is None or self._scratch.shape != shape:
+        if self._scratch is None or self._scratch.shape != (p,):
             self._scratch = None  # (one buffer at a time: freed before the next)
-            self._scratch = np.empty(shape)
+            self._scratch = np.empty(p)
         return self._scratch
 
     def build(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,

@@ -285,6 +285,160 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
 
 
 @njit(cache=True)
+def _stencil_axis(c, nc, gl, gh, cmax2):
+    """Along one axis of ``nc`` >= 3 cells, for a bubble in cell ``c`` with squared gaps
+    ``gl``, ``gh`` to the cells below and above: the offsets to visit (``lo``..``hi`` of 0, 1,
+    2 for -1, 0, +1: a side cell whose gap reaches ``cmax2`` is left out), the wrapped index
+    of the cells below and above, and their periodic images (-1, 0 or 1)."""
+    lo = 0 if gl < cmax2 else 1
+    hi = 2 if gh < cmax2 else 1
+    below = c - 1
+    kb = 0.0
+    if below < 0:
+        below += nc
+        kb = -1.0
+    above = c + 1
+    ka = 0.0
+    if above >= nc:
+        above -= nc
+        ka = 1.0
+    return lo, hi, below, above, kb, ka
+
+
+@njit(cache=True)
+def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, order,
+                         pi, pj, m, count, lo_cap, hi_cap):
+    """:func:`_scan_bubble` for an orthogonal box (tilt 0) with 3 or more cells along every
+    axis, the common case: the same pairs in the same order, written the same way (the
+    result is compared byte for byte in tests/engine/test_neighbors_scan.py), 1.3-1.4x
+    faster in 3D and 1.25x in 2D at N = 10^4 (docs/benchmarks.md, "The pair-list scan").
+
+    What differs is only how the loops run: the side cells beyond R_i + R_max + skin are
+    left out of each axis's range, and a plane or row of cells is skipped as a whole, before
+    its cells are read; a cell whose bubbles all precede i is skipped without the binary
+    search; the bubble indices are unsigned (no wraparound tests); where the output region
+    has room for every candidate of a cell, the loop over it runs without the capacity
+    test."""
+    dim = x.shape[1]
+    ncx = ncell[0]
+    ncy = ncell[1]
+    ncz = ncell[2] if dim == 3 else 1
+    c = cell_of[i]
+    cx = c % ncx
+    cy = (c // ncx) % ncy
+    cz = c // (ncx * ncy)
+    lx = box[0]
+    ly = box[1]
+    lz = box[2] if dim == 3 else 1.0
+    xi0 = x[i, 0]
+    xi1 = x[i, 1]
+    xi2 = x[i, 2] if dim == 3 else 0.0
+    ri = rad[i]
+    cmax = ri + rmax + skin
+    cmax2 = cmax * cmax
+    gxl, gxh = _cell_gaps(s[i, 0], cx, ncx, lx)
+    gyl, gyh = _cell_gaps(s[i, 1], cy, ncy, ly)
+    xlo, xhi, xb, xa, kxb, kxa = _stencil_axis(cx, ncx, gxl, gxh, cmax2)
+    ylo, yhi, yb, ya, kyb, kya = _stencil_axis(cy, ncy, gyl, gyh, cmax2)
+    if dim == 3:
+        gzl, gzh = _cell_gaps(s[i, 2], cz, ncz, lz)
+        zlo, zhi, zb, za, kzb, kza = _stencil_axis(cz, ncz, gzl, gzh, cmax2)
+    else:
+        gzl = gzh = 0.0
+        zlo, zhi, zb, za, kzb, kza = 1, 1, 0, 0, 0.0, 0.0
+    for iz in range(zlo, zhi + 1):
+        if iz == 0:
+            gz, nz, kzc = gzl, zb, kzb
+        elif iz == 1:
+            gz, nz, kzc = 0.0, cz, 0.0
+        else:
+            gz, nz, kzc = gzh, za, kza
+        dzc = kzc * lz
+        mz = np.int8(kzc)
+        for iy in range(ylo, yhi + 1):
+            if iy == 0:
+                gy, ny, kyc = gyl, yb, kyb
+            elif iy == 1:
+                gy, ny, kyc = 0.0, cy, 0.0
+            else:
+                gy, ny, kyc = gyh, ya, kya
+            gzy = gz + gy
+            if gzy >= cmax2:
+                continue  # the whole row of cells is beyond R_i + R_max + skin
+            row = ncx * (ny + ncy * nz)
+            dyc = kyc * ly
+            my = np.int8(kyc)
+            for ix in range(xlo, xhi + 1):
+                if ix == 0:
+                    gx, nx, kxc = gxl, xb, kxb
+                elif ix == 1:
+                    gx, nx, kxc = 0.0, cx, 0.0
+                else:
+                    gx, nx, kxc = gxh, xa, kxa
+                if gzy + gx >= cmax2:
+                    continue
+                nc = row + nx
+                e1 = start[nc + 1]
+                q0 = start[nc]
+                if q0 < e1 and order[q0] <= i:
+                    if order[e1 - 1] <= i:
+                        continue  # every bubble of the cell precedes i
+                    q0 = _first_after(order, q0, e1, i)
+                # (the general loop adds kyc * tilt * ly = +-0 to dx here: the same d2)
+                dxc = kxc * lx
+                mx = np.int8(kxc)
+                if lo_cap + count + (e1 - q0) <= hi_cap:
+                    w = np.uint64(lo_cap + count)
+                    for q in range(np.uint64(q0), np.uint64(e1)):
+                        j = np.uint64(order[q])
+                        dx = x[j, 0] - xi0 + dxc
+                        dy = x[j, 1] - xi1 + dyc
+                        d2 = dx * dx + dy * dy
+                        if dim == 3:
+                            dz = x[j, 2] - xi2 + dzc
+                            d2 += dz * dz
+                        cut = ri + rad[j] + skin
+                        pi[w] = i
+                        pj[w] = j
+                        m[w, 0] = mx
+                        m[w, 1] = my
+                        if dim == 3:
+                            m[w, 2] = mz
+                        w += np.uint64(1) if d2 < cut * cut else np.uint64(0)
+                    count = np.int64(w) - lo_cap
+                    continue
+                for q in range(np.uint64(q0), np.uint64(e1)):
+                    j = np.uint64(order[q])
+                    dx = x[j, 0] - xi0 + dxc
+                    dy = x[j, 1] - xi1 + dyc
+                    d2 = dx * dx + dy * dy
+                    if dim == 3:
+                        dz = x[j, 2] - xi2 + dzc
+                        d2 += dz * dz
+                    cut = ri + rad[j] + skin
+                    w = lo_cap + count
+                    if w < hi_cap:
+                        pi[w] = i
+                        pj[w] = j
+                        m[w, 0] = mx
+                        m[w, 1] = my
+                        if dim == 3:
+                            m[w, 2] = mz
+                    count += 1 if d2 < cut * cut else 0
+    return count
+
+
+@njit(cache=True)
+def _wrapped_grid(x, tilt, ncell):
+    """Does :func:`_scan_bubble_wrapped` apply (tilt 0 and 3 or more cells on every axis)?"""
+    dim = x.shape[1]
+    ok = tilt == 0.0 and ncell[0] >= 3 and ncell[1] >= 3
+    if dim == 3:
+        ok = ok and ncell[2] >= 3
+    return ok
+
+
+@njit(cache=True)
 def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
     """Scan neighbouring cells; return (count, pi, pj, m) with m the image vectors.
 
@@ -299,9 +453,14 @@ def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, 
         if rad[i] > rmax:
             rmax = rad[i]
     count = 0
-    for i in range(n):
-        count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
-                             order, pi, pj, m, count, 0, cap)
+    if _wrapped_grid(x, tilt, ncell):
+        for i in range(n):
+            count = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start,
+                                         order, pi, pj, m, count, 0, cap)
+    else:
+        for i in range(n):
+            count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
+                                 order, pi, pj, m, count, 0, cap)
     return count, pi, pj, m
 
 
@@ -327,12 +486,18 @@ def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, ord
     for i in range(n):
         if rad[i] > rmax:
             rmax = rad[i]
+    wrapped = _wrapped_grid(x, tilt, ncell)
     for c in prange(nch):
         cnt = 0
         lo = c * per
-        for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
-            cnt = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
-                               order, bpi, bpj, bm, cnt, lo, lo + per)
+        if wrapped:
+            for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
+                cnt = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of,
+                                           start, order, bpi, bpj, bm, cnt, lo, lo + per)
+        else:
+            for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
+                cnt = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of,
+                                   start, order, bpi, bpj, bm, cnt, lo, lo + per)
         counts[c] = cnt
     worst = 0
     total = 0

@@ -90,7 +90,7 @@ def test_wrapped_scan_equals_general_scan_byte_for_byte(dim, n, phi, sort, rng):
     c = ref[0]
     assert c > n  # a real list
     # and it is the list: every pair within R_i + R_j + skin, once, i < j
-    pairs = {(int(i), int(j)) for i, j in zip(got[1][:c], got[2][:c])}
+    pairs = {(int(i), int(j)) for i, j in zip(got[1][:c], got[2][:c], strict=True)}
     assert len(pairs) == c
     assert all(i < j for i, j in pairs)
     want, _ = brute_force_contacts(x, rad, box, extra=skin)

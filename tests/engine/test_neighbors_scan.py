@@ -155,3 +155,49 @@ def test_threaded_build_with_fast_scan_equals_serial(dim, rng):
     ref = _general_scan(x, s, rad, box, 0.0, ncell, skin, cell_of, start, order, cap, 0, cap)
     for k in (1, 2, 3):
         assert np.array_equal(ser[k][:c], ref[k][:c])
+
+
+def _wrap_reference(x, box, tilt):
+    """The array form that :func:`wrap_positions` had (the same operations, numpy)."""
+    x = np.array(x, dtype=np.float64, copy=True)
+    if x.shape[1] == 3:
+        x[:, 2] -= box[2] * np.floor(x[:, 2] / box[2])
+    ky = np.floor(x[:, 1] / box[1])
+    x[:, 1] -= ky * box[1]
+    x[:, 0] -= ky * tilt * box[1]
+    x[:, 0] -= box[0] * np.floor((x[:, 0] - tilt * x[:, 1]) / box[0])
+    return x
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("tilt", [0.0, 0.37, -1.4])
+def test_wrap_and_image_counts_match_their_array_forms(dim, tilt, rng):
+    """The one-pass wrap gives the array form's bits; the image counts are the integers of
+    the linear solve that they replaced, and shifting the images makes the list's pair
+    vectors those of the unwrapped positions."""
+    from foamlab.engine.geometry import wrap_positions
+
+    box = np.array([3.0, 2.5, 4.0][:dim])
+    x = (rng.random((500, dim)) - 0.5) * box * 9.0  # up to 4-5 boxes out
+    x[:5] = 0.0
+    x[5, 0] = -0.0
+    x[6] = box * 2.0  # exactly on a boundary
+    xw = wrap_positions(x, box, tilt)
+    ref = _wrap_reference(x, box, tilt)
+    assert np.array_equal(xw.view(np.int64), ref.view(np.int64))
+    k = np.empty(x.shape, np.int64)
+    moved = nb._image_counts(x, xw, box, tilt, k)
+    want = np.rint(np.linalg.solve(nb.box_matrix(box, tilt), (x - xw).T).T).astype(np.int64)
+    assert moved and np.array_equal(k, want)
+    assert not nb._image_counts(xw, xw, box, tilt, k) and not k.any()
+    # the list of the unwrapped positions: its pair vectors are the wrapped ones' minimum
+    # images (the image shift is right)
+    rad = np.full(500, 0.12)
+    pl = nb.PairList(0.2)
+    pl.build(x, rad, box, tilt, wrap=False)
+    assert pl.n_pairs > 0
+    r = nb.pair_vectors(x, pl.pi, pl.pj, pl.m, box, tilt)
+    from foamlab.engine.geometry import minimum_image_array
+
+    np.testing.assert_allclose(r, minimum_image_array(xw[pl.pj] - xw[pl.pi], box, tilt),
+                               atol=1e-9)

@@ -682,6 +682,30 @@ def _owner_partition(n, pi, pj, nblk, block):
 
 
 @njit(cache=True)
+def _image_counts(x, xw, box, tilt, k):
+    """k [n, dim] = rint(H^-1 (x - xw)), the box vectors that wrapping moved each bubble by
+    (H = :func:`box_matrix`, upper triangular: solved from the last axis up; x - xw is an
+    integer combination of its columns up to round-off, so the integers are exact). Returns
+    whether any is non-zero. (``np.linalg.solve`` with N right-hand sides took 85 ms of a
+    3D build at N = 10^6.)"""
+    n, dim = x.shape
+    lx = box[0]
+    ly = box[1]
+    moved = False
+    for i in range(np.uint64(n)):
+        if dim == 3:
+            kz = np.rint((x[i, 2] - xw[i, 2]) / box[2])
+            k[i, 2] = np.int64(kz)
+            moved |= kz != 0.0
+        ky = np.rint((x[i, 1] - xw[i, 1]) / ly)
+        kx = np.rint((x[i, 0] - xw[i, 0] - ky * tilt * ly) / lx)
+        k[i, 1] = np.int64(ky)
+        k[i, 0] = np.int64(kx)
+        moved |= ky != 0.0 or kx != 0.0
+    return moved
+
+
+@njit(cache=True)
 def _shift_images(m, k, pi, pj):
     """m[q] += k[pi[q]] - k[pj[q]] in place (int8 image vectors, int64 shifts); False (m then
     partly shifted) when a component leaves [-127, 127]."""
@@ -879,9 +903,10 @@ class PairList:
         self._cap = int(count * 1.25) + 1024
         if not wrap:
             # images of the given (unwrapped) positions: x = xw + H k  =>  m += k_i - k_j
-            k = np.rint(np.linalg.solve(box_matrix(box, tilt), (x - xw).T).T).astype(np.int64)
+            k = np.empty(x.shape, np.int64)
+            moved = _image_counts(x, xw, box, float(tilt), k)
             del xw
-            if not _shift_images(m, k, pi, pj):
+            if moved and not _shift_images(m, k, pi, pj):
                 raise DriftedState("pair image vector beyond int8: positions drifted more than "
                                    "100 boxes in one step; the integration step is far too "
                                    "large")

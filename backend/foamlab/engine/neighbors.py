@@ -898,7 +898,10 @@ class PairList:
                 if count <= cap:
                     break
                 cap = int(count * 1.25) + 16  # overflow: grow and rebuild (never truncate)
-            pi, pj, m = pi[:count].copy(), pj[:count].copy(), m[:count].copy()
+            # views of the scan's buffers (their slack, at most a quarter of the pairs, stays
+            # allocated with the list): copying them out took 47 ms of a 3D build at N = 10^6,
+            # and a copy held both at the build's peak
+            pi, pj, m = pi[:count], pj[:count], m[:count]
         del s, cell_of, start
         self._cap = int(count * 1.25) + 1024
         if not wrap:

@@ -10,7 +10,12 @@ best of ``--rounds``:
 - ``gather``: ``out[i] = sum of x[idx[i, k]]`` with ``idx`` a fixed random neighbour table of
   ``--k`` entries a row (the access pattern of the pair kernels: scattered reads);
 - ``gather_sorted``: the same with ``idx`` of neighbours near ``i`` (a spatially sorted
-  system: what a cell-ordered foam reads).
+  system: what a cell-ordered foam reads);
+- ``region after a gap``: the time to run a tiny parallel region (a few microseconds of work)
+  after the calling thread has worked alone for 0, 100, 500 or 2000 µs, median and 90th
+  percentile of 300: what waking the other threads costs. The engine's wait policy applies
+  (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets a policy or ``GOMP_SPINCOUNT``);
+  a step runs 10-20 such regions, so this is the threads' fixed cost per step.
 
 Array sizes are set by ``--n`` (elements; default 10^5, the size of the engine's thread
 benchmark, and 10^7 for the triad). Run at a quiet moment: ``python benchmarks/machine_threads.py``.
@@ -24,9 +29,14 @@ import argparse
 import os
 import time
 
-import numba
-import numpy as np
-from numba import njit, prange
+try:  # the engine's wait policy (set before numba's OpenMP layer loads)
+    import foamlab.engine.parallel  # noqa: F401
+except ImportError:
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 
 @njit(parallel=True, cache=True)
@@ -55,6 +65,37 @@ def gather(out, x, idx):
             j = idx[i, q]
             acc += x[j, 0] * x[j, 1] + x[j, 2]
         out[i] = acc
+
+
+@njit(parallel=True, cache=True)
+def tiny_region(a):
+    n = a.shape[0]
+    for b in prange(2):
+        acc = 0.0
+        for i in range(b * n // 2, (b + 1) * n // 2):
+            acc += a[i]
+        a[b * n // 2] += 0.0 * acc
+
+
+def _busy(seconds):
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+def region_after_gap(k, gap_us, calls=300):
+    """(median, 90th percentile) in µs of one tiny_region call on k threads after gap_us of
+    work by the calling thread alone."""
+    numba.set_num_threads(k)
+    a = np.ones(2000)
+    t = []
+    for _ in range(calls):
+        _busy(gap_us * 1e-6)
+        t0 = time.perf_counter()
+        tiny_region(a)
+        t.append(time.perf_counter() - t0)
+    t.sort()
+    return 1e6 * t[calls // 2], 1e6 * t[(9 * calls) // 10]
 
 
 def best(fn, rounds):
@@ -111,6 +152,17 @@ def main(argv=None) -> None:
     tri = res["triad"]
     for k in threads:
         print(f"triad bandwidth, {k} thread(s): {3 * 8 * args.n_triad / tri[k] / 1e9:.1f} GB/s")
+    tiny_region(np.ones(2000))
+    policy = os.environ.get("OMP_WAIT_POLICY", "(unset)")
+    spin = os.environ.get("GOMP_SPINCOUNT", "(unset)")
+    print(f"region after a gap (OMP_WAIT_POLICY {policy}, GOMP_SPINCOUNT {spin}): "
+          "median / 90th percentile, µs")
+    for gap in (0, 100, 500, 2000):
+        cells = []
+        for k in threads:
+            med, p90 = region_after_gap(k, gap)
+            cells.append(f"{k} thr {med:7.1f} / {p90:7.1f}")
+        print(f"  gap {gap:5d} µs: " + "   ".join(cells))
 
 
 if __name__ == "__main__":

@@ -53,7 +53,8 @@ BUBBLE_BLOCK = 1 << 15  # bubbles per block of a scalar sum (or max) over bubble
 
 # Sizes from which the threaded kernels are used when more than one thread is allowed: below,
 # a kernel's threaded start-up (waking the sleeping threads: 30-50 us per parallel region
-# measured on a 2-core virtual machine; 80-135 us in a later round, benchmarks/machine_threads.py) and the threaded path's extra work cost more than the
+# measured on a 2-core virtual machine; 80-135 us in a later round, by
+# benchmarks/machine_threads.py) and the threaded path's extra work cost more than the
 # second thread saves. With the earlier minima (8000 pairs and bubbles, 30 000 values) the
 # paper preset (2D, N = 3000, whose preparation lists 8000-10 000 pairs) took the threaded
 # kernels in a fifth of its calls and ran 1.3x slower on 2 threads than on 1

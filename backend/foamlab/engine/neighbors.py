@@ -131,6 +131,57 @@ def _cell_gaps(si, c, nc, length):
     return (lo * lo if lo > 0.0 else 0.0), (hi * hi if hi > 0.0 else 0.0)
 
 
+@njit(cache=True, inline="always")
+def _cell_pairs(x, rad, order, q0, e1, i, xi0, xi1, xi2, ri, skin, dxc, dxt, dyc, dzc, mx, my,
+                mz, pi, pj, m, count, lo_cap, hi_cap):
+    """The candidates ``order[q0:e1]`` of bubble i in one cell whose image is (mx, my, mz)
+    (its offsets dxc + dxt, dyc, dzc), written from ``count`` as in :func:`_scan_bubble`;
+    returns the new count. Branch-free compaction: every candidate is written at the next
+    free place, which only advances when it is a pair (measured faster than a branch on the
+    distance, which the CPU cannot predict). Where the region has room for all the cell's
+    candidates the loop runs without the capacity test; unsigned indices (no wraparound
+    tests)."""
+    dim = x.shape[1]
+    if lo_cap + count + (e1 - q0) <= hi_cap:
+        w = np.uint64(lo_cap + count)
+        for q in range(np.uint64(q0), np.uint64(e1)):
+            j = np.uint64(order[q])
+            dx = x[j, 0] - xi0 + dxc + dxt
+            dy = x[j, 1] - xi1 + dyc
+            d2 = dx * dx + dy * dy
+            if dim == 3:
+                dz = x[j, 2] - xi2 + dzc
+                d2 += dz * dz
+            cut = ri + rad[j] + skin
+            pi[w] = i
+            pj[w] = j
+            m[w, 0] = mx
+            m[w, 1] = my
+            if dim == 3:
+                m[w, 2] = mz
+            w += np.uint64(1) if d2 < cut * cut else np.uint64(0)
+        return np.int64(w) - lo_cap
+    for q in range(np.uint64(q0), np.uint64(e1)):
+        j = np.uint64(order[q])
+        dx = x[j, 0] - xi0 + dxc + dxt
+        dy = x[j, 1] - xi1 + dyc
+        d2 = dx * dx + dy * dy
+        if dim == 3:
+            dz = x[j, 2] - xi2 + dzc
+            d2 += dz * dz
+        cut = ri + rad[j] + skin
+        w = lo_cap + count
+        if w < hi_cap:
+            pi[w] = i
+            pj[w] = j
+            m[w, 0] = mx
+            m[w, 1] = my
+            if dim == 3:
+                m[w, 2] = mz
+        count += 1 if d2 < cut * cut else 0
+    return count
+
+
 @njit(cache=True)
 def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, order,
                  pi, pj, m, count, lo_cap, hi_cap):
@@ -234,27 +285,10 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     dxt = kyc * tilt * ly
                     dyc = kyc * ly
                     dzc = kzc * lz
-                    mx = np.int8(kxc)
-                    my = np.int8(kyc)
-                    mz = np.int8(kzc)
-                    for q in range(q0, start[nc + 1]):
-                        j = order[q]
-                        dx = x[j, 0] - xi0 + dxc + dxt
-                        dy = x[j, 1] - xi1 + dyc
-                        d2 = dx * dx + dy * dy
-                        if dim == 3:
-                            dz = x[j, 2] - xi2 + dzc
-                            d2 += dz * dz
-                        cut = ri + rad[j] + skin
-                        w = lo_cap + count
-                        if w < hi_cap:
-                            pi[w] = i
-                            pj[w] = j
-                            m[w, 0] = mx
-                            m[w, 1] = my
-                            if dim == 3:
-                                m[w, 2] = mz
-                        count += 1 if d2 < cut * cut else 0
+                    count = _cell_pairs(x, rad, order, q0, start[nc + 1], i, xi0, xi1, xi2,
+                                        ri, skin, dxc, dxt, dyc, dzc, np.int8(kxc),
+                                        np.int8(kyc), np.int8(kzc), pi, pj, m, count, lo_cap,
+                                        hi_cap)
                     continue
                 for q in range(q0, start[nc + 1]):
                     j = order[q]
@@ -316,9 +350,8 @@ def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, o
     What differs is only how the loops run: the side cells beyond R_i + R_max + skin are
     left out of each axis's range, and a plane or row of cells is skipped as a whole, before
     its cells are read; a cell whose bubbles all precede i is skipped without the binary
-    search; the bubble indices are unsigned (no wraparound tests); where the output region
-    has room for every candidate of a cell, the loop over it runs without the capacity
-    test."""
+    search. The candidate loop of a cell is :func:`_cell_pairs`, shared with the general
+    loop's cells of a wrapped grid (inlined: as a call it cost 10-16% of the scan)."""
     dim = x.shape[1]
     ncx = ncell[0]
     ncy = ncell[1]
@@ -384,47 +417,9 @@ def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, o
                     if order[e1 - 1] <= i:
                         continue  # every bubble of the cell precedes i
                     q0 = _first_after(order, q0, e1, i)
-                # (the general loop adds kyc * tilt * ly = +-0 to dx here: the same d2)
-                dxc = kxc * lx
-                mx = np.int8(kxc)
-                if lo_cap + count + (e1 - q0) <= hi_cap:
-                    w = np.uint64(lo_cap + count)
-                    for q in range(np.uint64(q0), np.uint64(e1)):
-                        j = np.uint64(order[q])
-                        dx = x[j, 0] - xi0 + dxc
-                        dy = x[j, 1] - xi1 + dyc
-                        d2 = dx * dx + dy * dy
-                        if dim == 3:
-                            dz = x[j, 2] - xi2 + dzc
-                            d2 += dz * dz
-                        cut = ri + rad[j] + skin
-                        pi[w] = i
-                        pj[w] = j
-                        m[w, 0] = mx
-                        m[w, 1] = my
-                        if dim == 3:
-                            m[w, 2] = mz
-                        w += np.uint64(1) if d2 < cut * cut else np.uint64(0)
-                    count = np.int64(w) - lo_cap
-                    continue
-                for q in range(np.uint64(q0), np.uint64(e1)):
-                    j = np.uint64(order[q])
-                    dx = x[j, 0] - xi0 + dxc
-                    dy = x[j, 1] - xi1 + dyc
-                    d2 = dx * dx + dy * dy
-                    if dim == 3:
-                        dz = x[j, 2] - xi2 + dzc
-                        d2 += dz * dz
-                    cut = ri + rad[j] + skin
-                    w = lo_cap + count
-                    if w < hi_cap:
-                        pi[w] = i
-                        pj[w] = j
-                        m[w, 0] = mx
-                        m[w, 1] = my
-                        if dim == 3:
-                            m[w, 2] = mz
-                    count += 1 if d2 < cut * cut else 0
+                count = _cell_pairs(x, rad, order, q0, e1, i, xi0, xi1, xi2, ri, skin,
+                                    kxc * lx, 0.0, dyc, dzc, np.int8(kxc), my, mz, pi, pj, m,
+                                    count, lo_cap, hi_cap)
     return count
 
 

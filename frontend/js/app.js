@@ -86,10 +86,16 @@ async function openRun(id) {
     /* the live view reports a lab that cannot be reached */
   }
 }
+/** A job is deleted from the lab (in the Runs or the Sweeps view): every view lets go of it. */
+function jobDeleted(id) {
+  live.deleted(id);
+  accuracy.deleted(id);
+  if ($("an-job").dataset.jobId === id) analysis.job(null);
+}
 const runs = new Runs({ onOpen: (id) => { openRun(id); },
                         onStatusChange: () => healthSoon(),
                         onOpenStudy: (id) => { accuracy.open(id); selectTab("accuracy"); },
-                        onDeleted: (id) => { live.deleted(id); accuracy.deleted(id); if ($("an-job").dataset.jobId === id) analysis.job(null); },
+                        onDeleted: (id) => jobDeleted(id),
                         isActive: () => active === "runs" });
 const builder = new Builder($("scene-form"), {
   onSubmitted: (job) => { live.open(job.id); showLive(); runs.refresh(); healthSoon(); },
@@ -106,6 +112,7 @@ const sweeps = new Sweeps({
   onSubmitted: () => { runs.refresh(); healthSoon(); },
   onSceneErrors: (errs) => builder.showErrors(errs),
   onReload: (sw) => analysis.sweep(sw),
+  onDeleted: (id) => jobDeleted(id),
 });
 
 if (window.__plotlyMissing || !window.Plotly) {

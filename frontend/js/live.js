@@ -112,6 +112,11 @@ export class Live {
     this.es = null;
     clearInterval(this.tick);
     this.tick = null;
+    // and the deferred requests for this run (a snapshot list refresh, a scrubbed snapshot)
+    clearTimeout(this.listTimer);
+    this.listTimer = null;
+    clearTimeout(this.scrubTimer);
+    this.scrubTimer = null;
   }
 
   connect() {

@@ -25,9 +25,10 @@ function viridis(u) {
 }
 
 export class Sweeps {
-  constructor({ getScene, onOpen, onSubmitted, onSceneErrors, onReload }) {
+  constructor({ getScene, onOpen, onSubmitted, onSceneErrors, onReload, onDeleted }) {
     this.getScene = getScene;
     this.onReload = onReload || (() => {});
+    this.onDeleted = onDeleted || (() => {}); // a point's job is about to be deleted
     this.onOpen = onOpen;
     this.onSubmitted = onSubmitted || (() => {});
     this.onSceneErrors = onSceneErrors || (() => {});
@@ -371,6 +372,9 @@ export class Sweeps {
     if (this.es) { this.es.close(); this.es = null; }
     await this.pending;
     await this.analysing;
+    // the other views (live, accuracy, analysis) let go of the points' jobs first, so that
+    // none of them asks for a job after it is gone
+    for (const j of this.sweep.jobs || []) this.onDeleted(j.job_id);
     try { await call("DELETE", `/api/sweeps/${id}`); } catch (err) {
       this.deleting = null;
       $("sw-note").textContent = `delete: ${err.message}`;

@@ -96,11 +96,19 @@ def browser():
 class Console:
     def __init__(self):
         self.errors: list[str] = []
+        self.failed: list[str] = []  # "STATUS METHOD URL" of the responses of 400 and above
 
     def on_console(self, msg):
         if msg.type in ("error", "warning") and not any(s in msg.text for s in IGNORED_CONSOLE):
             if msg.type == "error":
-                self.errors.append(f"console.{msg.type}: {msg.text}")
+                text = f"console.{msg.type}: {msg.text}"
+                if "Failed to load resource" in msg.text and self.failed:
+                    text += f" [{self.failed[-1]}]"  # the browser's message names no URL
+                self.errors.append(text)
+
+    def on_response(self, resp):
+        if resp.status >= 400:
+            self.failed.append(f"{resp.status} {resp.request.method} {resp.url}")
 
     def on_error(self, exc):
         self.errors.append(f"page error: {exc}")
@@ -112,6 +120,7 @@ def page(browser, request):
     pg = ctx.new_page()
     pg.set_default_timeout(20_000)
     console = Console()
+    pg.on("response", console.on_response)
     pg.on("console", console.on_console)
     pg.on("pageerror", console.on_error)
     pg.console = console

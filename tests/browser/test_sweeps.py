@@ -68,6 +68,8 @@ def test_sweep_runs_plots_and_opens_a_point(page, lab):
     page.wait_for_function("document.getElementById('panel-sweeps').dataset.sweepId === ''")
     assert page.locator("#sw-table tbody tr").count() == 0
     assert lab.api("GET", f"/api/jobs/{job_id}").status_code == 404
+    # the live view let go of the deleted point (no request for it after it is gone)
+    assert page.get_attribute("#live", "data-job-id") == ""
     assert page.console.errors == []
 
 

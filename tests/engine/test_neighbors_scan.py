@@ -11,32 +11,33 @@ from foamlab.engine.geometry import brute_force_contacts
 
 
 @njit(cache=True)
+def _scan_all(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap, lo, hi, wrapped):
+    """Every bubble through ``_scan_bubble_wrapped`` (``wrapped``) or the general
+    ``_scan_bubble`` into [lo, hi) of cap-sized buffers (filled with -7 / 9 before)."""
+    n, dim = x.shape
+    pi = np.full(cap, -7, np.int32)
+    pj = np.full(cap, -7, np.int32)
+    m = np.full((cap, dim), 9, np.int8)
+    rmax = rad.max()
+    count = 0
+    for i in range(n):
+        if wrapped:
+            count = nb._scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of,
+                                            start, order, pi, pj, m, count, lo, hi)
+        else:
+            count = nb._scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of,
+                                    start, order, pi, pj, m, count, lo, hi)
+    return count, pi, pj, m
+
+
 def _general_scan(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap, lo, hi):
-    """Every bubble through the general ``_scan_bubble`` into [lo, hi) of cap-sized buffers."""
-    n, dim = x.shape
-    pi = np.full(cap, -7, np.int32)
-    pj = np.full(cap, -7, np.int32)
-    m = np.full((cap, dim), 9, np.int8)
-    rmax = rad.max()
-    count = 0
-    for i in range(n):
-        count = nb._scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
-                                order, pi, pj, m, count, lo, hi)
-    return count, pi, pj, m
+    return _scan_all(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap, lo, hi,
+                     False)
 
 
-@njit(cache=True)
 def _wrapped_scan(x, s, rad, box, ncell, skin, cell_of, start, order, cap, lo, hi):
-    n, dim = x.shape
-    pi = np.full(cap, -7, np.int32)
-    pj = np.full(cap, -7, np.int32)
-    m = np.full((cap, dim), 9, np.int8)
-    rmax = rad.max()
-    count = 0
-    for i in range(n):
-        count = nb._scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start,
-                                        order, pi, pj, m, count, lo, hi)
-    return count, pi, pj, m
+    return _scan_all(x, s, rad, box, 0.0, ncell, skin, cell_of, start, order, cap, lo, hi,
+                     True)
 
 
 def _foam(dim, n, phi, rng, spread=0.35):

@@ -351,7 +351,9 @@ def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, o
     left out of each axis's range, and a plane or row of cells is skipped as a whole, before
     its cells are read; a cell whose bubbles all precede i is skipped without the binary
     search. The candidate loop of a cell is :func:`_cell_pairs`, shared with the general
-    loop's cells of a wrapped grid (inlined: as a call it cost 10-16% of the scan)."""
+    loop's cells of a wrapped grid (inlined: as a call it cost 10-16% of the scan). The
+    lines that read bubble i are the general loop's, written out: as a shared inlined helper
+    they measured 1.05x the scan's time in 2D."""
     dim = x.shape[1]
     ncx = ncell[0]
     ncy = ncell[1]

@@ -84,12 +84,14 @@ class StageDynamics:
             box, tilt = e.box_at(t, box, tilt)
         return box, tilt
 
-    def upkeep(self, state) -> Reindex | None:
+    def upkeep(self, state, shift=None) -> Reindex | None:
         """Housekeeping at an accepted state, before its rates are evaluated: the box follows
         its schedule, the pair list is made valid (a rebuild wraps positions into the primary
         cell) and, every few builds for large N, the bubbles are reordered by cell
         (:meth:`PairList.wants_sort`: keeps the pair loop's memory access local). Returns what
-        an integrator must do to the rates it stores (:class:`Reindex`), or None."""
+        an integrator must do to the rates it stores (:class:`Reindex`), or None. ``shift``:
+        the state's shift from the list's build, computed by the integrator's last pass
+        (:meth:`PairList.is_valid`), or None."""
         self.last = None  # its pair arrays and geometry are freed before a rebuild's
         if self.deformers:
             box, tilt = self.box_at(state.t, state.box, state.tilt)
@@ -97,7 +99,7 @@ class StageDynamics:
         if not self.needs_pairs:
             return None
         pl = self.pairs
-        if not pl.ensure(state.x, state.rad, state.box, state.tilt, wrap=True):
+        if not pl.ensure(state.x, state.rad, state.box, state.tilt, wrap=True, shift=shift):
             return None
         stale = bool(self.deformers) and pl.wrapped_any
         perm = None
@@ -112,17 +114,20 @@ class StageDynamics:
             return None
         return Reindex(stale, perm)
 
-    def evaluate(self, t, x, rad, box, tilt, dx, dv, check_pairs: bool = True) -> Evaluation:
+    def evaluate(self, t, x, rad, box, tilt, dx, dv, check_pairs: bool = True,
+                 shift=None) -> Evaluation:
         """Fill dx [n, dim] and dv [n] (zeroed here if moved) at state (t, x, rad).
 
         ``dx = F / mu0 + v_bg``: the force effects' forces over the drag, then the background
         velocities.
-        ``check_pairs=False`` when the caller has just made the pair list valid for x."""
+        ``check_pairs=False`` when the caller has just made the pair list valid for x;
+        ``shift``: x's shift from the list's build, if the caller computed it
+        (:meth:`PairList.is_valid`)."""
         self.last = None  # (see upkeep)
         box, tilt = self.box_at(t, box, tilt)
         pl = self.pairs
         if self.needs_pairs and check_pairs:
-            pl.ensure(x, rad, box, tilt)
+            pl.ensure(x, rad, box, tilt, shift=shift)
         ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m, pl)
         ev.sole_pair_user = self.sole_pair_user
         if self.moves_positions:

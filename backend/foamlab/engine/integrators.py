@@ -31,6 +31,11 @@ PC2 rejects (and shrinks) a step whose prediction or correction is not finite; a
 turns non-finite anyway (a box deformed into nonsense) stops the run as "unstable" before it
 reaches a kernel that indexes by positions (:class:`~foamlab.engine.errors.NonFiniteState`).
 A step too small to advance the clock (``t + h == t``) stops the run as "step_floor".
+
+Each stage of a step is one pass over the bubbles (:func:`pc2_predict`, :func:`pc2_correct`,
+:func:`euler_advance`: the values of the separate per-array loops, bit for bit), which also
+computes the new state's shift from the pair list's build, so the list's skin test
+(:meth:`~foamlab.engine.neighbors.PairList.is_valid`) does not read the arrays again.
 """
 
 from __future__ import annotations
@@ -43,8 +48,9 @@ from numba import njit, prange
 from .dynamics import StageDynamics
 from .errors import IntegrationStopped as IntegrationStopped  # re-exported (the base)
 from .errors import StateOutOfRange, StepSizeFloor, UnstableStep
-from .geometry import radii_from_volumes, volume_prefactor
-from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_VALUES, threaded
+from .geometry import _radii_range, radii_from_volumes, volume_prefactor
+from .neighbors import _max_shift_range
+from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_VALUES, threaded, threads
 from .state import State
 
 # The fused per-coordinate loops. Each has a threaded twin (``_par``, numba prange over
@@ -218,6 +224,262 @@ def trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
     return kern(vol, f, fp, half_h, rp, v_out, r_out, dim)
 
 
+# The fused step loops: one pass over the bubbles per stage of a step instead of one per
+# array (positions, volumes, radii, the minimum and the pair list's skin test), so one
+# parallel region instead of four or five and fewer passes over memory. The pass goes
+# through strips of STRIP bubbles, and on each strip runs the separate loops above (each
+# simple enough to vectorise) while the strip is in the cache: the same code on the same
+# elements, and reductions that are maxima, minima and "all", so the values are those of the
+# separate loops, bit for bit. (One loop over the bubbles doing everything per bubble
+# measured 0.6-0.8x the separate loops at N = 10^4: it does not vectorise.) ``sh``: also the
+# largest shift of the new state from the pair list's build (``xr``, ``rr``: its positions
+# and radii), as :func:`foamlab.engine.neighbors.max_shift` computes it.
+
+STRIP = 4096  # bubbles per strip of a fused step loop
+# The threaded fused loops cut the bubbles into one equal share per thread: they write
+# disjoint elements and reduce by maxima, minima and "all" only, so their results do not
+# depend on the partition (blocks of BUBBLE_BLOCK bubbles gave the 2 threads at N = 10^5
+# 65 536 and 34 464 bubbles).
+
+
+@njit(cache=True)
+def _copy_range(src, dst, lo, hi):
+    for k in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        dst[k] = src[k]
+
+
+@njit(cache=True)
+def _predict_range(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx, mv, sh, lo,
+                   hi):
+    """Bubbles [lo, hi) of :func:`pc2_predict`: (no predicted volume below 0, max shift)."""
+    dim = x.shape[1]
+    xf, xpf = x.reshape(-1), xp.reshape(-1)
+    ok = True
+    best = 0.0
+    for a in range(lo, hi, STRIP):
+        e = min(hi, a + STRIP)
+        if mx:
+            _ab2_range(xf, fx.reshape(-1), fxo.reshape(-1), ha, hb, xpf, a * dim, e * dim)
+        else:
+            _copy_range(xf, xpf, a * dim, e * dim)
+        if mv:
+            _ab2_range(vol, fv, fvo, ha, hb, vp, a, e)
+            for i in range(np.uint64(a), np.uint64(e)):
+                if not vp[i] >= 0.0:  # negative or NaN
+                    ok = False
+            _radii_range(vp, dim, rp, a, e)
+        else:
+            _copy_range(vol, vp, a, e)
+            _copy_range(rad, rp, a, e)
+        if sh:
+            best = max(best, _max_shift_range(xp, xr, rp, rr, a, e))
+    return ok, best
+
+
+@njit(cache=True)
+def _pc2_predict(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx, mv, sh):
+    return _predict_range(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx, mv,
+                          sh, 0, x.shape[0])
+
+
+@njit(parallel=True, cache=True)
+def _pc2_predict_par(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx, mv, sh,
+                     k):
+    n = x.shape[0]
+    nb = max(1, min(n, k))  # one share per thread
+    oks = np.ones(nb, np.bool_)
+    part = np.zeros(nb)
+    for b in prange(nb):
+        oks[b], part[b] = _predict_range(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr,
+                                         rr, mx, mv, sh, b * n // nb,
+                                         (b + 1) * n // nb)
+    ok = True
+    best = 0.0
+    for b in range(nb):
+        ok = ok and oks[b]
+        if part[b] > best:
+            best = part[b]
+    return ok, best
+
+
+def pc2_predict(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, refs, mx, mv):
+    """The predictor of a pc2 step in one pass: ``xp = x + ha fx + hb fxo`` (or ``x`` if
+    positions do not move), ``vp`` likewise and ``rp = R(vp)`` (or ``vol``, ``rad``); returns
+    (no ``vp`` below 0 nor NaN, the shift of (xp, rp) from ``refs = (x_ref, rad_ref)``, or 0
+    without refs)."""
+    sh = refs is not None
+    xr, rr = refs if sh else (x, rad)
+    if threaded(x.shape[0], MIN_BUBBLES):
+        ok, best = _pc2_predict_par(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr,
+                                    mx, mv, sh, threads())
+    else:
+        ok, best = _pc2_predict(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx,
+                                mv, sh)
+    return bool(ok), float(best)
+
+
+@njit(cache=True)
+def _correct_range(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr, mx, mv,
+                   sh, lo, hi):
+    """Bubbles [lo, hi) of :func:`pc2_correct`: (max |xp - xc|, all finite, min vc (NaN
+    left out), a vc NaN, max |rp - rc|, all finite, max shift)."""
+    dim = x.shape[1]
+    xf, xcf = x.reshape(-1), xc.reshape(-1)
+    xerr = 0.0
+    xfin = True
+    vmin = math.inf
+    vnan = False
+    rerr = 0.0
+    rfin = True
+    best = 0.0
+    for a in range(lo, hi, STRIP):
+        e = min(hi, a + STRIP)
+        if mx:
+            er, fi = _trap_range(xf, fx.reshape(-1), fxp.reshape(-1), half_h, xp.reshape(-1),
+                                 xcf, a * dim, e * dim)
+            xerr = max(xerr, er)
+            xfin = xfin and fi
+            xs = xc
+        else:
+            xs = x
+        if mv:
+            vm, er, fi = _trapv_range(vol, fv, fvp, half_h, rp, vc, rc, dim, a, e)
+            if vm < vmin:
+                vmin = vm
+            for i in range(np.uint64(a), np.uint64(e)):
+                if vc[i] != vc[i]:
+                    vnan = True
+            rerr = max(rerr, er)
+            rfin = rfin and fi
+            rs = rc
+        else:
+            rs = rad
+        if sh:
+            best = max(best, _max_shift_range(xs, xr, rs, rr, a, e))
+    return xerr, xfin, vmin, vnan, rerr, rfin, best
+
+
+@njit(cache=True)
+def _pc2_correct(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr, mx, mv,
+                 sh):
+    return _correct_range(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr,
+                          mx, mv, sh, 0, x.shape[0])
+
+
+@njit(parallel=True, cache=True)
+def _pc2_correct_par(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr, mx,
+                     mv, sh, k):
+    n = x.shape[0]
+    nb = max(1, min(n, k))  # one share per thread
+    xerrs = np.zeros(nb)
+    xfins = np.ones(nb, np.bool_)
+    vmins = np.zeros(nb)
+    vnans = np.zeros(nb, np.bool_)
+    rerrs = np.zeros(nb)
+    rfins = np.ones(nb, np.bool_)
+    part = np.zeros(nb)
+    for b in prange(nb):
+        xerrs[b], xfins[b], vmins[b], vnans[b], rerrs[b], rfins[b], part[b] = _correct_range(
+            x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr, mx, mv, sh,
+            b * n // nb, (b + 1) * n // nb)
+    xerr = 0.0
+    xfin = True
+    vmin = math.inf
+    vnan = False
+    rerr = 0.0
+    rfin = True
+    best = 0.0
+    for b in range(nb):
+        xerr = max(xerr, xerrs[b])
+        xfin = xfin and xfins[b]
+        if vmins[b] < vmin:
+            vmin = vmins[b]
+        vnan = vnan or vnans[b]
+        rerr = max(rerr, rerrs[b])
+        rfin = rfin and rfins[b]
+        if part[b] > best:
+            best = part[b]
+    return xerr, xfin, vmin, vnan, rerr, rfin, best
+
+
+def pc2_correct(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, refs, mx, mv):
+    """The corrector of a pc2 step in one pass (:func:`trapezoid_correct` on the positions if
+    they move, :func:`trapezoid_correct_volumes` on the volumes if they do); returns
+    ``(position error, min vc, min vc as numpy gives it (NaN if one is), radius error,
+    shift)``: the errors inf where a value is not finite, the shift that of the corrected
+    state (the positions and radii that move, the others as given) from ``refs``, or 0."""
+    sh = refs is not None
+    xr, rr = refs if sh else (x, rad)
+    args = (x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr, mx, mv, sh)
+    if threaded(x.shape[0], MIN_BUBBLES):
+        xerr, xfin, vmin, vnan, rerr, rfin, best = _pc2_correct_par(*args, threads())
+    else:
+        xerr, xfin, vmin, vnan, rerr, rfin, best = _pc2_correct(*args)
+    xerr = xerr if xfin and xerr < math.inf else math.inf
+    rerr = rerr if rfin and rerr < math.inf else math.inf
+    return float(xerr), float(vmin), (math.nan if vnan else float(vmin)), float(rerr), \
+        float(best)
+
+
+@njit(cache=True)
+def _advance_range(x, f, h, out, rad, xr, rr, sh, lo, hi):
+    """Bubbles [lo, hi) of :func:`euler_advance`: (all finite, max shift)."""
+    dim = x.shape[1]
+    fin = True
+    best = 0.0
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        d2 = 0.0
+        for k in range(dim):
+            v = x[i, k] + h * f[i, k]
+            out[i, k] = v
+            if not math.isfinite(v):
+                fin = False
+            if sh:
+                dk = v - xr[i, k]
+                d2 += dk * dk
+        if sh:
+            g = rad[i] - rr[i]
+            u = math.sqrt(d2) + (g if g > 0.0 else 0.0)
+            if u > best:
+                best = u
+    return fin, best
+
+
+@njit(cache=True)
+def _euler_advance(x, f, h, out, rad, xr, rr, sh):
+    return _advance_range(x, f, h, out, rad, xr, rr, sh, 0, x.shape[0])
+
+
+@njit(parallel=True, cache=True)
+def _euler_advance_par(x, f, h, out, rad, xr, rr, sh, k):
+    n = x.shape[0]
+    nb = max(1, min(n, k))  # one share per thread
+    fins = np.ones(nb, np.bool_)
+    part = np.zeros(nb)
+    for b in prange(nb):
+        fins[b], part[b] = _advance_range(x, f, h, out, rad, xr, rr, sh, b * n // nb,
+                                          (b + 1) * n // nb)
+    fin = True
+    best = 0.0
+    for b in range(nb):
+        fin = fin and fins[b]
+        if part[b] > best:
+            best = part[b]
+    return fin, best
+
+
+def euler_advance(x, f, h, out, rad, refs):
+    """``out = x + h f`` in one pass (the values of :func:`axpy`); returns (all finite, the
+    shift of (out, rad) from ``refs = (x_ref, rad_ref)``, or 0 without refs)."""
+    sh = refs is not None
+    xr, rr = refs if sh else (x, rad)
+    if threaded(x.shape[0], MIN_BUBBLES):
+        fin, best = _euler_advance_par(x, f, h, out, rad, xr, rr, sh, threads())
+    else:
+        fin, best = _euler_advance(x, f, h, out, rad, xr, rr, sh)
+    return bool(fin), float(best)
+
+
 def _first_crossing(v0, v1, f0, f1, h, v_rm, quadratic: bool):
     """Fraction theta in (0, 1] of a step of size ``h`` at which the earliest bubble that goes
     from ``v0 > v_rm`` to ``v1 < v_rm`` reaches ``v_rm``, and the indices of the bubbles
@@ -291,6 +553,12 @@ def _axpy_finite_par(a, x, y):
 def axpy_finite(a, x, y):
     """Would ``y + a * x`` be finite everywhere? (reads only; any shape, C-contiguous)"""
     return bool((_axpy_finite_par if threaded(x.size, MIN_VALUES) else _axpy_finite)(a, x, y))
+
+
+def _shift_refs(dyn: StageDynamics, state: State):
+    """``(version, x_ref, rad_ref)`` of the pair list the dynamics tests (a fused loop then
+    computes the new state's shift against them), or None."""
+    return dyn.pairs.shift_reference(state.n) if dyn.needs_pairs else None
 
 
 class StepStats:
@@ -369,9 +637,10 @@ class Integrator:
         self._prepare(state)
         self._refresh(dyn, state)
 
-    def _refresh(self, dyn: StageDynamics, state: State) -> None:
-        """f_n of a newly accepted state, after the dynamics' housekeeping."""
-        change = dyn.upkeep(state)
+    def _refresh(self, dyn: StageDynamics, state: State, shift=None) -> None:
+        """f_n of a newly accepted state, after the dynamics' housekeeping (``shift``: the
+        state's shift from the pair list's build, where the step's last pass computed it)."""
+        change = dyn.upkeep(state, shift)
         if change is not None:
             if change.stale_history:
                 self._reorder_history(None)
@@ -411,6 +680,7 @@ class Euler(Integrator):
     def __init__(self, r_in: float, dt: float):
         super().__init__(r_in)
         self.dt = float(dt)
+        self._xn = None  # the next positions (swapped with the state's: no copy)
 
     def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf,
              r_remove: float = 0.0) -> float:
@@ -428,13 +698,23 @@ class Euler(Integrator):
             raise StepSizeFloor(f"euler step dt={h:g} is below the resolution of the time "
                                 f"t={state.t:.6g} (t + dt == t): the run would not advance; "
                                 "use a larger integrator.dt")
-        if dyn.moves_positions and not axpy_finite(h, self.fx, state.x):
-            raise UnstableStep(
-                f"euler step dt={h:g} drives bubble positions to non-finite values at "
-                f"t={state.t:.6g}: the step is far too large, beyond the stability limit "
-                "(of order mu0/sigma0, the contact relaxation time); use a smaller "
-                "integrator.dt or pc2")
-        if dyn.moves_volumes and state.n:
+        mx, mv = dyn.moves_positions, dyn.moves_volumes
+        h_full = h
+        if mx:
+            # x + h f into the spare array in one pass with the finite test and (positions
+            # alone moving) the new state's shift from the pair list's build
+            if self._xn is None or self._xn.shape != state.x.shape:
+                self._xn = np.empty_like(state.x)
+            refs = None if mv else _shift_refs(dyn, state)
+            finite, shift = euler_advance(state.x, self.fx, h, self._xn, state.rad,
+                                          None if refs is None else refs[1:])
+            if not finite:
+                raise UnstableStep(
+                    f"euler step dt={h:g} drives bubble positions to non-finite values at "
+                    f"t={state.t:.6g}: the step is far too large, beyond the stability limit "
+                    "(of order mu0/sigma0, the contact relaxation time); use a smaller "
+                    "integrator.dt or pc2")
+        if mv and state.n:
             v1 = state.vol + h * self.fv
             if float(v1.min()) < 0.0:
                 raise UnstableStep(
@@ -454,14 +734,19 @@ class Euler(Integrator):
                     t_limit = state.t + h
                 if ids.size:
                     self.landed = state.ids[ids].copy()
-        if dyn.moves_positions:
-            axpy(h, self.fx, state.x)
-        if dyn.moves_volumes:
+        hint = None
+        if mx:
+            if h == h_full:  # the spare array holds x + h f: swap it in
+                state.x, self._xn = self._xn, state.x
+                hint = None if refs is None else (refs[0], shift)
+            else:  # shortened onto a removal: the step taken is shorter
+                axpy(h, self.fx, state.x)
+        if mv:
             axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)
         state.t = state.t + h if not clipped else t_limit
         self.stats.accept(h, clipped)
-        self._refresh(dyn, state)
+        self._refresh(dyn, state, hint)
         return h
 
 
@@ -497,6 +782,8 @@ class PC2(Integrator):
         return min(2.0, max(0.2, 0.9 * (self.tol / err) ** (1 / 3)))
 
     def _prepare(self, state: State) -> None:
+        self._hint_c = None  # (version, shift) of the last corrected state (:meth:`_attempt`)
+        self._vmin_c = math.nan  # its smallest volume, as numpy's min gives it
         self._xp = np.empty_like(state.x)
         self._vp = np.empty_like(state.vol)
         self._rp = np.empty_like(state.rad)
@@ -517,36 +804,34 @@ class PC2(Integrator):
             a, b = 1.0 + 0.5 * r, -0.5 * r
         else:
             a, b = 1.0, 0.0
-        # predictor (AB2; Euler on the first step of a history)
+        # predictor (AB2; Euler on the first step of a history), in one pass with the shift
+        # of the prediction from the pair list's build (the list's skin test)
         fxo = self.fx_prev if b != 0.0 else self.fx
         fvo = self.fv_prev if b != 0.0 else self.fv
-        if mx:
-            ab2_predict(x, self.fx, fxo, h * a, h * b, xp)
-        else:
-            xp[:] = x
-        if mv:
-            ab2_predict(vol, self.fv, fvo, h * a, h * b, vp)
-            radii_from_volumes(vp, state.dim, rp)
-        else:
-            vp[:] = vol
-            rp[:] = rad
-        if mv and vp.size and not float(vp.min()) >= 0.0:
+        refs = _shift_refs(dyn, state)
+        ok, shift = pc2_predict(x, self.fx, fxo, vol, self.fv, fvo, rad, h * a, h * b, xp, vp,
+                                rp, None if refs is None else refs[1:], mx, mv)
+        self._hint_c = None
+        if mv and vp.size and not ok:
             # a predicted volume is negative (or not finite): shrink the step without
             # evaluating a state with vanished bubbles (two radii of 0 give s = 0)
             return math.inf
         try:
-            dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp)
+            dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp,
+                         shift=None if refs is None else (refs[0], shift))
         except StateOutOfRange:  # a prediction the pair list cannot hold: shrink
             self._fxp[:] = 0.0
             self._fvp[:] = 0.0
             return math.inf
-        # corrector (trapezoid) and the error estimate |predicted - corrected|
-        err = 0.0
-        if mx:
-            err = trapezoid_correct(x, self.fx, self._fxp, 0.5 * h, xp, xc)
+        # corrector (trapezoid) and the error estimate |predicted - corrected|, in one pass
+        # with the corrected state's shift (the next skin test, in :meth:`_refresh`)
+        refs = _shift_refs(dyn, state)
+        xerr, vmin, self._vmin_c, rerr, shift = pc2_correct(
+            x, self.fx, self._fxp, vol, self.fv, self._fvp, rad, 0.5 * h, xp, rp, xc, vc, rc,
+            None if refs is None else refs[1:], mx, mv)
+        self._hint_c = None if refs is None else (refs[0], shift)
+        err = xerr if mx else 0.0
         if mv:
-            vmin, rerr = trapezoid_correct_volumes(vol, self.fv, self._fvp, 0.5 * h, rp,
-                                                   vc, rc, state.dim)
             # a volume that would turn negative: shrink the step
             err = math.inf if vmin < 0.0 else max(err, rerr)
         err /= self.r_in
@@ -557,7 +842,7 @@ class PC2(Integrator):
         it ending at the (first) crossing. Returns ``(h, err, landed ids or None)`` of the
         step to accept (the work arrays hold it)."""
         vol, vc = state.vol, self._vc
-        if not vc.size or float(vc.min()) >= v_rm:
+        if not vc.size or self._vmin_c >= v_rm:  # (NaN if a corrected volume is)
             return h, err, None
         theta, idx = _first_crossing(vol, vc, self.fv, self._fvp, h, v_rm, True)
         if not idx.size:
@@ -566,6 +851,7 @@ class PC2(Integrator):
         if theta >= 1.0 - 1e-12:
             return h, err, ids
         keep = [a.copy() for a in (self._xc, self._vc, self._rc, self._fxp, self._fvp)]
+        kept = self._hint_c, self._vmin_c
         h_land = max(h * theta, 1e-12 * h)
         err_land = self._attempt(dyn, state, h_land)
         if err_land <= self.tol:
@@ -576,6 +862,8 @@ class PC2(Integrator):
         for dst, src in zip((self._xc, self._vc, self._rc, self._fxp, self._fvp), keep,
                             strict=True):
             dst[:] = src
+        # (the kept shift is stale if the shorter attempt rebuilt the list: its version says)
+        self._hint_c, self._vmin_c = kept
         return h, err, None
 
     def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf,
@@ -636,7 +924,7 @@ class PC2(Integrator):
         spare_v = self.fv_prev if self.fv_prev is not None else np.zeros_like(vol)
         self.fx_prev, self.fv_prev = self.fx, self.fv
         self.fx, self.fv = spare_x, spare_v
-        self._refresh(dyn, state)
+        self._refresh(dyn, state, self._hint_c)
         if not (clipped or shortened):
             self.h = h * self._growth(err)
         return h

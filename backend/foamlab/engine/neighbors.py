@@ -773,6 +773,9 @@ class PairList:
         self._chunk_margin = 1.0  # threaded build: chunk region / its share of the capacity
         self._x_ref = None
         self._rad_ref = None
+        # changes whenever the reference positions or radii do (a build, a removal, a load):
+        # a shift computed against them earlier (:meth:`shift_reference`) is then stale
+        self.version = 0
         self._box_ref = None
         self._tilt_ref = 0.0
         self._rmax_ref = 0.0
@@ -917,6 +920,7 @@ class PairList:
         self._tilt_ref = float(tilt)
         self._rmax_ref = rmax
         self.n_builds += 1
+        self.version += 1
 
     def _release(self) -> None:
         """Drop the current list and everything derived from it, before a build allocates the
@@ -929,23 +933,41 @@ class PairList:
         self._scratch = None
         self._x_ref = None
         self._rad_ref = None
+        self.version += 1
         self.pi = np.empty(0, np.int32)
         self.pj = np.empty(0, np.int32)
         self.m = np.empty((0, dim), np.int8)
 
-    def is_valid(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> bool:
+    def shift_reference(self, n: int):
+        """``(version, x_ref, rad_ref)``: the build's positions and radii, against which a
+        caller that writes new positions may compute :func:`max_shift` in the same pass
+        (the fused integrator loops) and hand it to :meth:`ensure` as ``shift=(version,
+        value)``; None when no list of ``n`` bubbles is built."""
+        if self._x_ref is None or self._x_ref.shape[0] != n:
+            return None
+        return self.version, self._x_ref, self._rad_ref
+
+    def is_valid(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
+                 shift=None) -> bool:
         """Can any pair have come within contact without being listed?
 
         With F = H H_b^-1 the affine deformation since the build and s its smallest singular
         value, a listed-as-apart pair can touch only if
         ``2 max_i (|x_i - F x_ref_i| + growth_i) >= min(skin, s*(2 R_max + skin) - 2 R_max)``.
+
+        ``shift``: ``(version, max_shift(x, x_ref, rad, rad_ref))`` computed by the caller on
+        these very ``x`` and ``rad`` (:meth:`shift_reference`); used where the box is the
+        build's and the version is current, else the shift is computed here.
         """
         if self._x_ref is None or self._x_ref.shape != x.shape:
             return False
         box = np.asarray(box, dtype=np.float64)
         if tilt == self._tilt_ref and np.array_equal(box, self._box_ref):
             budget = self.skin
-            shift = max_shift(x, self._x_ref, rad, self._rad_ref)
+            if shift is not None and shift[0] == self.version:
+                shift = shift[1]
+            else:
+                shift = max_shift(x, self._x_ref, rad, self._rad_ref)
         else:
             f = box_matrix(box, tilt) @ np.linalg.inv(box_matrix(self._box_ref, self._tilt_ref))
             smin = float(np.linalg.svd(f, compute_uv=False).min())
@@ -958,10 +980,10 @@ class PairList:
         return 2.0 * shift < budget
 
     def ensure(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
-               wrap: bool = False) -> bool:
+               wrap: bool = False, shift=None) -> bool:
         """Rebuild if needed; returns True when it rebuilt (with ``wrap``, ``x`` was then
-        mapped into the primary cell in place)."""
-        if self.is_valid(x, rad, box, tilt):
+        mapped into the primary cell in place). ``shift``: as for :meth:`is_valid`."""
+        if self.is_valid(x, rad, box, tilt, shift):
             return False
         self.build(x, rad, box, tilt, wrap=wrap)
         return True
@@ -984,6 +1006,7 @@ class PairList:
         self.m = np.ascontiguousarray(self.m[keep])
         self._x_ref = np.delete(self._x_ref, k, axis=0)
         self._rad_ref = np.delete(self._rad_ref, k)
+        self.version += 1
 
     # -- checkpointing -------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -999,6 +1022,7 @@ class PairList:
         self._own = None
         self.pi, self.pj, self.m = d["nl_pi"], d["nl_pj"], d["nl_m"]
         self._x_ref, self._rad_ref, self._box_ref = d["nl_x_ref"], d["nl_rad_ref"], d["nl_box_ref"]
+        self.version += 1
         sc = d["nl_scalars"]
         self._tilt_ref, self._rmax_ref = float(sc[0]), float(sc[1])
         self.n_builds, self._cap = int(sc[2]), int(sc[3])

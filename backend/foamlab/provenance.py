@@ -52,6 +52,18 @@ def threads() -> int | None:
     return int(engine_threads())
 
 
+def threading_layer() -> str | None:
+    """The threading layer of the engine's threaded kernels ("tbb" or "omp": the speed of a
+    run on several threads, never its results), None when numba is not loaded."""
+    import sys
+
+    if sys.modules.get("numba") is None:
+        return None
+    from .engine.parallel import threading_layer as layer
+
+    return layer()
+
+
 def provenance() -> dict:
     return {
         "foamlab": _version("foamlab"),
@@ -61,6 +73,7 @@ def provenance() -> dict:
         "numba": _version("numba"),
         "scipy": _version("scipy"),
         "threads": threads(),
+        "threading_layer": threading_layer(),
         "machine": {"platform": platform.platform(), "cpu": cpu_model(),
                     "cores": os.cpu_count(), "hostname": platform.node()},
     }

@@ -227,3 +227,34 @@ def test_thread_minima_from_the_environment(value, expect):
         assert res.returncode == 0, res.stderr
         want = expect or " ".join(str(v) for v in parallel.DEFAULT_MINIMA)
         assert res.stdout.split() == want.split()
+
+
+@pytest.mark.parametrize("env_layer", [None, "omp"])
+def test_threaded_kernels_run_on_tbb_where_it_is_installed(env_layer):
+    """The tbb package (a dependency on Linux x86_64) puts libtbb into <prefix>/lib, where
+    numba's layer does not look by itself: the engine loads it, so the threaded kernels run
+    on TBB; NUMBA_THREADING_LAYER=omp keeps OpenMP. The run's provenance names the layer."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import numpy as np, numba; from foamlab.engine import parallel as p; "
+            "from foamlab.engine import integrators as it; "
+            "before = p.threading_layer(); "
+            "it._axpy_par(1.0, np.ones(10), np.ones(10)); "
+            "from foamlab.provenance import provenance; "
+            "print(before, numba.threading_layer(), provenance()['threading_layer'], "
+            "p.TBB_LIBRARY is not None)")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
+    if env_layer:
+        env["NUMBA_THREADING_LAYER"] = env_layer
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    before, layer, recorded, loaded = out.stdout.split()
+    installed = sys.platform.startswith("linux") and any(
+        os.path.exists(os.path.join(p, "lib", "libtbb.so.12"))
+        for p in (sys.prefix, sys.base_prefix))
+    want = "omp" if env_layer == "omp" or not installed else "tbb"
+    assert layer == before == recorded == want
+    assert loaded == str(installed and env_layer != "omp")

@@ -37,8 +37,39 @@ thread against 1.23x with PASSIVE, but 0.39x against 0.85x beside one other busy
 
 from __future__ import annotations
 
+import ctypes
 import os
+import sys
 import threading
+
+
+def _load_tbb() -> str | None:
+    """Make numba's TBB threading layer loadable: the ``tbb`` package (a dependency on Linux
+    x86_64) puts ``libtbb.so.12`` into ``<prefix>/lib``, where numba's layer, linked to it by
+    name without a search path, does not look. Loading it first (globally) lets numba find it
+    and, by its own order of preference, choose TBB. Left alone where the environment names
+    a threading layer TBB cannot be (``NUMBA_THREADING_LAYER=omp`` keeps OpenMP). Returns the
+    library's path, or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    if os.environ.get("NUMBA_THREADING_LAYER", "default").lower() not in (
+            "default", "tbb", "safe", "threadsafe"):
+        return None
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
+        path = os.path.join(prefix, "lib", "libtbb.so.12")
+        if os.path.exists(path):
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                return None
+            return path
+    return None
+
+
+# TBB's idle workers spin briefly, then sleep, and wake in 3-45 us where OpenMP's sleeping
+# threads (PASSIVE, below) took 80-180 us on the 2-core machine of docs/benchmarks.md ("TBB,
+# eighth round"): 2 threads at N = 10^5 measured 1.59-2.02x one thread against 1.02-1.67x
+TBB_LIBRARY = _load_tbb()
 
 # before numba's OpenMP layer is loaded (on the first parallel kernel or thread-count call):
 # libgomp reads the policy once, when it is loaded. A spin count set in the environment
@@ -105,6 +136,19 @@ def n_blocks(size: int, block: int) -> int:
 # per evaluation: a measurable share of a step at a few thousand bubbles); outside any
 # ``use_threads`` numba is asked. The choice only decides the speed, never the result.
 _local = threading.local()
+
+
+def threading_layer() -> str:
+    """The threading layer numba runs the threaded kernels on ("tbb", "omp" or "workqueue"),
+    once a threaded kernel has run in this process; before that, the layer it would choose
+    ("tbb" where :data:`TBB_LIBRARY` was loaded and the environment names no other)."""
+    try:
+        return numba.threading_layer()
+    except ValueError:  # no threaded kernel has run yet
+        want = os.environ.get("NUMBA_THREADING_LAYER", "default").lower()
+        if want in ("tbb", "omp", "workqueue"):
+            return want
+        return "tbb" if TBB_LIBRARY else "omp"
 
 
 def threads() -> int:

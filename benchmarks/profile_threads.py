@@ -69,7 +69,8 @@ for n in ("film_rates_auto", "_film_owned"):
 for n in dir(integrators):
     if n.startswith("_") and (n.endswith("_par") or n in (
             "_axpy", "_ab2_predict", "_trapezoid_correct", "_trapezoid_correct_volumes",
-            "_axpy_finite")) and callable(getattr(integrators, n)):
+            "_axpy_finite", "_pc2_predict", "_pc2_correct", "_euler_check")) and \
+            callable(getattr(integrators, n)):
         wrap(integrators, n)
 for n in ("_radii_from_volumes", "_radii_from_volumes_par"):
     wrap(geometry, n)

@@ -121,20 +121,24 @@ def test_corrector_is_the_separate_loops(dim, mx, mv, bad, threads):
 
 @pytest.mark.parametrize("threads", THREADS)
 @pytest.mark.parametrize("dim", [2, 3])
-def test_euler_advance_is_axpy_with_its_tests(dim, threads):
+def test_euler_check_is_axpy_finite_and_the_stepped_shift(dim, threads):
     n = 9001
     x, f, _, xr, vol, _, _, rad, rr = arrays(dim, n, seed=8)
     h = 0.013
+    x1 = x.copy()
+    it.axpy(h, f, x1)
     x0 = x.copy()
-    it.axpy(h, f, x0)
-    out = np.empty_like(x)
     with use_threads(threads):
-        fin, shift = it.euler_advance(x, f, h, out, rad, (xr, rr))
-        assert fin == it.axpy_finite(h, f, x)
-        assert same(out, x0) and same(shift, nb.max_shift(x0, xr, rad, rr))
-        f[n - 3, 0] = np.nan
-        assert not it.euler_advance(x, f, h, out, rad, None)[0]
-        assert not it.axpy_finite(h, f, x)
+        fin, shift = it.euler_check(x, f, h, rad, (xr, rr))
+        assert fin and fin == it.axpy_finite(h, f, x)
+        assert same(x, x0)  # only read
+        assert same(shift, nb.max_shift(x1, xr, rad, rr))  # the stepped state's
+        assert it.euler_check(x, f, h, rad, None) == (True, 0.0)
+        for bad in (np.nan, np.inf):
+            g = f.copy()
+            g[n - 3, dim - 1] = bad
+            assert not it.euler_check(x, g, h, rad, None)[0]
+            assert not it.axpy_finite(h, g, x)
 
 
 def test_a_shift_from_before_a_rebuild_or_another_box_is_not_used():

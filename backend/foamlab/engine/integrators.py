@@ -33,9 +33,10 @@ reaches a kernel that indexes by positions (:class:`~foamlab.engine.errors.NonFi
 A step too small to advance the clock (``t + h == t``) stops the run as "step_floor".
 
 Each stage of a step is one pass over the bubbles (:func:`pc2_predict`, :func:`pc2_correct`,
-:func:`euler_advance`: the values of the separate per-array loops, bit for bit), which also
-computes the new state's shift from the pair list's build, so the list's skin test
-(:meth:`~foamlab.engine.neighbors.PairList.is_valid`) does not read the arrays again.
+:func:`euler_check` before euler's update: the values of the separate per-array loops, bit
+for bit), which also computes the new state's shift from the pair list's build, so the list's
+skin test (:meth:`~foamlab.engine.neighbors.PairList.is_valid`) does not read the arrays
+again.
 """
 
 from __future__ import annotations
@@ -422,8 +423,8 @@ def pc2_correct(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, refs,
 
 
 @njit(cache=True)
-def _advance_range(x, f, h, out, rad, xr, rr, sh, lo, hi):
-    """Bubbles [lo, hi) of :func:`euler_advance`: (all finite, max shift)."""
+def _check_range(x, f, h, rad, xr, rr, sh, lo, hi):
+    """Bubbles [lo, hi) of :func:`euler_check`: (all finite, max shift)."""
     dim = x.shape[1]
     fin = True
     best = 0.0
@@ -431,7 +432,6 @@ def _advance_range(x, f, h, out, rad, xr, rr, sh, lo, hi):
         d2 = 0.0
         for k in range(dim):
             v = x[i, k] + h * f[i, k]
-            out[i, k] = v
             if not math.isfinite(v):
                 fin = False
             if sh:
@@ -446,19 +446,19 @@ def _advance_range(x, f, h, out, rad, xr, rr, sh, lo, hi):
 
 
 @njit(cache=True)
-def _euler_advance(x, f, h, out, rad, xr, rr, sh):
-    return _advance_range(x, f, h, out, rad, xr, rr, sh, 0, x.shape[0])
+def _euler_check(x, f, h, rad, xr, rr, sh):
+    return _check_range(x, f, h, rad, xr, rr, sh, 0, x.shape[0])
 
 
 @njit(parallel=True, cache=True)
-def _euler_advance_par(x, f, h, out, rad, xr, rr, sh, k):
+def _euler_check_par(x, f, h, rad, xr, rr, sh, k):
     n = x.shape[0]
     nb = max(1, min(n, k))  # one share per thread
     fins = np.ones(nb, np.bool_)
     part = np.zeros(nb)
     for b in prange(nb):
-        fins[b], part[b] = _advance_range(x, f, h, out, rad, xr, rr, sh, b * n // nb,
-                                          (b + 1) * n // nb)
+        fins[b], part[b] = _check_range(x, f, h, rad, xr, rr, sh, b * n // nb,
+                                        (b + 1) * n // nb)
     fin = True
     best = 0.0
     for b in range(nb):
@@ -468,15 +468,16 @@ def _euler_advance_par(x, f, h, out, rad, xr, rr, sh, k):
     return fin, best
 
 
-def euler_advance(x, f, h, out, rad, refs):
-    """``out = x + h f`` in one pass (the values of :func:`axpy`); returns (all finite, the
-    shift of (out, rad) from ``refs = (x_ref, rad_ref)``, or 0 without refs)."""
+def euler_check(x, f, h, rad, refs):
+    """Before an euler step, in one pass that only reads: is ``x + h f`` finite everywhere,
+    and its shift (with ``rad``) from ``refs = (x_ref, rad_ref)`` (0 without refs); the
+    values :func:`axpy` then writes, so the shift is the stepped state's."""
     sh = refs is not None
     xr, rr = refs if sh else (x, rad)
     if threaded(x.shape[0], MIN_BUBBLES):
-        fin, best = _euler_advance_par(x, f, h, out, rad, xr, rr, sh, threads())
+        fin, best = _euler_check_par(x, f, h, rad, xr, rr, sh, threads())
     else:
-        fin, best = _euler_advance(x, f, h, out, rad, xr, rr, sh)
+        fin, best = _euler_check(x, f, h, rad, xr, rr, sh)
     return bool(fin), float(best)
 
 
@@ -680,7 +681,6 @@ class Euler(Integrator):
     def __init__(self, r_in: float, dt: float):
         super().__init__(r_in)
         self.dt = float(dt)
-        self._xn = None  # the next positions (swapped with the state's: no copy)
 
     def step(self, dyn: StageDynamics, state: State, t_limit: float = math.inf,
              r_remove: float = 0.0) -> float:
@@ -701,13 +701,12 @@ class Euler(Integrator):
         mx, mv = dyn.moves_positions, dyn.moves_volumes
         h_full = h
         if mx:
-            # x + h f into the spare array in one pass with the finite test and (positions
-            # alone moving) the new state's shift from the pair list's build
-            if self._xn is None or self._xn.shape != state.x.shape:
-                self._xn = np.empty_like(state.x)
+            # x + h f checked for finite values before the state is touched, in one pass
+            # with (positions alone moving) the stepped state's shift from the pair list's
+            # build; the update itself is then written in place
             refs = None if mv else _shift_refs(dyn, state)
-            finite, shift = euler_advance(state.x, self.fx, h, self._xn, state.rad,
-                                          None if refs is None else refs[1:])
+            finite, shift = euler_check(state.x, self.fx, h, state.rad,
+                                        None if refs is None else refs[1:])
             if not finite:
                 raise UnstableStep(
                     f"euler step dt={h:g} drives bubble positions to non-finite values at "
@@ -736,11 +735,9 @@ class Euler(Integrator):
                     self.landed = state.ids[ids].copy()
         hint = None
         if mx:
-            if h == h_full:  # the spare array holds x + h f: swap it in
-                state.x, self._xn = self._xn, state.x
-                hint = None if refs is None else (refs[0], shift)
-            else:  # shortened onto a removal: the step taken is shorter
-                axpy(h, self.fx, state.x)
+            axpy(h, self.fx, state.x)
+            if h == h_full and refs is not None:  # (not shortened onto a removal)
+                hint = (refs[0], shift)
         if mv:
             axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)

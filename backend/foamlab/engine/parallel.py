@@ -24,15 +24,17 @@ results bit-identical to its serial twin, whatever the thread count:
 So the choice of kernel (:func:`threaded`) may depend on the thread count and the size
 without changing a bit: small systems keep the serial kernels, which cost less there.
 
-Idle threads sleep (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets it, before numba
-loads its OpenMP threading layer): with OpenMP's default (spin, then sleep) a parallel region
-measured 12-23 ms instead of 0.2 ms at 10^5 bubbles whenever another process shared the cores,
-because the spinning thread takes the time slices of the thread that runs the serial part of
-the step (docs/benchmarks.md, "Threads"). On cores nothing else uses, a short spin before
-sleeping saves the wake-ups (~10-50 us a region, dozens of regions a step):
-``GOMP_SPINCOUNT=20000`` (then no policy is set here) measured 2D pc2 at N = 10^5 1.61x one
-thread against 1.23x with PASSIVE, but 0.39x against 0.85x beside one other busy process
-(docs/benchmarks.md, "Threads, sixth round").
+The threads run on numba's TBB layer where the ``tbb`` package is installed (a dependency
+on Linux x86_64: :func:`_load_tbb` makes its library loadable), else on OpenMP; the results
+are the same bits on either. TBB's idle workers spin briefly, then sleep, and a parallel region
+after a pause measured 3-45 us to start against 80-180 us on OpenMP (docs/engine.md, "The
+threading layer, and idle threads"). On OpenMP idle threads sleep (``OMP_WAIT_POLICY=PASSIVE``
+unless the environment sets it, before numba loads its OpenMP threading layer): with OpenMP's
+default (spin, then sleep) a parallel region measured 12-23 ms instead of 0.2 ms at 10^5
+bubbles whenever another process shared the cores, because the spinning thread takes the time
+slices of the thread that runs the serial part of the step (docs/benchmarks.md, "Threads").
+``GOMP_SPINCOUNT=20000`` (then no policy is set here) spins instead, for cores a run has to
+itself (docs/benchmarks.md, "Threads, sixth round").
 """
 
 from __future__ import annotations
@@ -67,8 +69,8 @@ def _load_tbb() -> str | None:
 
 
 # TBB's idle workers spin briefly, then sleep, and wake in 3-45 us where OpenMP's sleeping
-# threads (PASSIVE, below) took 80-180 us on the 2-core machine of docs/benchmarks.md ("TBB,
-# eighth round"): 2 threads at N = 10^5 measured 1.59-2.02x one thread against 1.02-1.67x
+# threads (PASSIVE, below) took 80-180 us on a 2-core virtual machine (docs/benchmarks.md,
+# "TBB and the fused step loops, eighth round")
 TBB_LIBRARY = _load_tbb()
 
 # before numba's OpenMP layer is loaded (on the first parallel kernel or thread-count call):

@@ -133,3 +133,42 @@ def test_unwrapped_build_images_and_drift():
     assert not pl.is_valid(xu, rad, box, 0.0)
     assert pl.ensure(xu, rad, box, 0.0)
     assert same(pl.pi, wrapped.pi) and pl.n_pairs == wrapped.n_pairs
+
+
+@pytest.mark.parametrize("method", ["euler", "pc2"])
+def test_integrator_steps_hold_no_reference_arrays_across_a_rebuild(monkeypatch, method):
+    """The fused step loops read the list's reference positions and radii (the skin shift)
+    and must let go of them before the evaluation or housekeeping that may rebuild: at every
+    scan of a stepping run, the previous build's reference arrays are freed."""
+    from foamlab.engine.simulation import Simulation
+    from foamlab.scene import load_scene
+
+    integ = {"method": "euler", "dt": 0.1} if method == "euler" else {"method": "pc2",
+                                                                       "tol": 1e-4}
+    effects = ["elastic"] if method == "euler" else ["elastic", "gas_film"]
+    sc = load_scene({"n": 400, "dim": 2, "phi": 0.9, "seed": 2, "integrator": integ,
+                     "physics": {"epsilon": 0.05},
+                     "stages": [{"effects": effects, "until": {"steps": 10**6}}],
+                     "output": {"snapshots": 0}})
+    sim = Simulation(sc)
+    dyn = sim._make_dynamics(0)
+    dyn.start(0.0, sim.state)
+    real = nb.PairList.build
+    checked = []
+
+    def build(self, *a, **k):
+        refs = [weakref.ref(v) for v in (self._x_ref, self._rad_ref) if v is not None]
+        seen_refs[:] = refs
+        out = real(self, *a, **k)
+        checked.append(len(refs))
+        return out
+
+    seen: list = []
+    _spy(monkeypatch, seen)
+    monkeypatch.setattr(nb.PairList, "build", build)
+    with use_threads(1):
+        for _ in range(150):
+            sim.integrator.step(dyn, sim.state)
+    seen_refs.clear()
+    assert sum(c == 2 for c in checked) >= 2  # rebuilds of a built list happened
+    assert all(not any(alive) for _, alive in seen), seen

@@ -707,6 +707,8 @@ class Euler(Integrator):
             refs = None if mv else _shift_refs(dyn, state)
             finite, shift = euler_check(state.x, self.fx, h, state.rad,
                                         None if refs is None else refs[1:])
+            version = None if refs is None else refs[0]
+            refs = None  # the list's reference arrays: a rebuild must be able to free them
             if not finite:
                 raise UnstableStep(
                     f"euler step dt={h:g} drives bubble positions to non-finite values at "
@@ -736,8 +738,8 @@ class Euler(Integrator):
         hint = None
         if mx:
             axpy(h, self.fx, state.x)
-            if h == h_full and refs is not None:  # (not shortened onto a removal)
-                hint = (refs[0], shift)
+            if h == h_full and version is not None:  # (not shortened onto a removal)
+                hint = (version, shift)
         if mv:
             axpy(h, self.fv, state.vol)
             radii_from_volumes(state.vol, state.dim, state.rad)
@@ -808,6 +810,8 @@ class PC2(Integrator):
         refs = _shift_refs(dyn, state)
         ok, shift = pc2_predict(x, self.fx, fxo, vol, self.fv, fvo, rad, h * a, h * b, xp, vp,
                                 rp, None if refs is None else refs[1:], mx, mv)
+        hint = None if refs is None else (refs[0], shift)
+        refs = None  # the list's reference arrays: a rebuild below must be able to free them
         self._hint_c = None
         if mv and vp.size and not ok:
             # a predicted volume is negative (or not finite): shrink the step without
@@ -815,7 +819,7 @@ class PC2(Integrator):
             return math.inf
         try:
             dyn.evaluate(state.t + h, xp, rp, state.box, state.tilt, self._fxp, self._fvp,
-                         shift=None if refs is None else (refs[0], shift))
+                         shift=hint)
         except StateOutOfRange:  # a prediction the pair list cannot hold: shrink
             self._fxp[:] = 0.0
             self._fvp[:] = 0.0

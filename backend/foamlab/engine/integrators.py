@@ -244,6 +244,18 @@ STRIP = 4096  # bubbles per strip of a fused step loop
 
 
 @njit(cache=True)
+def _all_and_max(flags, part):
+    """(all flags, the largest of part, 0 at least): the shares of a threaded fused loop."""
+    ok = True
+    best = 0.0
+    for b in range(flags.shape[0]):
+        ok = ok and flags[b]
+        if part[b] > best:
+            best = part[b]
+    return ok, best
+
+
+@njit(cache=True)
 def _copy_range(src, dst, lo, hi):
     for k in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
         dst[k] = src[k]
@@ -294,13 +306,7 @@ def _pc2_predict_par(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, 
         oks[b], part[b] = _predict_range(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr,
                                          rr, mx, mv, sh, b * n // nb,
                                          (b + 1) * n // nb)
-    ok = True
-    best = 0.0
-    for b in range(nb):
-        ok = ok and oks[b]
-        if part[b] > best:
-            best = part[b]
-    return ok, best
+    return _all_and_max(oks, part)
 
 
 def pc2_predict(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, refs, mx, mv):
@@ -459,13 +465,7 @@ def _euler_check_par(x, f, h, rad, xr, rr, sh, k):
     for b in prange(nb):
         fins[b], part[b] = _check_range(x, f, h, rad, xr, rr, sh, b * n // nb,
                                         (b + 1) * n // nb)
-    fin = True
-    best = 0.0
-    for b in range(nb):
-        fin = fin and fins[b]
-        if part[b] > best:
-            best = part[b]
-    return fin, best
+    return _all_and_max(fins, part)
 
 
 def euler_check(x, f, h, rad, refs):

@@ -31,3 +31,24 @@ def test_cancel_after_the_first_row_keeps_it():
 def test_accuracy_study_raises_studycancelled():
     with pytest.raises(StudyCancelled):
         accuracy_study(TINY, tols=[1e-3], dts=[], ref_tol=1e-6, should_stop=lambda: True)
+
+
+def test_a_stop_asked_between_runs_is_seen_before_the_next_run():
+    """The poll the study hands the engine asks ``should_stop`` at most every 0.05 s, but the
+    check before each run asks it now: a stop asked just after a row was added (within the
+    throttle's interval) never lets the next run start."""
+    from foamlab.studies.accuracy.study import _throttled
+
+    calls = []
+    answer = [False]
+
+    def should_stop() -> bool:
+        calls.append(1)
+        return answer[0]
+
+    poll = _throttled(should_stop, every=60.0)
+    assert poll() is False and len(calls) == 1
+    answer[0] = True
+    assert poll() is False and len(calls) == 1      # throttled: the old answer
+    assert poll(force=True) is True and len(calls) == 2
+    assert poll() is True and len(calls) == 2       # once true, true for good

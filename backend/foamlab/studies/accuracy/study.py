@@ -72,14 +72,16 @@ class StudyOutcome:
 
 
 def _throttled(should_stop: Callable[[], bool] | None, every: float = 0.05):
-    """``should_stop`` called at most every ``every`` seconds; once true, true for good."""
+    """``should_stop`` called at most every ``every`` seconds; once true, true for good.
+    ``poll(force=True)`` asks it now whatever the time since the last call: the study does
+    so before every run, so a stop asked between two runs never lets the next one start."""
     if should_stop is None:
         return None
     state = {"last": 0.0, "stop": False}
 
-    def poll() -> bool:
+    def poll(force: bool = False) -> bool:
         now = time.perf_counter()
-        if not state["stop"] and now - state["last"] >= every:
+        if not state["stop"] and (force or now - state["last"] >= every):
             state["last"] = now
             state["stop"] = bool(should_stop())
         return state["stop"]
@@ -460,7 +462,7 @@ def run_study(scene, params: StudyParams | None = None, *,
         integ = {"method": "pc2", "tol": tol} if method != "euler" else \
             {"method": "euler", "dt": dt}
         dense = role == "reference" or (role == "epsilon" and not eps_runs)
-        if poll is not None and poll():
+        if poll is not None and poll(force=True):
             outcome.cancelled = True
             return outcome
         variant = _variant(base, integ, eps)

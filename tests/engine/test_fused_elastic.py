@@ -21,6 +21,9 @@ def foam(dim, n, tilt, seed=3):
 def test_fused_kernel_gives_the_two_pass_bits(dim, n, tilt):
     x, rad, box, pl = foam(dim, n, tilt)
     assert n_blocks(pl.n_pairs, PAIR_BLOCK) >= 2
+    # strips of the fused pass (el.STRIP pairs) cross the sum blocks' ends, and the last is
+    # a part strip
+    assert PAIR_BLOCK % el.STRIP == 0 and pl.n_pairs % el.STRIP != 0
     q = 7  # a coincident pair: pushed apart along +x by both
     x[pl.pj[q]] = x[pl.pi[q]] - (box * pl.m[q]) if tilt == 0.0 else x[pl.pj[q]]
     rng = np.random.default_rng(0)
@@ -102,6 +105,9 @@ def test_threaded_fused_pass_gives_the_serial_bits(dim, n, tilt):
     threads, a coincident pair included."""
     x, rad, box, pl = foam(dim, n, tilt)
     assert n_blocks(pl.n_pairs, PAIR_BLOCK) >= 2
+    # strips of the fused pass (el.STRIP pairs) cross the sum blocks' ends, and the last is
+    # a part strip
+    assert PAIR_BLOCK % el.STRIP == 0 and pl.n_pairs % el.STRIP != 0
     q = 11
     if tilt == 0.0:
         x[pl.pj[q]] = x[pl.pi[q]] - (box * pl.m[q])

@@ -117,14 +117,72 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi):
     return energy
 
 
+STRIP = 512  # pairs whose geometry the fused pass computes ahead into small buffers
+
+
+@njit(cache=True)
+def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb, db, sb):
+    """:func:`_fused_range` over pairs [lo, hi), the same values, in strips of
+    :data:`STRIP` pairs: a loop writes a strip's geometry into ``rb, db, sb`` (the buffers,
+    STRIP long, stay in the L1 cache), a second one scatters its forces. The first loop has
+    no stores into ``out`` and vectorises; one loop doing both does not. Measured 1.0-1.7x
+    faster than :func:`_fused_range` and than the two whole passes with stored geometry
+    (2D and 3D, N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running sum over
+    [lo, hi), as there."""
+    dim = out.shape[1]
+    energy = 0.0
+    for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
+        b = min(np.uint64(hi), a + np.uint64(STRIP))
+        # the geometry: the expressions of _pair_geometry_range (2D: unsigned indices)
+        if dim == 2:
+            for q in range(a, b):
+                k = q - a
+                i = np.uint64(pi[q])
+                j = np.uint64(pj[q])
+                rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+                ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+                rb[k, 0] = rx
+                rb[k, 1] = ry
+                db[k] = math.sqrt(rx * rx + ry * ry)
+                sb[k] = rad[i] + rad[j]
+        else:
+            for q in range(a, b):
+                k = q - a
+                i = pi[q]
+                j = pj[q]
+                rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+                ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+                rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
+                rb[k, 0] = rx
+                rb[k, 1] = ry
+                rb[k, 2] = rz
+                db[k] = math.sqrt(rx * rx + ry * ry + rz * rz)
+                sb[k] = rad[i] + rad[j]
+        # the forces, in pair order
+        for q in range(a, b):
+            k = q - a
+            i = np.uint64(pi[q])
+            j = np.uint64(pj[q])
+            dq = db[k]
+            sq = sb[k]
+            xi = overlap(dq, sq)
+            energy += harmonic_energy(xi, sq, f0)
+            _push(out, i, j, jhi, xi, dq, sq, c, rb[k, 0], rb[k, 1],
+                  rb[k, 2] if dim == 3 else 0.0, dim)
+    return energy
+
+
+@njit(cache=True)
+def _strip_buffers(dim):
+    return np.empty((STRIP, dim)), np.empty(STRIP), np.empty(STRIP)
+
+
 @njit(cache=True)
 def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     """:func:`scaled_elastic_forces` of the pair geometry of ``x`` without storing it (one
-    pass over the pairs instead of two, and no r, d, s arrays to write and read back: 40
-    bytes per pair in 3D); the same bits. Measured 1.03-1.2x faster than the two passes at
-    2.6e5 pairs and 1.25-1.5x from 5e5 on, where those arrays leave the caches, and 2-15%
-    slower below 2e5 (docs/benchmarks.md), so :class:`Elastic` uses it from
-    :data:`FUSE_MIN_PAIRS` when no other effect of the stage reads the geometry."""
+    pass over the pairs, in strips (:func:`_fused_strips`), instead of two, and no r, d, s
+    arrays to write and read back: 40 bytes per pair in 3D); the same bits. :class:`Elastic`
+    uses it when no other effect of the stage reads the geometry."""
     c = f0 / drag
     p = pi.shape[0]
     dim = x.shape[1]
@@ -132,14 +190,15 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     ly = box[1]
     lz = box[2] if dim == 3 else 1.0
     sh = tilt * ly
+    rb, db, sb = _strip_buffers(dim)
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        energy += _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
-                               min(p, (b + 1) * PAIR_BLOCK), None)
+        energy += _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
+                                min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb)
     return energy
 
 
-FUSE_MIN_PAIRS = 250_000  # pair lists from which the one-thread elastic pass is fused
+FUSE_MIN_PAIRS = 50_000  # pair lists from which the one-thread elastic pass is fused
 
 
 @njit(cache=True)
@@ -224,10 +283,11 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
         for q in range(qa, q0):
             head[o, q - qa] = _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
                                            q, q + 1, jhi)
+        rbuf, dbuf, sbuf = _strip_buffers(dim)  # each owner its own
         for b in range(sb[o], sb[o + 1]):
-            eblk[b] = _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
-                                   max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
-                                   jhi)
+            eblk[b] = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
+                                    max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
+                                    jhi, rbuf, dbuf, sbuf)
 
 
 def _owners(pairs, n):

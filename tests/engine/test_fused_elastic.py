@@ -120,3 +120,21 @@ def test_threaded_fused_pass_gives_the_serial_bits(dim, n, tilt):
             e = el.fused_elastic_threaded(x, rad, pl, box, tilt, 1.3, 0.7, got)
         assert e == e_ref and got.tobytes() == ref.tobytes()
     assert np.any(got != start)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_fused_strips_keep_the_nan_of_a_pair_at_a_non_finite_distance(bad):
+    """The strips leave out pairs apart at a finite distance (they add exactly zero), but a
+    pair at a NaN or infinite distance stays in: its NaN reaches the forces as in the two
+    passes, so a non-finite state is still seen."""
+    x, rad, box, pl = foam(2, 3000, 0.0)
+    p = pl.n_pairs
+    x = x.copy()
+    x[pl.pj[p // 2], 0] = bad
+    r, d, s = np.empty((p, 2)), np.empty(p), np.empty(p)
+    nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, r, d, s)
+    a, b = np.zeros_like(x), np.zeros_like(x)
+    ea = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.0, 1.0, a)
+    eb = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, 1.0, 1.0, b)
+    assert np.isnan(a).any() and a.tobytes() == b.tobytes()
+    assert ea == eb or (np.isnan(ea) and np.isnan(eb))

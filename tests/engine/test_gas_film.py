@@ -103,3 +103,61 @@ def test_elastic_only_stage_never_touches_volumes():
     res = foamlab.run(sc)
     assert np.array_equal(res.snapshots[0]["radii"], res.snapshots[-1]["radii"])
     assert not np.array_equal(res.snapshots[0]["positions"], res.snapshots[-1]["positions"])
+
+
+def _film_skip_loop(d, s, pi, pj, rad, k_film, dim, dv, jhi=None):
+    """The film fluxes as a plain loop that skips pairs out of contact and vanished bubbles:
+    the reference order of additions."""
+    for q in range(len(pi)):
+        i, j = int(pi[q]), int(pj[q])
+        if d[q] >= s[q] or rad[i] <= 0.0 or rad[j] <= 0.0:
+            continue
+        flux = k_film * contact_area(d[q], rad[i], rad[j], dim) * (1.0 / rad[j] - 1.0 / rad[i])
+        dv[i] += flux
+        if jhi is None or j < jhi:
+            dv[j] -= flux
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_film_strips_give_the_skip_loops_bits(dim):
+    """The strip kernel (touching pairs listed first, then their fluxes) adds the same terms
+    in the same order as a loop that skips: byte for byte, across strip ends, with vanished
+    bubbles (radius 0) and coincident centres, and with an owner's bound on j."""
+    from foamlab.engine.effects import gas_film as gf
+
+    from .helpers import random_foam
+
+    x, rad, box, pl = random_foam(dim, 1500, seed=11, skin=0.3)
+    rad = rad.copy()
+    rad[[3, 77, 400]] = 0.0
+    p = pl.n_pairs
+    assert p > 3 * gf.FILM_STRIP and p % gf.FILM_STRIP != 0
+    r, d, s = pl.geometry(x, rad, box, 0.0)
+    d = d.copy()
+    d[5] = 0.0  # coincident centres: a centre inside the other bubble
+    rng = np.random.default_rng(2)
+    start = rng.normal(size=len(x))
+    a, b = start.copy(), start.copy()
+    gf.film_rates(d, s, pl.pi, pl.pj, rad, 0.7, dim, a)
+    _film_skip_loop(d, s, pl.pi, pl.pj, rad, 0.7, dim, b)
+    assert a.tobytes() == b.tobytes()
+    lo, hi, jhi = 100, p - 37, len(x) // 2
+    a, b = start.copy(), start.copy()
+    gf._film_range(d, s, pl.pi, pl.pj, rad, 0.7, dim, a, lo, hi, np.uint64(jhi))
+    _film_skip_loop(d[lo:hi], s[lo:hi], pl.pi[lo:hi], pl.pj[lo:hi], rad, 0.7, dim, b, jhi)
+    assert a.tobytes() == b.tobytes()
+
+
+def test_film_strips_keep_a_nan_distance_as_the_skip_loop_does():
+    from foamlab.engine.effects import gas_film as gf
+
+    from .helpers import random_foam
+
+    x, rad, box, pl = random_foam(2, 1500, seed=12, skin=0.3)
+    r, d, s = pl.geometry(x, rad, box, 0.0)
+    d = d.copy()
+    d[[10, 900]] = np.nan
+    a, b = np.zeros(len(x)), np.zeros(len(x))
+    gf.film_rates(d, s, pl.pi, pl.pj, rad, 0.7, 2, a)
+    _film_skip_loop(d, s, pl.pi, pl.pj, rad, 0.7, 2, b)
+    assert np.isnan(a).any() and a.tobytes() == b.tobytes()

@@ -17,6 +17,8 @@ from ..laws import harmonic_energy, harmonic_force, overlap
 from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
+STRIP = 512  # pairs per strip of the pair passes (their buffers stay in the L1 cache)
+
 
 @njit(cache=True, inline="always")
 def _push(out, i, j, jhi, xi, dq, sq, c, rx, ry, rz, dim):
@@ -117,11 +119,8 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi):
     return energy
 
 
-STRIP = 512  # pairs whose geometry the fused pass computes ahead into small buffers
-
-
 @njit(cache=True)
-def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb, db, sb):
+def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb, db, sb, kb):
     """:func:`_fused_range` over pairs [lo, hi), the same values, in strips of
     :data:`STRIP` pairs: a loop writes a strip's geometry into ``rb, db, sb`` (the buffers,
     STRIP long, stay in the L1 cache), a second one scatters its forces. The first loop has
@@ -158,9 +157,18 @@ def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb
                 rb[k, 2] = rz
                 db[k] = math.sqrt(rx * rx + ry * ry + rz * rz)
                 sb[k] = rad[i] + rad[j]
-        # the forces, in pair order
-        for q in range(a, b):
-            k = q - a
+        # the touching pairs of the strip, listed without a branch. A pair apart at a finite
+        # distance adds exactly +0.0 or -0.0 to a force and +0.0 to the energy, which leaves
+        # a sum's bits as they are (the sums start at +0.0 and never become -0.0); a pair at
+        # a NaN or infinite distance stays in, so that its NaN propagates as before
+        nc = 0
+        for k in range(np.uint64(0), b - a):
+            kb[nc] = k
+            nc += np.int64(not (db[k] >= sb[k] and db[k] < math.inf))
+        # their forces, in pair order
+        for t in range(nc):
+            k = kb[t]
+            q = a + k
             i = np.uint64(pi[q])
             j = np.uint64(pj[q])
             dq = db[k]
@@ -174,7 +182,8 @@ def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb
 
 @njit(cache=True)
 def _strip_buffers(dim):
-    return np.empty((STRIP, dim)), np.empty(STRIP), np.empty(STRIP)
+    return (np.empty((STRIP, dim)), np.empty(STRIP), np.empty(STRIP),
+            np.empty(STRIP, np.uint64))
 
 
 @njit(cache=True)
@@ -190,11 +199,11 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     ly = box[1]
     lz = box[2] if dim == 3 else 1.0
     sh = tilt * ly
-    rb, db, sb = _strip_buffers(dim)
+    rb, db, sb, kb = _strip_buffers(dim)
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
-                                min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb)
+                                min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb, kb)
     return energy
 
 
@@ -283,11 +292,11 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
         for q in range(qa, q0):
             head[o, q - qa] = _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
                                            q, q + 1, jhi)
-        rbuf, dbuf, sbuf = _strip_buffers(dim)  # each owner its own
+        rbuf, dbuf, sbuf, kbuf = _strip_buffers(dim)  # each owner its own
         for b in range(sb[o], sb[o + 1]):
             eblk[b] = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
                                     max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
-                                    jhi, rbuf, dbuf, sbuf)
+                                    jhi, rbuf, dbuf, sbuf, kbuf)
 
 
 def _owners(pairs, n):

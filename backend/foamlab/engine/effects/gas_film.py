@@ -16,26 +16,38 @@ from ..laws import contact_area
 from ..parallel import MIN_PAIRS, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
+FILM_STRIP = 512  # pairs tested for contact ahead of the flux loop
+
 
 @njit(cache=True)
 def _film_range(d, s, pi, pj, rad, k_film, dim, dv, lo, hi, jhi):
     """Pairs [lo, hi) of :func:`film_rates` (a pair's j only if ``jhi`` is None or
     ``j < jhi``, an unsigned bound: a threaded owner adds the others' first,
-    :func:`_film_incoming`; None compiles without the test). Unsigned indices (no
-    wraparound tests): 1.07x faster than signed ones, 2D N = 10^5."""
-    for q in range(np.uint64(lo), np.uint64(hi)):
-        if d[q] >= s[q]:
-            continue
-        i = np.uint64(pi[q])
-        j = np.uint64(pj[q])
-        ri = rad[i]
-        rj = rad[j]
-        if ri <= 0.0 or rj <= 0.0:
-            continue
-        flux = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
-        dv[i] += flux
-        if jhi is None or j < jhi:
-            dv[j] -= flux
+    :func:`_film_incoming`; None compiles without the test). In strips of
+    :data:`FILM_STRIP` pairs: a branch-free loop lists a strip's touching pairs (both
+    radii positive), then the fluxes of those alone are added, in pair order (the same
+    additions as a loop that skips the others; 1.1x faster in 2D and 1.35-1.65x in 3D,
+    where half the listed pairs touch: the skip's branch is unpredictable). Unsigned
+    indices (no wraparound tests): 1.07x faster than signed ones, 2D N = 10^5."""
+    qb = np.empty(FILM_STRIP, np.uint64)
+    for a in range(np.uint64(lo), np.uint64(hi), np.uint64(FILM_STRIP)):
+        b = min(np.uint64(hi), a + np.uint64(FILM_STRIP))
+        nc = 0
+        for q in range(a, b):
+            qb[nc] = q
+            # exactly the pairs a skipping loop keeps (NaN included: it must propagate)
+            skip = (d[q] >= s[q]) | (rad[np.uint64(pi[q])] <= 0.0) | (rad[np.uint64(pj[q])] <= 0.0)
+            nc += np.int64(not skip)
+        for k in range(nc):
+            q = qb[k]
+            i = np.uint64(pi[q])
+            j = np.uint64(pj[q])
+            ri = rad[i]
+            rj = rad[j]
+            flux = k_film * contact_area(d[q], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+            dv[i] += flux
+            if jhi is None or j < jhi:
+                dv[j] -= flux
 
 
 @njit(cache=True)

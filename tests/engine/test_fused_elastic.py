@@ -138,3 +138,67 @@ def test_fused_strips_keep_the_nan_of_a_pair_at_a_non_finite_distance(bad):
     eb = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, 1.0, 1.0, b)
     assert np.isnan(a).any() and a.tobytes() == b.tobytes()
     assert ea == eb or (np.isnan(ea) and np.isnan(eb))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_elastic_and_film_in_one_pass_give_the_separate_passes_bits(dim):
+    """fused_elastic_film against the stored geometry, the elastic pass and the film pass:
+    forces, energy and volume rates byte for byte, with vanished bubbles (radius 0), a
+    coincident pair and strips crossing the sum blocks' ends."""
+    from foamlab.engine.effects import gas_film as gf
+
+    x, rad, box, pl = foam(dim, 18000 if dim == 2 else 8000, 0.0)
+    assert n_blocks(pl.n_pairs, PAIR_BLOCK) >= 2 and pl.n_pairs % el.STRIP != 0
+    rad = rad.copy()
+    rad[[pl.pi[3], pl.pj[40]]] = 0.0
+    q = 7
+    x[pl.pj[q]] = x[pl.pi[q]] - box * pl.m[q]
+    p = pl.n_pairs
+    r, d, s = np.empty((p, dim)), np.empty(p), np.empty(p)
+    nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, r, d, s)
+    rng = np.random.default_rng(1)
+    f_start, v_start = rng.normal(size=x.shape), rng.normal(size=len(x))
+    fa, va, fb, vb = f_start.copy(), v_start.copy(), f_start.copy(), v_start.copy()
+    ea = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.3, 0.7, fa)
+    gf.film_rates(d, s, pl.pi, pl.pj, rad, 0.4, dim, va)
+    eb = el.fused_elastic_film(x, rad, pl.pi, pl.pj, pl.m, box, 0.0, 1.3, 0.7, 0.4, fb, vb)
+    assert ea == eb
+    assert fa.tobytes() == fb.tobytes() and va.tobytes() == vb.tobytes()
+
+
+def _coarsen(dim, fuse, monkeypatch, calls):
+    from foamlab.engine.simulation import Simulation
+    from foamlab.scene import load_scene
+
+    monkeypatch.setattr(el, "FUSE_FILM", fuse)
+    orig = el.fused_elastic_film
+
+    def spy(*a):
+        calls.append(1)
+        return orig(*a)
+    monkeypatch.setattr(el, "fused_elastic_film", spy)
+    sc = load_scene({
+        "n": 260, "dim": dim, "phi": 0.9 if dim == 2 else 0.75, "seed": 8,
+        "physics": {"epsilon": 0.05}, "integrator": {"method": "pc2", "tol": 1e-5},
+        "stages": [
+            {"effects": ["elastic", "compress"], "compress": {"phi_start": 0.6, "rate": 2}},
+            {"effects": ["elastic", "gas_film"], "until": {"n_below": 230, "t_star": 50}},
+        ],
+        "output": {"series_dt_star": 0.5, "snapshots": 0}})
+    sim = Simulation(sc)
+    with use_threads(1):
+        frames = list(sim.frames())
+    return frames[-1].data, sim.state.x.copy(), sim.state.vol.copy(), sim.state.ids.copy()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_coarsening_run_is_the_same_with_the_film_in_the_elastic_pass(dim, monkeypatch):
+    calls: list = []
+    done0, x0, v0, i0 = _coarsen(dim, False, monkeypatch, calls)
+    assert not calls
+    done1, x1, v1, i1 = _coarsen(dim, True, monkeypatch, calls)
+    assert calls  # the one pass ran
+    assert done0["stop_reason"] == done1["stop_reason"] == "completed"
+    assert len(x1) < 260  # bubbles were removed on the way
+    assert x0.tobytes() == x1.tobytes() and v0.tobytes() == v1.tobytes()
+    assert i0.tobytes() == i1.tobytes()

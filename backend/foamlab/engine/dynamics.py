@@ -61,6 +61,15 @@ class StageDynamics:
         # one effect reads the pair list: it may compute the pair geometry on the fly
         # (:func:`foamlab.engine.effects.elastic.fused_elastic_forces`)
         self.sole_pair_user = sum(bool(e.needs_pairs) for e in effects) == 1
+        # the pair effects are exactly elastic (the only force) and gas_film (the only volume
+        # effect): the elastic pass may add the film fluxes in the same pass over the pairs
+        # (:func:`foamlab.engine.effects.elastic.fused_elastic_film`)
+        pair_names = sorted(e.name for e in effects if e.needs_pairs)
+        self.film_with_elastic = None
+        if pair_names == ["elastic", "gas_film"] and \
+                [e.name for e in self.force_effects] == ["elastic"] and \
+                [e.name for e in self.volume_effects] == ["gas_film"]:
+            self.film_with_elastic = self.volume_effects[0]
         self.n_evaluations = 0
         self.last = None  # the last Evaluation (energy of the last state seen)
 
@@ -130,14 +139,20 @@ class StageDynamics:
             pl.ensure(x, rad, box, tilt, shift=shift)
         ev = Evaluation(t, x, rad, box, tilt, pl.pi, pl.pj, pl.m, pl)
         ev.sole_pair_user = self.sole_pair_user
+        film = self.film_with_elastic
+        if film is not None:
+            dv[:] = 0.0  # before the forces: the elastic pass may add the film fluxes
+            ev.film_k, ev.film_dv = film.consts.k_film, dv
         if self.moves_positions:
             dx[:] = 0.0
             for e in self.force_effects:
                 e.add_forces(ev, dx, self.mu0)
             for e in self.flow_effects:
                 e.add_flow(ev, dx)
+        ev.film_dv = None
         if self.moves_volumes:
-            dv[:] = 0.0
+            if film is None:
+                dv[:] = 0.0
             for e in self.volume_effects:
                 e.add_volume_rates(ev, dv)
         self.n_evaluations += 1

@@ -57,6 +57,13 @@ class Evaluation:
     #: no other effect of this evaluation reads the pair geometry (set by the stage's
     #: dynamics): an effect may then compute it on the fly instead of storing it
     sole_pair_user: bool = False
+    #: the stage's pair effects are exactly elastic and gas_film (set by the stage's
+    #: dynamics, with the volume rates already zeroed): the film's permeability K, and
+    #: the volume-rate array the elastic pass may add the film fluxes to in the same pass
+    #: over the pairs; ``film_done`` tells the film effect it was done
+    film_k: float | None = None
+    film_dv: Any = None
+    film_done: bool = False
 
     def geometry(self):
         """(r_ij [p, dim], d [p], s = R_i + R_j [p]) of the listed pairs, computed once per

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..laws import harmonic_energy, harmonic_force, overlap
+from ..laws import contact_area, harmonic_energy, harmonic_force, overlap
 from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
@@ -119,17 +119,30 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi):
     return energy
 
 
+@njit(cache=True, inline="always")
+def _strip_touching(db, sb, kb, count):
+    """List into ``kb`` the strip's pairs that may touch (``not d >= s``, or a distance that
+    is not finite), without a branch; returns how many."""
+    nc = 0
+    for k in range(np.uint64(0), count):
+        kb[nc] = k
+        nc += np.int64(not (db[k] >= sb[k] and db[k] < math.inf))
+    return nc
+
+
 @njit(cache=True)
-def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb, db, sb, kb):
+def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb, db, sb, kb,
+                  e0=0.0):
     """:func:`_fused_range` over pairs [lo, hi), the same values, in strips of
     :data:`STRIP` pairs: a loop writes a strip's geometry into ``rb, db, sb`` (the buffers,
-    STRIP long, stay in the L1 cache), a second one scatters its forces. The first loop has
-    no stores into ``out`` and vectorises; one loop doing both does not. Measured 1.0-1.7x
-    faster than :func:`_fused_range` and than the two whole passes with stored geometry
-    (2D and 3D, N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running sum over
-    [lo, hi), as there."""
+    STRIP long, stay in the L1 cache), a second lists its touching pairs into ``kb``
+    (:func:`_strip_touching`), a third scatters their forces. The first loop has no stores
+    into ``out`` and vectorises; one loop doing both does not. Measured 1.0-1.7x faster than
+    :func:`_fused_range` and than the two whole passes with stored geometry (2D and 3D,
+    N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running sum over [lo, hi), as
+    there, continued from ``e0``."""
     dim = out.shape[1]
-    energy = 0.0
+    energy = e0
     for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
         b = min(np.uint64(hi), a + np.uint64(STRIP))
         # the geometry: the expressions of _pair_geometry_range (2D: unsigned indices)
@@ -161,10 +174,7 @@ def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb
         # distance adds exactly +0.0 or -0.0 to a force and +0.0 to the energy, which leaves
         # a sum's bits as they are (the sums start at +0.0 and never become -0.0); a pair at
         # a NaN or infinite distance stays in, so that its NaN propagates as before
-        nc = 0
-        for k in range(np.uint64(0), b - a):
-            kb[nc] = k
-            nc += np.int64(not (db[k] >= sb[k] and db[k] < math.inf))
+        nc = _strip_touching(db, sb, kb, b - a)
         # their forces, in pair order
         for t in range(nc):
             k = kb[t]
@@ -207,6 +217,54 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     return energy
 
 
+@njit(cache=True)
+def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
+    """:func:`fused_elastic_forces` and the film fluxes of
+    :func:`foamlab.engine.effects.gas_film.film_rates` in one pass over the pairs: each strip's
+    geometry is computed once into the L1 buffers, its touching pairs listed, their forces
+    scattered into ``out`` and then their fluxes into ``dv``. The same additions in the same
+    order as the two effects' own passes, so the same bits (a pair that touches with a radius
+    at or below zero, or at an infinite distance, adds no flux, as the film pass skips it).
+    Measured 1.21-1.57x the three passes it replaces (stored geometry, elastic, film; 2D and
+    3D, N = 10^4 to 10^6, docs/benchmarks.md). Returns the elastic energy."""
+    c = f0 / drag
+    p = pi.shape[0]
+    dim = x.shape[1]
+    lx = box[0]
+    ly = box[1]
+    lz = box[2] if dim == 3 else 1.0
+    sh = tilt * ly
+    rb, db, sb, kb = _strip_buffers(dim)
+    energy = 0.0
+    for blk in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
+        lo = blk * PAIR_BLOCK
+        hi = min(p, (blk + 1) * PAIR_BLOCK)
+        e = 0.0
+        for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
+            b = min(np.uint64(hi), a + np.uint64(STRIP))
+            e = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, a, b, None, rb,
+                              db, sb, kb, e)  # the block's running sum, continued
+            # the strip's touching pairs are in kb (left there by the call above): their
+            # film fluxes, in pair order
+            nc = _strip_touching(db, sb, kb, b - a)
+            for t in range(nc):
+                k = kb[t]
+                i = np.uint64(pi[a + k])
+                j = np.uint64(pj[a + k])
+                ri = rad[i]
+                rj = rad[j]
+                if db[k] >= sb[k] or ri <= 0.0 or rj <= 0.0:
+                    continue
+                flux = k_film * contact_area(db[k], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+                dv[i] += flux
+                dv[j] -= flux
+        energy += e
+    return energy
+
+
+# a stage of elastic and gas_film alone takes fused_elastic_film on one thread (False: the
+# three passes, stored geometry, elastic, film; the same bits)
+FUSE_FILM = True
 FUSE_MIN_PAIRS = 50_000  # pair lists from which the one-thread elastic pass is fused
 
 
@@ -406,6 +464,14 @@ class Elastic(Effect):
     def add_forces(self, ev: Evaluation, out, drag) -> None:
         pl = ev.pairs
         p = pl.n_pairs
+        if ev.film_k is not None and ev._geom is None and FUSE_FILM and \
+                not threaded(p, MIN_PAIRS):
+            ev.energy = fused_elastic_film(ev.x, ev.rad, pl.pi, pl.pj, pl.m,
+                                           np.asarray(ev.box, dtype=np.float64),
+                                           float(ev.tilt), self.consts.f0, drag,
+                                           float(ev.film_k), out, ev.film_dv)
+            ev.film_done = True
+            return
         if ev.sole_pair_user and ev._geom is None:
             if threaded(p, MIN_PAIRS):
                 ev.energy = fused_elastic_threaded(ev.x, ev.rad, pl,

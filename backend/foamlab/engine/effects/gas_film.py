@@ -112,5 +112,7 @@ class GasFilm(Effect):
     exchanges_gas = True
 
     def add_volume_rates(self, ev: Evaluation, dv) -> None:
+        if ev.film_done:
+            return  # added in the elastic pass (Evaluation.film_k)
         _, d, s = ev.geometry()
         film_rates_auto(d, s, ev.pairs, ev.rad, self.consts.k_film, ev.x.shape[1], dv)

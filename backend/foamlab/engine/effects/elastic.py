@@ -120,6 +120,13 @@ def _fused_range(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi):
 
 
 @njit(cache=True, inline="always")
+def _box_terms(box, tilt, dim):
+    """(lx, ly, lz, tilt * ly) of the pair kernels' image offsets (lz = 1 in 2D)."""
+    ly = box[1]
+    return box[0], ly, (box[2] if dim == 3 else 1.0), tilt * ly
+
+
+@njit(cache=True, inline="always")
 def _strip_touching(db, sb, kb, count):
     """List into ``kb`` the strip's pairs that may touch (``not d >= s``, or a distance that
     is not finite), without a branch; returns how many."""
@@ -140,9 +147,11 @@ def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb
     into ``out`` and vectorises; one loop doing both does not. Measured 1.0-1.7x faster than
     :func:`_fused_range` and than the two whole passes with stored geometry (2D and 3D,
     N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running sum over [lo, hi), as
-    there, continued from ``e0``."""
+    there, continued from ``e0``; returned with the count of the last strip's touching pairs
+    (still listed in ``kb``)."""
     dim = out.shape[1]
     energy = e0
+    nc = 0
     for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
         b = min(np.uint64(hi), a + np.uint64(STRIP))
         # the geometry: the expressions of _pair_geometry_range (2D: unsigned indices)
@@ -187,7 +196,7 @@ def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb
             energy += harmonic_energy(xi, sq, f0)
             _push(out, i, j, jhi, xi, dq, sq, c, rb[k, 0], rb[k, 1],
                   rb[k, 2] if dim == 3 else 0.0, dim)
-    return energy
+    return energy, nc
 
 
 @njit(cache=True)
@@ -205,15 +214,12 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     c = f0 / drag
     p = pi.shape[0]
     dim = x.shape[1]
-    lx = box[0]
-    ly = box[1]
-    lz = box[2] if dim == 3 else 1.0
-    sh = tilt * ly
+    lx, ly, lz, sh = _box_terms(box, tilt, dim)
     rb, db, sb, kb = _strip_buffers(dim)
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         energy += _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
-                                min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb, kb)
+                                min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb, kb)[0]
     return energy
 
 
@@ -230,10 +236,7 @@ def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
     c = f0 / drag
     p = pi.shape[0]
     dim = x.shape[1]
-    lx = box[0]
-    ly = box[1]
-    lz = box[2] if dim == 3 else 1.0
-    sh = tilt * ly
+    lx, ly, lz, sh = _box_terms(box, tilt, dim)
     rb, db, sb, kb = _strip_buffers(dim)
     energy = 0.0
     for blk in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
@@ -242,11 +245,10 @@ def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
         e = 0.0
         for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
             b = min(np.uint64(hi), a + np.uint64(STRIP))
-            e = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, a, b, None, rb,
-                              db, sb, kb, e)  # the block's running sum, continued
-            # the strip's touching pairs are in kb (left there by the call above): their
-            # film fluxes, in pair order
-            nc = _strip_touching(db, sb, kb, b - a)
+            # one strip's forces, the block's running energy continued; its touching pairs
+            # stay listed in kb, and their film fluxes follow, in pair order
+            e, nc = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, a, b, None,
+                                  rb, db, sb, kb, e)
             for t in range(nc):
                 k = kb[t]
                 i = np.uint64(pi[a + k])
@@ -336,10 +338,7 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
     energy into eblk (the owner's head pairs one by one into head)."""
     p = pi.shape[0]
     dim = x.shape[1]
-    lx = box[0]
-    ly = box[1]
-    lz = box[2] if dim == 3 else 1.0
-    sh = tilt * ly
+    lx, ly, lz, sh = _box_terms(box, tilt, dim)
     for o in prange(bb.shape[0] - 1):
         _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out,
                         rstart[o], rstart[o + 1])
@@ -354,7 +353,7 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
         for b in range(sb[o], sb[o + 1]):
             eblk[b] = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
                                     max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
-                                    jhi, rbuf, dbuf, sbuf, kbuf)
+                                    jhi, rbuf, dbuf, sbuf, kbuf)[0]
 
 
 def _owners(pairs, n):

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..laws import contact_area, harmonic_energy, harmonic_force, overlap
+from ..neighbors import _pair_geometry_range
 from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
@@ -138,47 +139,25 @@ def _strip_touching(db, sb, kb, count):
 
 
 @njit(cache=True)
-def _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, lo, hi, jhi, rb, db, sb, kb,
+def _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, hi, jhi, rb, db, sb, kb,
                   e0=0.0):
     """:func:`_fused_range` over pairs [lo, hi), the same values, in strips of
-    :data:`STRIP` pairs: a loop writes a strip's geometry into ``rb, db, sb`` (the buffers,
-    STRIP long, stay in the L1 cache), a second lists its touching pairs into ``kb``
-    (:func:`_strip_touching`), a third scatters their forces. The first loop has no stores
-    into ``out`` and vectorises; one loop doing both does not. Measured 1.0-1.7x faster than
-    :func:`_fused_range` and than the two whole passes with stored geometry (2D and 3D,
-    N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running sum over [lo, hi), as
-    there, continued from ``e0``; returned with the count of the last strip's touching pairs
-    (still listed in ``kb``)."""
+    :data:`STRIP` pairs. The pair list's geometry loop writes a strip's r, d, s into
+    ``rb, db, sb`` (STRIP long: they stay in the L1 cache), a second loop lists its touching
+    pairs into ``kb`` (:func:`_strip_touching`), a third scatters their forces. The first
+    loop has no stores into ``out`` and vectorises; one loop doing both does not. Measured
+    1.0-1.7x faster than :func:`_fused_range` and than the two whole passes with stored
+    geometry (2D and 3D, N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running
+    sum over [lo, hi), as there, continued from ``e0``; returned with the count of the last
+    strip's touching pairs (still listed in ``kb``)."""
     dim = out.shape[1]
     energy = e0
     nc = 0
     for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
         b = min(np.uint64(hi), a + np.uint64(STRIP))
-        # the geometry: the expressions of _pair_geometry_range (2D: unsigned indices)
-        if dim == 2:
-            for q in range(a, b):
-                k = q - a
-                i = np.uint64(pi[q])
-                j = np.uint64(pj[q])
-                rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-                ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-                rb[k, 0] = rx
-                rb[k, 1] = ry
-                db[k] = math.sqrt(rx * rx + ry * ry)
-                sb[k] = rad[i] + rad[j]
-        else:
-            for q in range(a, b):
-                k = q - a
-                i = pi[q]
-                j = pj[q]
-                rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-                ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-                rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
-                rb[k, 0] = rx
-                rb[k, 1] = ry
-                rb[k, 2] = rz
-                db[k] = math.sqrt(rx * rx + ry * ry + rz * rz)
-                sb[k] = rad[i] + rad[j]
+        # the strip's geometry: the pair list's own loop on views of the strip's pairs
+        _pair_geometry_range(x, rad, pi[a:b], pj[a:b], m[a:b], box, tilt, rb, db, sb, 0,
+                             b - a)
         # the touching pairs of the strip, listed without a branch. A pair apart at a finite
         # distance adds exactly +0.0 or -0.0 to a force and +0.0 to the energy, which leaves
         # a sum's bits as they are (the sums start at +0.0 and never become -0.0); a pair at
@@ -214,11 +193,10 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     c = f0 / drag
     p = pi.shape[0]
     dim = x.shape[1]
-    lx, ly, lz, sh = _box_terms(box, tilt, dim)
     rb, db, sb, kb = _strip_buffers(dim)
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        energy += _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, b * PAIR_BLOCK,
+        energy += _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, b * PAIR_BLOCK,
                                 min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb, kb)[0]
     return energy
 
@@ -236,7 +214,6 @@ def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
     c = f0 / drag
     p = pi.shape[0]
     dim = x.shape[1]
-    lx, ly, lz, sh = _box_terms(box, tilt, dim)
     rb, db, sb, kb = _strip_buffers(dim)
     energy = 0.0
     for blk in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
@@ -247,7 +224,7 @@ def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
             b = min(np.uint64(hi), a + np.uint64(STRIP))
             # one strip's forces, the block's running energy continued; its touching pairs
             # stay listed in kb, and their film fluxes follow, in pair order
-            e, nc = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out, a, b, None,
+            e, nc = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, a, b, None,
                                   rb, db, sb, kb, e)
             for t in range(nc):
                 k = kb[t]
@@ -351,7 +328,7 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
                                            q, q + 1, jhi)
         rbuf, dbuf, sbuf, kbuf = _strip_buffers(dim)  # each owner its own
         for b in range(sb[o], sb[o + 1]):
-            eblk[b] = _fused_strips(x, rad, pi, pj, m, lx, ly, lz, sh, c, f0, out,
+            eblk[b] = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out,
                                     max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
                                     jhi, rbuf, dbuf, sbuf, kbuf)[0]
 

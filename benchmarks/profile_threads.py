@@ -61,7 +61,7 @@ for n in ("_pair_geometry_par", "pair_geometry", "_max_shift", "_max_shift_par",
         wrap(neighbors, n)
 wrap(neighbors.PairList, "build", "PairList.build (rest)")
 for n in ("elastic_forces_auto", "_elastic_owned", "fused_elastic_threaded", "_fused_owned",
-          "_stitch"):
+          "_stitch", "fused_elastic_film", "fused_elastic_film_threaded", "_fused_film_owned"):
     wrap(elastic, n)
 wrap(elastic, "fused_elastic_forces")
 for n in ("film_rates_auto", "_film_owned"):
@@ -102,7 +102,7 @@ print(json.dumps({{"wall": w, "cpu": cp, "acc": acc, "builds": sim.pairs.n_build
 """
 
 
-THREADED = ("_elastic_owned", "_fused_owned", "_film_owned")
+THREADED = ("_elastic_owned", "_fused_owned", "_film_owned", "_fused_film_owned")
 
 
 def run(dim, n, steps, pc2, spec):

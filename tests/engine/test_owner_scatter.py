@@ -65,14 +65,16 @@ def test_partition_matches_a_brute_force_reading(system, nblk):
 
 
 def _with_pathologies(x, rad, box, tilt, pl):
-    """A coincident pair (kept in the list) in the middle of the list."""
-    x = x.copy()
+    """A coincident pair (kept in the list) in the middle of the list, and a bubble of
+    radius zero (the film passes skip its pairs)."""
+    x, rad = x.copy(), rad.copy()
+    rad[len(rad) // 3] = 0.0
     q = pl.n_pairs // 2
     i, j = int(pl.pi[q]), int(pl.pj[q])
     x[j] = x[i]
     pl2 = nb.PairList(pl.skin)
     pl2.build(x, rad, box, tilt, wrap=True)
-    return x, pl2
+    return x, rad, pl2
 
 
 @pytest.mark.parametrize("nblk", [2, 5])
@@ -84,7 +86,7 @@ def test_owner_scatters_give_the_serial_bits(system, nblk, monkeypatch):
     monkeypatch.setattr(gf, "MIN_PAIRS", 1)
     monkeypatch.setattr(el, "owner_count", lambda p, k: nblk)
     monkeypatch.setattr(gf, "owner_count", lambda p, k: nblk)
-    x, pl = _with_pathologies(x, rad, box, tilt, pl)
+    x, rad, pl = _with_pathologies(x, rad, box, tilt, pl)
     p = pl.n_pairs
     r, d, s = np.empty((p, dim)), np.empty(p), np.empty(p)
     nb.pair_geometry(x, rad, pl.pi, pl.pj, pl.m, box, tilt, r, d, s)
@@ -95,16 +97,25 @@ def test_owner_scatters_give_the_serial_bits(system, nblk, monkeypatch):
     e_ser = el.scaled_elastic_forces(r, d, s, pl.pi, pl.pj, 1.3, 0.7, f_ser)
     e_fus = el.fused_elastic_forces(x, rad, pl.pi, pl.pj, pl.m, box, tilt, 1.3, 0.7, g_ser)
     gf.film_rates(d, s, pl.pi, pl.pj, rad, 0.4, dim, v_ser)
+    h_ser, w_ser = f0.copy(), v0.copy()
+    e_ff = el.fused_elastic_film(x, rad, pl.pi, pl.pj, pl.m, box, tilt, 1.3, 0.7, 0.4, h_ser,
+                                 w_ser)
     assert e_ser == e_fus and f_ser.tobytes() == g_ser.tobytes()
+    assert e_ff == e_ser and h_ser.tobytes() == f_ser.tobytes()
+    assert w_ser.tobytes() == v_ser.tobytes()
     with use_threads(THREADS):
         f_par, g_par, v_par = f0.copy(), f0.copy(), v0.copy()
+        h_par, w_par = f0.copy(), v0.copy()
         e_par = el.elastic_forces_auto(r, d, s, pl, 1.3, 0.7, f_par)
         e_fpar = el.fused_elastic_threaded(x, rad, pl, box, tilt, 1.3, 0.7, g_par)
         gf.film_rates_auto(d, s, pl, rad, 0.4, dim, v_par)
+        e_ffpar = el.fused_elastic_film_threaded(x, rad, pl, box, tilt, 1.3, 0.7, 0.4, h_par,
+                                                 w_par)
     assert pl.owners(len(rad), nblk) is not None  # the owner path ran
-    assert e_par == e_ser and e_fpar == e_ser
+    assert e_par == e_ser and e_fpar == e_ser and e_ffpar == e_ser
     assert f_par.tobytes() == f_ser.tobytes() and g_par.tobytes() == f_ser.tobytes()
-    assert v_par.tobytes() == v_ser.tobytes()
+    assert h_par.tobytes() == f_ser.tobytes()
+    assert v_par.tobytes() == v_ser.tobytes() and w_par.tobytes() == v_ser.tobytes()
 
 
 def test_a_list_not_sorted_by_i_takes_the_serial_kernels(monkeypatch):

@@ -202,53 +202,67 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
 
 
 @njit(cache=True)
+def _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, lo, hi, jhi,
+                         rb, db, sb, kb, e0=0.0):
+    """:func:`_fused_strips` over pairs [lo, hi) with the film fluxes of each strip's
+    touching pairs added to ``dv`` after its forces (to a pair's j only if ``jhi`` is None
+    or ``j < jhi``, as the forces), in pair order: the additions of
+    :func:`foamlab.engine.effects.gas_film.film_rates` (a pair that touches with a radius at
+    or below zero, or at an infinite distance, adds no flux, as the film pass skips it).
+    Returns the running energy over [lo, hi), continued from ``e0``."""
+    dim = out.shape[1]
+    e = e0
+    for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
+        b = min(np.uint64(hi), a + np.uint64(STRIP))
+        # one strip's forces, the running energy continued; its touching pairs stay listed
+        # in kb, and their film fluxes follow, in pair order
+        e, nc = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, a, b, jhi,
+                              rb, db, sb, kb, e)
+        for t in range(nc):
+            k = kb[t]
+            i = np.uint64(pi[a + k])
+            j = np.uint64(pj[a + k])
+            ri = rad[i]
+            rj = rad[j]
+            if db[k] >= sb[k] or ri <= 0.0 or rj <= 0.0:
+                continue
+            flux = k_film * contact_area(db[k], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
+            dv[i] += flux
+            if jhi is None or j < jhi:
+                dv[j] -= flux
+    return e
+
+
+@njit(cache=True)
 def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
     """:func:`fused_elastic_forces` and the film fluxes of
     :func:`foamlab.engine.effects.gas_film.film_rates` in one pass over the pairs: each strip's
     geometry is computed once into the L1 buffers, its touching pairs listed, their forces
-    scattered into ``out`` and then their fluxes into ``dv``. The same additions in the same
-    order as the two effects' own passes, so the same bits (a pair that touches with a radius
-    at or below zero, or at an infinite distance, adds no flux, as the film pass skips it).
+    scattered into ``out`` and then their fluxes into ``dv`` (:func:`_elastic_film_strips`).
+    The same additions in the same order as the two effects' own passes, so the same bits.
     Measured 1.21-1.57x the three passes it replaces (stored geometry, elastic, film; 2D and
     3D, N = 10^4 to 10^6, docs/benchmarks.md). Returns the elastic energy."""
     c = f0 / drag
     p = pi.shape[0]
-    dim = x.shape[1]
-    rb, db, sb, kb = _strip_buffers(dim)
+    rb, db, sb, kb = _strip_buffers(x.shape[1])
     energy = 0.0
     for blk in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        lo = blk * PAIR_BLOCK
-        hi = min(p, (blk + 1) * PAIR_BLOCK)
-        e = 0.0
-        for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
-            b = min(np.uint64(hi), a + np.uint64(STRIP))
-            # one strip's forces, the block's running energy continued; its touching pairs
-            # stay listed in kb, and their film fluxes follow, in pair order
-            e, nc = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, a, b, None,
-                                  rb, db, sb, kb, e)
-            for t in range(nc):
-                k = kb[t]
-                i = np.uint64(pi[a + k])
-                j = np.uint64(pj[a + k])
-                ri = rad[i]
-                rj = rad[j]
-                if db[k] >= sb[k] or ri <= 0.0 or rj <= 0.0:
-                    continue
-                flux = k_film * contact_area(db[k], ri, rj, dim) * (1.0 / rj - 1.0 / ri)
-                dv[i] += flux
-                dv[j] -= flux
-        energy += e
+        energy += _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv,
+                                       blk * PAIR_BLOCK, min(p, (blk + 1) * PAIR_BLOCK), None,
+                                       rb, db, sb, kb)
     return energy
 
 
-# a stage of elastic and gas_film alone takes fused_elastic_film on one thread (False: the
+# a stage of elastic and gas_film alone takes fused_elastic_film (threaded: its owner blocks;
+# False: the
 # three passes, stored geometry, elastic, film; the same bits)
 FUSE_FILM = True
 FUSE_MIN_PAIRS = 50_000  # pair lists from which the one-thread elastic pass is fused
 
 
 @njit(cache=True)
-def _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out, lo, hi):
+def _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out, lo, hi,
+                    k_film=0.0, dv=None):
     """Receivers [lo, hi) of an owner block (bubbles that are the j of a cross pair, whose i
     an earlier owner holds): compute each of their cross pairs' scaled force (the pair
     geometry in registers, the expressions of :func:`_fused_range`) and add it, in pair
@@ -256,13 +270,16 @@ def _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out
     bits. Only positions and radii are read, and only the owner's bubbles written, so no
     pass before it is needed. The geometry lines are those of :func:`_fused_range`, written
     out again on purpose: the same lines in an inlined helper returning them as a tuple made
-    the passes 3-4x slower (2D and 3D, N = 10^5, measured)."""
+    the passes 3-4x slower (2D and 3D, N = 10^5, measured). With ``dv`` (not None) the
+    receivers' film fluxes too, subtracted in pair order (the additions of
+    :func:`foamlab.engine.effects.gas_film._film_incoming`)."""
     dim = x.shape[1]
     for r in range(np.uint64(lo), np.uint64(hi)):
         k = np.uint64(recv[r])
         ax = out[k, 0]
         ay = out[k, 1]
         az = out[k, 2] if dim == 3 else 0.0
+        v = dv[k] if dv is not None else 0.0
         for e in range(np.uint64(estart[r]), np.uint64(estart[r + 1])):
             q = xin[e]
             i = pi[q]
@@ -285,10 +302,17 @@ def _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out
                     az += g * rz
             else:  # coincident centres: pushed apart along +x
                 ax += harmonic_force(xi, c)
+            if dv is not None:
+                ri = rad[i]
+                rj = rad[k]
+                if not (dq >= sq or ri <= 0.0 or rj <= 0.0):
+                    v -= k_film * contact_area(dq, ri, rj, dim) * (1.0 / rj - 1.0 / ri)
         out[k, 0] = ax
         out[k, 1] = ay
         if dim == 3:
             out[k, 2] = az
+        if dv is not None:
+            dv[k] = v
 
 
 @njit(cache=True)
@@ -331,6 +355,55 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
             eblk[b] = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out,
                                     max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
                                     jhi, rbuf, dbuf, sbuf, kbuf)[0]
+
+
+@njit(parallel=True, cache=True)
+def _fused_film_owned(x, rad, pi, pj, m, box, tilt, c, f0, k_film, bb, qq, sb, rstart, recv,
+                      estart, xin, eblk, head, out, dv):
+    """:func:`_fused_owned` with the film fluxes (:func:`fused_elastic_film` on threads):
+    every owner block adds its receivers' incoming forces and fluxes, then its own pairs'
+    forces and fluxes strip by strip (:func:`_elastic_film_strips`), in one parallel
+    region."""
+    p = pi.shape[0]
+    dim = x.shape[1]
+    lx, ly, lz, sh = _box_terms(box, tilt, dim)
+    for o in prange(bb.shape[0] - 1):
+        _fused_incoming(x, rad, pi, pj, m, lx, ly, lz, sh, c, recv, estart, xin, out,
+                        rstart[o], rstart[o + 1], k_film, dv)
+        jhi = np.uint64(bb[o + 1])
+        qa = qq[o]
+        qb = qq[o + 1]
+        q0 = sb[o] * PAIR_BLOCK
+        rbuf, dbuf, sbuf, kbuf = _strip_buffers(dim)  # each owner its own
+        for q in range(qa, q0):
+            head[o, q - qa] = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film,
+                                                   out, dv, q, q + 1, jhi, rbuf, dbuf, sbuf,
+                                                   kbuf)
+        for b in range(sb[o], sb[o + 1]):
+            eblk[b] = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv,
+                                           max(b * PAIR_BLOCK, q0),
+                                           min(p, (b + 1) * PAIR_BLOCK, qb), jhi, rbuf, dbuf,
+                                           sbuf, kbuf)
+
+
+def fused_elastic_film_threaded(x, rad, pairs, box, tilt, f0, drag, k_film, out, dv):
+    """:func:`fused_elastic_film` on threads (owner blocks, as
+    :func:`fused_elastic_threaded`), the same bits: one parallel region for the forces and
+    the film fluxes instead of three (the pair geometry, the forces, the fluxes)."""
+    own = _owners(pairs, out.shape[0])
+    if own is None:
+        return fused_elastic_film(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
+                                  k_film, out, dv)
+    (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
+    _fused_film_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, k_film,
+                      bb, qq, sb, rstart, recv, estart, xin, eblk, head, out, dv)
+    return _stitch(eblk, head, qq, sb)
+
+
+def _fused_elastic_film_pairs(x, rad, pairs, box, tilt, f0, drag, k_film, out, dv):
+    """:func:`fused_elastic_film` with the pair list as one argument (as the threaded one)."""
+    return fused_elastic_film(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag, k_film,
+                              out, dv)
 
 
 def _owners(pairs, n):
@@ -440,12 +513,12 @@ class Elastic(Effect):
     def add_forces(self, ev: Evaluation, out, drag) -> None:
         pl = ev.pairs
         p = pl.n_pairs
-        if ev.film_k is not None and ev._geom is None and FUSE_FILM and \
-                not threaded(p, MIN_PAIRS):
-            ev.energy = fused_elastic_film(ev.x, ev.rad, pl.pi, pl.pj, pl.m,
-                                           np.asarray(ev.box, dtype=np.float64),
-                                           float(ev.tilt), self.consts.f0, drag,
-                                           float(ev.film_k), out, ev.film_dv)
+        if ev.film_k is not None and ev._geom is None and FUSE_FILM:
+            fused = fused_elastic_film_threaded if threaded(p, MIN_PAIRS) else \
+                _fused_elastic_film_pairs
+            ev.energy = fused(ev.x, ev.rad, pl, np.asarray(ev.box, dtype=np.float64),
+                              float(ev.tilt), self.consts.f0, drag, float(ev.film_k), out,
+                              ev.film_dv)
             ev.film_done = True
             return
         if ev.sole_pair_user and ev._geom is None:

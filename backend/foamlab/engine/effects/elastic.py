@@ -253,9 +253,8 @@ def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
     return energy
 
 
-# a stage of elastic and gas_film alone takes fused_elastic_film (threaded: its owner blocks;
-# False: the
-# three passes, stored geometry, elastic, film; the same bits)
+# a stage of elastic and gas_film alone takes fused_elastic_film, on threads over the owner
+# blocks (False: the three passes, stored geometry, elastic, film; the same bits)
 FUSE_FILM = True
 FUSE_MIN_PAIRS = 50_000  # pair lists from which the one-thread elastic pass is fused
 

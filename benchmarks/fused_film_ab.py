@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import os
 import sys
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), "backend"))
 
 import numpy as np  # noqa: E402
+from fused_step_ab import random_ab_steps  # noqa: E402
 
 from foamlab.engine.effects import elastic as el  # noqa: E402
 from foamlab.engine.parallel import use_threads  # noqa: E402
@@ -31,27 +31,13 @@ def run(dim: int, n: int, threads: int, count: int) -> None:
 
     sim, dyn = _sim(n, dim, 0.9 if dim == 2 else 0.72, ("elastic", "gas_film"),
                     {"method": "pc2", "tol": 1e-6})
-    times = {"three passes": [], "one pass": []}
-    builds = 0
-    rng = np.random.default_rng(7)
+    def use(v):
+        el.FUSE_FILM = v == "one pass"
+
     with use_threads(threads):
         for _ in range(20):
             sim.integrator.step(dyn, sim.state)
-        for v in (False, True, False, True):  # each variant's kernels loaded
-            el.FUSE_FILM = v
-            for _ in range(3):
-                sim.integrator.step(dyn, sim.state)
-        for _ in range(count):
-            v = bool(rng.random() < 0.5)
-            el.FUSE_FILM = v
-            b0 = sim.pairs.n_builds
-            t = time.perf_counter()
-            sim.integrator.step(dyn, sim.state)
-            dt = time.perf_counter() - t
-            if sim.pairs.n_builds != b0:
-                builds += 1
-                continue
-            times["one pass" if v else "three passes"].append(1e3 * dt)
+        times, builds = random_ab_steps(sim, dyn, use, ("three passes", "one pass"), count)
     el.FUSE_FILM = True
     a, b = (np.asarray(times[k]) for k in ("three passes", "one pass"))
     print(f"| {dim}D | {n} | {threads} | {a.mean():.2f} / {np.median(a):.2f} | "

@@ -161,6 +161,33 @@ def _old_euler(self, dyn, state, t_limit=math.inf, r_remove=0.0):
     return h
 
 
+def random_ab_steps(sim, dyn, use, variants, count, seed=7):
+    """Steps of one run, each taken by one of two ``variants`` at random (``use(v)`` switches
+    to v; both must give the same trajectory), after three steps of each in turn to load
+    their kernels. Returns ({variant: [ms of each step]}, the count of steps left out because
+    they built the pair list: the build is the same code in both and would otherwise decide
+    the comparison by where it falls)."""
+    times = {v: [] for v in variants}
+    builds = 0
+    rng = np.random.default_rng(seed)
+    for v in variants * 2:
+        use(v)
+        for _ in range(3):
+            sim.integrator.step(dyn, sim.state)
+    for _ in range(count):
+        v = variants[int(rng.random() >= 0.5)]
+        use(v)
+        b0 = sim.pairs.n_builds
+        t = time.perf_counter()
+        sim.integrator.step(dyn, sim.state)
+        dt = time.perf_counter() - t
+        if sim.pairs.n_builds != b0:
+            builds += 1
+            continue
+        times[v].append(1e3 * dt)
+    return times, builds
+
+
 def steps(dim: int, n: int, method: str, threads: int, count: int) -> None:
     from bench_engine import _sim
 
@@ -173,32 +200,14 @@ def steps(dim: int, n: int, method: str, threads: int, count: int) -> None:
     def use(v):
         it.PC2._attempt, it.Euler.step = variants[v]
 
-    tot = {v: 0.0 for v in variants}
-    done = {v: 0 for v in variants}
-    builds = 0
-    rng = np.random.default_rng(7)
     with use_threads(threads):
         for _ in range(20):
             sim.integrator.step(dyn, sim.state)
-        for v in ("old", "new", "old", "new"):  # each variant's kernels loaded
-            use(v)
-            for _ in range(3):
-                sim.integrator.step(dyn, sim.state)
-        for _ in range(count):
-            v = "old" if rng.random() < 0.5 else "new"
-            use(v)
-            b0 = sim.pairs.n_builds
-            t = time.perf_counter()
-            sim.integrator.step(dyn, sim.state)
-            dt = time.perf_counter() - t
-            if sim.pairs.n_builds != b0:
-                builds += 1
-                continue
-            tot[v] += dt
-            done[v] += 1
-    old, new = (1e3 * tot[v] / max(1, done[v]) for v in ("old", "new"))
+        times, builds = random_ab_steps(sim, dyn, use, ("old", "new"), count)
+    old, new = (float(np.mean(times[v])) if times[v] else math.nan for v in ("old", "new"))
     print(f"| {dim}D {method} | {n} | {threads} | {old:.2f} | {new:.2f} | {old / new:.3f} | "
-          f"{done['old']} / {done['new']} ({builds} with a build left out) |", flush=True)
+          f"{len(times['old'])} / {len(times['new'])} ({builds} with a build left out) |",
+          flush=True)
 
 
 def main(argv) -> None:

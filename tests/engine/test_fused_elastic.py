@@ -39,17 +39,22 @@ def test_fused_kernel_gives_the_two_pass_bits(dim, n, tilt):
     assert ea == eb and a.tobytes() == b.tobytes()
 
 
+def _count_calls(monkeypatch, name, calls):
+    """Replace the elastic module's kernel ``name`` by one that appends to ``calls``."""
+    orig = getattr(el, name)
+
+    def spy(*a):
+        calls.append(1)
+        return orig(*a)
+    monkeypatch.setattr(el, name, spy)
+
+
 def _run(dim, effects, integ, fuse_min, monkeypatch, calls):
     from foamlab.engine.simulation import Simulation
     from foamlab.scene import load_scene
 
     monkeypatch.setattr(el, "FUSE_MIN_PAIRS", fuse_min)
-    orig = el.fused_elastic_forces
-
-    def spy(*a):
-        calls.append(1)
-        return orig(*a)
-    monkeypatch.setattr(el, "fused_elastic_forces", spy)
+    _count_calls(monkeypatch, "fused_elastic_forces", calls)
     stage = {"effects": effects, "until": {"steps": 60}}
     if "shear" in effects:
         stage["shear"] = {"rate": 2e-3}
@@ -171,12 +176,7 @@ def _coarsen(dim, fuse, monkeypatch, calls):
     from foamlab.scene import load_scene
 
     monkeypatch.setattr(el, "FUSE_FILM", fuse)
-    orig = el.fused_elastic_film
-
-    def spy(*a):
-        calls.append(1)
-        return orig(*a)
-    monkeypatch.setattr(el, "fused_elastic_film", spy)
+    _count_calls(monkeypatch, "fused_elastic_film", calls)
     sc = load_scene({
         "n": 260, "dim": dim, "phi": 0.9 if dim == 2 else 0.75, "seed": 8,
         "physics": {"epsilon": 0.05}, "integrator": {"method": "pc2", "tol": 1e-5},

@@ -7,7 +7,7 @@ import scipy.sparse as sp
 
 from foamlab.engine.neighbors import PairList
 from foamlab.engine.quasistatic import _hessian_csc, _hessian_values, hessian_pattern
-from foamlab.engine.rheology.direct import SymmetricFactor, pardiso_available
+from foamlab.engine.rheology.direct import pardiso_available
 
 
 def packing(n=60, phi=0.9, seed=2):
@@ -42,12 +42,14 @@ def test_values_on_the_superset_pattern_are_the_hessian():
         np.minimum(pl.pi, pl.pj) * n + np.maximum(pl.pi, pl.pj))))
 
 
-@pytest.mark.parametrize("backend", ["scipy", pytest.param("pardiso", marks=pytest.mark.skipif(
-    not pardiso_available(), reason="mkl not installed"))])
+@pytest.mark.parametrize("backend", ["native", "scipy", pytest.param(
+    "pardiso", marks=pytest.mark.skipif(not pardiso_available(), reason="mkl not installed"))])
 def test_factor_solves_and_tells_definite_from_indefinite(backend):
+    from foamlab.engine.quasistatic import _new_factor
+
     pl, r, d, s, n = packing()
     indptr, indices, rank = hessian_pattern(pl.pi, pl.pj, n, 2)
-    fac = SymmetricFactor(indptr, indices, 2 * n, backend)
+    fac = _new_factor(indptr, indices, backend)
     for shift in (1e-6, 0.1):
         vals = _hessian_values(r, d, s, pl.pi, pl.pj, rank, indptr, n, 1.0, shift)
         full = upper_to_full(vals, indptr, indices, 2 * n)
@@ -62,6 +64,54 @@ def test_factor_solves_and_tells_definite_from_indefinite(backend):
     with pytest.raises(RuntimeError):
         fac.solve(np.ones(2 * n))
     fac.close()
+
+
+@pytest.mark.parametrize("dim, n", [(2, 700), (3, 300)])
+def test_supernodal_cholesky_matches_the_dense_factorisation(dim, n):
+    """The native factorisation on a contact network large enough for merged supernodes
+    (explicit zeros in their blocks), dense panels and BLAS updates: its solves match the
+    dense solve, it refuses a matrix with one negative eigenvalue, and it recovers after."""
+    from foamlab.engine.sparse_cholesky import _PANEL, CholeskyPattern
+
+    rng = np.random.default_rng(7 + dim)
+    rad = rng.uniform(0.8, 1.2, n)
+    vol = (np.pi * (rad ** 2).sum()) if dim == 2 else (4 / 3 * np.pi * (rad ** 3).sum())
+    side = float((vol / 0.9) ** (1 / dim))
+    box = np.full(dim, side)
+    x = rng.uniform(0.0, side, (n, dim))
+    pl = PairList(0.3)
+    pl.ensure(x, rad, box, 0.0)
+    indptr, indices, _ = hessian_pattern(pl.pi, pl.pj, n, dim)
+    m = dim * n
+    # a symmetric matrix on the pattern: random off-diagonal values, a diagonal that makes
+    # it definite, then the same less a multiple of the identity that leaves one negative
+    # eigenvalue
+    vals = rng.normal(size=indices.shape[0])
+    rows = np.repeat(np.arange(m), np.diff(indptr))
+    diag = indices == rows
+    vals[diag] = 0.0
+    a = upper_to_full(vals, indptr, indices, m)
+    lam = np.linalg.eigvalsh(a)
+    vals[diag] = 1.0 - lam[0]
+    full = upper_to_full(vals, indptr, indices, m)
+    fac = CholeskyPattern(indptr, indices, m)
+    widths = np.diff(fac._starts)
+    heights = np.diff(fac._rp)
+    assert widths.max() > 2 * _PANEL  # panels and their products are exercised
+    assert fac._px[-1] > fac.factor_nnz  # merged supernodes hold explicit zeros
+    assert (heights >= widths).all()
+    assert fac.factor(vals)
+    rhs = rng.normal(size=m)
+    ref = np.linalg.solve(full, rhs)
+    assert np.allclose(fac.solve(rhs), ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
+    bad = vals.copy()
+    bad[diag] -= 0.5 * (lam[1] - lam[0]) + 1.0  # lowest eigenvalue -> -(lam1 - lam0) / 2
+    assert np.linalg.eigvalsh(upper_to_full(bad, indptr, indices, m))[0] < 0
+    assert not fac.factor(bad)
+    with pytest.raises(RuntimeError):
+        fac.solve(rhs)
+    assert fac.factor(vals)
+    assert np.allclose(fac.solve(rhs), ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
 
 
 def _final_radii(monkeypatch, backend):

@@ -114,6 +114,16 @@ def test_supernodal_cholesky_matches_the_dense_factorisation(dim, n):
     assert np.allclose(fac.solve(rhs), ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
 
 
+def test_native_cholesky_of_the_smallest_patterns():
+    from foamlab.engine.sparse_cholesky import CholeskyPattern
+
+    empty = CholeskyPattern(np.zeros(1, np.int64), np.zeros(0, np.int64), 0)
+    assert empty.factor(np.zeros(0)) and empty.solve(np.zeros(0)).shape == (0,)
+    one = CholeskyPattern(np.array([0, 1]), np.array([0]), 1)
+    assert one.factor(np.array([4.0])) and one.solve(np.array([2.0]))[0] == 0.5
+    assert not one.factor(np.array([-1.0]))
+
+
 def _final_radii(monkeypatch, backend):
     from foamlab.engine.simulation import Simulation
     from foamlab.scene import load_scene

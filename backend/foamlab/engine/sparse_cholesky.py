@@ -117,6 +117,8 @@ def _supernodes(parent, counts, n):
     and its structure is j's less j), then merged with their parent supernode where that
     starts right after them and the merged block's explicit zeros stay within
     ``_RELAX_ZEROS``. Returns the first column of each supernode, and n."""
+    if n == 0:
+        return np.zeros(1, np.int64)
     starts = np.empty(n + 1, np.int64)
     ns = 1
     starts[0] = 0
@@ -243,7 +245,7 @@ def _factor(lp_a, li_a, lx_a, starts, rp, ri, px, lx):
     head = np.full(nsup, -1, np.int64)  # the supernodes that update s next, linked
     link = np.full(nsup, -1, np.int64)
     nextp = np.zeros(nsup, np.int64)  # where in d's rows its next update starts
-    w = np.empty(maxr * maxr)
+    w = np.empty(_BLAS_MIN)  # the loops' products: mr * mc < _BLAS_MIN
     rel = np.empty(maxr, np.int64)
     for s in range(nsup):
         f, l = starts[s], starts[s + 1]

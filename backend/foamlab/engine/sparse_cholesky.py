@@ -169,6 +169,19 @@ def _supernodes(parent, counts, n):
 
 
 @njit(cache=True)
+def _add_rows(rows, p0, p1, l, s, mark, buf, k):
+    """Append to ``buf[k:]`` the rows ``rows[p0:p1]`` from ``l`` on not yet marked for
+    supernode ``s`` (and mark them); returns the new count."""
+    for p in range(p0, p1):
+        i = rows[p]
+        if i >= l and mark[i] != s:
+            mark[i] = s
+            buf[k] = i
+            k += 1
+    return k
+
+
+@njit(cache=True)
 def _snode_structure(lp_a, li_a, starts, parent, counts, n):
     """Row structure of every supernode, sorted, its own columns first: the rows of its
     columns in A (lower CSC ``lp_a, li_a``) and of its children's structures, from its first
@@ -201,20 +214,10 @@ def _snode_structure(lp_a, li_a, starts, parent, counts, n):
             buf[k] = j
             k += 1
         for j in range(f, l):
-            for p in range(lp_a[j], lp_a[j + 1]):
-                i = li_a[p]
-                if i >= l and mark[i] != s:
-                    mark[i] = s
-                    buf[k] = i
-                    k += 1
+            k = _add_rows(li_a, lp_a[j], lp_a[j + 1], l, s, mark, buf, k)
         c = head[s]
         while c != -1:
-            for p in range(rp[c], rp[c + 1]):
-                i = ri[p]
-                if i >= l and mark[i] != s:
-                    mark[i] = s
-                    buf[k] = i
-                    k += 1
+            k = _add_rows(ri, rp[c], rp[c + 1], l, s, mark, buf, k)
             c = nxt[c]
         if k != rp[s + 1] - rp[s]:
             return rp, ri, False

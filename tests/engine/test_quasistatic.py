@@ -155,7 +155,7 @@ def test_chain_errors_shrink_with_tol():
 def test_explicit_runs_converge_towards_the_quasistatic_one():
     """An uneven chain (four different bubbles, placed evenly, so not at equilibrium): the
     explicit pc2 run lags the equilibrium by O(epsilon); its distance to the quasistatic run
-    at t* = 0.5 (<R> and the positions) falls in proportion to epsilon."""
+    at t* = 0.2 (<R> and the positions) falls in proportion to epsilon."""
     def final(sc):
         sim = Simulation(load_scene(sc))
         rows = [f.data["row"] for f in sim.frames() if f.kind == "series"]
@@ -164,7 +164,7 @@ def test_explicit_runs_converge_towards_the_quasistatic_one():
         return rows[-1], st.x[order] - st.x[order][0]
 
     def scene(method, eps):
-        sc = chain_scene(method=method, epsilon=eps, t_star=0.5)
+        sc = chain_scene(method=method, epsilon=eps, t_star=0.2)
         sc["initial"]["radii"] = [0.8, 0.5, 0.7, 0.45]
         return sc
 

@@ -60,6 +60,12 @@ class OutputSchedule:
         if self.next_row_t < math.inf:
             self.next_row_t = next_multiple(t, self.series_dt)
 
+    def snapshots_left(self) -> bool:
+        """Are intermediate snapshots still to come (else :meth:`snapshot_due` is false,
+        whatever the progress: the caller need not measure it)?"""
+        n = self.snapshots
+        return n >= 3 and self.snap_next < n - 1
+
     def snapshot_due(self, progress: float) -> bool:
         """An intermediate snapshot (the first and last are written at the ends)?
         ``progress`` is :func:`snapshot_progress`."""
@@ -121,7 +127,7 @@ def snapshot_progress(sim) -> float:
     the preparation. In a scene without gas exchange: the run's progress
     (``sim.overall_progress()``).
     """
-    gas = gas_stages(sim.scene)
+    gas = sim.gas_stage_indices
     if not gas:
         return sim.overall_progress()
     k = sim.stage_index

@@ -45,7 +45,7 @@ from .observables import observe, radius_pdf
 from .prepare import initial_state
 from .probes import gstar_probe
 from .removal import remove_vanished
-from .schedule import OutputSchedule, ProbeSchedule, snapshot_progress
+from .schedule import OutputSchedule, ProbeSchedule, gas_stages, snapshot_progress
 from .stages import StageClock
 
 
@@ -111,8 +111,10 @@ class Simulation:
         self.dyn: StageDynamics | None = None
         self.stage_reports: list[dict] = []
         self.outputs = OutputSchedule.of(scene.output)
+        self.gas_stage_indices = gas_stages(scene)  # (snapshot_progress, every step)
         self.probes = ProbeSchedule(sorted(scene.probes.gstar.at_t_star)
                                     if scene.probes.gstar else [])
+        self._width_key, self._width = None, 0.0  # the box's narrowest width (_size_ok)
         self.rows_emitted = 0
         self.snapshots_emitted = 0
         self.spectra_emitted = 0
@@ -265,8 +267,11 @@ class Simulation:
         st = self.state
         if st.n == 0:
             return True
-        width = float(perpendicular_widths(st.box, st.tilt).min())
-        return 2.0 * float(st.rad.max()) <= 0.5 * width
+        key = (st.box.tobytes(), st.tilt)
+        if key != self._width_key:  # the box changes only under compress and shear
+            self._width_key = key
+            self._width = float(perpendicular_widths(st.box, st.tilt).min())
+        return 2.0 * float(st.rad.max()) <= 0.5 * self._width
 
     # -- the run --------------------------------------------------------------------------
     def frames(self, should_stop: Callable[[], bool] | None = None,
@@ -339,7 +344,8 @@ class Simulation:
                     yield self._row()
                     self.outputs.row_written(self.state.t, self.t_star())
                 yield from self._due_probes()
-                if self.outputs.snapshot_due(snapshot_progress(self)):
+                if self.outputs.snapshots_left() and self.outputs.snapshot_due(
+                        snapshot_progress(self)):
                     yield self._snapshot()
                     self.outputs.snapshot_written()
                 reason = self._stage_done()

@@ -69,8 +69,7 @@ class OutputSchedule:
     def snapshot_due(self, progress: float) -> bool:
         """An intermediate snapshot (the first and last are written at the ends)?
         ``progress`` is :func:`snapshot_progress`."""
-        n = self.snapshots
-        return n >= 3 and self.snap_next < n - 1 and progress >= self.snap_next / (n - 1)
+        return self.snapshots_left() and progress >= self.snap_next / (self.snapshots - 1)
 
     def snapshot_written(self) -> None:
         self.snap_next += 1

@@ -77,6 +77,21 @@ def radii_from_volumes(vol, dim, out):
         _radii_from_volumes(vol, dim, out)
 
 
+@njit(cache=True)
+def _largest(a):
+    return a.max()
+
+
+SMALL_ARRAY = 256  # below this length a compiled reduction beats numpy's call overhead
+
+
+def largest(a: np.ndarray) -> float:
+    """``float(a.max())`` (NaN if any value is NaN), of a non-empty 1-d float array; small
+    arrays (a per-step test on a tiny foam) through a compiled loop, large ones through
+    numpy's vectorised one."""
+    return float(_largest(a) if a.shape[0] < SMALL_ARRAY else a.max())
+
+
 def box_volume(box: np.ndarray) -> float:
     """prod(L): the tilt does not change the volume."""
     return float(np.prod(box))

@@ -481,6 +481,57 @@ def euler_check(x, f, h, rad, refs):
     return bool(fin), float(best)
 
 
+@njit(cache=True)
+def _volume_check_range(vol, f, h, v_rm, lo, hi):
+    has_nan = False
+    finite = True
+    vmin = math.inf
+    cross = False
+    for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        v = vol[i] + h * f[i]
+        if v != v:
+            has_nan = True
+        elif not math.isfinite(v):
+            finite = False
+        if v < vmin:
+            vmin = v
+        if v < v_rm and vol[i] > v_rm:
+            cross = True
+    return has_nan, finite, vmin, cross
+
+
+@njit(cache=True)
+def _volume_check(vol, f, h, v_rm):
+    return _volume_check_range(vol, f, h, v_rm, 0, vol.shape[0])
+
+
+@njit(parallel=True, cache=True)
+def _volume_check_par(vol, f, h, v_rm):
+    n = vol.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    nans = np.zeros(nb, np.bool_)
+    fins = np.ones(nb, np.bool_)
+    mins = np.zeros(nb)
+    crosses = np.zeros(nb, np.bool_)
+    for b in prange(nb):
+        nans[b], fins[b], mins[b], crosses[b] = _volume_check_range(
+            vol, f, h, v_rm, b * BUBBLE_BLOCK, min(n, (b + 1) * BUBBLE_BLOCK))
+    vmin = math.inf
+    for b in range(nb):
+        if mins[b] < vmin:
+            vmin = mins[b]
+    return nans.any(), fins.all(), vmin, crosses.any()
+
+
+def volume_check(vol, f, h, v_rm):
+    """Before an euler step, in one pass that only reads, of ``v1 = vol + h f``: ``(has_nan,
+    finite, vmin, cross)``: some v1 is NaN; none is infinite; the smallest of the others;
+    some bubble goes from above ``v_rm`` to below it (never with ``v_rm = 0``)."""
+    k = _volume_check_par if threaded(vol.shape[0], MIN_BUBBLES) else _volume_check
+    has_nan, finite, vmin, cross = k(vol, f, h, v_rm)
+    return bool(has_nan), bool(finite), float(vmin), bool(cross)
+
+
 def _first_crossing(v0, v1, f0, f1, h, v_rm, quadratic: bool):
     """Fraction theta in (0, 1] of a step of size ``h`` at which the earliest bubble that goes
     from ``v0 > v_rm`` to ``v1 < v_rm`` reaches ``v_rm``, and the indices of the bubbles
@@ -716,19 +767,22 @@ class Euler(Integrator):
                     "(of order mu0/sigma0, the contact relaxation time); use a smaller "
                     "integrator.dt or pc2")
         if mv and state.n:
-            v1 = state.vol + h * self.fv
-            if float(v1.min()) < 0.0:
+            # v1 = vol + h fv checked in one pass (a NaN first, as numpy's min would give it)
+            v_rm = volume_prefactor(state.dim) * r_remove ** state.dim if r_remove > 0.0 \
+                else 0.0
+            has_nan, finite, vmin, cross = volume_check(state.vol, self.fv, h, v_rm)
+            if not has_nan and vmin < 0.0:
                 raise UnstableStep(
                     f"euler step dt={h:g} drives a gas volume negative at t={state.t:.6g} (a "
                     f"bubble would vanish within one step); use a smaller integrator.dt or pc2"
                 )
-            if not np.isfinite(v1).all():
+            if has_nan or not finite:
                 raise UnstableStep(
                     f"euler step dt={h:g} drives gas volumes to non-finite values at "
                     f"t={state.t:.6g}: the step is far too large; use a smaller integrator.dt "
                     "or pc2")
-            if r_remove > 0.0:
-                v_rm = volume_prefactor(state.dim) * r_remove ** state.dim
+            if cross:
+                v1 = state.vol + h * self.fv
                 theta, ids = _first_crossing(state.vol, v1, self.fv, self.fv, h, v_rm, False)
                 if ids.size and theta < 1.0:
                     h, clipped = h * theta, True

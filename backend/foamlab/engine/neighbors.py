@@ -962,7 +962,8 @@ class PairList:
         if self._x_ref is None or self._x_ref.shape != x.shape:
             return False
         box = np.asarray(box, dtype=np.float64)
-        if tilt == self._tilt_ref and np.array_equal(box, self._box_ref):
+        # (the bytes: box lengths are positive and finite, so equal bytes is equal values)
+        if tilt == self._tilt_ref and box.tobytes() == self._box_ref.tobytes():
             budget = self.skin
             if shift is not None and shift[0] == self.version:
                 shift = shift[1]

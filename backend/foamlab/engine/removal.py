@@ -44,7 +44,7 @@ def remove_vanished(state, pairs, threshold: float, landed=None) -> int:
     marked = {int(i) for i in landed} if landed is not None else set()
     removed = 0
     while state.n > 0:
-        k = int(np.argmin(state.rad))
+        k = int(state.rad.argmin())
         if not float(state.rad[k]) < threshold:
             if not marked:
                 break

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from . import checkpoint
 from .dynamics import StageDynamics
 from .effects import REGISTRY, Constants, build_effects
-from .geometry import wrap_positions
+from .geometry import largest, wrap_positions
 from .integrators import IntegrationStopped, make_integrator
 from .neighbors import PairList, perpendicular_widths
 from .observables import observe, radius_pdf
@@ -271,7 +271,7 @@ class Simulation:
         if key != self._width_key:  # the box changes only under compress and shear
             self._width_key = key
             self._width = float(perpendicular_widths(st.box, st.tilt).min())
-        return 2.0 * float(st.rad.max()) <= 0.5 * self._width
+        return 2.0 * largest(st.rad) <= 0.5 * self._width
 
     # -- the run --------------------------------------------------------------------------
     def frames(self, should_stop: Callable[[], bool] | None = None,

@@ -33,11 +33,11 @@ class State:
 
     @property
     def n(self) -> int:
-        return int(self.x.shape[0])
+        return self.x.shape[0]  # (a Python int: a shape's entries are)
 
     @property
     def dim(self) -> int:
-        return int(self.x.shape[1])
+        return self.x.shape[1]
 
     def is_finite(self) -> bool:
         """Are positions, volumes, radii, box, tilt and time all finite?"""

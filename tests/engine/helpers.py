@@ -55,3 +55,19 @@ def random_foam(dim, n, *, seed, phi=0.9, skin=None, tilt=0.0):
     pl = nb.PairList(skin)
     pl.build(x, rad, box, tilt, wrap=True)
     return x, rad, box, pl
+
+
+def checkpoint_after(scene, steps: int) -> bytes:
+    """The checkpoint of ``scene``'s run after its ``steps``-th accepted step (the bytes a
+    stream's checkpoint frame carries at that point: Simulation.checkpoint), taken from a run
+    that stops there."""
+    import time
+
+    from foamlab.engine.simulation import Simulation
+    from foamlab.scene import load_scene
+
+    sim = Simulation(load_scene(scene))
+    for f in sim.frames(chunk_seconds=0.0):
+        if f.kind == "progress" and sim.integrator.stats.accepted == steps:
+            return sim.checkpoint(time.perf_counter())
+    raise AssertionError(f"the run ended before step {steps}")

@@ -13,7 +13,7 @@ from foamlab.engine.simulation import Simulation
 from foamlab.runner import stream
 from foamlab.scene import SceneError, load_scene
 
-from .helpers import explicit_scene, reference_contact_area
+from .helpers import checkpoint_after, explicit_scene, reference_contact_area
 
 
 def protocol(n=40, t_star=1.0, method="quasistatic", epsilon=1e-2, seed=3, phi=0.9, **qs):
@@ -182,11 +182,10 @@ def test_explicit_runs_converge_towards_the_quasistatic_one():
 def test_resume_is_bit_identical():
     sc = protocol(n=24, t_star=0.6, tol=1e-5)
     full = [f for f in stream(sc, chunk_seconds=0.0) if f.kind != "progress"]
-    blobs = [f.data["blob"] for f in stream(sc, chunk_seconds=0.0, checkpoint_every=0.0)
-             if f.kind == "checkpoint"]
-    sim = Simulation(load_scene(sc), resume=blobs[-3])
+    blob = checkpoint_after(sc, full[-1].data["integrator"]["accepted"] - 2)
+    sim = Simulation(load_scene(sc), resume=blob)
     assert sim.stage_index == 2  # resumed inside the quasistatic stage
-    resumed = [f for f in stream(sc, resume=blobs[-3], chunk_seconds=0.0)
+    resumed = [f for f in stream(sc, resume=blob, chunk_seconds=0.0)
                if f.kind not in ("progress", "checkpoint")]
     rows_full = [f.data for f in full if f.kind == "series"]
     rows_res = [f.data for f in resumed if f.kind == "series"]

@@ -176,19 +176,24 @@ def test_a_step_rejected_across_a_rearrangement_shrinks_in_proportion_and_caps_t
 
 
 def test_resume_with_a_step_cap_pending_is_bit_identical():
+    import time
+
     from foamlab.runner import stream
 
     sc = protocol(n=40, t_star=0.15, ftol=1e-9, tol=1e-6)
     full = [f for f in stream(sc, chunk_seconds=0.0) if f.kind != "progress"]
-    blobs = [f.data["blob"] for f in stream(sc, chunk_seconds=0.0, checkpoint_every=0.0)
-             if f.kind == "checkpoint"]
+    # a checkpoint taken after the first accepted gas step that leaves a cap pending (the
+    # run's own checkpoint frames carry the same bytes: Simulation.checkpoint)
+    sim = Simulation(load_scene(sc))
     pending = None
-    for blob in blobs:
-        sim = Simulation(load_scene(sc), resume=blob)
-        if sim.stage_index == 2 and sim.integrator.members["quasistatic"].event_caps:
-            pending = blob
+    for f in sim.frames(chunk_seconds=0.0):
+        if (f.kind == "progress" and sim.stage_index == 2
+                and sim.integrator.members["quasistatic"].event_caps):
+            pending = sim.checkpoint(time.perf_counter())
             break
     assert pending is not None  # a checkpoint taken while a cap was pending
+    back = Simulation(load_scene(sc), resume=pending)
+    assert back.stage_index == 2 and back.integrator.members["quasistatic"].event_caps
     resumed = [f for f in stream(sc, resume=pending, chunk_seconds=0.0)
                if f.kind not in ("progress", "checkpoint")]
     last_full = [f for f in full if f.kind == "snapshot"][-1].data

@@ -13,6 +13,7 @@ from foamlab.engine.simulation import Simulation
 from foamlab.runner import stream
 from foamlab.scene import SceneError, load_scene
 
+from .helpers import checkpoint_after
 from .test_quasistatic import protocol
 from .test_quasistatic_flow import jammed_state, loaded_contacts
 
@@ -128,11 +129,10 @@ def test_run_with_local_relaxation_holds_equilibrium_and_resumes_bit_identically
     q = done["integrator"]["quasistatic"]
     assert q["max_force"] <= 1e-9
     assert q["local_flows"] > 0
-    blobs = [f.data["blob"] for f in stream(sc, chunk_seconds=0.0, checkpoint_every=0.0)
-             if f.kind == "checkpoint"]
-    sim = Simulation(load_scene(sc), resume=blobs[-3])
+    blob = checkpoint_after(sc, done["integrator"]["accepted"] - 2)
+    sim = Simulation(load_scene(sc), resume=blob)
     assert sim.stage_index == 2
-    resumed = [f for f in stream(sc, resume=blobs[-3], chunk_seconds=0.0)
+    resumed = [f for f in stream(sc, resume=blob, chunk_seconds=0.0)
                if f.kind not in ("progress", "checkpoint")]
     rows_full = [f.data for f in full if f.kind == "series"]
     rows_res = [f.data for f in resumed if f.kind == "series"]

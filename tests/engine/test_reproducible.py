@@ -60,12 +60,17 @@ def test_different_seed_gives_a_different_foam():
 
 def test_resume_from_checkpoint_continues_bit_identically():
     full = [f for f in stream(scene(), chunk_seconds=0.0) if f.kind != "progress"]
-    ckpts = []
+    half = full[-1].data["integrator"]["accepted"] // 2
+    # the stream's checkpoint frame after the middle step (one after every step; the stream
+    # is left there)
+    steps, blob = 0, None
     for f in stream(scene(), chunk_seconds=0.0, checkpoint_every=0.0):
-        if f.kind == "checkpoint":
-            ckpts.append((len([1 for _ in ckpts]), f.data["blob"]))
-    assert len(ckpts) > 3
-    blob = ckpts[len(ckpts) // 2][1]
+        if f.kind == "progress":
+            steps = f.data["steps"]
+        elif f.kind == "checkpoint" and steps >= half:
+            blob = f.data["blob"]
+            break
+    assert blob is not None and half > 3
     resumed = [f for f in stream(scene(), resume=blob, chunk_seconds=0.0)
                if f.kind not in ("progress", "checkpoint")]
     rows_full = [f.data for f in full if f.kind == "series"]

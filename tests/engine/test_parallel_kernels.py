@@ -146,6 +146,30 @@ def test_integrator_loops_and_shift():
     assert nb._max_shift(y, yp * 0, rr, rr * 0.9) == nb._max_shift_par(y, yp * 0, rr, rr * 0.9)
 
 
+def test_euler_volume_check_is_numpys_and_the_threaded_one():
+    """The euler step's one-pass volume check against numpy on the stepped volumes
+    (smallest, finite, a crossing of the removal volume), serial and threaded alike."""
+    rng = np.random.default_rng(4)
+    n = 70_000
+    vol, fv = rng.random(n) + 0.1, rng.normal(size=n)
+    h, v_rm = 0.05, 0.12
+    for case in ("plain", "negative", "inf", "nan"):
+        f = fv.copy()
+        if case == "negative":
+            f[n - 3] = -1e3
+        elif case == "inf":
+            f[11] = np.inf
+        elif case == "nan":
+            f[n // 2] = np.nan
+        v1 = vol + h * f
+        want = (bool(np.isnan(v1).any()), bool(np.isfinite(v1[~np.isnan(v1)]).all()),
+                float(np.nanmin(v1)), bool(((v1 < v_rm) & (vol > v_rm)).any()))
+        assert it._volume_check(vol, f, h, v_rm) == want, case
+        assert it._volume_check_par(vol, f, h, v_rm) == want, case
+    # no bubble above the removal volume steps below it: no crossing
+    assert not it._volume_check(vol, np.abs(fv), h, v_rm)[3]
+
+
 def test_threaded_sums_add_onto_what_is_there(system):
     """The threaded sums (owner-block scatters) add each bubble's terms onto its current
     value and drop skipped pairs: on rates that already hold other effects' terms, with a coincident

@@ -234,6 +234,18 @@ def test_a_huge_euler_step_stops_as_unstable_naming_the_step(dt, mu0):
         assert np.isfinite(snap["positions"]).all()
 
 
+@pytest.mark.parametrize("dt", [1e3, 1e200])
+def test_an_euler_step_that_empties_a_bubble_stops_before_writing_it(dt):
+    sc = _tiny(integrator={"method": "euler", "dt": dt},
+               stages=[{"effects": ["gas_film"], "until": {"steps": 20}}])
+    res = run(sc)
+    s = res.summary
+    assert s["stop_reason"] == "unstable" and s["ok"] is False
+    assert "gas volume negative" in s["message"] and f"dt={dt:g}" in s["message"]
+    assert s["integrator"]["accepted"] == 0
+    assert np.array_equal(res.snapshots[-1]["radii"], res.snapshots[0]["radii"])
+
+
 def test_non_finite_positions_never_reach_the_cell_list():
     x = np.array([[0.1, 0.1], [np.nan, 0.2], [0.3, np.inf]])
     rad = np.full(3, 0.05)

@@ -64,16 +64,19 @@ def threading_layer() -> str | None:
     return layer()
 
 
+@lru_cache(maxsize=1)
+def _fixed() -> tuple[tuple, tuple]:
+    """What a process cannot change while it lives: the versions and the machine (read
+    once: the package metadata and ``platform.platform()`` cost milliseconds a call)."""
+    versions = (("foamlab", _version("foamlab")), ("git_commit", git_commit()),
+                ("python", platform.python_version()), ("numpy", _version("numpy")),
+                ("numba", _version("numba")), ("scipy", _version("scipy")))
+    machine = (("platform", platform.platform()), ("cpu", cpu_model()),
+               ("cores", os.cpu_count()), ("hostname", platform.node()))
+    return versions, machine
+
+
 def provenance() -> dict:
-    return {
-        "foamlab": _version("foamlab"),
-        "git_commit": git_commit(),
-        "python": platform.python_version(),
-        "numpy": _version("numpy"),
-        "numba": _version("numba"),
-        "scipy": _version("scipy"),
-        "threads": threads(),
-        "threading_layer": threading_layer(),
-        "machine": {"platform": platform.platform(), "cpu": cpu_model(),
-                    "cores": os.cpu_count(), "hostname": platform.node()},
-    }
+    versions, machine = _fixed()
+    return {**dict(versions), "threads": threads(), "threading_layer": threading_layer(),
+            "machine": dict(machine)}

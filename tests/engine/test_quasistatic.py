@@ -152,6 +152,15 @@ def test_chain_errors_shrink_with_tol():
     assert errs[1] < errs[0] / 10, errs
 
 
+def uneven_chain(method="quasistatic", eps=1e-2, t_star=0.2):
+    """Four different bubbles on a line, placed evenly: not at equilibrium along the line,
+    and a saddle held by symmetry across it (the compressed chain would buckle, but no force
+    has a transverse component)."""
+    sc = chain_scene(method=method, epsilon=eps, t_star=t_star)
+    sc["initial"]["radii"] = [0.8, 0.5, 0.7, 0.45]
+    return sc
+
+
 def test_explicit_runs_converge_towards_the_quasistatic_one():
     """An uneven chain (four different bubbles, placed evenly, so not at equilibrium): the
     explicit pc2 run lags the equilibrium by O(epsilon); its distance to the quasistatic run
@@ -163,20 +172,38 @@ def test_explicit_runs_converge_towards_the_quasistatic_one():
         order = np.argsort(st.ids)
         return rows[-1], st.x[order] - st.x[order][0]
 
-    def scene(method, eps):
-        sc = chain_scene(method=method, epsilon=eps, t_star=0.2)
-        sc["initial"]["radii"] = [0.8, 0.5, 0.7, 0.45]
-        return sc
-
-    ref_row, ref_x = final(scene("quasistatic", 1e-2))
+    ref_row, ref_x = final(uneven_chain("quasistatic", 1e-2))
     dist = []
     for eps in (1e-1, 1e-2, 1e-3):
-        row, x = final(scene("pc2", eps))
+        row, x = final(uneven_chain("pc2", eps))
         assert row["t_star"] == pytest.approx(ref_row["t_star"], abs=1e-12)
         dist.append((abs(row["mean_R"] - ref_row["mean_R"]) / ref_row["mean_R"],
                      float(np.abs(x - ref_x).max())))
     for a, b in zip(dist, dist[1:], strict=False):
         assert b[0] < a[0] / 5 and b[1] < a[1] / 5, dist
+
+
+def test_a_saddle_held_by_symmetry_is_continued_by_newton_and_resumes_bit_identically():
+    """The uneven chain's equilibria are saddles held by symmetry. The first equilibration
+    follows the flow to one; every later one continues along the saddle by Newton (one flow
+    in the whole run), the chain stays on its line, and a run resumed from a checkpoint taken
+    on the saddle (its indefinite factorisation kept) continues bit-identically."""
+    sc = uneven_chain()
+    full = [f for f in stream(sc, chunk_seconds=0.0) if f.kind != "progress"]
+    done = full[-1].data
+    assert done["ok"], done["message"]
+    qs = done["integrator"]["quasistatic"]
+    assert qs["flows"] == 1 and qs["relaxations"] > 20, qs
+    last = [f for f in full if f.kind == "snapshot"][-1].data
+    assert np.abs(np.asarray(last["positions"])[:, 1] - 2.0).max() < 1e-12
+    accepted = done["integrator"]["accepted"]
+    blob = checkpoint_after(sc, accepted // 2)
+    resumed = [f for f in stream(sc, resume=blob, chunk_seconds=0.0)
+               if f.kind not in ("progress", "checkpoint")]
+    rows_full = [f.data for f in full if f.kind == "series"]
+    rows_res = [f.data for f in resumed if f.kind == "series"]
+    assert rows_res and rows_full[rows_res[0]["index"]:] == rows_res
+    assert resumed[-1].data["integrator"] == done["integrator"]
 
 
 def test_resume_is_bit_identical():

@@ -704,6 +704,11 @@ class Equilibrium:
         x_old = np.empty_like(x)
         fresh = False
         self._gave_up = ""
+        # the last equilibrium was a saddle held by symmetry (kept as SuperLU's factor): a
+        # refactorisation reads the inertia too, so that Newton continues along the saddle,
+        # as the flow would, where the force still has no component along its negative
+        # curvature (else the flow's linear convergence, its shift held above that curvature)
+        held = isinstance(self._kept, _LUSolve)
         for _ in range(self.newton_steps + 1):
             if fmax < self.ftol:
                 if self._same_contacts(d, s):
@@ -725,7 +730,7 @@ class Equilibrium:
                 # alone (a step of F / 1e-6 sigma0, capped at newton_cap, that throws the
                 # pair apart instead of leaving it touching at zero force, as the flow does)
                 self._drop_kept()
-                if self._factor(x, r, d, s, f) <= 0:
+                if self._factor(x, r, d, s, f, inertia=held) <= 0:
                     self._gave_up = "indefinite"
                     break
                 fresh = True
@@ -812,7 +817,8 @@ class Equilibrium:
                     break
                 w = self._negative_direction(lu, f)
                 if w is None:
-                    done = True
+                    done = True  # a saddle held by symmetry: kept as SuperLU's factor
+                    final = (_LUSolve(lu), data)
                     break
                 x += w
                 fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)

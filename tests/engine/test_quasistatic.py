@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from foamlab.engine import quasistatic as qm
 from foamlab.engine.effects.elastic import elastic_forces
 from foamlab.engine.simulation import Simulation
 from foamlab.runner import stream
@@ -203,7 +204,44 @@ def test_a_saddle_held_by_symmetry_is_continued_by_newton_and_resumes_bit_identi
     rows_full = [f.data for f in full if f.kind == "series"]
     rows_res = [f.data for f in resumed if f.kind == "series"]
     assert rows_res and rows_full[rows_res[0]["index"]:] == rows_res
+    # the same work, but for the symbolic analysis of the Hessian's pattern, which a
+    # resumed run makes again
+    for d in (done, resumed[-1].data):
+        d["integrator"]["quasistatic"].pop("analyses")
     assert resumed[-1].data["integrator"] == done["integrator"]
+
+
+@pytest.mark.parametrize("dy", [0.0, 1e-10])
+def test_a_held_saddle_is_left_once_its_symmetry_breaks(dy):
+    """On the uneven chain's saddle (its factorisation kept), a bubble moved along the line
+    is brought back by Newton and the chain stays on its line; moved across it by as little
+    as 1e-10 as well, the symmetry is broken and the equilibration leaves the saddle for a
+    minimum (the chain buckles), as the overdamped flow does, where Newton alone would
+    restore the line and stop on the saddle."""
+    sim = Simulation(load_scene(uneven_chain()))
+    steps = []
+
+    def three_gas_steps(info):  # stops the run after them
+        if isinstance(sim.integrator, qm.Quasistatic):
+            steps.append(info)
+        return len(steps) >= 3
+
+    for _ in sim.frames(on_step=three_gas_steps):
+        pass
+    eq = sim.integrator.eq
+    assert isinstance(eq._kept, qm._LUSolve) and hessian_min_eigenvalue(sim) < -0.1
+    st = sim.state
+    st.x[1, 0] += 1e-2
+    st.x[1, 1] += dy
+    ok, flow_steps, fmax, _ = eq.relax(st.x, st.rad, st.box, st.tilt)
+    assert ok and fmax < 1e-12
+    across = float(np.abs(st.x[:, 1] - st.x[0, 1]).max())
+    if dy == 0.0:
+        assert flow_steps == 0 and across == 0.0
+        assert hessian_min_eigenvalue(sim) < -0.1
+    else:
+        assert flow_steps > 0 and across > 0.1
+        assert hessian_min_eigenvalue(sim) > -1e-5
 
 
 def test_resume_is_bit_identical():

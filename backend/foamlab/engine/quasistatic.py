@@ -704,18 +704,23 @@ class Equilibrium:
         x_old = np.empty_like(x)
         fresh = False
         self._gave_up = ""
-        # the last equilibrium was a saddle held by symmetry (kept as SuperLU's factor): a
-        # refactorisation reads the inertia too, so that Newton continues along the saddle,
-        # as the flow would, where the force still has no component along its negative
-        # curvature (else the flow's linear convergence, its shift held above that curvature)
+        # the last equilibrium was a saddle held by symmetry (kept as SuperLU's factor): its
+        # factorisations read the inertia too, so that Newton continues along the saddle, as
+        # the flow would, while the force has no component along its negative curvature (else
+        # the flow's linear convergence, its shift held above that curvature). That is read
+        # here, at the start: the kept factor is not used as a chord, and the first iteration
+        # refactors (a symmetry broken since, however slightly, is left to the flow; Newton
+        # would restore it)
         held = isinstance(self._kept, _LUSolve)
+        if held:
+            self._drop_kept()
         for _ in range(self.newton_steps + 1):
             if fmax < self.ftol:
-                if self._same_contacts(d, s):
+                if self._same_contacts(d, s) and not (held and not fresh):
                     return True, fmax, energy
                 # converged on a factor made on another contact set (a contact opened or
                 # closed since): is this still a minimum (a bubble left with two contacts is
-                # a saddle)?
+                # a saddle)? Or at the start, on a held saddle: is it still held?
                 if self._factor(x, r, d, s, f, inertia=True) <= 0:
                     self._gave_up = "saddle"
                     return False, fmax, energy

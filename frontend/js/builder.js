@@ -112,6 +112,14 @@ function effectDocs() {
   return names.map((name) => ({ name, ...(docs[name] || {}) }));
 }
 
+/** The fields that place bubbles, and what replaces them in a scene with an initial state. */
+const PLACEMENT = {
+  n: "the number of bubbles given by the scene's initial state",
+  phi: "the gas fraction of the scene's initial state",
+  "radius.mean": "not used: the radii are given by the scene's initial state",
+  "radius.cv": "not used: the radii are given by the scene's initial state",
+};
+
 export class Builder {
   constructor(form, { onSubmitted }) {
     this.form = form;
@@ -234,7 +242,13 @@ export class Builder {
       if (inp === document.activeElement && inp.dataset.dirty) continue;
       const v = getIn(s, inp.dataset.path);
       inp.value = inp.dataset.type === "floatlist" ? (v || []).map(fmt).join(", ") : fmt(v);
+      if (!inp.dataset.nullable && inp.tagName === "INPUT") {
+        const node = schemaAt(inp.dataset.path);
+        const dflt = node && node.default !== undefined && node.default !== null;
+        inp.placeholder = dflt ? `default ${fmt(node.default)}` : "";
+      }
     }
+    this.renderPlacement();
     const methods = this.methodsInUse();
     for (const f of this.form.querySelectorAll("[data-show]")) f.hidden = !methods.has(f.dataset.show);
     const gOn = !!getIn(s, "probes.gstar");
@@ -244,6 +258,26 @@ export class Builder {
     }
     this.renderStages();
     this.syncJson();
+  }
+
+  /** A scene with an explicit initial state places no bubbles: n and φ follow from it (the
+   *  lab's copy of such a scene shows them), the radius distribution does not apply. Those
+   *  fields are read-only then, and say why. */
+  renderPlacement() {
+    const given = !!this.scene.initial;
+    for (const path of Object.keys(PLACEMENT)) {
+      const inp = this.form.querySelector(`[data-path="${path}"]`);
+      if (!inp) continue;
+      if (inp.dataset.hint === undefined) inp.dataset.hint = inp.title || "";
+      inp.disabled = given;
+      inp.title = given ? `${PLACEMENT[path]} (initial.positions, initial.radii)` : inp.dataset.hint;
+      if (given && path.startsWith("radius")) {
+        inp.value = "";
+        inp.placeholder = "from initial.radii";
+      } else if (inp.placeholder === "from initial.radii") {
+        inp.placeholder = "";
+      }
+    }
   }
 
   syncJson() {
@@ -400,6 +434,9 @@ export class Builder {
     const t = inp.dataset.type;
     if (raw === "") {
       if (inp.dataset.nullable || t === "string") return { empty: true };
+      const node = schemaAt(inp.dataset.path);
+      // left out of the scene: the lab fills in the schema's default (shown as placeholder)
+      if (node && node.default !== undefined && node.default !== null) return { empty: true };
       return { error: "a value is required" };
     }
     if (t === "string") return { value: raw };

@@ -166,6 +166,45 @@ def test_bad_field_shows_its_error(page, lab):
     assert [e for e in page.console.errors if "422" not in e] == []
 
 
+def test_a_scene_with_an_initial_state_greys_out_the_placement(page, lab):
+    """A scene that gives its bubbles (``initial``) places none: the builder shows n and φ
+    read-only and leaves the radius distribution blank, saying why; a preset makes them
+    editable again. Pasted without the fields that have defaults (seed, tol), the scene runs
+    as given, those fields left to the lab's defaults."""
+    open_dashboard(page, lab)
+    for f in ("#f-n", "#f-phi", "#f-rmean", "#f-cv"):
+        assert page.is_enabled(f), f
+    chain = {"name": "four bubbles given", "dim": 2,
+             "initial": {"box": [4.0, 4.0],
+                         "positions": [[0.5, 2.0], [1.5, 2.0], [2.5, 2.0], [3.5, 2.0]],
+                         "radii": [0.8, 0.5, 0.7, 0.45]},
+             "physics": {"epsilon": 0.01, "r_min": 0.05},
+             "integrator": {"method": "quasistatic"},
+             "stages": [{"effects": ["elastic", "gas_film"], "until": {"t_star": 0.05}}],
+             "output": {"series_dt_star": 0.01, "snapshots": 2}}
+    set_scene_json(page, chain)
+    for f in ("#f-n", "#f-phi", "#f-rmean", "#f-cv"):
+        assert page.is_disabled(f), f
+        assert "initial state" in page.get_attribute(f, "title"), f
+    assert page.input_value("#f-rmean") == "" and page.input_value("#f-cv") == ""
+    assert page.get_attribute("#f-rmean", "placeholder") == "from initial.radii"
+    assert page.input_value("#f-seed") == ""
+    assert page.get_attribute("#f-seed", "placeholder").startswith("default ")
+    shot(page, "initial-state-scene")
+    n_jobs = len(lab.api("GET", "/api/jobs").json()["jobs"])
+    page.click("#run-btn")
+    wait_status(page, "completed")
+    jobs = lab.api("GET", "/api/jobs").json()["jobs"]
+    assert len(jobs) == n_jobs + 1
+    ours = [j for j in jobs if j.get("name") == "four bubbles given"]
+    assert ours and ours[0]["status"] == "completed", jobs[:2]
+    page.select_option("#preset", "quick")
+    for f in ("#f-n", "#f-phi", "#f-rmean", "#f-cv"):
+        assert page.is_enabled(f), f
+    assert page.input_value("#f-rmean") != ""
+    assert page.console.errors == []
+
+
 def test_reload_mid_run_resumes_the_stream(page, lab):
     open_dashboard(page, lab)
     set_scene_json(page, tiny_scene(n=700, n_below=150, name="resume me"))

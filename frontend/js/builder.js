@@ -212,17 +212,24 @@ export class Builder {
     }
   }
 
-  /** Show the scene of a job (the open run after a page reload), marked in the preset list. */
-  loadFromRun(scene, jobId) {
+  /** Mark a scene that is not a preset (a run's, or pasted JSON) in the preset list, as its
+   *  first entry: the list then names what the form shows, and choosing any preset after it
+   *  is a change that loads that preset. Choosing the entry again brings this scene back. */
+  markScene(label, scene) {
     const sel = this.form.querySelector("#preset");
     let opt = sel.querySelector('option[data-from-run]');
     if (!opt) {
       opt = el("option", { value: "", "data-from-run": "1" });
       sel.prepend(opt);
     }
-    opt.textContent = `— scene of run ${jobId.slice(0, 8)} —`;
+    opt.textContent = label;
     sel.value = "";
     this.runScene = structuredClone(scene);
+  }
+
+  /** Show the scene of a job (the open run after a page reload), marked in the preset list. */
+  loadFromRun(scene, jobId) {
+    this.markScene(`— scene of run ${jobId.slice(0, 8)} —`, scene);
     this.load(scene);
     this.form.querySelector("#submit-note").textContent =
       `Showing the scene of the open run ${jobId.slice(0, 8)}.`;
@@ -289,6 +296,7 @@ export class Builder {
     const ta = this.form.querySelector("#scene-json");
     try {
       this.scene = JSON.parse(ta.value);
+      this.markScene("— pasted scene —", this.scene);
       this.clearErrors();
       this.render();
     } catch (err) {

@@ -183,6 +183,9 @@ def test_a_scene_with_an_initial_state_greys_out_the_placement(page, lab):
              "stages": [{"effects": ["elastic", "gas_film"], "until": {"t_star": 0.05}}],
              "output": {"series_dt_star": 0.01, "snapshots": 2}}
     set_scene_json(page, chain)
+    # the preset list names what the form shows now, so choosing a preset is a change
+    chosen = "s => s.selectedOptions[0].textContent"
+    assert page.eval_on_selector("#preset", chosen) == "— pasted scene —"
     for f in ("#f-n", "#f-phi", "#f-rmean", "#f-cv"):
         assert page.is_disabled(f), f
         assert "initial state" in page.get_attribute(f, "title"), f
@@ -199,9 +202,13 @@ def test_a_scene_with_an_initial_state_greys_out_the_placement(page, lab):
     ours = [j for j in jobs if j.get("name") == "four bubbles given"]
     assert ours and ours[0]["status"] == "completed", jobs[:2]
     page.select_option("#preset", "quick")
+    assert page.eval_on_selector("#preset", chosen).startswith("quick")
     for f in ("#f-n", "#f-phi", "#f-rmean", "#f-cv"):
         assert page.is_enabled(f), f
     assert page.input_value("#f-rmean") != ""
+    page.select_option("#preset", "")  # the pasted scene, back from the list
+    assert page.input_value("#f-name") == "four bubbles given"
+    assert page.is_disabled("#f-n")
     assert page.console.errors == []
 
 

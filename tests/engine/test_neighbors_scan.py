@@ -19,7 +19,7 @@ def _scan_all(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap, lo,
     pj = np.full(cap, -7, np.int32)
     m = np.full((cap, dim), 9, np.int8)
     rmax = rad.max()
-    count = 0
+    count = np.int64(0)
     for i in range(n):
         if wrapped:
             count = nb._scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of,

@@ -56,7 +56,7 @@ def _radii_range(vol, dim, out, lo, hi):
 
 @njit(cache=True)
 def _radii_from_volumes(vol, dim, out):
-    _radii_range(vol, dim, out, 0, vol.shape[0])
+    _radii_range(vol, dim, out, np.int64(0), vol.shape[0])
 
 
 _RADII_BLOCK = 1 << 15

@@ -68,7 +68,7 @@ def _axpy_range(a, xf, yf, lo, hi):
 
 @njit(cache=True)
 def _axpy(a, x, y):
-    _axpy_range(a, x.reshape(-1), y.reshape(-1), 0, x.size)
+    _axpy_range(a, x.reshape(-1), y.reshape(-1), np.int64(0), x.size)
 
 
 @njit(parallel=True, cache=True)
@@ -93,8 +93,8 @@ def _ab2_range(yf, ff, fo, ha, hb, of, lo, hi):
 
 @njit(cache=True)
 def _ab2_predict(y, f, f_old, ha, hb, out):
-    _ab2_range(y.reshape(-1), f.reshape(-1), f_old.reshape(-1), ha, hb, out.reshape(-1), 0,
-               y.size)
+    _ab2_range(y.reshape(-1), f.reshape(-1), f_old.reshape(-1), ha, hb, out.reshape(-1),
+               np.int64(0), y.size)
 
 
 @njit(parallel=True, cache=True)
@@ -130,7 +130,7 @@ def _trap_range(yf, ff, fpf, half_h, ypf, of, lo, hi):
 @njit(cache=True)
 def _trapezoid_correct(y, f, fp, half_h, yp, out):
     err, finite = _trap_range(y.reshape(-1), f.reshape(-1), fp.reshape(-1), half_h,
-                              yp.reshape(-1), out.reshape(-1), 0, y.size)
+                              yp.reshape(-1), out.reshape(-1), np.int64(0), y.size)
     return err if finite and err < math.inf else math.inf
 
 
@@ -186,7 +186,7 @@ def _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim, lo, hi):
 
 @njit(cache=True)
 def _trapezoid_correct_volumes(vol, f, fp, half_h, rp, v_out, r_out, dim):
-    vmin, err, finite = _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim, 0,
+    vmin, err, finite = _trapv_range(vol, f, fp, half_h, rp, v_out, r_out, dim, np.int64(0),
                                      vol.shape[0])
     if not finite or not err < math.inf:
         err = math.inf
@@ -292,7 +292,7 @@ def _predict_range(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx
 @njit(cache=True)
 def _pc2_predict(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx, mv, sh):
     return _predict_range(x, fx, fxo, vol, fv, fvo, rad, ha, hb, xp, vp, rp, xr, rr, mx, mv,
-                          sh, 0, x.shape[0])
+                          sh, np.int64(0), x.shape[0])
 
 
 @njit(parallel=True, cache=True)
@@ -370,7 +370,7 @@ def _correct_range(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr
 def _pc2_correct(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr, mx, mv,
                  sh):
     return _correct_range(x, fx, fxp, vol, fv, fvp, rad, half_h, xp, rp, xc, vc, rc, xr, rr,
-                          mx, mv, sh, 0, x.shape[0])
+                          mx, mv, sh, np.int64(0), x.shape[0])
 
 
 @njit(parallel=True, cache=True)
@@ -453,7 +453,7 @@ def _check_range(x, f, h, rad, xr, rr, sh, lo, hi):
 
 @njit(cache=True)
 def _euler_check(x, f, h, rad, xr, rr, sh):
-    return _check_range(x, f, h, rad, xr, rr, sh, 0, x.shape[0])
+    return _check_range(x, f, h, rad, xr, rr, sh, np.int64(0), x.shape[0])
 
 
 @njit(parallel=True, cache=True)
@@ -502,7 +502,7 @@ def _volume_check_range(vol, f, h, v_rm, lo, hi):
 
 @njit(cache=True)
 def _volume_check(vol, f, h, v_rm):
-    return _volume_check_range(vol, f, h, v_rm, 0, vol.shape[0])
+    return _volume_check_range(vol, f, h, v_rm, np.int64(0), vol.shape[0])
 
 
 @njit(parallel=True, cache=True)
@@ -587,7 +587,7 @@ def _finite_range(a, xf, yf, lo, hi):
 
 @njit(cache=True)
 def _axpy_finite(a, x, y):
-    return _finite_range(a, x.reshape(-1), y.reshape(-1), 0, x.size)
+    return _finite_range(a, x.reshape(-1), y.reshape(-1), np.int64(0), x.size)
 
 
 @njit(parallel=True, cache=True)

@@ -92,7 +92,7 @@ def _build_cells(s, ncell):
     n, dim = s.shape
     ncz = ncell[2] if dim == 3 else 1
     cell_of = np.empty(n, np.int64)
-    _cell_of_range(s, ncell, cell_of, 0, n)
+    _cell_of_range(s, ncell, cell_of, np.int64(0), n)
     start, order = _counting_sort(cell_of, ncell[0] * ncell[1] * ncz)
     return cell_of, start, order
 
@@ -449,15 +449,15 @@ def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, 
     for i in range(n):
         if rad[i] > rmax:
             rmax = rad[i]
-    count = 0
+    count = np.int64(0)  # not a literal: one compiled scan for every caller
     if _wrapped_grid(x, tilt, ncell):
         for i in range(n):
             count = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start,
-                                         order, pi, pj, m, count, 0, cap)
+                                         order, pi, pj, m, count, np.int64(0), cap)
     else:
         for i in range(n):
             count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
-                                 order, pi, pj, m, count, 0, cap)
+                                 order, pi, pj, m, count, np.int64(0), cap)
     return count, pi, pj, m
 
 
@@ -485,7 +485,7 @@ def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, ord
             rmax = rad[i]
     wrapped = _wrapped_grid(x, tilt, ncell)
     for c in prange(nch):
-        cnt = 0
+        cnt = np.int64(0)
         lo = c * per
         if wrapped:
             for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
@@ -538,7 +538,7 @@ def _max_shift_range(x, x_ref, rad, rad_ref, lo, hi):
 
 @njit(cache=True)
 def _max_shift(x, x_ref, rad, rad_ref):
-    return _max_shift_range(x, x_ref, rad, rad_ref, 0, x.shape[0])
+    return _max_shift_range(x, x_ref, rad, rad_ref, np.int64(0), x.shape[0])
 
 
 @njit(parallel=True, cache=True)
@@ -1069,7 +1069,8 @@ def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
 
     Computed once per right-hand-side evaluation and shared by the effects that need it.
     """
-    _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, 0, pi.shape[0])
+    _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, np.int64(0),
+                         pi.shape[0])
 
 
 GEOMETRY_BLOCK = 8192  # pairs per iteration of the threaded pair geometry (the speed only)

@@ -208,7 +208,7 @@ def _snode_structure(lp_a, li_a, starts, parent, counts, n):
     buf = np.empty(n, np.int64)
     for s in range(nsup):
         f, l = starts[s], starts[s + 1]
-        k = 0
+        k = np.int64(0)
         for j in range(f, l):
             mark[j] = s
             buf[k] = j

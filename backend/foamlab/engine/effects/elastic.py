@@ -156,6 +156,8 @@ def _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, hi, jhi, rb, db,
     for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
         b = min(np.uint64(hi), a + np.uint64(STRIP))
         # the strip's geometry: the pair list's own loop on views of the strip's pairs
+        # (its own copy: at N = 10^4 in 2D, the copy for a literal start 0 measured 1-5 %
+        # faster than the int64 one, both timed in one process; kept so on purpose)
         _pair_geometry_range(x, rad, pi[a:b], pj[a:b], m[a:b], box, tilt, rb, db, sb, 0,
                              b - a)
         # the touching pairs of the strip, listed without a branch. A pair apart at a finite

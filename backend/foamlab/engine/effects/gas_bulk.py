@@ -95,7 +95,7 @@ def bulk_rates(rad, a, k_bulk, dv):
         sc += pc
     if sa <= 0.0:
         return
-    _bulk_apply(rad, a, k_bulk, sc / sa, dv, 0, n)
+    _bulk_apply(rad, a, k_bulk, sc / sa, dv, np.int64(0), n)
 
 
 @njit(parallel=True, cache=True)

@@ -54,7 +54,7 @@ def _film_range(d, s, pi, pj, rad, k_film, dim, dv, lo, hi, jhi):
 def film_rates(d, s, pi, pj, rad, k_film, dim, dv):
     """Add the film flux of every touching listed pair to dv [n] (d, s as in the pair
     geometry)."""
-    _film_range(d, s, pi, pj, rad, k_film, dim, dv, 0, pi.shape[0], None)
+    _film_range(d, s, pi, pj, rad, k_film, dim, dv, np.int64(0), pi.shape[0], None)
 
 
 @njit(cache=True)

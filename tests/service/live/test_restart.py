@@ -28,9 +28,8 @@ def _alive(pid: int) -> bool:
 
 
 def no_probes(scene: dict) -> dict:
-    # engine issue (reported): a G* probe taken after a checkpoint frame can fail with
-    # LinAlgError in rheology._schur_modal for small n; with checkpoints every second these
-    # tests would hit it, so the scenes here carry no G* probe.
+    """The scene without its G* probes: shorter, for the jobs that are interrupted (the
+    finished job before the kill keeps them, so its stored G* is compared too)."""
     scene["probes"] = {}
     return scene
 
@@ -46,11 +45,12 @@ def test_sigkill_and_restart_keeps_everything(tmp_path):
     server = LabServer(data, workers=1, env=env).start()
     try:
         with server.client() as http:
-            done_id = http.post("/api/jobs", json=no_probes(small_scene(seed=3))).json()["id"]
+            done_id = http.post("/api/jobs", json=small_scene(seed=3)).json()["id"]
             assert wait_done(http, done_id)["status"] == "completed"
             done_events = follow(http, done_id)
             done_series = http.get(f"/api/jobs/{done_id}/series").json()
             done_gstar = http.get(f"/api/jobs/{done_id}/gstar").json()
+            assert done_gstar and all(p["omega"] for p in done_gstar)
             done_job = http.get(f"/api/jobs/{done_id}").json()
 
             scene = resumable_scene()

@@ -120,6 +120,20 @@ const PLACEMENT = {
   "radius.cv": "not used: the radii are given by the scene's initial state",
 };
 
+/** n and φ of an explicit initial state, as the lab derives them when the scene leaves them
+ *  out: the number of radii, and the bubbles' area (3D: volume) over the box's. */
+function fromInitial(init) {
+  const box = init.box, radii = init.radii;
+  if (!Array.isArray(box) || !Array.isArray(radii) || !radii.length) return {};
+  const dim = box.length;
+  const c = dim === 2 ? Math.PI : 4 * Math.PI / 3;
+  const vol = box.reduce((a, b) => a * Number(b), 1);
+  const phi = radii.reduce((a, r) => a + c * Number(r) ** dim, 0) / vol;
+  const out = { n: radii.length };
+  if (phi > 0 && phi < 1) out.phi = Number(phi.toPrecision(4));
+  return out;
+}
+
 export class Builder {
   constructor(form, { onSubmitted }) {
     this.form = form;
@@ -272,6 +286,7 @@ export class Builder {
    *  fields are read-only then, and say why. */
   renderPlacement() {
     const given = !!this.scene.initial;
+    const derived = given ? fromInitial(this.scene.initial) : {};
     for (const path of Object.keys(PLACEMENT)) {
       const inp = this.form.querySelector(`[data-path="${path}"]`);
       if (!inp) continue;
@@ -281,6 +296,8 @@ export class Builder {
       if (given && path.startsWith("radius")) {
         inp.value = "";
         inp.placeholder = "from initial.radii";
+      } else if (given && derived[path] !== undefined) {
+        inp.placeholder = `${derived[path]} (from initial)`;  // what the lab will take
       } else if (inp.placeholder === "from initial.radii") {
         inp.placeholder = "";
       }

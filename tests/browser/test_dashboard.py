@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -190,6 +191,11 @@ def test_a_scene_with_an_initial_state_greys_out_the_placement(page, lab):
         assert page.is_disabled(f), f
         assert "initial state" in page.get_attribute(f, "title"), f
     assert page.input_value("#f-rmean") == "" and page.input_value("#f-cv") == ""
+    # n and phi as the lab derives them from the state (the scene leaves them out)
+    phi = math.pi * sum(r ** 2 for r in chain["initial"]["radii"]) / 16.0
+    assert page.input_value("#f-n") == "" and page.input_value("#f-phi") == ""
+    assert page.get_attribute("#f-n", "placeholder") == "4 (from initial)"
+    assert page.get_attribute("#f-phi", "placeholder") == f"{phi:.4g} (from initial)"
     assert page.get_attribute("#f-rmean", "placeholder") == "from initial.radii"
     assert page.input_value("#f-seed") == ""
     assert page.get_attribute("#f-seed", "placeholder").startswith("default ")

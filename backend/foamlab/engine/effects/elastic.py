@@ -198,8 +198,11 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     rb, db, sb, kb = _strip_buffers(dim)
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        energy += _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, b * PAIR_BLOCK,
-                                min(p, (b + 1) * PAIR_BLOCK), None, rb, db, sb, kb)[0]
+        # the argument types of the film pass's call (unsigned bounds, the energy from
+        # +0.0), so that one compiled strip kernel serves both
+        energy += _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out,
+                                np.uint64(b * PAIR_BLOCK), np.uint64(min(p, (b + 1) * PAIR_BLOCK)),
+                                None, rb, db, sb, kb, 0.0)[0]
     return energy
 
 

@@ -298,9 +298,7 @@ export class Builder {
         inp.placeholder = "from initial.radii";
       } else if (given && derived[path] !== undefined) {
         inp.placeholder = `${derived[path]} (from initial)`;  // what the lab will take
-      } else if (inp.placeholder === "from initial.radii") {
-        inp.placeholder = "";
-      }
+      }  // (otherwise render() has just set the field's own placeholder)
     }
   }
 

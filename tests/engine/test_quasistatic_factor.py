@@ -125,14 +125,23 @@ def test_native_cholesky_of_the_smallest_patterns():
 
 
 def _final_radii(monkeypatch, backend):
+    from foamlab.engine import quasistatic as qm
     from foamlab.engine.simulation import Simulation
     from foamlab.scene import load_scene
 
     from .test_quasistatic import protocol
 
     monkeypatch.setenv("FOAMLAB_QS_BACKEND", backend)
+    made = []
+    new_factor = qm._new_factor
+    monkeypatch.setattr(qm, "_new_factor", lambda *a: made.append(a) or new_factor(*a))
     sim = Simulation(load_scene(protocol(n=30, t_star=0.3, tol=1e-7, ftol=1e-10)))
     done = [f for f in sim.frames() if f.kind == "done"][0].data
+    # factorisation objects are reused on a pattern (the kept one and its spares): a new
+    # object analyses the pattern again (the native backend's analysis costs more than a
+    # factorisation of a small foam)
+    analyses = done["integrator"]["quasistatic"]["analyses"]
+    assert len(made) <= (qm.Equilibrium.SPARES + 1) * analyses, (len(made), analyses)
     return sim.state.ids.copy(), sim.state.rad.copy(), done
 
 

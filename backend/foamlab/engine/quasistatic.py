@@ -453,7 +453,7 @@ class Equilibrium:
         self._kept = None  # the kept factorisation of the Hessian (its solve), its values
         self._kept_data = None
         self._kept_pat = None  # (indptr, indices) of the kept factorisation's pattern
-        self._spare = None  # a factorisation object on the current pattern, free for reuse
+        self._spares = []  # factorisation objects on the current pattern, free for reuse
         self.analyses = 0  # symbolic analyses (pattern changes)
         self._sig = None  # the contact set the kept factorisation was made on
         self._curvature = None  # the most negative pivot Newton met (the flow's first shift)
@@ -493,9 +493,9 @@ class Equilibrium:
         if p is None or p[0] is not pl.pi or p[1] is not pl.pj or p[2] != n:
             indptr, indices, rank = hessian_pattern(pl.pi, pl.pj, n, dim)
             self._pat = (pl.pi, pl.pj, n, indptr, indices, rank)
-            if self._spare is not None:
-                self._spare.close()
-                self._spare = None
+            for fac in self._spares:
+                fac.close()
+            self._spares = []
             self.analyses += 1
         return self._pat
 
@@ -510,22 +510,28 @@ class Equilibrium:
     def _try_factor(self, data):
         """Factor values ``data`` (on the current pattern); ``(factor, positive definite)``."""
         pat = self._pat
-        fac = self._spare
-        self._spare = None
+        fac = self._spares.pop() if self._spares else None
         if fac is None:
             fac = _new_factor(pat[3], pat[4], self.backend)
             fac.tag = pat  # the pattern it was analysed on
         self.factorizations += 1
         return fac, fac.factor(data)
 
+    #: factorisation objects kept for reuse on the current pattern (:meth:`_release`)
+    SPARES = 2
+
     def _release(self, fac) -> None:
-        """Hand a factorisation object back (kept as the spare if it is on the current
-        pattern)."""
+        """Hand a factorisation object back (kept as a spare if it is on the current
+        pattern: up to :attr:`SPARES`, since dropping the kept factor and refactoring, as
+        Newton does on a changed contact set, would otherwise close one object and analyse
+        the pattern again for the next; a factorisation depends on the pattern and the values
+        only, so a reused object gives the bits of a new one)."""
         if fac is None or fac is self._kept:
             return
         pat = self._pat
-        if self._spare is None and pat is not None and getattr(fac, "tag", None) is pat:
-            self._spare = fac
+        if (len(self._spares) < self.SPARES and pat is not None
+                and getattr(fac, "tag", None) is pat):
+            self._spares.append(fac)
         else:
             fac.close()
 

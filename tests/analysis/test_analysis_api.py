@@ -13,7 +13,13 @@ import pytest
 
 from foamlab.analysis import analyse_folder
 from tests.scenes import tiny_coarsening
-from tests.service.unit.fakes import FakeExecutor, lab_client, settings_for, wait_finished
+from tests.service.unit.fakes import (
+    FakeExecutor,
+    httpx_transport,
+    lab_client,
+    settings_for,
+    wait_finished,
+)
 from tests.support.lab import wait_for
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "analysis_run"
@@ -104,7 +110,7 @@ def test_client_methods(client):
 
     jid = client.post("/api/jobs/import", content=zipped_run(),
                       headers={"Content-Type": "application/zip"}).json()["id"]
-    with Client("http://localhost", transport=client._transport) as c:
+    with Client("http://localhost", transport=httpx_transport(client)) as c:
         a = c.analysis(jid)
         assert a["alpha"]["value"] == pytest.approx(analyse_folder(DATA)["alpha"]["value"])
         with pytest.raises(LabError) as exc:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 
+import httpx
 import numpy as np
 from fastapi.testclient import TestClient
 
@@ -109,3 +110,17 @@ def wait_finished(client: TestClient, job_id: str, timeout: float = 10.0) -> dic
     """Poll until the job has ended (the fake runs on a thread); returns the job."""
     return wait_for(lambda: (j := client.get(f"/api/jobs/{job_id}").json())["status"]
                     in ("completed", "failed", "cancelled") and j, timeout, "job end")
+
+
+def httpx_transport(client: TestClient) -> httpx.BaseTransport:
+    """An httpx transport that answers through the in-process ``client``, for
+    :class:`foamlab.client.Client` (which uses httpx, where the TestClient may use httpx2:
+    its own transport then does not fit an httpx client). Whole bodies only, no streams."""
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        r = client.request(request.method, str(request.url.copy_with(scheme=None, host=None)),
+                           content=request.read(), headers=dict(request.headers))
+        return httpx.Response(r.status_code, headers=list(r.headers.multi_items()),
+                              content=r.content)
+
+    return httpx.MockTransport(handler)

@@ -27,6 +27,22 @@ def test_empty_scene_file_is_reported_as_empty(tmp_path, capsys, content):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize("command", ["run", "sweep", "accuracy"])
+def test_a_scene_file_and_a_preset_together_are_refused(tmp_path, capsys, command):
+    """Both a SCENE.json and --preset: exit 2 naming both, nothing run (the preset used to
+    win silently)."""
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(TINY))
+    grid = tmp_path / "g.json"
+    grid.write_text(json.dumps({"seed": [1, 2]}))
+    extra = ["--grid", str(grid)] if command == "sweep" else []
+    out = tmp_path / "o"
+    assert main([command, str(f), "--preset", "quick", *extra, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "not both" in err and "s.json" in err and "quick" in err
+    assert not out.exists() or not any(out.iterdir())
+
+
 def test_n_limit_is_named_with_its_value_in_the_cli(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("FOAMLAB_MAX_N", "100")
     f = tmp_path / "s.json"

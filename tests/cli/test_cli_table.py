@@ -31,3 +31,18 @@ def test_readme_links_the_study_docs():
     for doc in ("model", "service", "analysis", "reproduction", "jamming", "benchmarks"):
         assert f"(docs/{doc}.md)" in readme, doc
         assert (ROOT / "docs" / f"{doc}.md").is_file(), doc
+
+
+_REPO_PATH = re.compile(r"(?<![\w/.])((?:tests|benchmarks|backend|frontend|docs)/[\w./-]+"
+                        r"\.(?:py|md|json|js|css|html|csv|npz|png))(?![\w])")
+
+
+def test_every_repository_file_the_docs_name_exists():
+    """A file of this repository named in README.md or docs/*.md (a test, a benchmark, a data
+    file) is where the text says: files move, and a reader follows the path."""
+    missing = []
+    for doc in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for path in set(_REPO_PATH.findall(doc.read_text())):
+            if "*" not in path and not (ROOT / path).exists():
+                missing.append(f"{doc.relative_to(ROOT)}: {path}")
+    assert not missing, missing

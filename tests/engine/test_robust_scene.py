@@ -297,3 +297,62 @@ def test_long_gstar_probes_emit_progress_frames():
     assert kinds.count("gstar") == 4 and len(during) >= 4
     # before the first spectrum too: the first probe itself is not silent
     assert any(f.kind == "progress" for f in frames[:first])
+
+
+def _bounds(prop):
+    """The numeric bounds a schema property carries, in itself, its alternatives or items."""
+    found = {}
+    for node in [prop, *prop.get("anyOf", []),
+                 *([prop["items"]] if isinstance(prop.get("items"), dict) else [])]:
+        for key in ("minimum", "exclusiveMinimum", "maximum", "exclusiveMaximum",
+                    "ge", "gt", "le", "lt"):
+            if key in node:
+                found[key] = node[key]
+    return found
+
+
+def test_schema_bounds_use_json_schema_keywords_and_match_the_validation():
+    """Every bound is written as JSON Schema writes it (minimum, exclusiveMinimum, ...), so a
+    standard validator and the dashboard's builder enforce it, not as pydantic's constraint
+    names; and the bounds published for optional and list fields are the ones load_scene
+    enforces."""
+    props = dict(_schema_properties(scene_schema()))
+    raw = {p: b for p, prop in props.items()
+           if (b := _bounds(prop)) and set(b) & {"ge", "gt", "le", "lt"}}
+    assert not raw, raw
+
+    def setter(path):
+        def put(sc, v):
+            node = sc
+            keys = path.split(".")
+            for k in keys[:-1]:
+                node = node["stages"][0] if k == "stages" else node.setdefault(k, {})
+            node[keys[-1]] = v
+        return put
+
+    cases = {"integrator.dt": "minimum", "output.series_dt": "minimum",
+             "output.series_dt_star": "minimum", "stages.until.t": "exclusiveMinimum",
+             "stages.until.steps": "minimum", "limits.wall_s": "exclusiveMinimum",
+             "probes.gstar.at_t_star": "minimum"}
+    for path, key in cases.items():
+        bound = _bounds(props[path])[key]
+        bad = bound if key.startswith("exclusive") else bound - 1
+        if path.endswith("at_t_star"):
+            bad = [bad]
+        sc = json.loads(json.dumps(FULL))
+        sc.setdefault("limits", {})
+        setter(path)(sc, bad)
+        with pytest.raises(SceneError) as info:
+            load_scene(sc)
+        locs = [loc for loc, _ in info.value.errors]
+        want = path.replace("stages.", "stages[0].")
+        assert any(loc.startswith(want) for loc in locs), (path, locs)
+
+
+def test_a_bound_of_many_digits_is_written_compactly():
+    with pytest.raises(SceneError) as info:
+        load_scene({**FULL, "phi": -0.1})
+    assert info.value.errors == [("phi", "Input should be greater than or equal to 1e-12")]
+    with pytest.raises(SceneError) as info:
+        load_scene({**FULL, "physics": {**FULL["physics"], "mu0": 1e15}})
+    assert info.value.errors == [("physics.mu0", "Input should be less than or equal to 1e+12")]

@@ -22,6 +22,9 @@ def read_scene_arg(path: str, preset: str | None):
     """The scene dict from a file or a preset name; raises ValueError with a message."""
     from ..scene.presets import get_preset
 
+    if preset and path is not None:
+        raise ValueError(f"give SCENE.json or --preset NAME, not both (got {path!r} and "
+                         f"--preset {preset})")
     if preset:
         try:
             return get_preset(preset)

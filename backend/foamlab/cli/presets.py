@@ -20,8 +20,9 @@ def cmd_presets(args) -> int:
             d = describe(name)
             print(f"{name:16s} {d['dim']:3d} {d['n']:6d} {d['phi']:5.2f}  "
                   f"{d['expected_run_time']:20s} {d['title']}")
-        print("(run times: `foamlab run --preset NAME` on a 2-core 2.6 GHz machine; "
-              "docs/benchmarks.md)")
+        print("(run times: `foamlab run --preset NAME` on a 2-core 2.6 GHz machine, about 2x "
+              "that at 2.0 GHz; the first run of a fresh install also compiles the kernels, "
+              "about 20 s more; docs/benchmarks.md)")
     return 0
 
 

@@ -581,6 +581,15 @@ def format_loc(loc: tuple) -> str:
     return out or "(scene)"
 
 
+_BOUND_MSG = re.compile(r"(than(?: or equal to)? )(-?\d+\.\d{5,}|-?\d{7,}(?:\.\d+)?)")
+
+
+def _compact_bounds(msg: str) -> str:
+    """Pydantic writes a bound in positional notation ("greater than or equal to
+    0.000000000001"); a bound of many digits reads better as 1e-12."""
+    return _BOUND_MSG.sub(lambda m: m.group(1) + f"{float(m.group(2)):g}", msg)
+
+
 def load_scene(data: Any, *, max_n: int | None = None) -> Scene:
     """Validate a scene (dict, JSON text, or Scene); raises :class:`SceneError` naming fields."""
     if isinstance(data, Scene):
@@ -593,7 +602,8 @@ def load_scene(data: Any, *, max_n: int | None = None) -> Scene:
     except ValidationError as exc:
         errs = []
         for e in exc.errors():
-            loc, msg = format_loc(e["loc"]), e["msg"].removeprefix("Value error, ")
+            loc = format_loc(e["loc"])
+            msg = _compact_bounds(e["msg"].removeprefix("Value error, "))
             # model-level checks name their field first ("until: ..."): move it into the path
             m = _FIELD_PREFIX.match(msg)
             if m:
@@ -604,5 +614,28 @@ def load_scene(data: Any, *, max_n: int | None = None) -> Scene:
         raise SceneError(errs) from None
 
 
+_BOUNDS = {"ge": "minimum", "gt": "exclusiveMinimum", "le": "maximum", "lt": "exclusiveMaximum"}
+
+
+def _standard_bounds(node):
+    """Pydantic writes a bound on an optional or list-item ``Float``/``Int`` (a type with a
+    validator of its own) under its constraint name (``ge``, ``gt``, ``le``, ``lt``); JSON
+    Schema validators, the dashboard's builder among them, read ``minimum``,
+    ``exclusiveMinimum``, ``maximum``, ``exclusiveMaximum``. Renamed in place, recursively."""
+    if isinstance(node, dict):
+        is_schema = "type" in node or "anyOf" in node or "$ref" in node
+        for short, name in _BOUNDS.items():
+            if is_schema and short in node and isinstance(node[short], (int, float)) \
+                    and not isinstance(node[short], bool):
+                node.setdefault(name, node.pop(short))
+        for v in node.values():
+            _standard_bounds(v)
+    elif isinstance(node, list):
+        for v in node:
+            _standard_bounds(v)
+    return node
+
+
 def scene_schema() -> dict:
-    return Scene.model_json_schema()
+    """The scene's JSON Schema (draft 2020-12), as the CLI and the API publish it."""
+    return _standard_bounds(Scene.model_json_schema())

@@ -28,6 +28,28 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_serve)
 
 
+def port_in_use(host: str, port: int) -> str | None:
+    """Why the lab could not listen on ``host:port`` (in use, or not allowed), or None. A
+    socket is bound and closed again, with the option uvicorn sets (SO_REUSEADDR), so that a
+    port only in TIME_WAIT still counts as free."""
+    import errno
+    import socket
+
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return (f"{host}:{port} is in use by another program (another lab?); "
+                        "choose another port")
+            if exc.errno == errno.EACCES:
+                return f"not allowed to listen on {host}:{port} (ports below 1024 need root)"
+            return f"cannot listen on {host}:{port}: {exc.strerror}"
+    return None
+
+
 def cmd_serve(args) -> int:
     import logging
 
@@ -68,6 +90,11 @@ def cmd_serve(args) -> int:
     except StoreDamaged as exc:
         lock.release()
         print(f"foamlab: error: {exc}", file=sys.stderr)
+        return 1
+    busy = port_in_use(settings.host, settings.port)
+    if busy:
+        lock.release()
+        print(f"foamlab: error: --port {settings.port}: {busy}", file=sys.stderr)
         return 1
     from .jobs.executor import make_executor
 

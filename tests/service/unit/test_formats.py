@@ -41,7 +41,16 @@ def test_gstar_csv_is_one_row_per_frequency(client, done):
 def test_unknown_format_is_422_naming_it(client, done, path):
     r = client.get(f"/api/jobs/{done}/{path}", params={"format": "xlsx"})
     assert r.status_code == 422, r.text
-    assert "format" in r.text
+    (err,) = r.json()["detail"]  # the lab's shape, as for scene errors
+    assert set(err) == {"field", "msg"} and err["field"] == "format", err
+    assert "'json'" in err["msg"] and err["msg"].endswith("(query parameter)"), err
+
+
+def test_a_path_parameter_of_the_wrong_type_is_422_naming_it(client, done):
+    r = client.get(f"/api/jobs/{done}/snapshots/first")
+    assert r.status_code == 422, r.text
+    (err,) = r.json()["detail"]
+    assert err["field"] == "k" and "integer" in err["msg"] and "path parameter" in err["msg"]
 
 
 def test_series_csv_still_served(client, done):

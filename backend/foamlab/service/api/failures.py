@@ -6,7 +6,10 @@
   the file and the reason;
 - an ``OSError`` of no space (ENOSPC, EDQUOT) outside the store's writer: 507;
 - :class:`~..jobs.manager.TooManyThreads` (a scene asks for more threads than the lab has):
-  422 naming ``resources.threads`` and the limit.
+  422 naming ``resources.threads`` and the limit;
+- FastAPI's own validation of a route's parameters (a query or path parameter of the wrong
+  value or type, e.g. ``?format=xml``): 422 in the lab's shape, ``{"field", "msg"}``, the
+  field being the parameter's name and the message saying where it was given.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import errno
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from ..jobs.manager import TooManyThreads
@@ -40,7 +44,29 @@ def _too_many_threads(request: Request, exc: TooManyThreads) -> JSONResponse:
     return JSONResponse({"detail": exc.errors()}, status_code=422)
 
 
+_WHERE = {"query": "query parameter", "path": "path parameter", "header": "header",
+          "cookie": "cookie", "body": "body"}
+
+
+def parameter_errors(errors) -> list[dict]:
+    """FastAPI's validation errors as the lab's ``{"field", "msg"}`` entries."""
+    out = []
+    for e in errors:
+        loc = [str(p) for p in e.get("loc", ())]
+        where = _WHERE.get(loc[0], "") if loc else ""
+        rest = loc[1:] if where else loc
+        field = ".".join(rest) or (f"({loc[0]})" if loc else "(request)")
+        msg = str(e.get("msg", "invalid"))
+        out.append({"field": field, "msg": f"{msg} ({where})" if where else msg})
+    return out
+
+
+def _invalid_parameters(request: Request, exc: RequestValidationError) -> JSONResponse:
+    return JSONResponse({"detail": parameter_errors(exc.errors())}, status_code=422)
+
+
 def add_failure_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, _invalid_parameters)
     app.add_exception_handler(TooManyThreads, _too_many_threads)
     app.add_exception_handler(StoreUnavailable, _unavailable)
     app.add_exception_handler(DamagedFile, _damaged)

@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from foamlab.service.jobs.executor import LocalProcessExecutor
-from foamlab.service.jobs.worker import Task, limit_threads, scene_threads
+from foamlab.service.jobs.worker import THREAD_ENV, Task, limit_threads, scene_threads
 from tests.support.lab import small_scene, wait_for
 
 from .fakes import FakeExecutor, lab_client, settings_for, wait_finished
@@ -122,19 +122,34 @@ def test_local_executor_counts_thread_slots(monkeypatch):
     assert ex.info()["threads_busy"] == 3
 
 
-def test_worker_thread_helpers():
+def test_worker_thread_helpers(monkeypatch):
+    import os
+
     import numba
+
+    from foamlab.engine.rheology.blas import openblas_thread_controls
 
     assert scene_threads({"resources": {"threads": 2}}) == 2
     assert scene_threads({"n": 3}) == 1
+    for k in THREAD_ENV:  # restored after the test (the calls below set them)
+        monkeypatch.setenv(k, os.environ.get(k, "1"))
     prev = numba.get_num_threads()
+    blas = openblas_thread_controls()
+    prev_blas = [get() for get, _ in blas]
     try:
         assert limit_threads(1)["numba"] == 1 and numba.get_num_threads() == 1
         top = numba.config.NUMBA_NUM_THREADS
-        assert limit_threads(10**6)["numba"] == top  # within NUMBA_NUM_THREADS
+        out = limit_threads(10**6)
+        assert out["numba"] == top  # within NUMBA_NUM_THREADS
         assert numba.get_num_threads() == top  # raised again after a one-thread job
+        # BLAS threads and the variables no more than the cores: OpenBLAS would start 64
+        cores = os.cpu_count()
+        assert out["blas"] == cores and [get() for get, _ in blas] == [cores] * len(blas)
+        assert all(os.environ[k] == str(cores) for k in THREAD_ENV if k != "NUMBA_NUM_THREADS")
     finally:
         numba.set_num_threads(prev)
+        for (_, put), n in zip(blas, prev_blas, strict=True):
+            put(n)
 
 
 def test_fake_executor_without_budget_is_unbounded(tmp_path):

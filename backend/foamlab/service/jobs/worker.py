@@ -53,14 +53,17 @@ def limit_threads(n: int) -> dict:
     numba and the BLAS libraries when they are first loaded: a worker process started with
     them set, as a Dask nanny does, gets them before numba is imported), numba's thread
     count of this thread (``numba.set_num_threads``, within the limit numba started with)
-    and the bundled OpenBLAS's. Returns what was set."""
+    and the bundled OpenBLAS's, none of them above the machine's cores (OpenBLAS would start
+    a thread per count, up to the 64 it is built for, and they all wake on every call).
+    Returns what was set."""
     n = max(1, int(n))
+    cores = max(1, os.cpu_count() or 1)
     numba_loaded = "numba" in sys.modules
     for k in THREAD_ENV:
         # numba refuses a changed NUMBA_NUM_THREADS once it is loaded: then its call below
         if not (numba_loaded and k == "NUMBA_NUM_THREADS"):
-            os.environ[k] = str(n)
-    out = {"threads": n}
+            os.environ[k] = str(min(n, cores))
+    out = {"threads": n, "blas": min(n, cores)}
     if numba_loaded:
         import numba
 
@@ -70,7 +73,7 @@ def limit_threads(n: int) -> dict:
     from foamlab.engine.rheology.blas import openblas_thread_controls
 
     for _, set_threads in openblas_thread_controls():
-        set_threads(n)
+        set_threads(out["blas"])
     return out
 
 

@@ -96,3 +96,16 @@ def test_existing_out_is_refused_without_force_and_cleared_with_it(tmp_path, cap
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main(["run", str(f), "--out", str(empty), "--quiet"]) == 0
+
+
+def test_a_quasistatic_run_is_told_its_cost():
+    from foamlab.cli.run import quasistatic_note
+    from foamlab.scene import load_scene
+
+    gas = [{"effects": ["elastic", "gas_film"], "until": {"t_star": 0.1}}]
+    scene = {**TINY, "physics": {"epsilon": 1e-3}, "stages": gas}
+    assert quasistatic_note(load_scene(scene)) is None
+    note = quasistatic_note(load_scene({**scene, "integrator": {"method": "quasistatic"}}))
+    assert note and "8x a pc2 run" in note and "docs/engine.md" in note
+    per_stage = [{**gas[0], "integrator": {"method": "quasistatic"}}]
+    assert quasistatic_note(load_scene({**scene, "stages": per_stage})) == note

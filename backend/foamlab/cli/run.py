@@ -21,6 +21,9 @@ def cmd_run(args) -> int:
     if refused:
         return _fail(refused)
     writer = RunWriter(out, scene.model_dump(mode="json"))
+    note = quasistatic_note(scene)
+    if note and not args.quiet:
+        print(f"foamlab: note: {note}", file=sys.stderr)
     bar = ProgressBar(sys.stderr.isatty() and not args.quiet, stages=len(scene.stages))
     summary = {}
     try:
@@ -43,6 +46,17 @@ def cmd_run(args) -> int:
     if msg:
         print(f"foamlab: {msg}", file=sys.stderr)
     return 0 if summary.get("ok", False) else 1
+
+
+def quasistatic_note(scene) -> str | None:
+    """What a user starting a quasistatic run should know of its cost, or None."""
+    methods = {(st.integrator.method if st.integrator is not None else scene.integrator.method)
+               for st in scene.stages}
+    if "quasistatic" not in methods:
+        return None
+    return ("the quasistatic gas stages cost about 8x a pc2 run at epsilon = 1e-3 for "
+            "N = 300-1000 and about 30x at N = 3000, whatever epsilon (docs/engine.md, "
+            "\"Quasistatic coarsening\")")
 
 
 def with_threads(scene, threads: int | None):

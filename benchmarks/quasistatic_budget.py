@@ -26,14 +26,6 @@ import os
 import time
 
 
-def _qs(text: str) -> dict:
-    out = {"tol": 1e-6, "ftol": 1e-8}
-    for kv in filter(None, text.split(",")):
-        k, v = kv.split("=", 1)
-        out[k.strip()] = json.loads(v)
-    return out
-
-
 class FactorClock:
     """CPU time and count of the backends' numerical factorisations."""
 
@@ -98,12 +90,13 @@ def main(argv=None):
                     help="integrator.quasistatic field=value,... (the fifth round's loosest)")
     ap.add_argument("--json", default="")
     args = ap.parse_args(argv)
+    from quasistatic_preset import _qs_settings
     from quasistatic_profile import prepared
 
     from foamlab.engine import quasistatic as qm
 
     base = prepared(args.n, args.phi, 1, args.state)
-    qs = _qs(args.qs)
+    qs = {"tol": 1e-6, "ftol": 1e-8, **_qs_settings(args.qs)}
     clock = FactorClock()
     epsilons = [float(e) for e in args.epsilons.split(",") if e]
     run_window(base, "pc2", epsilons[0], 0.002, {}, clock)  # warm-up: compiled code, caches

@@ -189,10 +189,10 @@ export class Runs {
                          "aria-label": `delete ${j.name} (${j.id.slice(0, 8)})`,
                          onclick: () => this.remove(j) }, "Delete"));
     const dl = study
-      ? el("td", {},
+      ? el("td", { class: "dl" },
         el("a", { href: `${base}/accuracy?format=csv`, download: `${name}-accuracy.csv` }, "CSV"),
         el("a", { href: `${base}/accuracy`, download: `${name}-accuracy.json` }, "JSON"))
-      : el("td", {},
+      : el("td", { class: "dl" },
         el("a", { href: `${base}/series?format=csv`, download: `${name}-series.csv` }, "CSV"),
         el("a", { href: `${base}/series`, download: `${name}-series.json` }, "JSON"),
         el("a", { href: `${base}/gstar`, download: `${name}-gstar.json` }, "G*"),
@@ -203,7 +203,7 @@ export class Runs {
     const tr = el("tr", { "data-job-id": j.id, "data-status": j.status, "data-kind": j.kind || "run",
                           class: j.id === this.current ? "current" : "" },
       el("td", {}, cb),
-      el("td", { title: j.id }, j.name, j.origin === "imported" ? el("span", { class: "help", text: " (imported)" }) : null),
+      el("td", { class: "name", title: j.id }, j.name, j.origin === "imported" ? el("span", { class: "help", text: " (imported)" }) : null),
       this.differsCell(j, diffs),
       el("td", {}, study ? "accuracy study" : "run"),
       el("td", {}, el("span", { class: `badge ${j.status}`, text: j.status }), note),
@@ -212,7 +212,7 @@ export class Runs {
                       el("span", { style: `width:${(100 * j.progress).toFixed(1)}%` })),
          ` ${(100 * j.progress).toFixed(0)} %`),
       el("td", {}, `${j.n} (${j.dim}D)`),
-      el("td", { title: created.toISOString() }, created.toLocaleString()),
+      el("td", { class: "created", title: created.toISOString() }, created.toLocaleString()),
       actions, dl);
     return tr;
   }

@@ -79,11 +79,15 @@ function showLive() {
 async function openRun(id) {
   live.open(id);
   showLive();
+  // the builder is about to show the run's scene: no edits until it does
+  const release = builder.hold(`Loading the scene of run ${id.slice(0, 8)}…`);
   try {
     const [scene] = await Promise.all([api.scene(id), builderReady.catch(() => {})]);
     if (live.run && live.run.id === id) builder.loadFromRun(scene, id);
   } catch {
     /* the live view reports a lab that cannot be reached */
+  } finally {
+    release();
   }
 }
 /** A job is deleted from the lab (in the Runs or the Sweeps view): every view lets go of it. */
@@ -137,15 +141,23 @@ setInterval(health, 5000);
 // after a reload the live view reopens its run; the builder then shows that run's scene
 // (not the default preset), so what is on screen belongs together
 const restored = live.restore() ? live.run.id : null;
+// The builder stays disabled (index.html) until what it shows first is in place: an edit
+// made before would be overwritten by the preset (or the run's scene) loading.
 builderReady = builder.init();
 builderReady
   .then(async () => {
     if (!restored) return;
-    const scene = await api.scene(restored);
-    if (live.run && live.run.id === restored) builder.loadFromRun(scene, restored);
+    try {
+      const scene = await api.scene(restored);
+      if (live.run && live.run.id === restored) builder.loadFromRun(scene, restored);
+    } catch {
+      /* the run is gone or the lab cannot be reached: the preset stays */
+    }
   })
-  .catch((err) => {
-    if (!restored) banner(`Could not load presets or the scene schema: ${err.message}`);
+  .then(() => builder.ready(), (err) => {
+    banner(`Could not load presets or the scene schema: ${err.message}`);
+    builder.setBusy(true, "The builder is off: the presets or the scene schema could not be " +
+                          "loaded. Reload the page to try again.");
   });
 accuracy.restore();
 sweeps.restore();

@@ -142,6 +142,49 @@ export class Builder {
     this.presets = {};
     this.lastGstar = null;
     this.uid = 0;
+    this.holds = 1; // index.html starts the builder disabled: ready() lets go of that hold
+    this.isReady = false;
+    this.noteJob = null; // the job the note beside Run speaks of ("Queued as …")
+  }
+
+  /** Keep the builder disabled (every field and the Run button, with `text` beside Run)
+   *  while what it is about to show is loading: an edit made meanwhile would be overwritten.
+   *  Returns the function that lets go of this hold; the form is enabled when none is left
+   *  (the page starts with one, index.html's, let go of by ready()). */
+  hold(text) {
+    this.holds += 1;
+    this.setBusy(true, text);
+    let held = true;
+    return () => {
+      if (!held) return;
+      held = false;
+      this.holds -= 1;
+      if (this.holds <= 0) this.setBusy(false);
+    };
+  }
+
+  /** The presets and the schema are in place (and the scene to show): enable the builder. */
+  ready() {
+    if (this.isReady) return;
+    this.isReady = true;
+    this.holds -= 1;
+    if (this.holds <= 0) this.setBusy(false);
+  }
+
+  setBusy(on, text) {
+    const body = this.form.querySelector("#builder-body");
+    const note = this.form.querySelector("#submit-note");
+    body.disabled = on;
+    this.form.setAttribute("aria-busy", String(on));
+    this.form.dataset.ready = on ? "" : "1";
+    if (on && text) {
+      note.textContent = text;
+      this.busyText = text;
+    } else if (!on) {
+      // the loading text goes; what was written there since ("Showing the scene of …") stays
+      if (note.textContent === (this.busyText ?? note.dataset.loading)) note.textContent = "";
+      this.busyText = null;
+    }
   }
 
   async init() {

@@ -66,7 +66,11 @@ function healthSoon() {
 }
 const analysis = new Analysis();
 const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); analysis.job(run.id, run.status); },
-                                   onStatus: (st) => { healthSoon(); runs.refresh(); if (live.run) analysis.job(live.run.id, st); } });
+                                   onStatus: (st) => {
+                                     healthSoon();
+                                     runs.refresh();
+                                     if (live.run) { analysis.job(live.run.id, st); builder.jobStatus(live.run.id, st); }
+                                   } });
 // Open (or Follow) in the Runs tab: the live view follows the run and the builder shows its
 // scene, ready to edit and run again
 let builderReady = Promise.resolve();
@@ -124,13 +128,24 @@ if (window.__plotlyMissing || !window.Plotly) {
          "Is the Python package 'plotly' installed where the lab runs?");
 }
 
+// requests overlap (the 5 s poll and healthSoon's): an answer older than the one shown is
+// dropped, or a poll sent just before a job started would put "0 running" back until the next
+let healthAsked = 0, healthShown = 0;
 async function health() {
   const h = $("health");
+  const seq = ++healthAsked;
+  let d = null;
   try {
-    const d = await api.health();
+    d = await api.health();
+  } catch {
+    d = null;
+  }
+  if (seq < healthShown) return;
+  healthShown = seq;
+  if (d) {
     h.textContent = `lab ${d.version || ""}: ${d.running} running, ${d.queued} queued, ${d.workers} workers`;
     h.className = "health ok";
-  } catch {
+  } else {
     h.textContent = "lab unreachable";
     h.className = "health bad";
   }
@@ -164,4 +179,4 @@ sweeps.restore();
 runs.refresh();
 const hash = location.hash.replace(/^#\/?/, "");
 selectTab(TABS.includes(hash) ? hash : "live");
-window.foamlab = { live, runs, builder, accuracy, sweeps, analysis, selectTab };
+window.foamlab = { live, runs, builder, accuracy, sweeps, analysis, selectTab, health };

@@ -2,7 +2,7 @@
 // Every input names its scene path in data-path ("stages[0].until.t"); a 422 from the lab
 // names the same paths, so its message lands next to the field.
 
-import { api, ApiError, downloadText, el } from "./api.js";
+import { api, ApiError, downloadText, el, TERMINAL } from "./api.js";
 
 const fmt = (v) => {
   if (v === null || v === undefined) return "";
@@ -290,6 +290,7 @@ export class Builder {
     this.load(scene);
     this.form.querySelector("#submit-note").textContent =
       `Showing the scene of the open run ${jobId.slice(0, 8)}.`;
+    this.noteJob = null;
   }
 
   load(scene) {
@@ -638,6 +639,20 @@ export class Builder {
     if (inp && inp.focus) inp.focus({ preventScroll: true });
   }
 
+  /** The status of job `id` changed: the note beside Run follows the job it announced
+   *  ("Queued as …", then "Running as …"), and is cleared once that job has ended (the live
+   *  view says how). */
+  jobStatus(id, status) {
+    if (!id || id !== this.noteJob) return;
+    const note = this.form.querySelector("#submit-note");
+    if (status === "running") {
+      note.textContent = `Running as ${id.slice(0, 8)}.`;
+    } else if (TERMINAL.has(status)) {
+      note.textContent = "";
+      this.noteJob = null;
+    }
+  }
+
   async submit() {
     const note = this.form.querySelector("#submit-note");
     const errs = this.validate();
@@ -653,6 +668,7 @@ export class Builder {
     try {
       const job = await api.submit(this.scene);
       note.textContent = `Queued as ${job.id.slice(0, 8)}.`;
+      this.noteJob = job.id;
       this.onSubmitted(job);
     } catch (err) {
       if (err instanceof ApiError && err.status === 422) {

@@ -32,7 +32,8 @@ export class Live {
     this.eta = new Eta();
     this.run = null;
     this.es = null;
-    this.snap = null;
+    this.snap = null;  // the snapshot to show (the newest while following)
+    this.shown = null; // the one the bubble view draws: the label and the marker name it
     this.renderTimer = null;
     this.saveTimer = null;
     this.tick = null;
@@ -68,6 +69,7 @@ export class Live {
     this.close();
     this.run = run || emptyRun(id);
     this.snap = null;
+    this.shown = null;
     this.snaps = new Map();
     this.eta = new Eta();
     this.follow = true;
@@ -104,6 +106,7 @@ export class Live {
     this.root.dataset.jobId = "";
     try { sessionStorage.removeItem(STORE_KEY); } catch { /* storage unavailable */ }
     this.snap = null;
+    this.shown = null;
     this.render(true);
   }
 
@@ -271,12 +274,14 @@ export class Live {
   renderSnapControls() {
     const list = this.snapList();
     const scrub = this.$("snap-scrub"), btn = this.$("snap-follow"), label = this.$("snap-label");
-    const shownIdx = this.follow ? (this.snap ? this.snap.index : null)
-      : (this.wanted ?? (this.snap ? this.snap.index : null));
+    // following, the label names the snapshot the bubble view draws (this.shown, set where
+    // it is drawn), not the newest announced: a snapshot is announced before it is drawn
+    const shownIdx = this.follow ? (this.shown ? this.shown.index : null)
+      : (this.wanted ?? (this.shown ? this.shown.index : null));
     const pos = list.findIndex((s) => s.index === shownIdx);
     scrub.max = String(Math.max(0, list.length - 1));
     scrub.disabled = list.length < 2;
-    if (this.follow) scrub.value = String(Math.max(0, list.length - 1));
+    if (this.follow) scrub.value = String(pos >= 0 ? pos : Math.max(0, list.length - 1));
     else if (pos >= 0) scrub.value = String(pos);
     const running = this.run && !TERMINAL.has(this.run.status) && !this.run.done;
     btn.disabled = !this.run;
@@ -289,7 +294,9 @@ export class Live {
     let text = "no snapshot yet";
     if (cur) {
       text = `#${cur.index} · t* ${FP().fmt(cur.t_star)} · N ${cur.n}`;
-      if (this.follow) text += running ? " — the newest: it follows the run" : " — the last";
+      const newest = pos === list.length - 1;
+      if (this.follow && !newest) text += " — following the run: a newer one is loading";
+      else if (this.follow) text += running ? " — the newest: it follows the run" : " — the last";
       else text += running ? " — held here: press Follow to track the run" : " — press Show the last to return";
     } else if (list.length) {
       text = `${list.length} snapshot${list.length > 1 ? "s" : ""}; loading…`;
@@ -352,8 +359,8 @@ export class Live {
   pdfsShown() {
     const r = this.run;
     if (!r) return [];
-    const shown = this.snap && this.snap.radius_pdf
-      ? { t: this.snap.t, t_star: this.snap.t_star, ...this.snap.radius_pdf } : null;
+    const s = this.shown;
+    const shown = s && s.radius_pdf ? { t: s.t, t_star: s.t_star, ...s.radius_pdf } : null;
     if (!shown) return r.pdfs;
     const before = r.pdfs.filter((p) => p.t < shown.t);
     return [...before.slice(-5), shown];
@@ -445,7 +452,6 @@ export class Live {
     this.root.dataset.gstarUntrusted = String(r ? r.gstar.filter(
       (s) => s.converged === false || s.shear_stable === false).length : 0);
     this.root.dataset.gstarUnjammed = String(r ? r.gstar.filter((s) => s.unjammed).length : 0);
-    this.root.dataset.snapshot = this.snap ? String(this.snap.index) : "";
     this.$("live-name").textContent = r ? `${r.name || r.id.slice(0, 8)} · ${r.id.slice(0, 8)}` : "No run open";
     const badge = this.$("live-status");
     badge.textContent = r ? r.status : "";
@@ -454,7 +460,11 @@ export class Live {
     this.$("live-message").textContent = this.messageText();
     this.renderProgress();
     this.renderDownloads(all);
-    if (!window.Plotly || !window.FoamPlots) return;
+    if (!window.Plotly || !window.FoamPlots) {
+      this.shown = this.snap;
+      this.root.dataset.snapshot = this.shown ? String(this.shown.index) : "";
+      return;
+    }
     const xmode = this.$("x-mode").value;
     const runs = r ? [{ label: r.name, series: r.series, dim: r.scene?.dim || this.snap?.dim || 2 }] : [];
     const P = FP();
@@ -466,11 +476,21 @@ export class Live {
         console.error(`foamlab: drawing ${name} failed:`, err);
       }
     };
+    // the bubble view, the snapshot label, the slider and the series plots' marker change
+    // together, here, to the same snapshot; the bubbles are drawn again only when it changed
+    // (the costly figure: other events must not hold up the next snapshot)
+    const snap = this.snap;
+    if (all || snap !== this.shown || !this.bubblesDrawn) {
+      safely("bubbles", () => P.bubbles("plot-bubbles", snap));
+      this.bubblesDrawn = true;
+    }
+    this.shown = snap;
+    this.root.dataset.snapshot = snap ? String(snap.index) : "";
     this.renderSnapControls();
-    safely("bubbles", () => P.bubbles("plot-bubbles", this.snap));
-    // the series plots mark the time of the snapshot shown
-    const marker = this.snap ? { t: this.snap.t, t_star: this.snap.t_star,
-                                 label: this.follow ? "snapshot (newest)" : "snapshot shown" } : null;
+    const running = r && !TERMINAL.has(r.status) && !r.done;
+    const marker = snap ? { t: snap.t, t_star: snap.t_star,
+                            label: !this.follow ? "snapshot shown"
+                              : running ? "snapshot (newest)" : "snapshot (last)" } : null;
     for (const key of ["R", "N", "A", "z"]) {
       safely(key, () => P.series(`plot-${key}`, key, runs, { xmode, marker }));
     }

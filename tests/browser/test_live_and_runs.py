@@ -249,3 +249,86 @@ def test_runs_list_differs_open_and_info_icon(page, lab):
     assert page.is_visible("#panel-live")
     shot(page, "runs-opened")
     assert page.console.errors == []
+
+
+# every 40 ms while following: the label's snapshot against the bubble view's title and the
+# N plot's marker (they were one or two snapshots apart: the label named the newest one
+# announced while the panel still drew the one before)
+SAMPLER = """(() => {
+  window.__snapSamples = 0; window.__snapMismatch = [];
+  window.__sampler = setInterval(() => {
+    const l = window.foamlab.live;
+    if (!l.follow) return;
+    const label = document.getElementById('snap-label').textContent;
+    const m = label.match(/^#(\\d+) · t\\* (\\S+) · N (\\d+)/);
+    const lay = document.getElementById('plot-bubbles').layout || {};
+    const title = (lay.title && lay.title.text) || '';
+    const t = title.match(/N = (\\d+) · t\\* = (\\S+) ·/);
+    if (!m || !t) return;
+    window.__snapSamples++;
+    const line = ((document.getElementById('plot-N').layout || {}).shapes || [])
+      .find(x => x.name === 'snapshot');
+    const marker = line ? window.FoamPlots.fmt(line.x0) : null;
+    if (m[3] !== t[1] || m[2] !== t[2] || (marker !== null && marker !== m[2])) {
+      window.__snapMismatch.push({ label, title, marker });
+    }
+  }, 40);
+})()"""
+
+# the next /api/health answer is held back 7 s (a poll overtaken by the later requests; 7 s:
+# past the last refresh that the run starting asks for, 2.5 s after its status changed)
+HOLD_HEALTH = """(() => {
+  const orig = window.fetch;
+  let hold = true;
+  window.fetch = (url, opts) => {
+    const p = orig(url, opts);
+    if (!hold || !String(url).endsWith('/api/health')) return p;
+    hold = false;
+    return p.then((r) => new Promise((res) => setTimeout(() => {
+      window.__heldHealth = true; res(r); }, 7000)));
+  };
+  window.foamlab.health();
+})()"""
+
+
+def test_live_label_bubbles_and_marker_show_one_snapshot(page, lab):
+    lab_idle(lab)
+    page.set_viewport_size({"width": 1400, "height": 900})
+    open_dashboard(page, lab)
+    set_scene_json(page, tiny_scene(n=900, n_below=150, name="one snapshot"), close=True)
+    header_shows(page, 0)
+    page.evaluate("(() => { const top = setInterval(() => {}, 1e6);"
+                  " for (let i = 1; i <= top; i++) clearInterval(i); })()")
+    # a health answer asked for before the run and delivered after the newer ones must not
+    # put "0 running" back in the header
+    page.evaluate(HOLD_HEALTH)
+    page.evaluate(SAMPLER)
+    page.click("#run-btn")
+    page.wait_for_function(f"{LIVE}.status === 'running'", timeout=60_000)
+    header_shows(page, 1)
+    page.wait_for_function("window.__heldHealth === true", timeout=15_000)
+    page.wait_for_timeout(300)
+    assert page.evaluate(f"{LIVE}.status") == "running"
+    assert "1 running" in page.inner_text("#health")
+    assert "Running as" in page.inner_text("#submit-note")
+    page.wait_for_function(f"Number({LIVE}.snapshots) >= 6 || {LIVE}.status === 'completed'",
+                           timeout=90_000)
+    marker = page.evaluate("""(document.getElementById('plot-N').layout.annotations || [])
+        .map(a => a.text).filter(t => t.startsWith('snapshot'))""")
+    if page.evaluate(f"{LIVE}.status") == "running":
+        assert marker == ["snapshot (newest)"], marker
+    shot(page, "live-one-snapshot")
+    page.wait_for_function(f"{LIVE}.status === 'completed'", timeout=120_000)
+    page.wait_for_timeout(1000)
+    samples, mismatch = page.evaluate("[window.__snapSamples, window.__snapMismatch]")
+    assert samples > 50
+    assert mismatch == [], mismatch[:5]
+    # the run is over: the marker says the last snapshot, not the newest; the note beside
+    # Run no longer says the job is queued or running
+    marker = page.evaluate("""(document.getElementById('plot-N').layout.annotations || [])
+        .map(a => a.text).filter(t => t.startsWith('snapshot'))""")
+    assert marker == ["snapshot (last)"], marker
+    assert "the last" in page.inner_text("#snap-label")
+    note = page.inner_text("#submit-note")
+    assert "Queued as" not in note and "Running as" not in note, note
+    assert page.console.errors == []

@@ -17,6 +17,14 @@ export function pm(q, digits = 3) {
   return q.stderr === null || q.stderr === undefined ? f(q.value) : `${f(q.value)} ± ${f(q.stderr)}`;
 }
 
+/** pm() of a quantity combined over seeds, saying how many gave it when some did not:
+ *  "0.303 ± 0.0205 (1 of 2 seeds)" (docs/analysis.md: n used, n_missing null). */
+export function pmSeeds(q, digits = 3) {
+  const text = pm(q, digits);
+  if (!q || !q.n_missing || q.value === null || q.value === undefined) return text;
+  return `${text} (${q.n} of ${q.n + q.n_missing} seeds)`;
+}
+
 function layout(x, y, extra) {
   return { font: FONT, margin: { l: 62, r: 14, t: 20, b: 48 }, hovermode: "closest",
            paper_bgcolor: "rgba(0,0,0,0)", plot_bgcolor: "#fff", uirevision: "keep",
@@ -177,7 +185,7 @@ export class Analysis {
     const r2 = div.R2 || null;
     box.dataset.phiC = r2 && r2.phi_c.value !== null ? String(r2.phi_c.value) : "";
     const entries = a.groups.map((g) => [`${by} = ${g.key}`,
-      `α ${pm(g.alpha)} · τc ${pm(g.tau_c.R2, 4)} / ${pm(g.tau_c.N_half, 4)}`,
+      `α ${pmSeeds(g.alpha)} · τc ${pmSeeds(g.tau_c.R2, 4)} / ${pmSeeds(g.tau_c.N_half, 4)}`,
       `${g.n_runs} run(s); z below z_c in ${g.z.runs_below}`, `group-${g.key}`]);
     for (const [crit, f] of Object.entries(div)) {
       entries.push([`τc ∝ (φ − φc)^(−β), ${crit === "R2" ? "⟨R⟩/R_in = 2" : "N = N0/2"}`,

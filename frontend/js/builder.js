@@ -134,6 +134,14 @@ function fromInitial(init) {
   return out;
 }
 
+/** A menu whose field the scene leaves out shows the schema's default (the value the lab
+ *  takes), not a blank: the scene is unchanged until the user picks a value. */
+function showDefault(select) {
+  if (select.value !== "" || select.selectedIndex >= 0) return; // a value, or the "" option
+  const node = schemaAt(select.dataset.path);
+  if (node && node.default !== undefined && node.default !== null) select.value = String(node.default);
+}
+
 export class Builder {
   constructor(form, { onSubmitted }) {
     this.form = form;
@@ -233,8 +241,14 @@ export class Builder {
     const node = schemaAt("integrator.method");
     if (!sel || !node || !node.enum) return;
     const labels = Object.fromEntries([...sel.options].map((o) => [o.value, o.textContent]));
-    labels.quasistatic = labels.quasistatic || "quasistatic (ε → 0 limit)";
+    labels.quasistatic = labels.quasistatic || "quasistatic (ε → 0)";
     sel.replaceChildren(...node.enum.map((v) => el("option", { value: v, text: labels[v] || v })));
+    // what the quasistatic method is and costs, beside the menu while it is chosen
+    if (node.enum.includes("quasistatic") && !this.form.querySelector("#f-method-hint")) {
+      sel.setAttribute("aria-describedby", "f-method-hint");
+      sel.after(el("span", { id: "f-method-hint", class: "help", hidden: true,
+        text: "the ε → 0 limit; costs about 8× a pc2 run at ε = 1e-3 at N = 300–1000, 30× at N = 3000" }));
+    }
     const qs = schemaAt("integrator.quasistatic");
     if (!qs || !qs.properties || this.form.querySelector("#qs-fields")) return;
     const grid = el("div", { class: "subgrid", id: "qs-fields", "data-show": "quasistatic",
@@ -307,6 +321,7 @@ export class Builder {
       if (inp === document.activeElement && inp.dataset.dirty) continue;
       const v = getIn(s, inp.dataset.path);
       inp.value = inp.dataset.type === "floatlist" ? (v || []).map(fmt).join(", ") : fmt(v);
+      if (inp.tagName === "SELECT") showDefault(inp);
       if (!inp.dataset.nullable && inp.tagName === "INPUT") {
         const node = schemaAt(inp.dataset.path);
         const dflt = node && node.default !== undefined && node.default !== null;
@@ -316,6 +331,8 @@ export class Builder {
     this.renderPlacement();
     const methods = this.methodsInUse();
     for (const f of this.form.querySelectorAll("[data-show]")) f.hidden = !methods.has(f.dataset.show);
+    const hint = this.form.querySelector("#f-method-hint");
+    if (hint) hint.hidden = getIn(s, "integrator.method") !== "quasistatic";
     const gOn = !!getIn(s, "probes.gstar");
     this.form.querySelector("#f-gstar-on").checked = gOn;
     for (const inp of this.form.querySelectorAll("#gstar-fields input, #gstar-fields select")) {
@@ -475,6 +492,7 @@ export class Builder {
     if (nullParent) input.dataset.nullParent = nullParent;
     if (node.description) input.title = node.description;
     input.value = fmt(getIn(this.scene, path));
+    if (node.enum) showDefault(input);
     const label = node["x-label"] || LABELS[key] || key;
     return el("div", { class: "field" }, el("label", { for: id, text: label }), input);
   }

@@ -14,6 +14,34 @@ export function parseValues(text) {
   });
 }
 
+// axis titles: the series columns (docs/model.md §2) and the sweep summary table's (§6), with units
+const COLUMN_LABELS = {
+  t_star: "t* = εt (coarsening age)",
+  mean_R_over_R_in: "⟨R⟩/⟨R<sub>in</sub>⟩",
+  N: "N (bubbles)",
+  z: "z (contacts per bubble, rattlers removed)",
+  mean_A: "⟨A⟩ (box units<sup>D−1</sup>)",
+  phi: "φ (gas fraction)",
+  pressure: "p (σ<sub>0</sub>/box length)",
+  t_star_R2: "t* at ⟨R⟩/⟨R<sub>in</sub>⟩ = 2",
+  final_z: "final z",
+  n_final: "final N (bubbles)",
+  final_mean_R_over_R_in: "final ⟨R⟩/⟨R<sub>in</sub>⟩",
+  t_star_end: "final t*",
+  wall_s: "wall time (s)",
+  // swept scene fields
+  n: "n (bubbles at the start)",
+  seed: "seed",
+  "physics.epsilon": "ε (coarsening rate)",
+  "physics.r_min": "r<sub>min</sub> (⟨R<sub>in</sub>⟩)",
+  "radius.cv": "radius cv",
+  "radius.mean": "⟨R<sub>in</sub>⟩ (box units)",
+  "integrator.tol": "tol (⟨R<sub>in</sub>⟩)",
+  "integrator.dt": "dt (μ<sub>0</sub>/σ<sub>0</sub>)",
+};
+/** An axis title for a column or a swept field (its path where no label is known). */
+export const axisLabel = (key) => COLUMN_LABELS[key] || key;
+
 /** A colour of the Viridis scale for u in [0, 1]. */
 function viridis(u) {
   const stops = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
@@ -313,13 +341,13 @@ export class Sweeps {
     if (range && traces.length) { // a colour bar for the swept value
       traces.push({ x: [null], y: [null], mode: "markers", showlegend: false, hoverinfo: "skip",
                     marker: { color: [range[0]], cmin: range[0], cmax: range[1], colorscale: "Viridis",
-                              showscale: true, colorbar: { title: { text: field }, thickness: 12 } } });
+                              showscale: true, colorbar: { title: { text: axisLabel(field) }, thickness: 12 } } });
     }
     $("sw-overlay-cap").textContent = `${$("sw-obs").selectedOptions[0].textContent} of ${this.series.size} finished points, coloured by ${field}`;
     $("plot-sw-overlay").dataset.traces = String(this.series.size);
     window.Plotly.react($("plot-sw-overlay"), traces, {
-      margin: { l: 55, r: 10, t: 10, b: 40 }, xaxis: { type: "log", title: { text: "t*" } },
-      yaxis: { title: { text: obs } }, showlegend: traces.length <= 12,
+      margin: { l: 55, r: 10, t: 10, b: 40 }, xaxis: { type: "log", title: { text: axisLabel("t_star") } },
+      yaxis: { title: { text: axisLabel(obs) }, automargin: true }, showlegend: traces.length <= 12,
       legend: { font: { size: 10 }, orientation: "h", y: -0.18 },
     }, { displaylogo: false, responsive: true });
   }
@@ -348,8 +376,8 @@ export class Sweeps {
     $("sw-summary-cap").textContent = `${$("sw-qty").selectedOptions[0].textContent} against ${xf}` + (field ? "" : "");
     $("plot-sw-summary").dataset.traces = String(traces.length);
     window.Plotly.react($("plot-sw-summary"), traces, {
-      margin: { l: 55, r: 10, t: 10, b: 40 }, xaxis: { title: { text: xf } },
-      yaxis: { title: { text: qty } }, legend: { font: { size: 10 } },
+      margin: { l: 55, r: 10, t: 10, b: 40 }, xaxis: { title: { text: axisLabel(xf) }, automargin: true },
+      yaxis: { title: { text: axisLabel(qty) }, automargin: true }, legend: { font: { size: 10 } },
     }, { displaylogo: false, responsive: true });
   }
 

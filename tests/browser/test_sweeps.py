@@ -54,6 +54,12 @@ def test_sweep_runs_plots_and_opens_a_point(page, lab):
     page.wait_for_function("document.getElementById('plot-sw-summary').dataset.traces === '2'")
     xs = page.evaluate("() => document.getElementById('plot-sw-summary').data.map(t => t.x)")
     assert xs == [[0.86, 0.9], [0.86, 0.9]]
+    # axis titles in words and units, not column names
+    titles = page.evaluate("""() => ['plot-sw-overlay', 'plot-sw-summary'].map(id => {
+        const l = document.getElementById(id).layout;
+        return [l.xaxis.title.text, l.yaxis.title.text]; })""")
+    assert titles == [["t* = εt (coarsening age)", "⟨R⟩/⟨R<sub>in</sub>⟩"],
+                      ["φ (gas fraction)", "final z"]], titles
     page.select_option("#sw-obs", "N")
     shot(page, "sweeps-completed", full_page=True)
     # open point 2 in the live view

@@ -295,7 +295,7 @@ export class Live {
     if (cur) {
       text = `#${cur.index} · t* ${FP().fmt(cur.t_star)} · N ${cur.n}`;
       const newest = pos === list.length - 1;
-      if (this.follow && !newest) text += " — following the run: a newer one is loading";
+      if (this.follow && !newest) text += " — it follows the run (a newer one is loading)";
       else if (this.follow) text += running ? " — the newest: it follows the run" : " — the last";
       else text += running ? " — held here: press Follow to track the run" : " — press Show the last to return";
     } else if (list.length) {

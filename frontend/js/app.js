@@ -66,7 +66,11 @@ function healthSoon() {
 }
 const analysis = new Analysis();
 const live = new Live($("live"), { onChange: (run) => { runs.setCurrent(run.id); runs.refresh(); analysis.job(run.id, run.status); },
-                                   onStatus: (st) => { healthSoon(); runs.refresh(); if (live.run) analysis.job(live.run.id, st); } });
+                                   onStatus: (st) => {
+                                     healthSoon();
+                                     runs.refresh();
+                                     if (live.run) { analysis.job(live.run.id, st); builder.jobStatus(live.run.id, st); }
+                                   } });
 // Open (or Follow) in the Runs tab: the live view follows the run and the builder shows its
 // scene, ready to edit and run again
 let builderReady = Promise.resolve();
@@ -79,11 +83,15 @@ function showLive() {
 async function openRun(id) {
   live.open(id);
   showLive();
+  // the builder is about to show the run's scene: no edits until it does
+  const release = builder.hold(`Loading the scene of run ${id.slice(0, 8)}…`);
   try {
     const [scene] = await Promise.all([api.scene(id), builderReady.catch(() => {})]);
     if (live.run && live.run.id === id) builder.loadFromRun(scene, id);
   } catch {
     /* the live view reports a lab that cannot be reached */
+  } finally {
+    release();
   }
 }
 /** A job is deleted from the lab (in the Runs or the Sweeps view): every view lets go of it. */
@@ -120,13 +128,24 @@ if (window.__plotlyMissing || !window.Plotly) {
          "Is the Python package 'plotly' installed where the lab runs?");
 }
 
+// requests overlap (the 5 s poll and healthSoon's): an answer older than the one shown is
+// dropped, or a poll sent just before a job started would put "0 running" back until the next
+let healthAsked = 0, healthShown = 0;
 async function health() {
   const h = $("health");
+  const seq = ++healthAsked;
+  let d = null;
   try {
-    const d = await api.health();
+    d = await api.health();
+  } catch {
+    d = null;
+  }
+  if (seq < healthShown) return;
+  healthShown = seq;
+  if (d) {
     h.textContent = `lab ${d.version || ""}: ${d.running} running, ${d.queued} queued, ${d.workers} workers`;
     h.className = "health ok";
-  } catch {
+  } else {
     h.textContent = "lab unreachable";
     h.className = "health bad";
   }
@@ -137,19 +156,27 @@ setInterval(health, 5000);
 // after a reload the live view reopens its run; the builder then shows that run's scene
 // (not the default preset), so what is on screen belongs together
 const restored = live.restore() ? live.run.id : null;
+// The builder stays disabled (index.html) until what it shows first is in place: an edit
+// made before would be overwritten by the preset (or the run's scene) loading.
 builderReady = builder.init();
 builderReady
   .then(async () => {
     if (!restored) return;
-    const scene = await api.scene(restored);
-    if (live.run && live.run.id === restored) builder.loadFromRun(scene, restored);
+    try {
+      const scene = await api.scene(restored);
+      if (live.run && live.run.id === restored) builder.loadFromRun(scene, restored);
+    } catch {
+      /* the run is gone or the lab cannot be reached: the preset stays */
+    }
   })
-  .catch((err) => {
-    if (!restored) banner(`Could not load presets or the scene schema: ${err.message}`);
+  .then(() => builder.ready(), (err) => {
+    banner(`Could not load presets or the scene schema: ${err.message}`);
+    builder.setBusy(true, "The builder is off: the presets or the scene schema could not be " +
+                          "loaded. Reload the page to try again.");
   });
 accuracy.restore();
 sweeps.restore();
 runs.refresh();
 const hash = location.hash.replace(/^#\/?/, "");
 selectTab(TABS.includes(hash) ? hash : "live");
-window.foamlab = { live, runs, builder, accuracy, sweeps, analysis, selectTab };
+window.foamlab = { live, runs, builder, accuracy, sweeps, analysis, selectTab, health };

@@ -2,7 +2,7 @@
 // Every input names its scene path in data-path ("stages[0].until.t"); a 422 from the lab
 // names the same paths, so its message lands next to the field.
 
-import { api, ApiError, downloadText, el } from "./api.js";
+import { api, ApiError, downloadText, el, TERMINAL } from "./api.js";
 
 const fmt = (v) => {
   if (v === null || v === undefined) return "";
@@ -134,6 +134,14 @@ function fromInitial(init) {
   return out;
 }
 
+/** A menu whose field the scene leaves out shows the schema's default (the value the lab
+ *  takes), not a blank: the scene is unchanged until the user picks a value. */
+function showDefault(select) {
+  if (select.value !== "" || select.selectedIndex >= 0) return; // a value, or the "" option
+  const node = schemaAt(select.dataset.path);
+  if (node && node.default !== undefined && node.default !== null) select.value = String(node.default);
+}
+
 export class Builder {
   constructor(form, { onSubmitted }) {
     this.form = form;
@@ -142,6 +150,49 @@ export class Builder {
     this.presets = {};
     this.lastGstar = null;
     this.uid = 0;
+    this.holds = 1; // index.html starts the builder disabled: ready() lets go of that hold
+    this.isReady = false;
+    this.noteJob = null; // the job the note beside Run speaks of ("Queued as …")
+  }
+
+  /** Keep the builder disabled (every field and the Run button, with `text` beside Run)
+   *  while what it is about to show is loading: an edit made meanwhile would be overwritten.
+   *  Returns the function that lets go of this hold; the form is enabled when none is left
+   *  (the page starts with one, index.html's, let go of by ready()). */
+  hold(text) {
+    this.holds += 1;
+    this.setBusy(true, text);
+    let held = true;
+    return () => {
+      if (!held) return;
+      held = false;
+      this.holds -= 1;
+      if (this.holds <= 0) this.setBusy(false);
+    };
+  }
+
+  /** The presets and the schema are in place (and the scene to show): enable the builder. */
+  ready() {
+    if (this.isReady) return;
+    this.isReady = true;
+    this.holds -= 1;
+    if (this.holds <= 0) this.setBusy(false);
+  }
+
+  setBusy(on, text) {
+    const body = this.form.querySelector("#builder-body");
+    const note = this.form.querySelector("#submit-note");
+    body.disabled = on;
+    this.form.setAttribute("aria-busy", String(on));
+    this.form.dataset.ready = on ? "" : "1";
+    if (on && text) {
+      note.textContent = text;
+      this.busyText = text;
+    } else if (!on) {
+      // the loading text goes; what was written there since ("Showing the scene of …") stays
+      if (note.textContent === (this.busyText ?? note.dataset.loading)) note.textContent = "";
+      this.busyText = null;
+    }
   }
 
   async init() {
@@ -190,8 +241,14 @@ export class Builder {
     const node = schemaAt("integrator.method");
     if (!sel || !node || !node.enum) return;
     const labels = Object.fromEntries([...sel.options].map((o) => [o.value, o.textContent]));
-    labels.quasistatic = labels.quasistatic || "quasistatic (ε → 0 limit)";
+    labels.quasistatic = labels.quasistatic || "quasistatic (ε → 0)";
     sel.replaceChildren(...node.enum.map((v) => el("option", { value: v, text: labels[v] || v })));
+    // what the quasistatic method is and costs, beside the menu while it is chosen
+    if (node.enum.includes("quasistatic") && !this.form.querySelector("#f-method-hint")) {
+      sel.setAttribute("aria-describedby", "f-method-hint");
+      sel.after(el("span", { id: "f-method-hint", class: "help", hidden: true,
+        text: "the ε → 0 limit; costs about 8× a pc2 run at ε = 1e-3 at N = 300–1000, 30× at N = 3000" }));
+    }
     const qs = schemaAt("integrator.quasistatic");
     if (!qs || !qs.properties || this.form.querySelector("#qs-fields")) return;
     const grid = el("div", { class: "subgrid", id: "qs-fields", "data-show": "quasistatic",
@@ -247,6 +304,7 @@ export class Builder {
     this.load(scene);
     this.form.querySelector("#submit-note").textContent =
       `Showing the scene of the open run ${jobId.slice(0, 8)}.`;
+    this.noteJob = null;
   }
 
   load(scene) {
@@ -263,6 +321,7 @@ export class Builder {
       if (inp === document.activeElement && inp.dataset.dirty) continue;
       const v = getIn(s, inp.dataset.path);
       inp.value = inp.dataset.type === "floatlist" ? (v || []).map(fmt).join(", ") : fmt(v);
+      if (inp.tagName === "SELECT") showDefault(inp);
       if (!inp.dataset.nullable && inp.tagName === "INPUT") {
         const node = schemaAt(inp.dataset.path);
         const dflt = node && node.default !== undefined && node.default !== null;
@@ -272,6 +331,8 @@ export class Builder {
     this.renderPlacement();
     const methods = this.methodsInUse();
     for (const f of this.form.querySelectorAll("[data-show]")) f.hidden = !methods.has(f.dataset.show);
+    const hint = this.form.querySelector("#f-method-hint");
+    if (hint) hint.hidden = getIn(s, "integrator.method") !== "quasistatic";
     const gOn = !!getIn(s, "probes.gstar");
     this.form.querySelector("#f-gstar-on").checked = gOn;
     for (const inp of this.form.querySelectorAll("#gstar-fields input, #gstar-fields select")) {
@@ -431,6 +492,7 @@ export class Builder {
     if (nullParent) input.dataset.nullParent = nullParent;
     if (node.description) input.title = node.description;
     input.value = fmt(getIn(this.scene, path));
+    if (node.enum) showDefault(input);
     const label = node["x-label"] || LABELS[key] || key;
     return el("div", { class: "field" }, el("label", { for: id, text: label }), input);
   }
@@ -595,6 +657,20 @@ export class Builder {
     if (inp && inp.focus) inp.focus({ preventScroll: true });
   }
 
+  /** The status of job `id` changed: the note beside Run follows the job it announced
+   *  ("Queued as …", then "Running as …"), and is cleared once that job has ended (the live
+   *  view says how). */
+  jobStatus(id, status) {
+    if (!id || id !== this.noteJob) return;
+    const note = this.form.querySelector("#submit-note");
+    if (status === "running") {
+      note.textContent = `Running as ${id.slice(0, 8)}.`;
+    } else if (TERMINAL.has(status)) {
+      note.textContent = "";
+      this.noteJob = null;
+    }
+  }
+
   async submit() {
     const note = this.form.querySelector("#submit-note");
     const errs = this.validate();
@@ -610,6 +686,7 @@ export class Builder {
     try {
       const job = await api.submit(this.scene);
       note.textContent = `Queued as ${job.id.slice(0, 8)}.`;
+      this.noteJob = job.id;
       this.onSubmitted(job);
     } catch (err) {
       if (err instanceof ApiError && err.status === 422) {

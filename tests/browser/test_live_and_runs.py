@@ -308,9 +308,11 @@ def test_live_label_bubbles_and_marker_show_one_snapshot(page, lab):
     header_shows(page, 1)
     page.wait_for_function("window.__heldHealth === true", timeout=15_000)
     page.wait_for_timeout(300)
-    assert page.evaluate(f"{LIVE}.status") == "running"
-    assert "1 running" in page.inner_text("#health")
-    assert "Running as" in page.inner_text("#submit-note")
+    # (on this 2-core host the run lasts well past the held answer; a faster machine may
+    # have finished it, and then the header is checked at the end below)
+    if page.evaluate(f"{LIVE}.status") == "running":
+        assert "1 running" in page.inner_text("#health")
+        assert "Running as" in page.inner_text("#submit-note")
     page.wait_for_function(f"Number({LIVE}.snapshots) >= 6 || {LIVE}.status === 'completed'",
                            timeout=90_000)
     marker = page.evaluate("""(document.getElementById('plot-N').layout.annotations || [])

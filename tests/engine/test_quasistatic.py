@@ -141,6 +141,32 @@ def test_removal_then_equilibrium_again():
     assert np.allclose(sim.state.rad, math.sqrt(0.95 ** 2 + 0.3 ** 2), rtol=1e-12)
 
 
+def test_the_nominal_epsilon_changes_neither_the_cost_nor_the_result():
+    """The quasistatic stage steps in t*: the scene's epsilon only converts it to t. The same
+    prepared foam coarsened at epsilon = 1e-2 and 1e-4 takes the same gas steps (accepted and
+    rejected) and equilibrations, and ends on the same radii to within 10 tol (t* is
+    recovered from t, so round-off differs); t at the end scales as 1/epsilon."""
+    ends = {}
+    for eps in (1e-2, 1e-4):
+        sim = Simulation(load_scene(protocol(n=40, t_star=0.3, epsilon=eps)))
+        done = [f for f in sim.frames() if f.kind == "done"][0].data
+        assert done["ok"], done["message"]
+        ends[eps] = (sim, done)
+    (a, da), (b, db) = ends[1e-2], ends[1e-4]
+    sa, sb = da["stages"][-1], db["stages"][-1]
+    assert (sa["steps_accepted"], sa["steps_rejected"]) == (sb["steps_accepted"],
+                                                            sb["steps_rejected"])
+    qa, qb = da["integrator"]["quasistatic"], db["integrator"]["quasistatic"]
+    assert qa["relaxations"] == qb["relaxations"]
+    assert abs(qa["factorizations"] - qb["factorizations"]) <= 0.05 * qa["factorizations"]
+    assert np.array_equal(a.state.ids, b.state.ids)
+    assert np.abs(a.state.rad - b.state.rad).max() <= 1e-5 * a.r_in  # measured 1.7e-6 <R_in>
+    assert da["t_star_end"] == pytest.approx(db["t_star_end"], rel=1e-12)
+    t_gas_a = a.state.t - da["t_star_end"] / 1e-2
+    t_gas_b = b.state.t - db["t_star_end"] / 1e-4
+    assert t_gas_a == pytest.approx(t_gas_b, rel=1e-9)  # the same preparation
+
+
 def test_chain_errors_shrink_with_tol():
     ref = chain_reference(0.5)
     errs = []

@@ -135,16 +135,21 @@ def lab_idle(lab, timeout: float = 90) -> None:
     raise AssertionError(f"the lab is still busy: {h}")
 
 
-def test_live_view_follows_the_run_and_scrubs_back(page, lab):
+def ready_to_follow(page, lab, name: str, width: int, height: int) -> None:
+    """An idle lab, the dashboard open on a 900-bubble run named ``name`` (not started), the
+    header at "0 running", and every timer of the page so far stopped (the header's 5 s poll
+    among them): the header must then follow the run from what the page sees happen."""
     lab_idle(lab)  # the header's count then changes with this run only
-    page.set_viewport_size({"width": 1600, "height": 1000})
+    page.set_viewport_size({"width": width, "height": height})
     open_dashboard(page, lab)
-    set_scene_json(page, tiny_scene(n=900, n_below=150, name="follow me"), close=True)
+    set_scene_json(page, tiny_scene(n=900, n_below=150, name=name), close=True)
     header_shows(page, 0)
-    # stop every timer of the page so far (the header's 5 s poll among them): the header
-    # must follow the run from what the page sees happen
     page.evaluate("(() => { const top = setInterval(() => {}, 1e6);"
                   " for (let i = 1; i <= top; i++) clearInterval(i); })()")
+
+
+def test_live_view_follows_the_run_and_scrubs_back(page, lab):
+    ready_to_follow(page, lab, "follow me", 1600, 1000)
     page.click("#run-btn")
     page.wait_for_function(f"{LIVE}.status === 'running'", timeout=60_000)
     # the header counts the run (it used to follow a 5 s poll only)
@@ -292,13 +297,7 @@ HOLD_HEALTH = """(() => {
 
 
 def test_live_label_bubbles_and_marker_show_one_snapshot(page, lab):
-    lab_idle(lab)
-    page.set_viewport_size({"width": 1400, "height": 900})
-    open_dashboard(page, lab)
-    set_scene_json(page, tiny_scene(n=900, n_below=150, name="one snapshot"), close=True)
-    header_shows(page, 0)
-    page.evaluate("(() => { const top = setInterval(() => {}, 1e6);"
-                  " for (let i = 1; i <= top; i++) clearInterval(i); })()")
+    ready_to_follow(page, lab, "one snapshot", 1400, 900)
     # a health answer asked for before the run and delivered after the newer ones must not
     # put "0 running" back in the header
     page.evaluate(HOLD_HEALTH)

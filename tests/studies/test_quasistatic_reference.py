@@ -46,15 +46,20 @@ def test_smallest_reference_keeps_the_old_comparison():
     assert exc.value.errors[0][0] == "epsilon_reference"
 
 
-def test_cli_writes_the_quasistatic_row(tmp_path):
+def test_cli_writes_and_prints_the_quasistatic_row(tmp_path, capsys):
+    """Printed too: the table's line for the quasistatic row (no epsilon) once crashed the
+    command after the files were written (exit 1, as if the study had failed)."""
     import json
 
     path = tmp_path / "scene.json"
     path.write_text(json.dumps(scene()))
     out = tmp_path / "out"
     rc = main(["accuracy", str(path), "--out", str(out), "--tols", "1e-4", "--dts", "",
-               "--ref-tol", "1e-7", "--epsilons", "0.1,0.02", "--quiet"])
+               "--ref-tol", "1e-7", "--epsilons", "0.1,0.02"])
     assert rc in (0, None)
+    printed = capsys.readouterr().out.splitlines()
+    assert any(line.startswith("quasistatic ") and "eps=-" in line for line in printed), printed
+    assert sum(line.startswith("pc2 ") for line in printed) >= 3, printed
     with open(out / "accuracy.csv") as fh:
         table = list(csv.DictReader(fh))
     methods = [r["method"] for r in table]

@@ -114,3 +114,31 @@ def test_t_star_at_ratio_interpolates_and_table_columns():
     cells = dict(zip(cols, line.split(","), strict=True))
     assert cells["phi"] == "0.9" and cells["removed"] == "nan" and float(cells["t_star_R2"]) == 1.5
     assert math.isnan(float(cells["wall_s"]))
+
+
+def test_an_axis_that_repeats_a_value_is_refused():
+    """Two equal entries of an axis make two points of the same scene: run twice, and counted
+    as two independent seeds by the analysis. 1 and 1.0 are one value; a zip repeats only if
+    every one of its lists does."""
+    for grid, field in (({"phi": [0.9, 0.86, 0.9]}, "grid.phi[2]"),
+                        ({"phi": [0.9], "seed": [1, 1.0]}, "grid.seed[1]"),
+                        ({"zip": {"seed": [1, 1], "phi": [0.9, 0.9]}}, "grid.zip.seed[1]"),
+                        ({"zip": [{"seed": [1, 2]}, {"n": [50, 50]}]}, "grid.zip[1].n[1]"),
+                        ({"physics": [{"epsilon": 0.1}, {"epsilon": 0.1}]}, "grid.physics[1]")):
+        with pytest.raises(GridError) as e:
+            expand(grid)
+        assert fields(e.value) == [field], grid
+        assert "repeats entry" in e.value.errors[0][1]
+    assert len(expand({"zip": {"seed": [1, 1], "phi": [0.9, 0.88]}})) == 2
+    assert len(expand({"flag": [True, 1]})) == 2
+
+
+def test_an_object_value_merges_into_the_base_block():
+    """``{"physics": [{"epsilon": 0.02}]}`` changes epsilon only: the base's other physics
+    fields stay (they were reset to the defaults when the object replaced the block)."""
+    base = tiny_coarsening()
+    base["physics"] = {**base.get("physics", {}), "r_min": 0.2, "epsilon": 0.01}
+    ((_, scene),) = expand_scenes(base, {"physics": [{"epsilon": 0.02}]})
+    assert scene.physics.epsilon == 0.02 and scene.physics.r_min == 0.2
+    ((_, scene),) = expand_scenes(base, {"stages[2].until": [{"t_star": 0.3}]})
+    assert scene.stages[2].until.t_star == 0.3

@@ -178,13 +178,29 @@ def cmd_accuracy(args) -> int:
          "params": params.model_dump(), "rows": rows}, indent=1, default=str))
     if not args.quiet:
         for r in rows:
-            print(f"{r['method']:5s} tol={r['tol'] or '':<8} dt={r['dt'] or '':<6} "
-                  f"eps={r['epsilon']:<7g} {r['wall_s']:8.2f} s  steps={r['steps']}  "
-                  f"err R@N={r['err_mean_R_same_N']:.2e} removal={r['dt_star_removal']:.2e} "
-                  f"R={r['err_mean_R']:.2e} N={r['err_N']:.2e} z={r['err_z']:.2e} "
-                  f"{r['note']}")
+            print(row_line(r))
         print(f"results in {out}")
     return 0
+
+
+def _num(v, spec: str) -> str:
+    """A value of a study row for the terminal; "-" where the row has none (the quasistatic
+    run has no epsilon, a reference no error)."""
+    if v is None or v == "":
+        return "-"
+    try:
+        return format(v, spec)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def row_line(r: dict) -> str:
+    """One accuracy.csv row as the line ``foamlab accuracy`` prints."""
+    return (f"{r['method']:11s} tol={r['tol'] or '':<8} dt={r['dt'] or '':<6} "
+            f"eps={_num(r['epsilon'], '<7g'):<7} {_num(r['wall_s'], '8.2f')} s  "
+            f"steps={r['steps']}  err R@N={_num(r['err_mean_R_same_N'], '.2e')} "
+            f"removal={_num(r['dt_star_removal'], '.2e')} R={_num(r['err_mean_R'], '.2e')} "
+            f"N={_num(r['err_N'], '.2e')} z={_num(r['err_z'], '.2e')} {r['note']}")
 
 
 STUDY_FILES = ("accuracy.csv", "accuracy.html", "accuracy.json")

@@ -43,7 +43,9 @@ def create_app(settings: Settings | None = None, *, executor: Executor | None = 
         manager = JobManager(settings, executor)
         app.state.manager = manager
         manager.start(asyncio.get_running_loop())
-        log.info("foamlab lab: data in %s, %d workers", settings.data_dir, settings.workers)
+        info = manager.executor.info()
+        log.info("foamlab lab: data in %s, executor %s, %s workers", settings.data_dir,
+                 info.get("executor", settings.executor), info.get("workers", settings.workers))
         try:
             yield
         finally:

@@ -106,8 +106,9 @@ class StudyParams(BaseModel):
     @classmethod
     def _two_or_none(cls, v: list[float] | None) -> list[float] | None:
         if v is not None and len(v) == 1:
-            raise PydanticCustomError("too_short", "give at least two values (each is compared "
-                                                   "with the smallest), or leave it out")
+            raise PydanticCustomError("too_short", "give at least two values (the observed "
+                                                   "order in epsilon needs two), or leave it "
+                                                   "out")
         return v
 
     @field_validator("ref_tol")

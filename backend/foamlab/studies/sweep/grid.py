@@ -155,9 +155,39 @@ def _axes(grid) -> list[Axis]:
             where = f"grid.{key}"
             if take(where, key) and values_ok(where, val):
                 axes.append(Axis((key,), (val,), (where,)))
+    for a in axes:
+        _repeated_entries(a, errs)
     if errs:
         raise GridError(errs)
     return axes
+
+
+def _value_key(v):
+    """A hashable key equal for equal scene values (1 and 1.0 alike; a boolean is not a
+    number; objects and lists by content)."""
+    if isinstance(v, bool):
+        return ("bool", v)
+    if isinstance(v, int | float):
+        return ("num", float(v))
+    if isinstance(v, str):
+        return ("str", v)
+    return ("json", json.dumps(v, sort_keys=True, default=str))
+
+
+def _repeated_entries(a: Axis, errs: list) -> None:
+    """An entry of an axis equal to an earlier one (in every field of a zip) would make
+    points that are the same scene: the sweep would run it twice and its analysis would count
+    the copies as independent seeds."""
+    first: dict = {}
+    for j in range(len(a.values[0])):
+        key = tuple(_value_key(v[j]) for v in a.values)
+        i = first.setdefault(key, j)
+        if i != j:
+            what = (_fmt(a.values[0][j]) if len(a.fields) == 1 else ", ".join(
+                f"{f} = {_fmt(v[j])}" for f, v in zip(a.fields, a.values, strict=True)))
+            errs.append((f"{a.where[0]}[{j}]", f"repeats entry {i} ({what}): the points "
+                         "would be the same scene; the values of an axis must differ"))
+            return
 
 
 def count_points(grid) -> int:
@@ -230,7 +260,8 @@ def set_field(doc: dict, path: str, value, where: str) -> None:
                 known = ", ".join(sorted(cur)[:15])
                 raise GridError([(where, f"no scene field {s!r} in {at} (known: {known})")])
         if last:
-            cur[s] = copy.deepcopy(value)
+            old = cur[s] if (isinstance(cur, dict) and s in cur) or isinstance(s, int) else None
+            cur[s] = _merged(old, value)
             return
         nxt = cur[s]
         if nxt is None:  # an optional block left out of the base: start it
@@ -241,6 +272,19 @@ def set_field(doc: dict, path: str, value, where: str) -> None:
             fresh = True
         cur = nxt
         done.append(s)
+
+
+def _merged(old, value):
+    """A grid value set on a field: an object merges into the base's object there, field by
+    field and at any depth (``{"physics": [{"epsilon": 0.02}]}`` keeps the base's other
+    physics fields); anything else (a number, a list, an object where the base has none)
+    replaces it."""
+    if isinstance(old, dict) and isinstance(value, dict):
+        out = copy.deepcopy(old)
+        for k, v in value.items():
+            out[k] = _merged(out.get(k), v)
+        return out
+    return copy.deepcopy(value)
 
 
 def point_scene(base: dict, point: Point, where: dict[str, str] | None = None) -> dict:

@@ -73,3 +73,23 @@ def test_cli_bad_option_exits_2_naming_it(tmp_path, capsys, opt, val):
     code = main(["accuracy", str(scene), "--out", str(tmp_path / "o"), opt, val])
     assert code == 2
     assert opt in capsys.readouterr().err
+
+
+def test_the_warm_up_runs_every_method_of_the_plan(monkeypatch):
+    """Untimed, five steps a stage of pc2 and of each other method the study times (euler,
+    the quasistatic run), so no method's first timed run carries its compilation."""
+    from foamlab.scene import load_scene
+    from foamlab.studies.accuracy import study
+    from tests.scenes import tiny_coarsening
+
+    seen = []
+    monkeypatch.setattr(study, "_run", lambda sc, *a, **k: seen.append(sc) or {})
+    base = load_scene(tiny_coarsening("warm", n=30))
+    plan = study._plan(study.StudyParams.parse({"tols": [1e-4], "dts": [0.1],
+                                                "epsilons": [0.1, 0.01]}), 1e-4)
+    study._warm_up(base, plan)
+    methods = [{st.integrator.method if st.integrator else sc.integrator.method
+                for st in sc.stages} | {sc.integrator.method} for sc in seen]
+    assert methods == [{"pc2"}, {"euler"}, {"pc2", "quasistatic"}], methods
+    assert all(st.until.steps == 5 for sc in seen for st in sc.stages)
+    assert seen[1].integrator.dt == 0.1

@@ -376,12 +376,23 @@ def observed_order(errs: list[tuple[float, float]]) -> list[float]:
     return out
 
 
-def _warm_up(base: Scene) -> None:
-    """Five steps per stage (loads the compiled kernels), so the first timed run is not
-    penalised."""
-    warm = _variant(base, {"method": "pc2", "tol": base.integrator.tol})
-    stages = [st.model_copy(update={"until": Until(steps=5)}) for st in warm.stages]
-    _run(warm.model_copy(update={"stages": stages}))
+def _warm_up(base: Scene, plan: list[tuple] | None = None) -> None:
+    """Five steps per stage of every method the plan runs (pc2, and euler and quasistatic
+    where it has them), untimed: it loads or compiles their kernels, so the first timed run
+    of a method does not carry its compilation (a fresh install's first euler run measured 7x
+    its later ones, the quasistatic 3x)."""
+    methods = {"pc2": {"method": "pc2", "tol": base.integrator.tol}}
+    for method, tol, dt, _eps, _role in plan or []:
+        if method == "euler" and "euler" not in methods:
+            methods["euler"] = {"method": "euler", "dt": dt}
+        elif method == "quasistatic" and "quasistatic" not in methods:
+            methods["quasistatic"] = {"method": "pc2", "tol": tol}
+    for method, integ in methods.items():
+        warm = _variant(base, integ)
+        if method == "quasistatic":
+            warm = _gas_stages_quasistatic(warm, integ["tol"])
+        stages = [st.model_copy(update={"until": Until(steps=5)}) for st in warm.stages]
+        _run(warm.model_copy(update={"stages": stages}))
 
 
 def run_study(scene, params: StudyParams | None = None, *,
@@ -444,7 +455,7 @@ def run_study(scene, params: StudyParams | None = None, *,
             return outcome
     else:
         base = sc
-    _warm_up(base)
+    _warm_up(base, plan)
 
     def add(row: dict) -> None:
         outcome.rows.append(row)

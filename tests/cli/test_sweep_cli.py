@@ -96,3 +96,8 @@ def test_bad_arguments_exit_2(inputs, tmp_path, capsys):
     assert main(["sweep", str(base), "--out", str(out)]) == 2  # --grid is required
     assert sweep(base, grid, tmp_path / "o5", "--scheduler", "tcp://127.0.0.1:1") == 2
     assert "cannot connect" in capsys.readouterr().err
+    # nothing ran: no folder is left that the same command, with the cluster up, would refuse
+    assert not (tmp_path / "o5").exists()
+    (tmp_path / "o6").mkdir()
+    assert sweep(base, grid, tmp_path / "o6", "--scheduler", "tcp://127.0.0.1:1") == 2
+    assert (tmp_path / "o6").is_dir() and not any((tmp_path / "o6").iterdir())

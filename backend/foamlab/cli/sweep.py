@@ -133,6 +133,7 @@ def cmd_sweep(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _fail(f"--out {args.out!r} exists and is not a folder")
+    created = not out.exists()
     refused = _claim(out, args.force)
     if refused:
         return _fail(refused)
@@ -158,7 +159,10 @@ def cmd_sweep(args) -> int:
         rc = run_points(scenes, out, done, workers=args.workers, scheduler=args.scheduler)
     except KeyboardInterrupt:
         return _fail("interrupted; finished points are in " + str(out / "points"), 130)
-    if rc:
+    if rc:  # the cluster could not be reached: nothing ran, leave no folder behind
+        _remove_if_empty(out / "points")
+        if created:
+            _remove_if_empty(out)
         return rc
 
     rows = write_sweep_table(out, base_doc, grid, scenes, summaries, errors)
@@ -167,6 +171,13 @@ def cmd_sweep(args) -> int:
         print(f"sweep: {len(rows)} points, {len(rows) - len(failed)} completed; results in "
               f"{out}")
     return 1 if failed else 0
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()  # only an empty folder
+    except OSError:
+        pass
 
 
 def run_points(scenes, out: Path, done, *, workers: int | None = None,

@@ -101,3 +101,36 @@ def test_bad_arguments_exit_2(inputs, tmp_path, capsys):
     (tmp_path / "o6").mkdir()
     assert sweep(base, grid, tmp_path / "o6", "--scheduler", "tcp://127.0.0.1:1") == 2
     assert (tmp_path / "o6").is_dir() and not any((tmp_path / "o6").iterdir())
+
+
+def test_a_stopped_sweep_resumes_keeping_the_points_that_ended(inputs, tmp_path, capsys):
+    """--resume after a stop: the points with a summary are kept as they are, one left
+    without (stopped mid-run) runs again from its start and ends bit-identical; another grid
+    or --force with it is refused."""
+    base, grid = inputs
+    out = tmp_path / "s"
+    assert sweep(base, grid, out, "--workers", "1") == 0
+    kept = out / "points" / FOLDERS[0]
+    redo = out / "points" / FOLDERS[3]
+    kept_bytes = (kept / "series.csv").read_bytes()
+    series = (redo / "series.csv").read_bytes()
+    (redo / "summary.json").unlink()  # as a run stopped in its middle leaves it
+    (redo / "series.csv").write_bytes(series[: len(series) // 2])
+    (kept / "marker.txt").write_text("kept")
+    (out / "sweep.csv").unlink()
+    assert sweep(base, grid, out, "--workers", "1") == 2  # without --resume: not empty
+    assert "--resume to continue it" in capsys.readouterr().err
+    assert main(["sweep", str(base), "--grid", str(grid), "--out", str(out), "--resume",
+                 "--workers", "1"]) == 0
+    assert "3 of 4 points had ended; 1 to run" in capsys.readouterr().err
+    assert (kept / "marker.txt").read_text() == "kept"
+    assert (kept / "series.csv").read_bytes() == kept_bytes
+    assert (redo / "series.csv").read_bytes() == series and (redo / "summary.json").is_file()
+    check_folder(out)
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({**GRID, "seed": [1, 3]}))
+    assert sweep(base, other, out, "--resume") == 2
+    assert "the grid differs" in capsys.readouterr().err
+    assert sweep(base, grid, out, "--resume", "--force") == 2
+    assert sweep(base, grid, tmp_path / "none", "--resume") == 2
+    assert "no sweep to resume" in capsys.readouterr().err

@@ -6,6 +6,11 @@ Output::
     DIR/points/<index>-<label>/   each point's run folder, as ``foamlab run`` writes it
     DIR/sweep.json                the base scene, the grid and one row per point
     DIR/sweep.csv                 the same rows (columns: docs/model.md, "Sweep outputs")
+    DIR/sweep.request.json        the base scene and the grid, written when the sweep starts
+
+``--resume`` continues a sweep that stopped (interrupted, a machine gone): with the same base
+and grid (checked against ``sweep.request.json``), the points whose run ended (a
+``summary.json``) are kept and the others run again from their start.
 
 Points run in ``--workers`` local processes (default: the machine's cores), or with
 ``--scheduler tcp://HOST:PORT`` on a Dask cluster: each point runs in a worker through
@@ -26,7 +31,8 @@ from pathlib import Path
 
 from .common import _fail, read_scene_arg
 
-OWNED = ("sweep.json", "sweep.csv")
+OWNED = ("sweep.json", "sweep.csv", "sweep.request.json")
+REQUEST = "sweep.request.json"  # the base and the grid, written first: what --resume checks
 
 
 def _run_into(scene: dict, folder: Path) -> dict:
@@ -87,9 +93,10 @@ def _claim(out: Path, force: bool) -> str | None:
         return None
     if not force:
         names = sorted(p.name for p in out.iterdir())
+        resume = ", --resume to continue it" if (out / REQUEST).is_file() else ""
         return (f"--out {str(out)!r} is not empty ({', '.join(names[:5])}); give --force to "
-                "replace the sweep's files (points/, sweep.json, sweep.csv), or choose "
-                "another --out")
+                f"replace the sweep's files (points/, sweep.json, sweep.csv){resume}, or "
+                "choose another --out")
     for name in OWNED:
         (out / name).unlink(missing_ok=True)
     shutil.rmtree(out / "points", ignore_errors=True)
@@ -133,19 +140,41 @@ def cmd_sweep(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         return _fail(f"--out {args.out!r} exists and is not a folder")
-    created = not out.exists()
-    refused = _claim(out, args.force)
-    if refused:
-        return _fail(refused)
+    if args.resume and args.force:
+        return _fail("--resume continues the sweep in --out and --force replaces it: give one")
     from ..scene import load_scene
 
     base_doc = load_scene(base).model_dump(mode="json")  # valid: expand_scenes checked it
     scenes = [(p, s.model_dump(mode="json")) for p, s in points]
+    request = {"base": base_doc, "grid": grid}
+    created = not out.exists()
+    if args.resume:
+        refused = _resumable(out, request)
+    else:
+        refused = _claim(out, args.force)
+    if refused:
+        return _fail(refused)
     (out / "points").mkdir(parents=True, exist_ok=True)
+    if not args.resume:
+        (out / REQUEST).write_text(json.dumps(request, indent=1))
 
     summaries: dict[int, dict] = {}
     errors: dict[int, str] = {}
     say = (lambda *a: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
+    if args.resume:  # a point with its summary has ended; the others run (again) from scratch
+        left = []
+        for p, scene in scenes:
+            folder = out / "points" / p.folder
+            summary = _finished(folder)
+            if summary is not None:
+                summaries[p.index] = summary
+            else:
+                shutil.rmtree(folder, ignore_errors=True)
+                left.append((p, scene))
+        say(f"resuming: {len(summaries)} of {len(scenes)} points had ended; "
+            f"{len(left)} to run")
+    else:
+        left = scenes
 
     def done(p, summary: dict | None, err: str | None) -> None:
         if err is not None:
@@ -156,13 +185,18 @@ def cmd_sweep(args) -> int:
         say(f"[{len(summaries) + len(errors)}/{len(scenes)}] {p.folder}: {status}")
 
     try:
-        rc = run_points(scenes, out, done, workers=args.workers, scheduler=args.scheduler)
+        rc = run_points(left, out, done, workers=args.workers, scheduler=args.scheduler) \
+            if left else 0
     except KeyboardInterrupt:
-        return _fail("interrupted; finished points are in " + str(out / "points"), 130)
-    if rc:  # the cluster could not be reached: nothing ran, leave no folder behind
-        _remove_if_empty(out / "points")
+        return _fail("interrupted; finished points are in " + str(out / "points") + "; the "
+                     "same command with --resume runs the others", 130)
+    if rc and not args.resume:  # the cluster could not be reached: nothing ran
+        shutil.rmtree(out / "points", ignore_errors=True)  # empty: leave no folder behind
+        (out / REQUEST).unlink(missing_ok=True)
         if created:
             _remove_if_empty(out)
+        return rc
+    if rc:
         return rc
 
     rows = write_sweep_table(out, base_doc, grid, scenes, summaries, errors)
@@ -171,6 +205,37 @@ def cmd_sweep(args) -> int:
         print(f"sweep: {len(rows)} points, {len(rows) - len(failed)} completed; results in "
               f"{out}")
     return 1 if failed else 0
+
+
+def _resumable(out: Path, request: dict) -> str | None:
+    """Why the sweep in ``out`` cannot be resumed with ``request`` (its base and grid), or
+    None."""
+    path = out / REQUEST
+    if not path.is_file():
+        return (f"--resume: {str(out)!r} holds no sweep to resume (no {REQUEST}; a sweep "
+                "writes it when it starts)")
+    try:
+        before = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return f"--resume: {path} cannot be read ({exc})"
+    for key in ("base", "grid"):
+        if json.dumps(before.get(key), sort_keys=True) != json.dumps(request[key],
+                                                                     sort_keys=True):
+            return (f"--resume: the {key} differs from the one the sweep in {str(out)!r} "
+                    f"started with ({REQUEST}); give the same {key}, or start a new sweep")
+    return None
+
+
+def _finished(folder: Path) -> dict | None:
+    """The summary of a point's run folder whose run ended, or None (not started, or
+    stopped before its end: no readable summary.json)."""
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    ended = isinstance(summary, dict) and summary.get("stop_reason") not in (None,
+                                                                              "interrupted")
+    return summary if ended else None
 
 
 def _remove_if_empty(folder: Path) -> None:
@@ -285,5 +350,8 @@ def register(sub) -> None:
     r.add_argument("--force", action="store_true",
                    help="replace a previous sweep's files in --out (points/, sweep.json, "
                         "sweep.csv; other files are kept)")
+    r.add_argument("--resume", action="store_true",
+                   help="continue the sweep in --out (the same base and grid): points whose "
+                        "run ended are kept, the others run from the start")
     r.add_argument("--quiet", action="store_true", help="no per-point lines")
     r.set_defaults(func=cmd_sweep)

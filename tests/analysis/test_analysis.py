@@ -326,6 +326,9 @@ def _csv_columns(path: Path) -> dict[str, np.ndarray]:
 def test_committed_run_alpha_matches_an_independent_fit():
     a = analyse_folder(DATA)
     assert a["kind"] == "run" and a["dim"] == 2
+    s0 = _csv_columns(DATA / "series.csv")["N"]
+    assert (a["n_initial"], a["n_final"]) == (int(s0[0]), int(s0[-1]))  # counts, as integers
+    assert isinstance(a["n_initial"], int) and isinstance(a["n_final"], int)
     al = a["alpha"]
     assert al["reason"] is None
     t0, t1 = al["window"]

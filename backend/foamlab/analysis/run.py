@@ -17,6 +17,13 @@ from . import fits
 from .fits import _f, nofit
 from .rundata import RunData, as_run
 
+
+def _count(v) -> int | None:
+    """A bubble count read from a series (floats there) as the integer it is."""
+    v = float(v)
+    return int(v) if math.isfinite(v) and v == int(v) else None
+
+
 SCHEMA = 1
 KS_MAX_AGES = 6          # ages of the PDF compared pairwise
 SMALL_FRACTION = 0.1     # bubbles below 0.1 R_max
@@ -295,8 +302,8 @@ def analyse_run(run_or_path, **opts) -> dict:
         "schema": SCHEMA, "kind": "run",
         "path": str(run.path) if run.path else None, "name": run.name,
         "dim": dim, "phi": _f(run.scene.get("phi")), "seed": run.scene.get("seed"),
-        "epsilon": run.epsilon, "n_initial": _f(n[0]) if n.size else None,
-        "n_final": _f(n[-1]) if n.size else None,
+        "epsilon": run.epsilon, "n_initial": _count(n[0]) if n.size else None,
+        "n_final": _count(n[-1]) if n.size else None,
         "t_star_end": _f(t[-1]) if t.size else None,
         "stop_reason": summ.get("stop_reason"), "ok": summ.get("ok"),
         "rows": int(t.size),

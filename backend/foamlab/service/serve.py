@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 
 
@@ -79,6 +80,7 @@ def cmd_serve(args) -> int:
             msg = e["msg"].removeprefix("Value error, ")
             print(f"foamlab: error: {loc + ': ' if loc else ''}{msg}", file=sys.stderr)
         return 2
+    fresh = not settings.data_dir.exists()
     lock = DataDirLock(settings.data_dir)
     try:
         lock.acquire()  # before anything is printed: a second lab on the folder says only this
@@ -94,6 +96,8 @@ def cmd_serve(args) -> int:
     busy = port_in_use(settings.host, settings.port)
     if busy:
         lock.release()
+        if fresh:  # made for this lab, which does not start: leave no folder behind
+            shutil.rmtree(settings.data_dir, ignore_errors=True)
         print(f"foamlab: error: --port {settings.port}: {busy}", file=sys.stderr)
         return 1
     from .jobs.executor import make_executor

@@ -31,4 +31,5 @@ def test_a_port_in_use_is_said_in_one_line(lab, tmp_path):
     assert proc.returncode == 1, err
     assert len(err.splitlines()) == 1 and "the lab is at" not in err, err
     assert err.startswith(f"foamlab: error: --port {lab.port}: ") and "in use" in err, err
+    assert not (tmp_path / "other").exists()  # a refused lab makes no data folder
     assert lab.api("GET", "/api/health").status_code == 200

@@ -28,33 +28,11 @@ import time
 from pathlib import Path
 
 from .common import _fail
-from .sweep import run_points, write_sweep_table
+from .sweep import finished_point, run_points, write_sweep_table
 
 PLAN_JSON = "reproduce.json"
 OWNED = (PLAN_JSON, "summary.json", "claims.json", "claims.md")
 OWNED_DIRS = ("sweeps", "figures", "jamming")
-
-
-def _finished(folder: Path, scene: dict) -> dict | None:
-    """The summary of a finished point at ``folder`` whose scene is ``scene``, else None.
-    The stored scene is read through the current schema first, so a field added since the
-    point ran (with its default, which keeps the old behaviour) does not make it run again."""
-    from ..scene import load_scene
-
-    try:
-        summary = json.loads((folder / "summary.json").read_text())
-        done_scene = json.loads((folder / "scene.json").read_text())
-    except (OSError, ValueError):
-        return None
-    want = json.loads(json.dumps(scene))
-    if done_scene != want:
-        try:
-            done_scene = load_scene(done_scene).model_dump(mode="json")
-        except ValueError:  # a scene the current schema refuses: not this point
-            return None
-        if json.loads(json.dumps(done_scene)) != want:
-            return None
-    return summary if isinstance(summary, dict) else None
 
 
 def _claim(out: Path, plan_doc: dict, force: bool) -> str | None:
@@ -97,7 +75,7 @@ def finished_rows(spec, sweep_dir: Path) -> list[dict]:
     rows = []
     for p, s in expand_scenes(spec.base, spec.grid):
         scene = s.model_dump(mode="json")
-        summary = _finished(sweep_dir / "points" / p.folder, scene)
+        summary = finished_point(sweep_dir / "points" / p.folder, scene)
         status = ("not run" if summary is None else "completed" if summary.get("ok") else
                   "cancelled" if summary.get("stop_reason") == "cancelled" else "failed")
         rows.append(point_row(p.index, p.label, p.values, status, f"points/{p.folder}",
@@ -124,7 +102,7 @@ def run_sweep(spec, sweep_dir: Path, *, workers, scheduler, say,
     todo = []
     for p, scene in scenes:
         folder = sweep_dir / "points" / p.folder
-        summary = _finished(folder, scene)
+        summary = finished_point(folder, scene)
         if summary is not None:
             summaries[p.index] = summary
         else:

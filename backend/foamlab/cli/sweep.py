@@ -165,7 +165,7 @@ def cmd_sweep(args) -> int:
         left = []
         for p, scene in scenes:
             folder = out / "points" / p.folder
-            summary = _finished(folder)
+            summary = finished_point(folder, scene)
             if summary is not None:
                 summaries[p.index] = summary
             else:
@@ -226,16 +226,27 @@ def _resumable(out: Path, request: dict) -> str | None:
     return None
 
 
-def _finished(folder: Path) -> dict | None:
-    """The summary of a point's run folder whose run ended, or None (not started, or
-    stopped before its end: no readable summary.json)."""
+def finished_point(folder: Path, scene: dict) -> dict | None:
+    """The summary of a finished point at ``folder`` whose scene is ``scene``, else None
+    (``foamlab sweep --resume`` and ``foamlab reproduce`` keep such a point).
+    The stored scene is read through the current schema first, so a field added since the
+    point ran (with its default, which keeps the old behaviour) does not make it run again."""
+    from ..scene import load_scene
+
     try:
         summary = json.loads((folder / "summary.json").read_text())
+        done_scene = json.loads((folder / "scene.json").read_text())
     except (OSError, ValueError):
         return None
-    ended = isinstance(summary, dict) and summary.get("stop_reason") not in (None,
-                                                                              "interrupted")
-    return summary if ended else None
+    want = json.loads(json.dumps(scene))
+    if done_scene != want:
+        try:
+            done_scene = load_scene(done_scene).model_dump(mode="json")
+        except ValueError:  # a scene the current schema refuses: not this point
+            return None
+        if json.loads(json.dumps(done_scene)) != want:
+            return None
+    return summary if isinstance(summary, dict) else None
 
 
 def _remove_if_empty(folder: Path) -> None:

@@ -109,3 +109,28 @@ def test_a_quasistatic_run_is_told_its_cost():
     assert note and "8x a pc2 run" in note and "docs/engine.md" in note
     per_stage = [{**gas[0], "integrator": {"method": "quasistatic"}}]
     assert quasistatic_note(load_scene({**scene, "stages": per_stage})) == note
+
+
+@pytest.mark.parametrize("argv,named", [
+    (["accuracy", "--tols", "-1e-3", "--out", "{out}"],
+     "--tols: value 1: must be a number in (0, 1)"),
+    (["accuracy", "--tols", "1e-3,-1e-4", "--out", "{out}"], "--tols: value 2"),
+    (["accuracy", "--dts", "-.5", "--out", "{out}"], "--dts: value 1"),
+    (["run", "--preset", "quick", "--threads", "-2", "--out", "{out}"], "--threads:"),
+])
+def test_a_negative_value_reaches_the_options_own_check(tmp_path, capsys, argv, named):
+    """A negative value written as the next word ("--tols -1e-3") is the option's value, so
+    the option's own check names it and the reason, instead of argparse's "expected one
+    argument"; nothing is written."""
+    out = tmp_path / "out"
+    assert main([a.format(out=out) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert named in err and "expected one argument" not in err
+    assert not out.exists()
+
+
+def test_a_negative_word_after_a_flag_stays_a_word(capsys):
+    """Only options that take a value are joined: after the flag --quiet, "-5" is still a
+    word of its own (here the scene argument, refused beside --preset)."""
+    assert main(["run", "--quiet", "-5", "--preset", "quick", "--out", "x"]) == 2
+    assert "got '-5' and --preset quick" in capsys.readouterr().err

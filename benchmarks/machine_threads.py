@@ -1,10 +1,14 @@
 """What a second thread can buy on this machine, independent of foamlab's kernels.
 
-Four numba loops, each run on 1 and 2 (or ``--threads``) threads in one process, interleaved,
+Five numba loops, each run on 1 and 2 (or ``--threads``) threads in one process, interleaved,
 best of ``--rounds``:
 
 - ``compute``: a dependent chain of multiply-adds per element, no memory traffic (the
   arithmetic ceiling: 2 threads should give 2.0x on two real cores);
+- ``ports``: twelve independent multiply-add chains per element, no memory traffic: bound by
+  the core's floating-point ports, not by latency. Two hyperthreads of one physical core
+  share those ports (about 1.0-1.2x on two threads), two cores do not (2.0x); ``compute``
+  scales on both, since one chain leaves the ports mostly idle;
 - ``triad``: ``a[i] = b[i] + s * c[i]`` over arrays far larger than the caches (memory
   bandwidth);
 - ``gather``: ``out[i] = sum of x[idx[i, k]]`` with ``idx`` a fixed random neighbour table of
@@ -47,6 +51,30 @@ def compute(a, reps):
         for _ in range(reps):
             v = v * 0.999999 + 1e-7
         out += v
+    return out
+
+
+@njit(parallel=True, cache=True)
+def ports(a, reps):
+    out = 0.0
+    for i in prange(a.size):
+        v0 = a[i]
+        v1, v2, v3, v4, v5 = v0 + 0.1, v0 + 0.2, v0 + 0.3, v0 + 0.4, v0 + 0.5
+        v6, v7, v8, v9, v10, v11 = v0 + 0.6, v0 + 0.7, v0 + 0.8, v0 + 0.9, v0 + 1.0, v0 + 1.1
+        for _ in range(reps):
+            v0 = v0 * 0.999999 + 1e-7
+            v1 = v1 * 0.999999 + 1e-7
+            v2 = v2 * 0.999999 + 1e-7
+            v3 = v3 * 0.999999 + 1e-7
+            v4 = v4 * 0.999999 + 1e-7
+            v5 = v5 * 0.999999 + 1e-7
+            v6 = v6 * 0.999999 + 1e-7
+            v7 = v7 * 0.999999 + 1e-7
+            v8 = v8 * 0.999999 + 1e-7
+            v9 = v9 * 0.999999 + 1e-7
+            v10 = v10 * 0.999999 + 1e-7
+            v11 = v11 * 0.999999 + 1e-7
+        out += v0 + v1 + v2 + v3 + v4 + v5 + v6 + v7 + v8 + v9 + v10 + v11
     return out
 
 
@@ -128,6 +156,7 @@ def main(argv=None) -> None:
     idx_near = np.mod(near, n).astype(np.int32)
     cases = {
         "compute": lambda: compute(a, 200),
+        "ports": lambda: ports(a, 200),
         "triad": lambda: triad(ta, tb, tc, 3.0),
         "gather": lambda: [gather(out, x, idx_rand) for _ in range(args.repeat)],
         "gather_sorted": lambda: [gather(out, x, idx_near) for _ in range(args.repeat)],

@@ -10,9 +10,10 @@ the threaded runs wait for each other's time slices). Options: ``--threads 1,2``
 ``python benchmarks/bench_threads.py --scaling [--sizes 1000,...,1000000]``: one thread,
 euler elastic, 2D and 3D, particle-steps per second (wall and process CPU) against N, and the
 memory increment per bubble ``(RSS(N_max) - RSS(10^4)) / (N_max - 10^4)`` of peak RSS.
-With ``--ab OLD_BACKEND`` (``--sizes``, ``--dims``, ``--rounds``, ``--steps``): another source
-tree against this one, interleaved, per-core rates side by side and whether the two end on the
-same positions bit for bit.
+With ``--ab OLD_BACKEND`` (``--sizes``, ``--dims``, ``--rounds``, ``--steps``, ``--warm``):
+another source tree against this one, interleaved, per-core rates side by side and whether the
+two end on the same positions bit for bit. A tree from before the threaded kernels runs on
+its one thread.
 
 Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
 differs. Rates are the best of the rounds; ``spread`` is best / worst.
@@ -33,15 +34,20 @@ BACKEND = [os.path.join(ROOT, "backend")]  # --backend: another source tree's
 STEP_CODE = """
 import hashlib, json, resource, sys, time
 sys.path.insert(0, {here!r})
+import contextlib
 import numba
-from foamlab.engine.parallel import use_threads
+try:
+    from foamlab.engine.parallel import use_threads
+except ImportError:  # a source tree from before the threaded kernels (--ab): one thread
+    def use_threads(k):
+        return contextlib.nullcontext()
 from bench_engine import _sim
-dim, n, steps, pc2, k = {dim}, {n}, {steps}, {pc2}, {threads}
+dim, n, steps, pc2, k, warm = {dim}, {n}, {steps}, {pc2}, {threads}, {warm}
 integ = {{"method": "pc2", "tol": 1e-6}} if pc2 else None
 eff = ("elastic", "gas_film") if pc2 else ("elastic",)
 sim, dyn = _sim(n, dim, 0.9 if dim == 2 else 0.72, eff, integ)
 with use_threads(k):
-    for _ in range(20):
+    for _ in range(warm):
         sim.integrator.step(dyn, sim.state)
     b0 = sim.pairs.n_builds
     t, c = time.perf_counter(), time.process_time()
@@ -77,10 +83,10 @@ def _run(code: str, threads: int, backend: str | None = None) -> dict:
 
 
 def step_rate(dim: int, n: int, threads: int, pc2: bool, steps: int | None = None,
-              backend: str | None = None) -> dict:
+              backend: str | None = None, warm: int = 20) -> dict:
     steps = steps or max(20, min(2000, 3_000_000 // n))
     return _run(STEP_CODE.format(here=HERE, dim=dim, n=n, steps=steps, pc2=pc2,
-                                 threads=threads), threads, backend)
+                                 threads=threads, warm=warm), threads, backend)
 
 
 def load() -> str:
@@ -155,12 +161,13 @@ def scaling(sizes, rounds, steps) -> None:
                   f"{(rss[hi] - rss[lo]) / (hi - lo):.0f} bytes per bubble", flush=True)
 
 
-def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3)) -> None:
+def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20) -> None:
     """One thread, euler elastic: ``old`` (another source tree's backend folder) against this
     tree, a fresh process each, taking turns in every round (old first in even rounds);
     per-core rates from process CPU time, best of the rounds, and whether both end on the
     same positions (bit for bit)."""
-    print(f"# one thread, euler elastic; {steps} steps after 20; rounds {rounds}; old = {old}",
+    print(f"# one thread, euler elastic; {steps} steps after {warm}; rounds {rounds}; "
+          f"old = {old}",
           flush=True)
     print("| dim | N | old per core (CPU, best) | new per core | new/old | old wall | new wall | "
           "same bits | old peak RSS | new peak RSS | load average |")
@@ -172,7 +179,7 @@ def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3)) -> None:
             for r in range(rounds):
                 for tag in (("old", "new") if r % 2 == 0 else ("new", "old")):
                     be = old if tag == "old" else BACKEND[0]
-                    res[tag].append(step_rate(dim, n, 1, False, steps, backend=be))
+                    res[tag].append(step_rate(dim, n, 1, False, steps, backend=be, warm=warm))
             cpu = {k: max(x["cpu_ps"] for x in v) for k, v in res.items()}
             wall = {k: max(x["wall_ps"] for x in v) for k, v in res.items()}
             rss = {k: min(x["rss"] for x in v) / 2**20 for k, v in res.items()}
@@ -197,12 +204,15 @@ def main(argv=None):
                     help="--scaling: also run this other source tree's backend folder, "
                     "interleaved, and compare (rates, bits, peak RSS)")
     ap.add_argument("--dims", default="2,3", help="--scaling --ab: the dimensions")
+    ap.add_argument("--warm", type=int, default=20, help="--scaling --ab: steps before the "
+                    "timed ones (the engine benchmark's protocol: --warm 100 --steps 500)")
     a = ap.parse_args(argv)
     if a.backend:
         BACKEND[0] = a.backend
     if a.scaling and a.ab:
         sizes = [int(s) for s in (a.sizes or "10000,100000").split(",")]
-        scaling_ab(a.ab, sizes, a.rounds, a.steps, [int(d) for d in a.dims.split(",")])
+        scaling_ab(a.ab, sizes, a.rounds, a.steps, [int(d) for d in a.dims.split(",")],
+                   a.warm)
     elif a.scaling:
         sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
         scaling(sizes, a.rounds, a.steps)

@@ -319,8 +319,12 @@ export class Runs {
     if (!file) return;
     note.textContent = `Importing ${file.name}…`;
     try {
+      const known = new Set(this.jobs.map((j) => j.id));
       const job = await api.importArchive(file);
-      note.textContent = `Imported as ${job.id.slice(0, 8)}.`;
+      // the lab answers an archive it already holds with that job (no second copy)
+      note.textContent = known.has(job.id)
+        ? `Already imported as ${job.id.slice(0, 8)}: the same file; no copy made.`
+        : `Imported as ${job.id.slice(0, 8)}.`;
       await this.refresh();
     } catch (err) {
       const msg = err.fieldErrors ? err.fieldErrors().map((e) => e.msg).join("; ") : err.message;

@@ -16,6 +16,7 @@ member name is ever used as a path.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -403,10 +404,23 @@ def _check_values(name: str, a: dict, n: int) -> None:
         a[key] = np.asarray(a[key]).reshape(())
 
 
+class AlreadyImported(Exception):
+    """The same file was imported before, as the job ``row`` (still stored)."""
+
+    def __init__(self, row: dict):
+        super().__init__(row["id"])
+        self.row = row
+
+
 def import_archive(store: Store, body: bytes, max_n: int) -> dict:
     """Store the archive (or zipped run folder) ``body`` as a finished job; returns its row.
     Raises :class:`ArchiveError` saying which member is wrong and how; nothing is stored
-    then."""
+    then. The same bytes imported again (while that job is stored) raise
+    :class:`AlreadyImported` with its row, and nothing new is stored."""
+    digest = hashlib.sha256(body).hexdigest()
+    row = store.imported_job(digest)
+    if row is not None:
+        raise AlreadyImported(row)
     try:
         z = zipfile.ZipFile(io.BytesIO(body))
     except (zipfile.BadZipFile, ValueError, OSError):
@@ -430,14 +444,14 @@ def import_archive(store: Store, body: bytes, max_n: int) -> dict:
         try:
             return _store_import(store, jid, scene, summary, prov, spectra, pdfs, rows,
                                  (lambda name=n: _snapshot(rd, name, names[name], scene,
-                                                           max_n) for n in snaps))
+                                                           max_n) for n in snaps), digest)
         except BaseException:
             shutil.rmtree(store.job_dir(jid), ignore_errors=True)
             raise
 
 
 def _store_import(store: Store, jid: str, scene, summary, prov, spectra, pdfs, rows,
-                  snaps) -> dict:
+                  snaps, digest: str) -> dict:
     now = time.time()
     status = "completed" if summary.get("ok", False) else (
         "cancelled" if summary.get("stop_reason") == "cancelled" else "failed")
@@ -454,6 +468,14 @@ def _store_import(store: Store, jid: str, scene, summary, prov, spectra, pdfs, r
     message = summary.get("message")
 
     def op(con):
+        # the same file imported meanwhile by another request: that job stands, this one is
+        # not written (its files are removed by the caller)
+        got = con.execute("SELECT i.job_id FROM imports i JOIN jobs j ON j.id = i.job_id "
+                          "WHERE i.sha256=?", (digest,)).fetchone()
+        if got is not None:
+            return got[0]
+        con.execute("INSERT OR REPLACE INTO imports (sha256, job_id) VALUES (?, ?)",
+                    (digest, jid))
         insert_job(con, jid, scene, status=status, origin="imported", created_at=now,
                    started_at=now, finished_at=now, progress=1.0 if status == "completed" else 0.0,
                    summary=dumps(summary), provenance=dumps(prov),
@@ -475,6 +497,9 @@ def _store_import(store: Store, jid: str, scene, summary, prov, spectra, pdfs, r
             insert_event(con, jid, "gstar", dumps(s), f"gstar:{i}")
         insert_event(con, jid, "status", json.dumps({"status": status}))
         insert_event(con, jid, "done", dumps({"status": status, **summary}), "done")
+        return None
 
-    store.call(op, jobs=[jid])
+    other = store.call(op, jobs=[jid])
+    if other is not None:
+        raise AlreadyImported(store.job(other))
     return store.job(jid)

@@ -80,3 +80,26 @@ def test_zipped_run_folder_with_its_folder_name_imports(client):
     assert job["origin"] == "imported" and job["status"] == "completed"
     assert client.get(f"/api/jobs/{job['id']}/series").json()["series"]["N"] == [1]
     assert len(client.get(f"/api/jobs/{job['id']}/snapshots").json()) == 1
+
+
+def test_the_same_file_imported_again_returns_its_job(client, tmp_path):
+    """The same bytes imported twice give one job: the second answer is 200 with that job
+    (and its Location), and no second folder is made. After that job is deleted, the file
+    imports anew (201); a different file is another job."""
+    blob = zipped(run_folder())
+    hdr = {"Content-Type": "application/zip"}
+    first = client.post("/api/jobs/import", content=blob, headers=hdr)
+    assert first.status_code == 201, first.text
+    again = client.post("/api/jobs/import", content=blob, headers=hdr)
+    assert again.status_code == 200, again.text
+    jid = first.json()["id"]
+    assert again.json()["id"] == jid and again.headers["location"] == f"/api/jobs/{jid}"
+    assert client.get("/api/jobs").json()["count"] == 1
+    assert [p.name for p in (tmp_path / "data" / "jobs").iterdir()] == [jid]
+    other = client.post("/api/jobs/import", content=zipped({f"quick/{k}": v for k, v in
+                                                            run_folder().items()}),
+                        headers=hdr)
+    assert other.status_code == 201 and other.json()["id"] != jid
+    assert client.delete(f"/api/jobs/{jid}").status_code in (200, 204)
+    anew = client.post("/api/jobs/import", content=blob, headers=hdr)
+    assert anew.status_code == 201 and anew.json()["id"] not in (jid, other.json()["id"])

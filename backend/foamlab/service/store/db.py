@@ -8,6 +8,8 @@ Tables
   ``snapshot:3``, ``stage:2``, ``done``); ``UNIQUE(job_id, key)`` keeps each once.
 - ``sweeps`` and ``sweep_points``: a sweep (its base scene, grid, fields) and its points (index,
   label, grid values, the id of the point's ordinary job); see :data:`SWEEP_SCHEMA`.
+- ``imports``: the SHA-256 of each imported archive and the job it became, so that the same
+  file imported again returns that job instead of a second copy.
 - ``snapshots``: every snapshot the engine produced (the log streams a throttled subset);
   the arrays live in files beside the database (:mod:`.repo` names them).
 
@@ -197,6 +199,10 @@ CREATE TABLE IF NOT EXISTS sweep_points (
     label TEXT NOT NULL,
     vals TEXT NOT NULL,
     PRIMARY KEY (sweep_id, idx)
+);
+CREATE TABLE IF NOT EXISTS imports (
+    sha256 TEXT PRIMARY KEY,
+    job_id TEXT NOT NULL
 );
 """
 

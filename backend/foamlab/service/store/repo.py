@@ -186,6 +186,7 @@ def delete_job_rows(con: sqlite3.Connection, job_id: str) -> None:
     con.execute("DELETE FROM snapshots WHERE job_id=?", (job_id,))
     con.execute("DELETE FROM jobs WHERE id=?", (job_id,))
     con.execute("DELETE FROM sweep_points WHERE job_id=?", (job_id,))  # a point of a sweep
+    con.execute("DELETE FROM imports WHERE job_id=?", (job_id,))  # made by an import
 
 
 # -- sweeps: a row grouping ordinary jobs (their points) -------------------------------------------
@@ -401,6 +402,11 @@ class Store(Database):
         """Queued jobs that are points of a sweep."""
         return self.read("SELECT COUNT(*) FROM jobs j JOIN sweep_points p ON p.job_id=j.id "
                          "WHERE j.status='queued'")[0][0]
+
+    def imported_job(self, sha256: str) -> dict | None:
+        """The job an archive of this SHA-256 was imported as, if it is still stored."""
+        rows = self.read("SELECT job_id FROM imports WHERE sha256=?", (sha256,))
+        return self.job(rows[0]["job_id"]) if rows else None
 
     def delete_job(self, job_id: str) -> None:
         """Remove a job's rows (events, snapshots, the job) in one transaction; the caller

@@ -245,7 +245,9 @@ def job_archive(job: JobDep, store: StoreDep) -> FileResponse:
 async def import_archive(request: Request, store: StoreDep, settings: SettingsDep,
                          response: Response) -> JobPublic:
     """Reopen a result: an archive from ``/archive`` or a zipped CLI run folder becomes a
-    finished job (origin 'imported') that the dashboard and the API read like any other."""
+    finished job (origin 'imported') that the dashboard and the API read like any other
+    (201). The same file imported again, while that job is stored, answers 200 with that
+    job instead of making a second copy."""
     body = await request.body()
     ctype = (request.headers.get("content-type") or "").split(";")[0].strip().lower()
     if ctype not in ZIP_TYPES:
@@ -260,6 +262,9 @@ async def import_archive(request: Request, store: StoreDep, settings: SettingsDe
                                           settings.max_n)
         except archive_mod.ArchiveError as exc:
             raise HTTPException(422, exc.detail()) from None
+        except archive_mod.AlreadyImported as exc:
+            row = exc.row
+            response.status_code = 200
     response.headers["Location"] = f"/api/jobs/{row['id']}"
     return JobPublic.from_row(row)
 

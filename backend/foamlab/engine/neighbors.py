@@ -767,6 +767,8 @@ class PairList:
         self._geom = None
         self._inc = None  # (start, entries) of :meth:`incidence`, for this list
         self._own = None  # (key, partition) of :meth:`owners`, for this list
+        # (partition, buffers) the threaded scatters keep with it (effects.elastic._owners)
+        self._scatter = None
         self._scratch = None
         self.wrapped_any = False  # did the last build move a bubble to another image?
         self._cap = 0
@@ -822,6 +824,7 @@ class PairList:
         key = (n, int(nblk))
         if self._own is None or self._own[0] != key:
             self._own = None  # before the next is built
+            self._scatter = None
             ok, *part = _owner_partition(n, self.pi, self.pj, int(nblk), PAIR_BLOCK)
             self._own = (key, tuple(part) if ok else None)
         return self._own[1]
@@ -930,6 +933,7 @@ class PairList:
         self._geom = None
         self._inc = None
         self._own = None
+        self._scatter = None
         self._scratch = None
         self._x_ref = None
         self._rad_ref = None
@@ -1000,6 +1004,7 @@ class PairList:
             return
         self._inc = None
         self._own = None
+        self._scatter = None
         keep = (self.pi != k) & (self.pj != k)
         pi, pj = self.pi[keep], self.pj[keep]
         self.pi = (pi - (pi > k)).astype(np.int32)
@@ -1021,6 +1026,7 @@ class PairList:
     def load_state_dict(self, d: dict) -> None:
         self._inc = None
         self._own = None
+        self._scatter = None
         self.pi, self.pj, self.m = d["nl_pi"], d["nl_pj"], d["nl_m"]
         self._x_ref, self._rad_ref, self._box_ref = d["nl_x_ref"], d["nl_rad_ref"], d["nl_box_ref"]
         self.version += 1

@@ -337,10 +337,12 @@ def _stitch(eblk, head, qq, sb):
 
 @njit(parallel=True, cache=True)
 def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, estart, xin,
-                 eblk, head, out):
+                 eblk, head, out, runs):
     """The threaded pass of :func:`fused_elastic_threaded`, one parallel region: every owner
     block adds its receivers' incoming forces, then scatters its own pairs, each sum block's
-    energy into eblk (the owner's head pairs one by one into head)."""
+    energy into eblk (the owner's head pairs one by one into head); the pairs of its run
+    without cross pairs (``runs``, :func:`_clean_runs`) without the test of j against its
+    bound, the one running sum continued across (the same bits)."""
     p = pi.shape[0]
     dim = x.shape[1]
     lx, ly, lz, sh = _box_terms(box, tilt, dim)
@@ -356,18 +358,25 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
                                            q, q + 1, jhi)
         rbuf, dbuf, sbuf, kbuf = _strip_buffers(dim)  # each owner its own
         for b in range(sb[o], sb[o + 1]):
-            eblk[b] = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out,
-                                    max(b * PAIR_BLOCK, q0), min(p, (b + 1) * PAIR_BLOCK, qb),
-                                    jhi, rbuf, dbuf, sbuf, kbuf)[0]
+            lo = max(b * PAIR_BLOCK, q0)
+            hi = min(p, (b + 1) * PAIR_BLOCK, qb)
+            c1 = min(max(runs[o, 0], lo), hi)  # [c1, c2): no cross pair, no test
+            c2 = min(max(runs[o, 1], c1), hi)
+            e = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, c1, jhi, rbuf,
+                              dbuf, sbuf, kbuf)[0]
+            e = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, c1, c2, None, rbuf,
+                              dbuf, sbuf, kbuf, e)[0]
+            eblk[b] = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, c2, hi, jhi,
+                                    rbuf, dbuf, sbuf, kbuf, e)[0]
 
 
 @njit(parallel=True, cache=True)
 def _fused_film_owned(x, rad, pi, pj, m, box, tilt, c, f0, k_film, bb, qq, sb, rstart, recv,
-                      estart, xin, eblk, head, out, dv):
+                      estart, xin, eblk, head, out, dv, runs):
     """:func:`_fused_owned` with the film fluxes (:func:`fused_elastic_film` on threads):
     every owner block adds its receivers' incoming forces and fluxes, then its own pairs'
     forces and fluxes strip by strip (:func:`_elastic_film_strips`), in one parallel
-    region."""
+    region; its run without cross pairs without the bound test, as there."""
     p = pi.shape[0]
     dim = x.shape[1]
     lx, ly, lz, sh = _box_terms(box, tilt, dim)
@@ -384,10 +393,16 @@ def _fused_film_owned(x, rad, pi, pj, m, box, tilt, c, f0, k_film, bb, qq, sb, r
                                                    out, dv, q, q + 1, jhi, rbuf, dbuf, sbuf,
                                                    kbuf)
         for b in range(sb[o], sb[o + 1]):
+            lo = max(b * PAIR_BLOCK, q0)
+            hi = min(p, (b + 1) * PAIR_BLOCK, qb)
+            c1 = min(max(runs[o, 0], lo), hi)  # [c1, c2): no cross pair, no test
+            c2 = min(max(runs[o, 1], c1), hi)
+            e = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, lo,
+                                     c1, jhi, rbuf, dbuf, sbuf, kbuf)
+            e = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, c1,
+                                     c2, None, rbuf, dbuf, sbuf, kbuf, e)
             eblk[b] = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv,
-                                           max(b * PAIR_BLOCK, q0),
-                                           min(p, (b + 1) * PAIR_BLOCK, qb), jhi, rbuf, dbuf,
-                                           sbuf, kbuf)
+                                           c2, hi, jhi, rbuf, dbuf, sbuf, kbuf, e)
 
 
 def fused_elastic_film_threaded(x, rad, pairs, box, tilt, f0, drag, k_film, out, dv):
@@ -398,9 +413,9 @@ def fused_elastic_film_threaded(x, rad, pairs, box, tilt, f0, drag, k_film, out,
     if own is None:
         return fused_elastic_film(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
                                   k_film, out, dv)
-    (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
+    (bb, qq, sb, rstart, recv, estart, xin), head, eblk, runs = own
     _fused_film_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, k_film,
-                      bb, qq, sb, rstart, recv, estart, xin, eblk, head, out, dv)
+                      bb, qq, sb, rstart, recv, estart, xin, eblk, head, out, dv, runs)
     return _stitch(eblk, head, qq, sb)
 
 
@@ -411,15 +426,38 @@ def _fused_elastic_film_pairs(x, rad, pairs, box, tilt, f0, drag, k_film, out, d
 
 
 def _owners(pairs, n):
-    """(partition, head buffer, eblk) of a threaded scatter over ``pairs``, or None (the
-    serial kernel then serves: the same bits)."""
+    """(partition, head buffer, eblk, runs) of a threaded scatter over ``pairs``, or None
+    (the serial kernel then serves: the same bits); ``runs``: :func:`_clean_runs`. Built once
+    per partition and kept with the list (the buffers are overwritten by every pass)."""
     p = pairs.n_pairs
     part = pairs.owners(n, owner_count(p, threads()))
     if part is None or part[0].shape[0] < 3:
         return None
-    qq, sb = part[1], part[2]
+    kept = pairs._scatter
+    if kept is not None and kept[0] is part:
+        return kept
+    qq, sb, xin = part[1], part[2], part[6]
     head = np.empty((qq.shape[0] - 1, max(1, int((sb[:-1] * PAIR_BLOCK - qq[:-1]).max()))))
-    return part, head, np.empty(n_blocks(p, PAIR_BLOCK))
+    pairs._scatter = (part, head, np.empty(n_blocks(p, PAIR_BLOCK)), _clean_runs(qq, xin))
+    return pairs._scatter
+
+
+def _clean_runs(qq, xin):
+    """Per owner o, [c1, c2): its longest run of pairs without a cross pair (xin lists the
+    cross pairs). The owner's pass adds those pairs without testing j against its bound;
+    the test stays on the rest (with periodic images owner 0's first bubbles have cross
+    pairs too, with the last owner's)."""
+    nown = qq.shape[0] - 1
+    runs = np.empty((nown, 2), np.int64)
+    xs = np.sort(xin.astype(np.int64))
+    for o in range(nown):
+        a, b = int(qq[o]), int(qq[o + 1])
+        own = xs[np.searchsorted(xs, a):np.searchsorted(xs, b)]
+        starts = np.concatenate(([a], own + 1))
+        ends = np.concatenate((own, [b]))
+        k = int(np.argmax(ends - starts))
+        runs[o] = starts[k], max(starts[k], ends[k])
+    return runs
 
 
 def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
@@ -433,9 +471,9 @@ def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
     if own is None:
         return fused_elastic_forces(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
                                     out)
-    (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
+    (bb, qq, sb, rstart, recv, estart, xin), head, eblk, runs = own
     _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, bb, qq, sb,
-                 rstart, recv, estart, xin, eblk, head, out)
+                 rstart, recv, estart, xin, eblk, head, out, runs)
     return _stitch(eblk, head, qq, sb)
 
 
@@ -492,7 +530,7 @@ def elastic_forces_auto(r, d, s, pairs, f0, drag, out):
     own = _owners(pairs, out.shape[0]) if threaded(p, MIN_PAIRS) else None
     if own is None:
         return scaled_elastic_forces(r, d, s, pairs.pi, pairs.pj, f0, drag, out)
-    (bb, qq, sb, rstart, recv, estart, xin), head, eblk = own
+    (bb, qq, sb, rstart, recv, estart, xin), head, eblk, _ = own
     _elastic_owned(r, d, s, pairs.pi, pairs.pj, f0 / drag, f0, bb, qq, sb, rstart, recv, estart,
                    xin, eblk, head, out)
     return _stitch(eblk, head, qq, sb)

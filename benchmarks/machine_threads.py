@@ -61,7 +61,7 @@ def ports(a, reps):
         v0 = a[i]
         v1, v2, v3, v4, v5 = v0 + 0.1, v0 + 0.2, v0 + 0.3, v0 + 0.4, v0 + 0.5
         v6, v7, v8, v9, v10, v11 = v0 + 0.6, v0 + 0.7, v0 + 0.8, v0 + 0.9, v0 + 1.0, v0 + 1.1
-        for _ in range(reps):
+        for _ in range(reps):  # written out: twelve registers, no memory (an array would be)
             v0 = v0 * 0.999999 + 1e-7
             v1 = v1 * 0.999999 + 1e-7
             v2 = v2 * 0.999999 + 1e-7

@@ -356,7 +356,8 @@ class Client:
         return path
 
     def import_archive(self, path: str | Path) -> dict:
-        """Reopen an archive (or a zipped ``foamlab run`` folder) as a finished job."""
+        """Reopen an archive (or a zipped ``foamlab run`` folder) as a finished job. The same
+        file imported again, while that job is stored, returns that job (no second copy)."""
         return self._json("POST", "/api/jobs/import", content=Path(path).read_bytes(),
                           headers={"Content-Type": "application/zip"})
 

@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from .common import _fail
-from .sweep import finished_point, run_points, write_sweep_table
+from .sweep import finished_point, run_points, split_finished, write_sweep_table
 
 PLAN_JSON = "reproduce.json"
 OWNED = (PLAN_JSON, "summary.json", "claims.json", "claims.md")
@@ -97,17 +97,8 @@ def run_sweep(spec, sweep_dir: Path, *, workers, scheduler, say,
     base_doc = load_scene(spec.base).model_dump(mode="json")
     scenes = [(p, s.model_dump(mode="json")) for p, s in points]
     (sweep_dir / "points").mkdir(parents=True, exist_ok=True)
-    summaries: dict[int, dict] = {}
     errors: dict[int, str] = {}
-    todo = []
-    for p, scene in scenes:
-        folder = sweep_dir / "points" / p.folder
-        summary = finished_point(folder, scene)
-        if summary is not None:
-            summaries[p.index] = summary
-        else:
-            shutil.rmtree(folder, ignore_errors=True)  # an interrupted run: start it again
-            todo.append((p, scene))
+    summaries, todo = split_finished(sweep_dir / "points", scenes)
     say(f"{spec.name}: {len(scenes)} points, {len(scenes) - len(todo)} already done, "
         f"{len(todo)} to run")
     t0 = time.perf_counter()

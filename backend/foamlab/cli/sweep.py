@@ -162,15 +162,7 @@ def cmd_sweep(args) -> int:
     errors: dict[int, str] = {}
     say = (lambda *a: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     if args.resume:  # a point with its summary has ended; the others run (again) from scratch
-        left = []
-        for p, scene in scenes:
-            folder = out / "points" / p.folder
-            summary = finished_point(folder, scene)
-            if summary is not None:
-                summaries[p.index] = summary
-            else:
-                shutil.rmtree(folder, ignore_errors=True)
-                left.append((p, scene))
+        summaries, left = split_finished(out / "points", scenes)
         say(f"resuming: {len(summaries)} of {len(scenes)} points had ended; "
             f"{len(left)} to run")
     else:
@@ -224,6 +216,23 @@ def _resumable(out: Path, request: dict) -> str | None:
             return (f"--resume: the {key} differs from the one the sweep in {str(out)!r} "
                     f"started with ({REQUEST}); give the same {key}, or start a new sweep")
     return None
+
+
+def split_finished(points_dir: Path, scenes) -> tuple[dict[int, dict], list]:
+    """({index: summary} of the points of ``scenes`` ((point, scene) pairs) that ended with
+    their scene (:func:`finished_point`), [the others]); the others' folders are removed,
+    so that they run again from their start."""
+    summaries: dict[int, dict] = {}
+    left = []
+    for p, scene in scenes:
+        folder = points_dir / p.folder
+        summary = finished_point(folder, scene)
+        if summary is not None:
+            summaries[p.index] = summary
+        else:
+            shutil.rmtree(folder, ignore_errors=True)  # an interrupted run: start it again
+            left.append((p, scene))
+    return summaries, left
 
 
 def finished_point(folder: Path, scene: dict) -> dict | None:

@@ -501,5 +501,9 @@ def _store_import(store: Store, jid: str, scene, summary, prov, spectra, pdfs, r
 
     other = store.call(op, jobs=[jid])
     if other is not None:
-        raise AlreadyImported(store.job(other))
+        row = store.job(other)
+        if row is None:  # imported by another request and deleted since, both meanwhile
+            raise ArchiveError("this file was imported and deleted meanwhile by other "
+                               "requests; send it again")
+        raise AlreadyImported(row)
     return store.job(jid)

@@ -103,3 +103,29 @@ def test_the_same_file_imported_again_returns_its_job(client, tmp_path):
     assert client.delete(f"/api/jobs/{jid}").status_code in (200, 204)
     anew = client.post("/api/jobs/import", content=blob, headers=hdr)
     assert anew.status_code == 201 and anew.json()["id"] not in (jid, other.json()["id"])
+
+
+def test_a_duplicate_found_only_inside_the_write_returns_the_first_job(tmp_path, monkeypatch):
+    """Two uploads of one file at once: the check before parsing misses (the first is not
+    written yet), the check inside the write finds it. The second then returns the first's
+    job, leaves no folder of its own, and says clearly if that job was deleted meanwhile."""
+    from foamlab.service import archive
+    from foamlab.service.store import Store
+
+    store = Store(tmp_path)
+    try:
+        blob = zipped(run_folder())
+        first = archive.import_archive(store, blob, 10_000)
+        monkeypatch.setattr(store, "imported_job", lambda digest: None)  # the race
+        with pytest.raises(archive.AlreadyImported) as got:
+            archive.import_archive(store, blob, 10_000)
+        assert got.value.row["id"] == first["id"]
+        assert [p.name for p in (tmp_path / "jobs").iterdir()] == [first["id"]]
+        real_job = store.job
+        monkeypatch.setattr(store, "job", lambda jid: None if jid == first["id"]
+                            else real_job(jid))
+        with pytest.raises(archive.ArchiveError, match="deleted meanwhile"):
+            archive.import_archive(store, blob, 10_000)
+        assert [p.name for p in (tmp_path / "jobs").iterdir()] == [first["id"]]
+    finally:
+        store.close()

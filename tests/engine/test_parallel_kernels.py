@@ -68,6 +68,55 @@ def test_pair_list_build(system):
         assert touching.sum() == len(pairs)
 
 
+def test_pair_list_build_unwrapped(system):
+    """Positions outside the primary cell (some bubbles moved by whole boxes, as between
+    builds): the threaded wrap, fractional coordinates, image counts and image shifts give
+    the serial build's list byte for byte, and its vectors are the pairs' true separations."""
+    dim, x, rad, box, tilt, pl = system
+    rng = np.random.default_rng(7)
+    shifts = rng.integers(-2, 3, size=x.shape)
+    h = nb.box_matrix(box, tilt)
+    xu = x + shifts @ h.T
+    lists = []
+    for k in (1, numba.config.NUMBA_NUM_THREADS):
+        p = nb.PairList(pl.skin)
+        with use_threads(k):
+            p.build(xu.copy(), rad, box, tilt)
+        lists.append(p)
+    ser, par = lists
+    for a, b in ((ser.pi, par.pi), (ser.pj, par.pj), (ser.m, par.m)):
+        assert same(a, b)
+    assert np.abs(ser.m).max() >= 2  # the images were shifted
+    # x_j - x_i + H m from the unwrapped positions is the wrapped list's minimum image
+    ref = nb.PairList(pl.skin)
+    ref.build(nb.wrap_positions(xu, box, tilt), rad, box, tilt)
+    d_u = nb.pair_vectors(xu, ser.pi, ser.pj, ser.m, box, tilt)
+    d_w = nb.pair_vectors(nb.wrap_positions(xu, box, tilt), ref.pi, ref.pj, ref.m, box, tilt)
+    assert same(ser.pi, ref.pi) and same(ser.pj, ref.pj)
+    np.testing.assert_allclose(d_u, d_w, rtol=0, atol=1e-9 * float(np.max(box)))
+
+
+@pytest.mark.parametrize("what", ["positions", "radii"])
+def test_threaded_build_refuses_a_non_finite_state(system, what):
+    """The threaded build's finite test (in its wrap pass) raises as the serial check does,
+    naming what is not finite, and leaves the list it had."""
+    from foamlab.engine.errors import NonFiniteState
+
+    dim, x, rad, box, tilt, pl = system
+    p = nb.PairList(pl.skin)
+    with use_threads(numba.config.NUMBA_NUM_THREADS):
+        p.build(x.copy(), rad, box, tilt)
+        before = p.pi.copy(), p.version
+        xb, rb = x.copy(), rad.copy()
+        if what == "positions":
+            xb[len(x) // 2, dim - 1] = np.nan
+        else:
+            rb[-1] = -1.0
+        with pytest.raises(NonFiniteState, match=f"non-finite \\({what}\\)"):
+            p.build(xb, rb, box, tilt)
+    assert same(p.pi, before[0]) and p.version == before[1]
+
+
 def test_forces_rates_statistics(system):
     dim, x, rad, box, tilt, pl = system
     p = pl.n_pairs

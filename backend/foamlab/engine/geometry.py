@@ -117,15 +117,16 @@ def minimum_image_array(dr: np.ndarray, box: np.ndarray, tilt: float = 0.0) -> n
 
 
 @njit(cache=True)
-def _wrap_into(x, box, tilt, out):
-    """:func:`wrap_positions` into ``out``, one bubble at a time (the same operations in the
-    same order as the array form it replaced, so the same bits; one pass over memory instead
-    of eight: 3D N = 10^6 took 34 ms). ``np.floor``, not ``math.floor``: in compiled code the
-    latter is an integer, which loses the sign of a zero."""
-    n, dim = x.shape
+def _wrap_range(x, box, tilt, out, lo, hi):
+    """:func:`wrap_positions` of bubbles [lo, hi) into ``out``, one bubble at a time (the
+    same operations in the same order as the array form it replaced, so the same bits; one
+    pass over memory instead of eight: 3D N = 10^6 took 34 ms). ``np.floor``, not
+    ``math.floor``: in compiled code the latter is an integer, which loses the sign of a
+    zero."""
+    dim = x.shape[1]
     lx = box[0]
     ly = box[1]
-    for i in range(np.uint64(n)):
+    for i in range(np.uint64(lo), np.uint64(hi)):
         if dim == 3:
             z = x[i, 2]
             out[i, 2] = z - box[2] * np.floor(z / box[2])
@@ -135,6 +136,12 @@ def _wrap_into(x, box, tilt, out):
         xx = x[i, 0] - ky * tilt * ly
         out[i, 1] = y
         out[i, 0] = xx - lx * np.floor((xx - tilt * y) / lx)
+
+
+@njit(cache=True)
+def _wrap_into(x, box, tilt, out):
+    """:func:`wrap_positions` into ``out`` (:func:`_wrap_range` over every bubble)."""
+    _wrap_range(x, box, tilt, out, np.int64(0), x.shape[0])
 
 
 def wrap_positions(x: np.ndarray, box: np.ndarray, tilt: float = 0.0) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit, prange
 
 from .errors import DriftedState, NonFiniteState
-from .geometry import wrap_positions
+from .geometry import _wrap_range, wrap_positions
 from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, PAIR_BLOCK, threaded
 
 
@@ -685,11 +685,64 @@ def _image_counts(x, xw, box, tilt, k):
     integer combination of its columns up to round-off, so the integers are exact). Returns
     whether any is non-zero. (``np.linalg.solve`` with N right-hand sides took 85 ms of a
     3D build at N = 10^6.)"""
-    n, dim = x.shape
+    return _image_counts_range(x, xw, box, tilt, k, np.int64(0), x.shape[0])
+
+
+@njit(cache=True)
+def _frac_range(xw, box, tilt, s, lo, hi):
+    """Fractional coordinates ``s`` of the wrapped positions ``xw``, bubbles [lo, hi): the
+    array form's operations (``s_y = y / L_y``, ``s_x = (x - tilt y) / L_x``, ``s_z = z /
+    L_z``, clipped to [0, 1)) one bubble at a time, so the same bits."""
+    dim = xw.shape[1]
+    top = np.nextafter(1.0, 0.0)
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        for a in range(dim):
+            if a == 0:
+                v = (xw[i, 0] - tilt * xw[i, 1]) / box[0]
+            else:
+                v = xw[i, a] / box[a]
+            s[i, a] = 0.0 if v < 0.0 else (top if v > top else v)
+
+
+@njit(cache=True)
+def _finite_range(x, rad, lo, hi):
+    """Are the positions and radii of bubbles [lo, hi) finite, and the radii not negative?"""
+    dim = x.shape[1]
+    ok = True
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        for a in range(dim):
+            ok &= math.isfinite(x[i, a])
+        ok &= math.isfinite(rad[i]) and not rad[i] < 0.0
+    return ok
+
+
+@njit(parallel=True, cache=True)
+def _wrap_frac_par(x, rad, box, tilt, xw, s):
+    """:func:`foamlab.engine.geometry.wrap_positions` into ``xw`` and :func:`_frac_range`
+    into ``s`` on threads, in blocks of BUBBLE_BLOCK bubbles (disjoint writes: the same
+    bits on any thread count); returns whether every position and radius is finite and no
+    radius negative (:func:`check_finite_state`'s test of them; the values written are
+    then to be dropped)."""
+    n = x.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    ok = np.zeros(nb, np.bool_)
+    for b in prange(nb):
+        lo = b * BUBBLE_BLOCK
+        hi = min(n, lo + BUBBLE_BLOCK)
+        ok[b] = _finite_range(x, rad, lo, hi)
+        _wrap_range(x, box, tilt, xw, lo, hi)
+        _frac_range(xw, box, tilt, s, lo, hi)
+    return ok.all()
+
+
+@njit(cache=True)
+def _image_counts_range(x, xw, box, tilt, k, lo, hi):
+    """:func:`_image_counts` for bubbles [lo, hi)."""
+    dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     moved = False
-    for i in range(np.uint64(n)):
+    for i in range(np.uint64(lo), np.uint64(hi)):
         if dim == 3:
             kz = np.rint((x[i, 2] - xw[i, 2]) / box[2])
             k[i, 2] = np.int64(kz)
@@ -702,12 +755,23 @@ def _image_counts(x, xw, box, tilt, k):
     return moved
 
 
+@njit(parallel=True, cache=True)
+def _image_counts_par(x, xw, box, tilt, k):
+    """:func:`_image_counts` on threads (blocks of BUBBLE_BLOCK bubbles)."""
+    n = x.shape[0]
+    nb = (n + BUBBLE_BLOCK - 1) // BUBBLE_BLOCK
+    part = np.zeros(nb, np.bool_)
+    for b in prange(nb):
+        part[b] = _image_counts_range(x, xw, box, tilt, k, b * BUBBLE_BLOCK,
+                                      min(n, (b + 1) * BUBBLE_BLOCK))
+    return part.any()
+
+
 @njit(cache=True)
-def _shift_images(m, k, pi, pj):
-    """m[q] += k[pi[q]] - k[pj[q]] in place (int8 image vectors, int64 shifts); False (m then
-    partly shifted) when a component leaves [-127, 127]."""
+def _shift_images_range(m, k, pi, pj, lo, hi):
+    """:func:`_shift_images` for pairs [lo, hi)."""
     dim = m.shape[1]
-    for q in range(pi.shape[0]):
+    for q in range(np.uint64(lo), np.uint64(hi)):
         i = pi[q]
         j = pj[q]
         for a in range(dim):
@@ -716,6 +780,25 @@ def _shift_images(m, k, pi, pj):
                 return False
             m[q, a] = np.int8(v)
     return True
+
+
+@njit(parallel=True, cache=True)
+def _shift_images_par(m, k, pi, pj):
+    """:func:`_shift_images` on threads (blocks of PAIR_BLOCK pairs, each pair its own)."""
+    p = pi.shape[0]
+    nb = (p + PAIR_BLOCK - 1) // PAIR_BLOCK
+    part = np.zeros(nb, np.bool_)
+    for b in prange(nb):
+        part[b] = _shift_images_range(m, k, pi, pj, b * PAIR_BLOCK,
+                                      min(p, (b + 1) * PAIR_BLOCK))
+    return part.all()
+
+
+@njit(cache=True)
+def _shift_images(m, k, pi, pj):
+    """m[q] += k[pi[q]] - k[pj[q]] in place (int8 image vectors, int64 shifts); False (m then
+    partly shifted) when a component leaves [-127, 127]."""
+    return _shift_images_range(m, k, pi, pj, np.int64(0), pi.shape[0])
 
 
 def check_finite_state(x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float) -> None:
@@ -845,9 +928,24 @@ class PairList:
         """
         n, dim = x.shape
         box = np.asarray(box, dtype=np.float64)
-        check_finite_state(x, rad, box, tilt)
+        par = threaded(n, MIN_BUBBLES)
+        if not par or not (math.isfinite(tilt) and np.isfinite(box).all()
+                           and (box > 0).all()):
+            check_finite_state(x, rad, box, tilt)
+        if par:
+            # the wrap, the fractional coordinates and the finite test of the positions and
+            # radii in one pass, on threads (the serial passes took 3.2 ms of a 2D build at
+            # N = 10^5 with the image counts and shifts below, 1.9 ms on two threads); a
+            # state that fails the test raises here, with the list as it was
+            xw = np.empty((n, dim))
+            s = np.empty((n, dim))
+            if not _wrap_frac_par(np.ascontiguousarray(x, dtype=np.float64),
+                                  np.ascontiguousarray(rad, dtype=np.float64), box,
+                                  float(tilt), xw, s):
+                check_finite_state(x, rad, box, tilt)  # raises, naming what is not finite
         self._release()
-        xw = wrap_positions(x, box, tilt)
+        if not par:
+            xw = wrap_positions(x, box, tilt)
         self.wrapped_any = False
         if wrap:
             self.wrapped_any = not np.array_equal(x, xw)
@@ -867,18 +965,19 @@ class PairList:
                 ncell[k] = 1
         if dim == 2:
             ncell = np.array([ncell[0], ncell[1], 1], np.int64)
-        s = np.empty_like(xw)
-        s[:, 1] = xw[:, 1] / box[1]
-        s[:, 0] = (xw[:, 0] - tilt * xw[:, 1]) / box[0]
-        if dim == 3:
-            s[:, 2] = xw[:, 2] / box[2]
-        np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
+        if not par:
+            s = np.empty_like(xw)
+            s[:, 1] = xw[:, 1] / box[1]
+            s[:, 0] = (xw[:, 0] - tilt * xw[:, 1]) / box[0]
+            if dim == 3:
+                s[:, 2] = xw[:, 2] / box[2]
+            np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
         cell_of, start, order = build_cells(s, ncell)
         self.cell_order = order  # particles in cell order: a space-filling-ish sort
         # the build's buffers: sized from the last build's count (the list changes little
         # between builds), 8 per bubble at the first; an overflow rebuilds, never truncates
         cap = self._cap if self._cap else max(8 * n, 16)
-        if threaded(n, MIN_BUBBLES):
+        if par:
             # each chunk's region is its share of cap, times the margin that the chunks'
             # spread needed before: the densest chunk holds more than its share, and an
             # overflow repeats the whole scan (3D N = 10^5: 4 of 17 builds before the margin
@@ -910,9 +1009,10 @@ class PairList:
         if not wrap:
             # images of the given (unwrapped) positions: x = xw + H k  =>  m += k_i - k_j
             k = np.empty(x.shape, np.int64)
-            moved = _image_counts(x, xw, box, float(tilt), k)
+            moved = (_image_counts_par if par else _image_counts)(x, xw, box, float(tilt), k)
             del xw
-            if moved and not _shift_images(m, k, pi, pj):
+            shift = _shift_images_par if threaded(count, MIN_PAIRS) else _shift_images
+            if moved and not shift(m, k, pi, pj):
                 raise DriftedState("pair image vector beyond int8: positions drifted more than "
                                    "100 boxes in one step; the integration step is far too "
                                    "large")

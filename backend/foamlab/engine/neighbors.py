@@ -436,15 +436,12 @@ def _wrapped_grid(x, tilt, ncell):
 
 
 @njit(cache=True)
-def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
-    """Scan neighbouring cells; return (count, pi, pj, m) with m the image vectors.
-
-    If more than ``cap`` pairs are found, count is returned > cap and the caller retries.
-    """
-    n, dim = x.shape
-    pi = np.empty(cap, np.int32)
-    pj = np.empty(cap, np.int32)
-    m = np.empty((cap, dim), np.int8)  # each image component is -1, 0 or 1 here
+def _scan_into(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, pi, pj, m):
+    """Scan neighbouring cells into the buffers pi, pj, m (image vectors); returns the pair
+    count, which exceeds the buffers' length when they were too short (then the caller
+    retries with longer ones)."""
+    n = x.shape[0]
+    cap = pi.shape[0]
     rmax = 0.0
     for i in range(n):
         if rad[i] > rmax:
@@ -458,6 +455,26 @@ def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, 
         for i in range(n):
             count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
                                  order, pi, pj, m, count, np.int64(0), cap)
+    return count
+
+
+def _pair_buffers(size: int, dim: int):
+    """(pi, pj, m) of ``size`` pairs, allocated by numpy: an array of 4 MiB or more then gets
+    transparent huge pages where the system offers them on request (numpy asks), while
+    numba's own allocation touches 4 KiB pages one fault at a time (24 MB filled in a
+    compiled loop: 19.5 ms allocated there, 4.5 ms allocated by numpy, on a 2-core virtual
+    machine; docs/benchmarks.md)."""
+    return (np.empty(size, np.int32), np.empty(size, np.int32),
+            np.empty((size, dim), np.int8))  # each image component is -1, 0 or 1 here
+
+
+def _pairs_from_cells(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
+    """Scan neighbouring cells; return (count, pi, pj, m) with m the image vectors.
+
+    If more than ``cap`` pairs are found, count is returned > cap and the caller retries.
+    """
+    pi, pj, m = _pair_buffers(cap, x.shape[1])
+    count = _scan_into(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, pi, pj, m)
     return count, pi, pj, m
 
 
@@ -465,20 +482,12 @@ BUILD_CHUNK = 4096  # bubbles per chunk of the threaded pair-list build
 
 
 @njit(parallel=True, cache=True)
-def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
-    """:func:`_pairs_from_cells` on threads: the bubbles in chunks of BUILD_CHUNK, each chunk's
-    pairs in its own region of the output, then joined in chunk order (the serial order).
-    Each chunk's region holds ``cap`` pairs in proportion to its bubbles. Returns (count, pi,
-    pj, m, need): ``need`` > 0 (the capacity to retry with) when a chunk's region
-    overflowed."""
-    n, dim = x.shape
-    nch = (n + BUILD_CHUNK - 1) // BUILD_CHUNK
-    full = min(BUILD_CHUNK, n)  # bubbles of a full chunk
-    per = max(1, (cap * full + n - 1) // n)  # each chunk's region: cap in proportion to it
-    bpi = np.empty(per * nch, np.int32)
-    bpj = np.empty(per * nch, np.int32)
-    bm = np.empty((per * nch, dim), np.int8)  # each image component is -1, 0 or 1 here
-    counts = np.zeros(nch, np.int64)
+def _scan_chunks_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, bpi, bpj, bm,
+                     per, counts):
+    """The bubbles in chunks of BUILD_CHUNK on threads, chunk c's pairs written from
+    ``c * per`` in bpi, bpj, bm and counted in ``counts[c]`` (beyond ``per``: overflowed)."""
+    n = x.shape[0]
+    nch = counts.shape[0]
     rmax = 0.0
     for i in range(n):
         if rad[i] > rmax:
@@ -496,27 +505,47 @@ def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, ord
                 cnt = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of,
                                    start, order, bpi, bpj, bm, cnt, lo, lo + per)
         counts[c] = cnt
-    worst = 0
-    total = 0
+
+
+@njit(parallel=True, cache=True)
+def _join_chunks_par(bpi, bpj, bm, counts, per, pi, pj, m):
+    """The chunks' pairs joined in chunk order into pi, pj, m (the serial order)."""
+    nch = counts.shape[0]
+    dim = bm.shape[1]
     offs = np.zeros(nch + 1, np.int64)
     for c in range(nch):
-        if counts[c] > worst:
-            worst = counts[c]
-        total += counts[c]
-        offs[c + 1] = total
-    if worst > per:
-        return total, bpi[:0], bpj[:0], bm[:0], (worst * n + full - 1) // full
-    pi = np.empty(total, np.int32)
-    pj = np.empty(total, np.int32)
-    m = np.empty((total, dim), np.int8)
+        offs[c + 1] = offs[c] + counts[c]
+    mf = m.reshape(-1)
+    bmf = bm.reshape(-1)
     for c in prange(nch):
         lo = c * per
-        for k in range(counts[c]):
-            w = offs[c] + k
-            pi[w] = bpi[lo + k]
-            pj[w] = bpj[lo + k]
-            for a in range(dim):
-                m[w, a] = bm[lo + k, a]
+        o = offs[c]
+        k = counts[c]
+        pi[o:o + k] = bpi[lo:lo + k]
+        pj[o:o + k] = bpj[lo:lo + k]
+        mf[o * dim:(o + k) * dim] = bmf[lo * dim:(lo + k) * dim]
+
+
+def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap):
+    """:func:`_pairs_from_cells` on threads: the bubbles in chunks of BUILD_CHUNK, each chunk's
+    pairs in its own region of the output, then joined in chunk order (the serial order).
+    Each chunk's region holds ``cap`` pairs in proportion to its bubbles. Returns (count, pi,
+    pj, m, need): ``need`` > 0 (the capacity to retry with) when a chunk's region
+    overflowed."""
+    n, dim = x.shape
+    nch = (n + BUILD_CHUNK - 1) // BUILD_CHUNK
+    full = min(BUILD_CHUNK, n)  # bubbles of a full chunk
+    per = max(1, (cap * full + n - 1) // max(n, 1))  # each chunk's region: cap in proportion
+    bpi, bpj, bm = _pair_buffers(per * nch, dim)
+    counts = np.zeros(nch, np.int64)
+    _scan_chunks_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, bpi, bpj, bm,
+                     per, counts)
+    worst = int(counts.max()) if nch else 0
+    total = int(counts.sum())
+    if worst > per:
+        return total, bpi[:0], bpj[:0], bm[:0], (worst * n + full - 1) // full
+    pi, pj, m = _pair_buffers(total, dim)
+    _join_chunks_par(bpi, bpj, bm, counts, per, pi, pj, m)
     return total, pi, pj, m, 0
 
 

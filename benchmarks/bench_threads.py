@@ -12,7 +12,9 @@ euler elastic, 2D and 3D, particle-steps per second (wall and process CPU) again
 memory increment per bubble ``(RSS(N_max) - RSS(10^4)) / (N_max - 10^4)`` of peak RSS.
 With ``--ab OLD_BACKEND`` (``--sizes``, ``--dims``, ``--rounds``, ``--steps``, ``--warm``):
 another source tree against this one, interleaved, per-core rates side by side and whether the
-two end on the same positions bit for bit. A tree from before the threaded kernels runs on
+two end on the same positions bit for bit; ``--concurrent`` runs the two trees' processes at
+the same time in every round, one on each core, so that a host whose speed drifts between
+runs slows both alike (the ratio per round and its median are printed too). A tree from before the threaded kernels runs on
 its one thread.
 
 Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
@@ -73,20 +75,35 @@ print(json.dumps({{"wall_s": time.perf_counter() - t}}))
 """
 
 
-def _run(code: str, threads: int, backend: str | None = None) -> dict:
+def _start(code: str, threads: int, backend: str | None = None) -> subprocess.Popen:
     env = dict(os.environ, NUMBA_NUM_THREADS=str(max(threads, 1)),
                OMP_NUM_THREADS=str(threads), OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
                PYTHONPATH=backend or BACKEND[0])
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=7200, check=True)
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _result(proc: subprocess.Popen) -> dict:
+    out, err = proc.communicate(timeout=7200)
+    if proc.returncode:
+        raise SystemExit(err[-2000:])
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _run(code: str, threads: int, backend: str | None = None) -> dict:
+    return _result(_start(code, threads, backend))
+
+
+def _step_code(dim: int, n: int, threads: int, pc2: bool, steps: int | None = None,
+               warm: int = 20) -> str:
+    steps = steps or max(20, min(2000, 3_000_000 // n))
+    return STEP_CODE.format(here=HERE, dim=dim, n=n, steps=steps, pc2=pc2, threads=threads,
+                            warm=warm)
 
 
 def step_rate(dim: int, n: int, threads: int, pc2: bool, steps: int | None = None,
               backend: str | None = None, warm: int = 20) -> dict:
-    steps = steps or max(20, min(2000, 3_000_000 // n))
-    return _run(STEP_CODE.format(here=HERE, dim=dim, n=n, steps=steps, pc2=pc2,
-                                 threads=threads, warm=warm), threads, backend)
+    return _run(_step_code(dim, n, threads, pc2, steps, warm), threads, backend)
 
 
 def load() -> str:
@@ -161,13 +178,16 @@ def scaling(sizes, rounds, steps) -> None:
                   f"{(rss[hi] - rss[lo]) / (hi - lo):.0f} bytes per bubble", flush=True)
 
 
-def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20) -> None:
+def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20,
+               concurrent: bool = False) -> None:
     """One thread, euler elastic: ``old`` (another source tree's backend folder) against this
     tree, a fresh process each, taking turns in every round (old first in even rounds);
     per-core rates from process CPU time, best of the rounds, and whether both end on the
-    same positions (bit for bit)."""
+    same positions (bit for bit). ``concurrent``: in every round the two processes run at
+    the same time, one on each core, so that both see the same minutes of a host whose speed
+    drifts (the ratio is then also printed per round, with its median)."""
     print(f"# one thread, euler elastic; {steps} steps after {warm}; rounds {rounds}; "
-          f"old = {old}",
+          f"old = {old}{'; old and new at the same time' if concurrent else ''}",
           flush=True)
     print("| dim | N | old per core (CPU, best) | new per core | new/old | old wall | new wall | "
           "same bits | old peak RSS | new peak RSS | load average |")
@@ -177,9 +197,22 @@ def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20) -> N
             before = load()
             res = {"old": [], "new": []}
             for r in range(rounds):
-                for tag in (("old", "new") if r % 2 == 0 else ("new", "old")):
+                tags = ("old", "new") if r % 2 == 0 else ("new", "old")
+                if concurrent:
+                    code = _step_code(dim, n, 1, False, steps, warm)
+                    procs = {tag: _start(code, 1, old if tag == "old" else BACKEND[0])
+                             for tag in tags}
+                    for tag in tags:
+                        res[tag].append(_result(procs[tag]))
+                    continue
+                for tag in tags:
                     be = old if tag == "old" else BACKEND[0]
                     res[tag].append(step_rate(dim, n, 1, False, steps, backend=be, warm=warm))
+            if concurrent:
+                per = [b["cpu_ps"] / a["cpu_ps"] for a, b in zip(res["old"], res["new"])]
+                print(f"# {dim}D N = {n}: new/old in each round "
+                      f"{', '.join(f'{v:.2f}' for v in per)}; median "
+                      f"{sorted(per)[len(per) // 2]:.2f}", flush=True)
             cpu = {k: max(x["cpu_ps"] for x in v) for k, v in res.items()}
             wall = {k: max(x["wall_ps"] for x in v) for k, v in res.items()}
             rss = {k: min(x["rss"] for x in v) / 2**20 for k, v in res.items()}
@@ -206,13 +239,15 @@ def main(argv=None):
     ap.add_argument("--dims", default="2,3", help="--scaling --ab: the dimensions")
     ap.add_argument("--warm", type=int, default=20, help="--scaling --ab: steps before the "
                     "timed ones (the engine benchmark's protocol: --warm 100 --steps 500)")
+    ap.add_argument("--concurrent", action="store_true", help="--scaling --ab: the old and "
+                    "the new tree's processes at the same time in every round, one a core")
     a = ap.parse_args(argv)
     if a.backend:
         BACKEND[0] = a.backend
     if a.scaling and a.ab:
         sizes = [int(s) for s in (a.sizes or "10000,100000").split(",")]
         scaling_ab(a.ab, sizes, a.rounds, a.steps, [int(d) for d in a.dims.split(",")],
-                   a.warm)
+                   a.warm, a.concurrent)
     elif a.scaling:
         sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
         scaling(sizes, a.rounds, a.steps)

@@ -143,9 +143,14 @@ def test_removal_then_equilibrium_again():
 
 def test_the_nominal_epsilon_changes_neither_the_cost_nor_the_result():
     """The quasistatic stage steps in t*: the scene's epsilon only converts it to t. The same
-    prepared foam coarsened at epsilon = 1e-2 and 1e-4 takes the same gas steps (accepted and
-    rejected) and equilibrations, and ends on the same radii to within 10 tol (t* is
-    recovered from t, so round-off differs); t at the end scales as 1/epsilon."""
+    prepared foam coarsened at epsilon = 1e-2 and 1e-4 takes as many gas steps (accepted and
+    rejected) and equilibrations to within round-off's share, and ends on the same radii to
+    within 10 tol; t at the end scales as 1/epsilon. Round-off differs between the two (the
+    rates carry epsilon, and t* is recovered from t), and the adaptive step control turns a
+    last-bit difference into another sequence of steps: on one 2-core machine (Intel) the
+    counts were equal, on another (AMD) 143 / 23 steps and 310 equilibrations at 1e-2
+    against 130 / 24 and 285 at 1e-4 (1e-3: 135 / 25, 296). An epsilon that entered the cost
+    would change it by orders of magnitude (t grows 100-fold)."""
     ends = {}
     for eps in (1e-2, 1e-4):
         sim = Simulation(load_scene(protocol(n=40, t_star=0.3, epsilon=eps)))
@@ -154,13 +159,18 @@ def test_the_nominal_epsilon_changes_neither_the_cost_nor_the_result():
         ends[eps] = (sim, done)
     (a, da), (b, db) = ends[1e-2], ends[1e-4]
     sa, sb = da["stages"][-1], db["stages"][-1]
-    assert (sa["steps_accepted"], sa["steps_rejected"]) == (sb["steps_accepted"],
-                                                            sb["steps_rejected"])
+    def near(u, v, rel):
+        return abs(u - v) <= rel * max(u, v)
+
+    assert near(sa["steps_accepted"], sb["steps_accepted"], 0.15)
+    assert abs(sa["steps_rejected"] - sb["steps_rejected"]) <= max(
+        5, 0.3 * sa["steps_rejected"])
     qa, qb = da["integrator"]["quasistatic"], db["integrator"]["quasistatic"]
-    assert qa["relaxations"] == qb["relaxations"]
-    assert abs(qa["factorizations"] - qb["factorizations"]) <= 0.05 * qa["factorizations"]
+    assert near(qa["relaxations"], qb["relaxations"], 0.15)
+    assert near(qa["factorizations"], qb["factorizations"], 0.3)  # 1124 against 929 (AMD)
     assert np.array_equal(a.state.ids, b.state.ids)
-    assert np.abs(a.state.rad - b.state.rad).max() <= 1e-5 * a.r_in  # measured 1.7e-6 <R_in>
+    # measured 1.7e-6 <R_in> (Intel) and 4.2e-6 (AMD)
+    assert np.abs(a.state.rad - b.state.rad).max() <= 1e-5 * a.r_in
     assert da["t_star_end"] == pytest.approx(db["t_star_end"], rel=1e-12)
     t_gas_a = a.state.t - da["t_star_end"] / 1e-2
     t_gas_b = b.state.t - db["t_star_end"] / 1e-4

@@ -14,8 +14,8 @@ With ``--ab OLD_BACKEND`` (``--sizes``, ``--dims``, ``--rounds``, ``--steps``, `
 another source tree against this one, interleaved, per-core rates side by side and whether the
 two end on the same positions bit for bit; ``--concurrent`` runs the two trees' processes at
 the same time in every round, one on each core, so that a host whose speed drifts between
-runs slows both alike (the ratio per round and its median are printed too). A tree from before the threaded kernels runs on
-its one thread.
+runs slows both alike (the ratio per round and its median are printed too). A tree from
+before the threaded kernels runs on its one thread.
 
 Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
 differs. Rates are the best of the rounds; ``spread`` is best / worst.
@@ -209,7 +209,8 @@ def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20,
                     be = old if tag == "old" else BACKEND[0]
                     res[tag].append(step_rate(dim, n, 1, False, steps, backend=be, warm=warm))
             if concurrent:
-                per = [b["cpu_ps"] / a["cpu_ps"] for a, b in zip(res["old"], res["new"])]
+                per = [b["cpu_ps"] / a["cpu_ps"] for a, b in zip(res["old"], res["new"],
+                                                                   strict=True)]
                 print(f"# {dim}D N = {n}: new/old in each round "
                       f"{', '.join(f'{v:.2f}' for v in per)}; median "
                       f"{sorted(per)[len(per) // 2]:.2f}", flush=True)

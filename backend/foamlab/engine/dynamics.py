@@ -118,7 +118,10 @@ class StageDynamics:
             state.vol = state.vol[perm]
             state.rad = state.rad[perm]
             state.ids = state.ids[perm]
-            pl.build(state.x, state.rad, state.box, state.tilt, wrap=True)
+            # the list a build of the re-sorted state would give, from the one just built
+            # (no second scan), or else that build
+            if not pl.reorder(perm, state.x, state.rad):
+                pl.build(state.x, state.rad, state.box, state.tilt, wrap=True)
         if not stale and perm is None:
             return None
         return Reindex(stale, perm)

@@ -842,6 +842,84 @@ def check_finite_state(x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: fl
             "for this foam (beyond the stability limit); use a smaller integrator.dt, or pc2")
 
 
+@njit(cache=True)
+def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, key, row):
+    """The pair list (pi, pj, m) of a state whose bubbles were then renumbered (old bubble b
+    is new ``inv[b]``, the new bubbles in cell order: ``cell_of`` their cells, ascending),
+    written into (npi, npj, nm) in the order the scan gives for the renumbered state: each
+    pair as (lower, higher) new index (the image negated where the two swap), the rows by i,
+    and within a row the j by the scan's visiting order, the neighbour cell's offset (z, y,
+    x, each -1, 0, 1; an axis of fewer than 3 cells is one) and then j. The same pairs: the
+    scan tests a pair's distance the same way from either end (a negated difference rounds
+    to the negated value). ``key`` [p] and ``row`` [n + 1, zeros] are work space."""
+    p = pi.shape[0]
+    dim = m.shape[1]
+    n = inv.shape[0]
+    ncx = ncell[0]
+    ncy = ncell[1]
+    ncz = ncell[2] if dim == 3 else 1
+    nc3 = (ncz, ncy, ncx)
+    cc = np.empty((n, 3), np.int64)  # the cell coordinates (z, y, x) of each new bubble
+    for b in range(n):
+        c = cell_of[b]
+        cc[b, 2] = c % ncx
+        cc[b, 1] = (c // ncx) % ncy
+        cc[b, 0] = c // (ncx * ncy)
+    for q in range(p):
+        a = inv[pi[q]]
+        b = inv[pj[q]]
+        row[min(a, b) + 1] += 1
+    for r in range(n):
+        row[r + 1] += row[r]
+    for q in range(p):
+        a = inv[pi[q]]
+        b = inv[pj[q]]
+        sign = np.int8(1)
+        if a > b:
+            a, b = b, a
+            sign = np.int8(-1)
+        w = row[a]
+        row[a] += 1
+        npi[w] = a
+        npj[w] = b
+        for d in range(dim):
+            nm[w, d] = sign * m[q, d]
+        k = 0
+        for ax in range(3):
+            off = 0
+            if nc3[ax] >= 3:
+                t = cc[b, ax] - cc[a, ax]
+                if t < 0:
+                    t += nc3[ax]
+                off = 1 if t == 0 else (2 if t == 1 else 0)
+            k = 3 * k + off
+        key[w] = k * n + b
+    # the rows now end where the next begins: sort each by key (a few pairs a row)
+    lo = 0
+    for r in range(n):
+        hi = row[r]
+        for u in range(lo + 1, hi):
+            kk = key[u]
+            jj = npj[u]
+            m0 = nm[u, 0]
+            m1 = nm[u, 1]
+            m2 = nm[u, 2] if dim == 3 else np.int8(0)
+            v = u - 1
+            while v >= lo and key[v] > kk:
+                key[v + 1] = key[v]
+                npj[v + 1] = npj[v]
+                for d in range(dim):
+                    nm[v + 1, d] = nm[v, d]
+                v -= 1
+            key[v + 1] = kk
+            npj[v + 1] = jj
+            nm[v + 1, 0] = m0
+            nm[v + 1, 1] = m1
+            if dim == 3:
+                nm[v + 1, 2] = m2
+        lo = hi
+
+
 SORT_MIN_N = 4096
 SORT_EVERY = 10
 
@@ -876,6 +954,7 @@ class PairList:
         self.pj = np.empty(0, np.int32)
         self.m = np.empty((0, 2), np.int8)
         self.cell_order = np.empty(0, np.int64)
+        self._sort_cells = None  # (cells, grid) of a build that a re-sort follows
         self._geom = None
         self._inc = None  # (start, entries) of :meth:`incidence`, for this list
         self._own = None  # (key, partition) of :meth:`owners`, for this list
@@ -1033,6 +1112,8 @@ class PairList:
             # allocated with the list): copying them out took 47 ms of a 3D build at N = 10^6,
             # and a copy held both at the build's peak
             pi, pj, m = pi[:count], pj[:count], m[:count]
+        # the cells, kept for the re-sort that follows this build (:meth:`reorder`)
+        self._sort_cells = (cell_of, ncell) if self.wants_sort(n, self.n_builds + 1) else None
         del s, cell_of, start
         self._cap = int(count * 1.25) + 1024
         if not wrap:
@@ -1122,13 +1203,47 @@ class PairList:
         self.build(x, rad, box, tilt, wrap=wrap)
         return True
 
-    def wants_sort(self, n: int) -> bool:
+    def wants_sort(self, n: int, builds: int | None = None) -> bool:
         """Reorder bubbles in memory by cell after this build? (every SORT_EVERY builds for
-        large N: keeps the pair loop's memory access local as bubbles wander.)"""
-        return n >= SORT_MIN_N and self.n_builds % SORT_EVERY == 1
+        large N: keeps the pair loop's memory access local as bubbles wander.) ``builds``:
+        the build count to ask for (default: the builds so far)."""
+        b = self.n_builds if builds is None else builds
+        return n >= SORT_MIN_N and b % SORT_EVERY == 1
+
+    def reorder(self, perm: np.ndarray, x: np.ndarray, rad: np.ndarray) -> bool:
+        """After the build that :meth:`wants_sort` asked for, the bubbles were put in the
+        build's cell order (new bubble k is old ``perm[k]``; ``x``, ``rad`` the permuted
+        state): make the list the one a build of the permuted state gives, byte for byte,
+        without scanning again (:func:`_reordered_pairs`). Counts as a build. Returns False
+        (nothing done; then build) where the build's cells were not kept."""
+        kept, self._sort_cells = self._sort_cells, None
+        if kept is None or self._x_ref is None or len(perm) != self._x_ref.shape[0]:
+            return False
+        box, tilt = self._box_ref, self._tilt_ref
+        if not np.array_equal(wrap_positions(x, box, tilt), x):
+            return False  # a build would wrap again (a coordinate rounded onto the edge)
+        cell_of, ncell = kept
+        perm = np.asarray(perm, dtype=np.int64)
+        inv = np.empty_like(perm)
+        inv[perm] = np.arange(perm.shape[0], dtype=np.int64)
+        p, dim = self.m.shape
+        pi, pj, m = _pair_buffers(p, dim)
+        _reordered_pairs(self.pi, self.pj, self.m, inv, cell_of[perm], ncell, pi, pj, m,
+                         np.empty(p, np.int64), np.zeros(perm.shape[0] + 1, np.int64))
+        self._release()
+        self.pi, self.pj, self.m = pi, pj, m
+        self.cell_order = np.arange(perm.shape[0], dtype=np.int64)  # cells ascend now
+        self.wrapped_any = False
+        self._x_ref = np.array(x, dtype=np.float64, copy=True)
+        self._rad_ref = np.array(rad, dtype=np.float64, copy=True)
+        self._box_ref, self._tilt_ref = box, tilt
+        self.n_builds += 1
+        self.version += 1
+        return True
 
     def drop_particle(self, k: int) -> None:
         """Forget bubble k and renumber the rest (after a removal); stays valid."""
+        self._sort_cells = None
         if self._x_ref is None:
             return
         self._inc = None

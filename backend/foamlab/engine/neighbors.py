@@ -842,16 +842,35 @@ def check_finite_state(x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: fl
             "for this foam (beyond the stability limit); use a smaller integrator.dt, or pc2")
 
 
+@njit(cache=True, inline="always")
+def _offset_key(cc, nc3, a, b, n):
+    """The scan's visiting rank of pair (a, b) within row a: the neighbour cell's offset
+    (z, y, x, each -1, 0, 1 as 0, 1, 2; an axis of fewer than 3 cells is one), then b."""
+    k = 0
+    for ax in range(3):
+        off = 0
+        if nc3[ax] >= 3:
+            t = cc[b, ax] - cc[a, ax]
+            if t < 0:
+                t += nc3[ax]
+            off = 1 if t == 0 else (2 if t == 1 else 0)
+        k = 3 * k + off
+    return k * n + b
+
+
 @njit(cache=True)
-def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, key, row):
+def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, row):
     """The pair list (pi, pj, m) of a state whose bubbles were then renumbered (old bubble b
     is new ``inv[b]``, the new bubbles in cell order: ``cell_of`` their cells, ascending),
     written into (npi, npj, nm) in the order the scan gives for the renumbered state: each
     pair as (lower, higher) new index (the image negated where the two swap), the rows by i,
     and within a row the j by the scan's visiting order, the neighbour cell's offset (z, y,
-    x, each -1, 0, 1; an axis of fewer than 3 cells is one) and then j. The same pairs: the
-    scan tests a pair's distance the same way from either end (a negated difference rounds
-    to the negated value). ``key`` [p] and ``row`` [n + 1, zeros] are work space."""
+    x, each -1, 0, 1; an axis of fewer than 3 cells is one) and then j
+    (:func:`_offset_key`). The same pairs: the scan tests a pair's distance the same way
+    from either end (a negated difference rounds to the negated value). ``row`` [n + 1,
+    zeros] is work space; the rest (the cell coordinates, 12 bytes a bubble, and the keys of
+    the longest row) is allocated here, so that the re-sort's peak memory stays near the two
+    lists'."""
     p = pi.shape[0]
     dim = m.shape[1]
     n = inv.shape[0]
@@ -859,7 +878,9 @@ def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, key, row):
     ncy = ncell[1]
     ncz = ncell[2] if dim == 3 else 1
     nc3 = (ncz, ncy, ncx)
-    cc = np.empty((n, 3), np.int64)  # the cell coordinates (z, y, x) of each new bubble
+    # the cell coordinates (z, y, x) of each new bubble (each below the cell count, at most
+    # 4 n: int32 for any N below 5e8)
+    cc = np.empty((n, 3), np.int32)
     for b in range(n):
         c = cell_of[b]
         cc[b, 2] = c % ncx
@@ -869,7 +890,9 @@ def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, key, row):
         a = inv[pi[q]]
         b = inv[pj[q]]
         row[min(a, b) + 1] += 1
+    longest = 0
     for r in range(n):
+        longest = max(longest, row[r + 1])
         row[r + 1] += row[r]
     for q in range(p):
         a = inv[pi[q]]
@@ -884,34 +907,27 @@ def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, key, row):
         npj[w] = b
         for d in range(dim):
             nm[w, d] = sign * m[q, d]
-        k = 0
-        for ax in range(3):
-            off = 0
-            if nc3[ax] >= 3:
-                t = cc[b, ax] - cc[a, ax]
-                if t < 0:
-                    t += nc3[ax]
-                off = 1 if t == 0 else (2 if t == 1 else 0)
-            k = 3 * k + off
-        key[w] = k * n + b
-    # the rows now end where the next begins: sort each by key (a few pairs a row)
+    # the rows now end where the next begins: sort each by its keys (a few pairs a row)
+    key = np.empty(longest, np.int64)
     lo = 0
     for r in range(n):
         hi = row[r]
+        for u in range(lo, hi):
+            key[u - lo] = _offset_key(cc, nc3, r, npj[u], n)
         for u in range(lo + 1, hi):
-            kk = key[u]
+            kk = key[u - lo]
             jj = npj[u]
             m0 = nm[u, 0]
             m1 = nm[u, 1]
             m2 = nm[u, 2] if dim == 3 else np.int8(0)
             v = u - 1
-            while v >= lo and key[v] > kk:
-                key[v + 1] = key[v]
+            while v >= lo and key[v - lo] > kk:
+                key[v + 1 - lo] = key[v - lo]
                 npj[v + 1] = npj[v]
                 for d in range(dim):
                     nm[v + 1, d] = nm[v, d]
                 v -= 1
-            key[v + 1] = kk
+            key[v + 1 - lo] = kk
             npj[v + 1] = jj
             nm[v + 1, 0] = m0
             nm[v + 1, 1] = m1
@@ -1229,7 +1245,7 @@ class PairList:
         p, dim = self.m.shape
         pi, pj, m = _pair_buffers(p, dim)
         _reordered_pairs(self.pi, self.pj, self.m, inv, cell_of[perm], ncell, pi, pj, m,
-                         np.empty(p, np.int64), np.zeros(perm.shape[0] + 1, np.int64))
+                         np.zeros(perm.shape[0] + 1, np.int64))
         self._release()
         self.pi, self.pj, self.m = pi, pj, m
         self.cell_order = np.arange(perm.shape[0], dtype=np.int64)  # cells ascend now

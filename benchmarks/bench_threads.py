@@ -17,6 +17,16 @@ the same time in every round, one on each core, so that a host whose speed drift
 runs slows both alike (the ratio per round and its median are printed too). A tree from
 before the threaded kernels runs on its one thread.
 
+``python benchmarks/bench_threads.py --scaling --interleave [--sizes 10000,1000000]
+[--dims 2,3] [--steps 100] [--warm 20] [--block 10] [--rounds 3]``: the per-bubble cost of the
+largest N against the smallest, both foams stepped in one process, taking turns in blocks of
+``--block`` steps (one thread, euler elastic, the same protocol at both sizes), so that a host
+whose speed drifts from minute to minute slows both alike. Each round starts both foams
+afresh (the same trajectories every round); the ratio of each round and their median are
+printed. A turn leaves the caches to the other foam: the smaller one then reloads its few MB
+(about 0.1 ms against a block of ~20 ms at N = 10^4), so the ratio is, if anything, a little
+low.
+
 Results are bit-identical for every thread count (tests/hard/test_threads.py): only the time
 differs. Rates are the best of the rounds; ``spread`` is best / worst.
 """
@@ -60,6 +70,34 @@ print(json.dumps({{"wall_ps": n * steps / w, "cpu_ps": n * steps / cp, "wall_s":
                   "builds": sim.pairs.n_builds - b0, "pairs_per_bubble": sim.pairs.n_pairs / n,
                   "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
                   "x_hash": hashlib.sha1(sim.state.x.tobytes()).hexdigest()[:12]}}))
+"""
+
+INTERLEAVE_CODE = """
+import json, sys, time
+sys.path.insert(0, {here!r})
+from foamlab.engine.parallel import use_threads
+from bench_engine import _sim
+dim, sizes, steps, warm, block = {dim}, {sizes}, {steps}, {warm}, {block}
+sims = [_sim(n, dim, 0.9 if dim == 2 else 0.72) for n in sizes]
+cpu = [0.0 for _ in sizes]
+with use_threads(1):
+    for sim, dyn in sims:
+        for _ in range(warm):
+            sim.integrator.step(dyn, sim.state)
+    b0 = [sim.pairs.n_builds for sim, _ in sims]
+    done, turn = 0, 0
+    while done < steps:
+        k = min(block, steps - done)
+        for a in ((0, 1) if turn % 2 == 0 else (1, 0)):  # each foam goes first in turn
+            sim, dyn = sims[a]
+            c = time.process_time()
+            for _ in range(k):
+                sim.integrator.step(dyn, sim.state)
+            cpu[a] += time.process_time() - c
+        done += k
+        turn += 1
+print(json.dumps({{"sizes": sizes, "cpu_s": cpu,
+                  "builds": [sim.pairs.n_builds - b for (sim, _), b in zip(sims, b0)]}}))
 """
 
 PAPER_CODE = """
@@ -224,6 +262,32 @@ def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20,
                   f"{before} → {load()} |", flush=True)
 
 
+def scaling_interleaved(sizes, rounds, steps, dims=(2, 3), warm: int = 20,
+                        block: int = 10) -> None:
+    """Per-bubble cost of max(sizes) against min(sizes), both foams in one process taking
+    turns in blocks of ``block`` steps (module docstring)."""
+    lo, hi = min(sizes), max(sizes)
+    print(f"# one thread, euler elastic; {steps} steps after {warm}; N = {lo} and {hi} in one "
+          f"process, taking turns every {block} steps; rounds {rounds}", flush=True)
+    print(f"| dim | per-bubble cost, N = {hi} against {lo}, each round | median | builds "
+          "(small, large) | CPU s (small, large), best round | load average |")
+    print("|---|---|---|---|---|---|")
+    for dim in dims:
+        before = load()
+        per, res = [], []
+        for _ in range(rounds):
+            code = INTERLEAVE_CODE.format(here=HERE, dim=dim, sizes=[lo, hi], steps=steps,
+                                          warm=warm, block=block)
+            r = _run(code, 1)
+            res.append(r)
+            per.append((r["cpu_s"][1] / hi) / (r["cpu_s"][0] / lo))
+        best = min(res, key=lambda r: sum(r["cpu_s"]))
+        print(f"| {dim}D | {', '.join(f'{v:.2f}' for v in per)} | "
+              f"{sorted(per)[len(per) // 2]:.2f} | {best['builds'][0]}, {best['builds'][1]} | "
+              f"{best['cpu_s'][0]:.3g}, {best['cpu_s'][1]:.3g} | {before} → {load()} |",
+              flush=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--scaling", action="store_true")
@@ -242,6 +306,10 @@ def main(argv=None):
                     "timed ones (the engine benchmark's protocol: --warm 100 --steps 500)")
     ap.add_argument("--concurrent", action="store_true", help="--scaling --ab: the old and "
                     "the new tree's processes at the same time in every round, one a core")
+    ap.add_argument("--interleave", action="store_true", help="--scaling: the largest and "
+                    "the smallest N in one process, taking turns in blocks of steps")
+    ap.add_argument("--block", type=int, default=10, help="--scaling --interleave: steps a "
+                    "turn")
     a = ap.parse_args(argv)
     if a.backend:
         BACKEND[0] = a.backend
@@ -249,6 +317,10 @@ def main(argv=None):
         sizes = [int(s) for s in (a.sizes or "10000,100000").split(",")]
         scaling_ab(a.ab, sizes, a.rounds, a.steps, [int(d) for d in a.dims.split(",")],
                    a.warm, a.concurrent)
+    elif a.scaling and a.interleave:
+        sizes = [int(s) for s in (a.sizes or "10000,1000000").split(",")]
+        scaling_interleaved(sizes, a.rounds, a.steps, [int(d) for d in a.dims.split(",")],
+                            a.warm, a.block)
     elif a.scaling:
         sizes = [int(s) for s in (a.sizes or "1000,10000,100000,1000000").split(",")]
         scaling(sizes, a.rounds, a.steps)

@@ -21,12 +21,13 @@ def same(a, b):
 
 
 CASES = [(2, 3000, 0.0, None), (3, 2000, 0.0, None), (2, 3000, 0.3, None),
-         (3, 600, 0.0, (1.0, 1.0, 0.08)), (2, 9000, 0.0, "threads"), (3, 9000, 0.0, "threads")]
+         (3, 600, 0.0, (1.0, 1.0, 0.08)), (2, 9000, 0.0, "threads"), (3, 9000, 0.0, "threads"),
+         (3, 4000, 0.0, "big")]
 
 
 @pytest.mark.parametrize("dim,n,tilt,special", CASES,
                          ids=["2d", "3d", "2d-sheared", "3d-thin-axis", "2d-threaded",
-                              "3d-threaded"])
+                              "3d-threaded", "3d-big-bubbles"])
 def test_reorder_gives_the_build_of_the_sorted_state(monkeypatch, dim, n, tilt, special):
     monkeypatch.setattr(nb, "SORT_MIN_N", 100)
     threads = 1
@@ -36,6 +37,8 @@ def test_reorder_gives_the_build_of_the_sorted_state(monkeypatch, dim, n, tilt, 
         monkeypatch.setattr(nb, "MIN_BUBBLES", 1000)
         threads = 2
     x, rad, box = random_foam(dim, n, seed=5)
+    if special == "big":
+        rad[::400] *= 3.0  # rows of 50-100 pairs: the sort's keys are sized by the longest
     if isinstance(special, tuple):
         box = box * np.array(special)  # a thin slab: fewer than 3 cells across z
         x = x * np.array(special)
@@ -53,6 +56,9 @@ def test_reorder_gives_the_build_of_the_sorted_state(monkeypatch, dim, n, tilt, 
         fresh.build(xs.copy(), rs, box, tilt, wrap=True)
     if isinstance(special, tuple):
         assert fresh._sort_cells[1].min() == 1  # the thin axis is scanned whole
+    if special == "big":
+        rows = np.bincount(fresh.pi, minlength=n)
+        assert rows.max() >= 40 and fresh._sort_cells[1].min() >= 3
     assert pl.n_builds == builds + 1
     for a, b in ((pl.pi, fresh.pi), (pl.pj, fresh.pj), (pl.m, fresh.m)):
         assert same(a, b)

@@ -62,8 +62,14 @@ def test_tables_fit_a_1400px_window(page, lab):
     wrap = page.evaluate(RIGHT, "#panel-runs .tablewrap")
     right = page.evaluate(RIGHT, "#jobs-table, #jobs-table td, #jobs-table td a")
     assert right <= wrap + 0.5 and right <= width, (right, wrap, width)
-    zip_link = page.locator(f"tr[data-job-id='{same[0]}'] a:text('zip')").bounding_box()
-    assert zip_link["x"] + zip_link["width"] <= width
+    # the zip link's right edge, read in one pass of the page once the link is laid out (the
+    # list re-renders as it polls: a handle to the link can go stale between two reads)
+    zip_right = page.wait_for_function(
+        """(id) => { const a = [...document.querySelectorAll(`tr[data-job-id='${id}'] a`)]
+            .find(e => e.textContent.trim().toLowerCase().includes('zip'));
+            const r = a ? a.getBoundingClientRect() : null;
+            return r && r.width > 0 ? r.right : null; }""", arg=same[0]).json_value()
+    assert zip_right <= width, (zip_right, width)
     shot(page, "runs-1400")
     assert page.console.errors == []
 

@@ -239,8 +239,12 @@ def test_runs_list_differs_open_and_info_icon(page, lab):
     icon = page.locator(f'tr[data-job-id="{long}"] svg.icon')
     assert icon.count() == 1
     assert icon.get_attribute("aria-label").startswith("cancelled")
-    box = icon.bounding_box()
-    assert box and box["width"] > 5 and box["height"] > 5
+    # its size, read in one pass of the page once laid out (the list re-renders as it polls)
+    box = page.wait_for_function(
+        """(id) => { const e = document.querySelector(`tr[data-job-id="${id}"] svg.icon`);
+            const r = e ? e.getBoundingClientRect() : null;
+            return r && r.width > 0 ? [r.width, r.height] : null; }""", arg=long).json_value()
+    assert box[0] > 5 and box[1] > 5, box
     assert "ⓘ" not in page.inner_text("#jobs-table")
     shot(page, "runs-differs")
     # Open: the live view follows that run and the builder shows its scene

@@ -1091,11 +1091,7 @@ class PairList:
             ncell = np.array([ncell[0], ncell[1], 1], np.int64)
         if not par:
             s = np.empty_like(xw)
-            s[:, 1] = xw[:, 1] / box[1]
-            s[:, 0] = (xw[:, 0] - tilt * xw[:, 1]) / box[0]
-            if dim == 3:
-                s[:, 2] = xw[:, 2] / box[2]
-            np.clip(s, 0.0, np.nextafter(1.0, 0.0), out=s)
+            _frac_range(xw, box, float(tilt), s, np.int64(0), n)
         cell_of, start, order = build_cells(s, ncell)
         self.cell_order = order  # particles in cell order: a space-filling-ish sort
         # the build's buffers: sized from the last build's count (the list changes little

@@ -1248,8 +1248,7 @@ class PairList:
         self.wrapped_any = False
         self._x_ref = np.array(x, dtype=np.float64, copy=True)
         self._rad_ref = np.array(rad, dtype=np.float64, copy=True)
-        self._box_ref, self._tilt_ref = box, tilt
-        self.n_builds += 1
+        self.n_builds += 1  # (the box, tilt and R_max of the build stay the list's)
         self.version += 1
         return True
 

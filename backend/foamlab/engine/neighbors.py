@@ -954,6 +954,25 @@ def perpendicular_widths(box: np.ndarray, tilt: float) -> np.ndarray:
     return w
 
 
+def cell_grid(box: np.ndarray, tilt: float, cutoff: float, n: int) -> np.ndarray:
+    """Cells per axis (3 entries, 1 for z in 2D) of a grid over the (sheared) box whose
+    perpendicular widths are all at least ``cutoff``: an axis with fewer than 3 is one cell,
+    and the count is capped so that empty cells never dominate memory (at most 4n cells)."""
+    widths = perpendicular_widths(box, tilt)
+    # (capped at 2^40 per axis before the integer cast: no overflow for any geometry)
+    ncell = np.clip(np.floor(widths / max(cutoff, 1e-300)), 1, 2.0**40).astype(np.int64)
+    ncell[ncell < 3] = 1
+    # also cap cell count so empty cells never dominate memory (>= 1 particle per cell)
+    while math.prod(int(c) for c in ncell) > max(4 * n, 1):
+        k = int(np.argmax(ncell))
+        ncell[k] = max(ncell[k] // 2, 1)
+        if ncell[k] < 3:
+            ncell[k] = 1
+    if box.shape[0] == 2:
+        ncell = np.array([ncell[0], ncell[1], 1], np.int64)
+    return ncell
+
+
 class PairList:
     """Verlet list of candidate contacts; rebuilt by :meth:`ensure` when it may be stale.
 
@@ -1076,19 +1095,7 @@ class PairList:
             x[:] = xw
             xw = x  # the same values: one copy less in memory during the scan
         rmax = float(rad.max()) if n else 0.0
-        cutoff = 2.0 * rmax + self.skin
-        widths = perpendicular_widths(box, tilt)
-        # (capped at 2^40 per axis before the integer cast: no overflow for any geometry)
-        ncell = np.clip(np.floor(widths / max(cutoff, 1e-300)), 1, 2.0**40).astype(np.int64)
-        ncell[ncell < 3] = 1
-        # also cap cell count so empty cells never dominate memory (>= 1 particle per cell)
-        while math.prod(int(c) for c in ncell) > max(4 * n, 1):
-            k = int(np.argmax(ncell))
-            ncell[k] = max(ncell[k] // 2, 1)
-            if ncell[k] < 3:
-                ncell[k] = 1
-        if dim == 2:
-            ncell = np.array([ncell[0], ncell[1], 1], np.int64)
+        ncell = cell_grid(box, tilt, 2.0 * rmax + self.skin, n)
         if not par:
             s = np.empty_like(xw)
             _frac_range(xw, box, float(tilt), s, np.int64(0), n)

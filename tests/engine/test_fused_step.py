@@ -144,7 +144,7 @@ def test_euler_check_is_axpy_finite_and_the_stepped_shift(dim, threads):
 def test_a_shift_from_before_a_rebuild_or_another_box_is_not_used():
     x, rad, box, pl = random_foam(2, 400, seed=2, skin=0.3)
     far = x.copy()
-    far[5] += 0.4 * pl.skin  # past half the skin: the list must be rebuilt
+    far[5] += 0.8 * pl.skin  # a shift beyond the skin: the list must be rebuilt
     v, xr, rr = pl.shift_reference(x.shape[0])
     assert not pl.is_valid(far, rad, box, 0.0)
     assert pl.is_valid(far, rad, box, 0.0, shift=(v, 0.0))  # a hint is trusted when current

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from foamlab.engine.geometry import brute_force_contacts, minimum_image_array
-from foamlab.engine.neighbors import PairList, contact_pairs, pair_vectors
+from foamlab.engine.neighbors import PairList, contact_pairs, max_shift, pair_vectors
 
 
 def _sorted(p, r):
@@ -82,3 +82,91 @@ def test_list_stays_complete_while_bubbles_move_grow_and_box_deforms(dim, rng):
         pb, _ = brute_force_contacts(x, rad, box, tilt)
         assert listed == {(int(a), int(b)) for a, b in pb}, f"step {step}"
     assert pl.n_builds > 1
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_list_outlives_half_the_skin_only_where_no_two_near_bubbles_shifted(dim, rng):
+    """In a fixed box the list is kept past a largest shift of half the skin while no two
+    bubbles near each other shifted by the skin together (the local test of is_valid), and
+    it never misses a contact: a few fast bubbles among slow ones, growing radii."""
+    n = 80 if dim == 2 else 240
+    box = np.full(dim, 1.0)
+    rad = rng.uniform(0.03, 0.06, n) * (1.0 if dim == 2 else 0.8)
+    x = rng.uniform(0, 1, (n, dim))
+    fast = rng.random(n) < 0.05
+    pl = PairList(skin=0.02)
+    pl.ensure(x, rad, box, 0.0)
+    kept_past_half = 0
+    for step in range(400):
+        x += rng.normal(0, 0.0005, x.shape) + np.where(fast[:, None],
+                                                       rng.normal(0, 0.003, x.shape), 0.0)
+        rad *= 1 + rng.uniform(0, 0.0005, n)
+        half = 2.0 * max_shift(x, pl._x_ref, rad, pl._rad_ref) >= pl.skin
+        rebuilt = pl.ensure(x, rad, box, 0.0, wrap=(step % 7 == 0))
+        kept_past_half += half and not rebuilt
+        r = pair_vectors(x, pl.pi, pl.pj, pl.m, box, 0.0)
+        d = np.sqrt((r**2).sum(1))
+        touching = d < rad[pl.pi] + rad[pl.pj]
+        listed = {(int(a), int(b)) for a, b in zip(pl.pi[touching], pl.pj[touching], strict=True)}
+        pb, _ = brute_force_contacts(x, rad, box, 0.0)
+        assert listed == {(int(a), int(b)) for a, b in pb}, f"step {step}"
+    assert kept_past_half > 20
+    assert pl.n_builds > 1
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_local_test_rebuilds_for_two_near_bubbles_and_not_for_two_far_ones(dim):
+    """Two bubbles that each shift by 0.6 skins: a rebuild when they are neighbours moving
+    towards each other (the list then holds their new contact), none when they are far
+    apart; past half the skin, a position that is not finite rebuilds."""
+    g = 10
+    axes = np.meshgrid(*[np.arange(g) + 0.5] * dim, indexing="ij")
+    x0 = np.stack([a.ravel() for a in axes], axis=1) * 1.0
+    n = x0.shape[0]
+    box = np.full(dim, float(g))
+    rad = np.full(n, 0.3)  # gaps of 0.4 between neighbours
+    skin = 0.3
+    for near in (True, False):
+        pl = PairList(skin=skin)
+        x = x0.copy()
+        pl.ensure(x, rad, box, 0.0)
+        assert pl.n_pairs == 0  # no two bubbles within R_i + R_j + skin
+        a, b = 0, (1 if near else n // 2 + g // 2)  # neighbours along the last axis, or far
+        x[a, -1] += 0.6 * skin
+        x[b, -1] -= 0.6 * skin if near else -0.6 * skin
+        rebuilt = pl.ensure(x, rad, box, 0.0)
+        assert rebuilt == near
+        if near:  # now within R_i + R_j + skin
+            assert (0, 1) in {(int(i), int(j)) for i, j in zip(pl.pi, pl.pj, strict=True)}
+    pl = PairList(skin=skin)
+    x = x0.copy()
+    pl.ensure(x, rad, box, 0.0)
+    x[3, 0] += 0.6 * skin
+    assert pl.is_valid(x, rad, box, 0.0)
+    x[7, 1] = np.nan
+    assert not pl.is_valid(x, rad, box, 0.0)
+
+
+def test_local_test_cells_are_the_same_on_threads(monkeypatch, rng):
+    """The local test's grid of the build positions, assigned on threads, is the serial
+    one, and so is its decision."""
+    from foamlab.engine import neighbors as nb
+    from foamlab.engine.parallel import use_threads
+
+    n, dim = 3000, 3
+    box = np.full(dim, 12.0)
+    rad = rng.uniform(0.3, 0.5, n)
+    x = rng.uniform(-3, 15, (n, dim))  # not wrapped: the grid is of the wrapped positions
+    moved = x + rng.normal(0, 0.02, x.shape)
+    moved[17] += 0.17  # one bubble past half the skin (0.29), not the skin
+    found = []
+    for threads, minimum in ((1, 10**9), (2, 1)):
+        monkeypatch.setattr(nb, "MIN_BUBBLES", minimum)
+        pl = PairList(skin=0.5)
+        with use_threads(threads):
+            pl.build(x.copy(), rad, box, 0.0)
+            assert 2 * max_shift(moved, pl._x_ref, rad, pl._rad_ref) >= pl.skin
+            found.append((pl.is_valid(moved, rad, box, 0.0), pl._cells[1].copy()))
+    assert found[0][0] and found[1][0]
+    assert np.array_equal(found[0][1], found[1][1])
+    assert len(np.unique(found[0][1])) > 27  # more than one cell's neighbourhood

@@ -10,7 +10,10 @@ The list stays valid while no pair can have come into contact unseen. With ``m_i
 displacement of bubble i from the affine image ``F x_ref`` of its build position plus its radius
 growth, and ``s`` the smallest singular value of the box deformation ``F`` since the build, a
 missed contact needs ``2 max_i m_i >= min(skin, s*(2 R_max + skin) - 2 R_max)``: for a fixed box
-this is docs/model.md §3's "displacement plus radius growth reaches half the skin".
+this is docs/model.md §3's "displacement plus radius growth reaches half the skin". In a
+fixed box the list is kept past that while no two bubbles near each other (build positions
+within two cells, on a grid of cells at least ``2 R_max + skin`` wide) have ``m_i + m_j``
+of the skin, and no ``m_i`` reaches the skin (:func:`_local_shift_ok`).
 
 Cells are laid out in the fractional coordinates of the sheared box, each at least one cutoff
 wide (perpendicular width); an axis with fewer than 3 such cells is scanned whole, so small
@@ -54,6 +57,11 @@ def _cell_of_range(s, ncell, cell_of, lo, hi):
             cz = _cell_index(s[i, 2], ncell[2])
             c += ncell[0] * ncell[1] * cz
         cell_of[i] = c
+
+
+@njit(cache=True)
+def _cell_of_range_all(s, ncell, cell_of):
+    _cell_of_range(s, ncell, cell_of, np.int64(0), s.shape[0])
 
 
 @njit(parallel=True, cache=True)
@@ -594,6 +602,79 @@ def max_shift(x, x_ref, rad, rad_ref):
 
 
 @njit(cache=True)
+def _window(c, nc):
+    """(first, count) of the cells within 2 of cell c along a periodic axis of nc cells
+    (the whole axis, each cell once, when it has 5 or fewer)."""
+    if nc <= 5:
+        return 0, nc
+    return c - 2, 5
+
+
+@njit(cache=True)
+def _local_shift_ok(x, x_ref, rad, rad_ref, cell_of, ncell, budget):
+    """Is ``m_i + m_j < budget`` for every two bubbles whose build positions lie in cells
+    within 2 of each other along every axis (``m`` as in :func:`max_shift`; ``cell_of`` a
+    grid of cells at least ``2 R_max + skin`` wide over the build positions), and every
+    ``m_i < budget``? Then no pair can have come into contact unseen
+    (:meth:`PairList.is_valid`). False for a shift that is not finite.
+
+    One pass over the bubbles keeps the two largest shifts of every cell and lists the
+    bubbles with ``m_i >= budget / 2`` (the larger of any two that reach the budget is one);
+    each of those is then checked against the largest other shift of the cells around it.
+    More of them than ``n / 32`` (at least 64) gives False: the list is near its end."""
+    n, dim = x.shape
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    t1 = np.zeros(nx * ny * nz)
+    t2 = np.zeros(nx * ny * nz)
+    cap = max(64, n // 32)
+    hot = np.empty(cap, np.int64)
+    hv = np.empty(cap)
+    nh = 0
+    half = 0.5 * budget
+    for i in range(np.uint64(0), np.uint64(n)):
+        d2 = 0.0
+        for k in range(dim):
+            dk = x[i, k] - x_ref[i, k]
+            d2 += dk * dk
+        g = rad[i] - rad_ref[i]
+        v = math.sqrt(d2) + (g if g > 0.0 else 0.0)
+        if not v < budget:  # (NaN too)
+            return False
+        c = cell_of[i]
+        # the cell's two largest, without a branch (1.9x faster than with one, 3D and 2D
+        # at N = 10^6)
+        a1 = t1[c]
+        t2[c] = max(t2[c], min(a1, v))
+        t1[c] = max(a1, v)
+        if v >= half:
+            if nh == cap:
+                return False
+            hot[nh] = i
+            hv[nh] = v
+            nh += 1
+    for h in range(nh):
+        v = hv[h]
+        c = cell_of[hot[h]]
+        cx = c % nx
+        cy = (c // nx) % ny
+        cz = c // (nx * ny)
+        z0, kz = _window(cz, nz)
+        y0, ky = _window(cy, ny)
+        x0, kx = _window(cx, nx)
+        for az in range(kz):
+            bz = (z0 + az) % nz
+            for ay in range(ky):
+                by = (y0 + ay) % ny
+                for ax in range(kx):
+                    b = (x0 + ax) % nx + nx * (by + ny * bz)
+                    # the largest shift of cell b other than this bubble's own
+                    other = t2[b] if b == c and t1[b] == v else t1[b]
+                    if not v + other < budget:
+                        return False
+    return True
+
+
+@njit(cache=True)
 def _incidence(n, pi, pj, inc):
     """CSR of the pairs of each bubble in pair-list order: (start [n + 1], entries inc [2p],
     filled here) with entry ``2q`` (the bubble is pair q's i) or ``2q + 1`` (its j)."""
@@ -990,6 +1071,7 @@ class PairList:
         self.m = np.empty((0, 2), np.int8)
         self.cell_order = np.empty(0, np.int64)
         self._sort_cells = None  # (cells, grid) of a build that a re-sort follows
+        self._cells = None  # (version, cells, grid) of the local validity test
         self._geom = None
         self._inc = None  # (start, entries) of :meth:`incidence`, for this list
         self._own = None  # (key, partition) of :meth:`owners`, for this list
@@ -1164,6 +1246,7 @@ class PairList:
         self._own = None
         self._scatter = None
         self._scratch = None
+        self._cells = None
         self._x_ref = None
         self._rad_ref = None
         self.version += 1
@@ -1187,6 +1270,7 @@ class PairList:
         With F = H H_b^-1 the affine deformation since the build and s its smallest singular
         value, a listed-as-apart pair can touch only if
         ``2 max_i (|x_i - F x_ref_i| + growth_i) >= min(skin, s*(2 R_max + skin) - 2 R_max)``.
+        In the build's box, that failing, the local test (:meth:`_local_valid`) decides.
 
         ``shift``: ``(version, max_shift(x, x_ref, rad, rad_ref))`` computed by the caller on
         these very ``x`` and ``rad`` (:meth:`shift_reference`); used where the box is the
@@ -1202,6 +1286,11 @@ class PairList:
                 shift = shift[1]
             else:
                 shift = max_shift(x, self._x_ref, rad, self._rad_ref)
+            if 2.0 * shift < budget:
+                return True
+            # the largest shift has reached half the skin: the list still holds while no
+            # two bubbles near each other have shifted by the skin together
+            return shift < budget and self._local_valid(x, rad)
         else:
             f = box_matrix(box, tilt) @ np.linalg.inv(box_matrix(self._box_ref, self._tilt_ref))
             smin = float(np.linalg.svd(f, compute_uv=False).min())
@@ -1212,6 +1301,29 @@ class PairList:
             x_aff = self._x_ref @ f.T
             shift = max_shift(x, x_aff, rad, self._rad_ref)
         return 2.0 * shift < budget
+
+    def _local_valid(self, x: np.ndarray, rad: np.ndarray) -> bool:
+        """The local test of :meth:`is_valid` (an unchanged box): ``m_i + m_j < skin`` for
+        every two bubbles whose build positions are in cells at most 2 apart on a grid of
+        cells at least ``2 R_max + skin`` wide (two bubbles further apart were at least two
+        such cells apart, beyond contact while every ``m_i < skin``). The grid is a function
+        of the list's reference state alone (its build positions, radius and box), so a
+        resumed run decides as the uninterrupted one."""
+        n = x.shape[0]
+        if self._cells is None or self._cells[0] != self.version:
+            box, tilt = self._box_ref, self._tilt_ref
+            ncell = cell_grid(box, tilt, 2.0 * self._rmax_ref + self.skin, n)
+            xw = wrap_positions(self._x_ref, box, tilt)
+            s = np.empty_like(xw)
+            _frac_range(xw, box, tilt, s, np.int64(0), n)
+            del xw
+            cell_of = np.empty(n, np.int32)  # (at most 4n cells: int32 to 5 * 10^8)
+            (_cell_of_par if threaded(n, MIN_BUBBLES) else _cell_of_range_all)(s, ncell,
+                                                                                cell_of)
+            self._cells = (self.version, cell_of, ncell)
+        _, cell_of, ncell = self._cells
+        return bool(_local_shift_ok(x, self._x_ref, rad, self._rad_ref, cell_of, ncell,
+                                    self.skin))
 
     def ensure(self, x: np.ndarray, rad: np.ndarray, box: np.ndarray, tilt: float,
                wrap: bool = False, shift=None) -> bool:

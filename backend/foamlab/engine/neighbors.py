@@ -557,17 +557,23 @@ def _pairs_from_cells_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, ord
     return total, pi, pj, m, 0
 
 
+@njit(cache=True, inline="always")
+def _bubble_shift(x, x_ref, rad, rad_ref, i, dim):
+    """|x_i - x_ref_i| + max(R_i - R_ref_i, 0): bubble i's shift since the build."""
+    d2 = 0.0
+    for k in range(dim):
+        dk = x[i, k] - x_ref[i, k]
+        d2 += dk * dk
+    g = rad[i] - rad_ref[i]
+    return math.sqrt(d2) + (g if g > 0.0 else 0.0)
+
+
 @njit(cache=True)
 def _max_shift_range(x, x_ref, rad, rad_ref, lo, hi):
     dim = x.shape[1]
     best = 0.0
     for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
-        d2 = 0.0
-        for k in range(dim):
-            dk = x[i, k] - x_ref[i, k]
-            d2 += dk * dk
-        g = rad[i] - rad_ref[i]
-        v = math.sqrt(d2) + (g if g > 0.0 else 0.0)
+        v = _bubble_shift(x, x_ref, rad, rad_ref, i, dim)
         if v > best:
             best = v
     return best
@@ -632,12 +638,7 @@ def _local_shift_ok(x, x_ref, rad, rad_ref, cell_of, ncell, budget):
     nh = 0
     half = 0.5 * budget
     for i in range(np.uint64(0), np.uint64(n)):
-        d2 = 0.0
-        for k in range(dim):
-            dk = x[i, k] - x_ref[i, k]
-            d2 += dk * dk
-        g = rad[i] - rad_ref[i]
-        v = math.sqrt(d2) + (g if g > 0.0 else 0.0)
+        v = _bubble_shift(x, x_ref, rad, rad_ref, i, dim)
         if not v < budget:  # (NaN too)
             return False
         c = cell_of[i]

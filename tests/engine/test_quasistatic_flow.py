@@ -201,3 +201,47 @@ def test_resume_with_a_step_cap_pending_is_bit_identical():
     assert np.array_equal(last_full["positions"], last_res["positions"])
     assert np.array_equal(last_full["radii"], last_res["radii"])
     assert full[-1].data["integrator"]["accepted"] == resumed[-1].data["integrator"]["accepted"]
+
+
+def test_explicit_flow_follows_the_list_through_rebuilds_that_keep_the_pair_count(
+        monkeypatch):
+    # the list is rebuilt before every explicit chunk, every other build listing its pairs
+    # in reverse order (a list as valid as any other): so a rebuild renumbers the pairs
+    # while it keeps their count, and each chunk must still start from which pairs of the
+    # current list touch
+    from foamlab.engine import neighbors as nb
+
+    build = nb.PairList.build
+
+    def alternating_build(self, *a, **k):
+        build(self, *a, **k)
+        if self.n_builds % 2:
+            self.pi, self.pj = self.pi[::-1].copy(), self.pj[::-1].copy()
+            self.m = np.ascontiguousarray(self.m[::-1])
+
+    slack = qm.Equilibrium._slack
+
+    def rebuilt_slack(self, x, rad, box, tilt):
+        self.pairs.build(x, rad, box, tilt)
+        return slack(self, x, rad, box, tilt)
+
+    chunk = qm._euler_chunk
+    seen = []
+
+    def checked(x, rad, pi, pj, m, box, tilt, f0, c, nmax, slack, r, d, s, f, touch):
+        rr = nb.pair_vectors(x, pi, pj, m, box, tilt)
+        dd = np.sqrt((rr ** 2).sum(axis=1))
+        assert np.array_equal(touch, dd < rad[pi] + rad[pj])
+        seen.append((len(pi), int(pi[0]), int(pj[0])))
+        return chunk(x, rad, pi, pj, m, box, tilt, f0, c, nmax, slack, r, d, s, f, touch)
+
+    monkeypatch.setattr(nb.PairList, "build", alternating_build)
+    monkeypatch.setattr(qm.Equilibrium, "_slack", rebuilt_slack)
+    monkeypatch.setattr(qm, "_euler_chunk", checked)
+    sim = Simulation(load_scene(protocol(n=40, t_star=0.3, ftol=1e-9, tol=1e-6,
+                                         flow="explicit")))
+    done = [f for f in sim.frames() if f.kind == "done"][0].data
+    assert done["ok"], done["message"]
+    assert done["integrator"]["quasistatic"]["explicit_steps"] > 0
+    # chunks ran on lists of one count in both orders
+    assert any(a[0] == b[0] and a[1:] != b[1:] for a, b in zip(seen, seen[1:], strict=False))

@@ -928,23 +928,28 @@ class Equilibrium:
         box = np.asarray(box, dtype=np.float64)
         fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
         touch = d < s
+        # the list whose pairs ``touch`` follows: a rebuild (the list's version) renumbers
+        # the pairs even where their count stays the same
+        listed = pl.version
         limit = self.max_steps if budget is None else min(self.max_steps, int(budget))
         steps = 0
         done = False
         while steps < limit:
             steps += 1
             slack = self._slack(x, rad, box, tilt)
-            if touch.shape[0] != pl.n_pairs:  # the list was rebuilt
+            if pl.version != listed:  # the list was rebuilt
                 r, d, s = pl.geometry(x, rad, box, tilt)
                 touch = d < s
+                listed = pl.version
             taken, flips, _ = _euler_chunk(x, rad, pl.pi, pl.pj, pl.m, box, float(tilt),
                                            self.f0, self.euler_factor, self.chunk, slack,
                                            r, d, s, f, touch)
             self.explicit_steps += taken
             fmax, energy, (r, d, s) = self._forces(x, rad, box, tilt, f)
-            if touch.shape[0] == d.shape[0]:
+            if pl.version == listed:
                 flips += int(np.count_nonzero(touch != (d < s)))
             touch = d < s
+            listed = pl.version
             if fmax < self.ftol or (flips == 0 and taken == self.chunk
                                     and fmax < self.polish_force):
                 x_try = x.copy()

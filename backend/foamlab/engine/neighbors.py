@@ -59,11 +59,6 @@ def _cell_of_range(s, ncell, cell_of, lo, hi):
         cell_of[i] = c
 
 
-@njit(cache=True)
-def _cell_of_range_all(s, ncell, cell_of):
-    _cell_of_range(s, ncell, cell_of, np.int64(0), s.shape[0])
-
-
 @njit(parallel=True, cache=True)
 def _cell_of_par(s, ncell, cell_of):
     n = s.shape[0]
@@ -1319,8 +1314,10 @@ class PairList:
             _frac_range(xw, box, tilt, s, np.int64(0), n)
             del xw
             cell_of = np.empty(n, np.int32)  # (at most 4n cells: int32 to 5 * 10^8)
-            (_cell_of_par if threaded(n, MIN_BUBBLES) else _cell_of_range_all)(s, ncell,
-                                                                                cell_of)
+            if threaded(n, MIN_BUBBLES):
+                _cell_of_par(s, ncell, cell_of)
+            else:
+                _cell_of_range(s, ncell, cell_of, 0, n)
             self._cells = (self.version, cell_of, ncell)
         _, cell_of, ncell = self._cells
         return bool(_local_shift_ok(x, self._x_ref, rad, self._rad_ref, cell_of, ncell,

@@ -18,14 +18,14 @@ def _scan_all(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, cap, lo,
     pi = np.full(cap, -7, np.int32)
     pj = np.full(cap, -7, np.int32)
     m = np.full((cap, dim), 9, np.int8)
-    rmax = rad.max()
+    rmax, crmax = nb._cell_rmax(rad, cell_of, start.shape[0] - 1)
     count = np.int64(0)
     for i in range(n):
         if wrapped:
-            count = nb._scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of,
-                                            start, order, pi, pj, m, count, lo, hi)
+            count = nb._scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, crmax,
+                                            cell_of, start, order, pi, pj, m, count, lo, hi)
         else:
-            count = nb._scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of,
+            count = nb._scan_bubble(i, x, s, rad, box, tilt, ncell, skin, crmax, cell_of,
                                     start, order, pi, pj, m, count, lo, hi)
     return count, pi, pj, m
 

@@ -186,19 +186,19 @@ def _cell_pairs(x, rad, order, q0, e1, i, xi0, xi1, xi2, ri, skin, dxc, dxt, dyc
 
 
 @njit(cache=True)
-def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, order,
-                 pi, pj, m, count, lo_cap, hi_cap):
+def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, crmax, cell_of, start, order, pi, pj, m,
+                 count, lo_cap, hi_cap):
     """Append the pairs (i, j > i) of bubble i to pi, pj, m from position ``count`` (kept
     within [lo_cap, hi_cap): beyond, the count still grows so the caller can retry); returns
-    the new count.
+    the new count. ``crmax[c]`` is the largest radius in cell c.
 
     Cells are visited in the order (z, y, x offsets, each -1, 0, 1) and the bubbles of a cell
     in index order. Along an axis of 3 or more cells the periodic image of a candidate is that
     of its cell (a wrap across the box edge), which is the minimum image ``-rint(s_j - s_i)``
     for every pair within the cutoff (the cells are at least a cutoff wide); along an axis
-    scanned whole (fewer than 3 cells) it is ``-rint(s_j - s_i)``. A candidate whose x
-    separation alone reaches ``R_i + R_max + skin`` is dropped before the rest is read (a
-    bound: no listed pair is lost)."""
+    scanned whole (fewer than 3 cells) it is ``-rint(s_j - s_i)``. In an orthogonal box a
+    cell whose nearest point is ``R_i + skin`` plus the largest radius in that cell away or
+    more is skipped (a bound: no listed pair is lost)."""
     dim = x.shape[1]
     ncx = ncell[0]
     ncy = ncell[1]
@@ -214,8 +214,6 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
     xi1 = x[i, 1]
     xi2 = x[i, 2] if dim == 3 else 0.0
     ri = rad[i]
-    cmax = ri + rmax + skin
-    cmax2 = cmax * cmax
     wx = ncx >= 3
     wy = ncy >= 3
     wz = dim == 3 and ncz >= 3
@@ -277,9 +275,11 @@ def _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start, ord
                     elif nx >= ncx:
                         nx -= ncx
                         kxc = 1.0
-                if skip_far and gz + gy + gx >= cmax2:
-                    continue  # the whole cell is beyond R_i + R_max + skin
                 nc = nx + ncx * (ny + ncy * nz)
+                if skip_far:
+                    cc = ri + crmax[nc] + skin
+                    if gz + gy + gx >= cc * cc:
+                        continue  # the whole cell is beyond R_i + (its R_max) + skin
                 q0 = _first_after(order, start[nc], start[nc + 1], i)
                 if all_wrap:
                     # every axis has 3 or more cells: the images are the cell's; the same
@@ -343,8 +343,8 @@ def _stencil_axis(c, nc, gl, gh, cmax2):
 
 
 @njit(cache=True)
-def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, order,
-                         pi, pj, m, count, lo_cap, hi_cap):
+def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, crmax, cell_of, start,
+                         order, pi, pj, m, count, lo_cap, hi_cap):
     """:func:`_scan_bubble` for an orthogonal box (tilt 0) with 3 or more cells along every
     axis, the common case: the same pairs in the same order, written the same way (the
     result is compared byte for byte in tests/engine/test_neighbors_scan.py), 1.3-1.4x
@@ -356,7 +356,9 @@ def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, o
     search. The candidate loop of a cell is :func:`_cell_pairs`, shared with the general
     loop's cells of a wrapped grid (inlined: as a call it cost 10-16% of the scan). The
     lines that read bubble i are the general loop's, written out: as a shared inlined helper
-    they measured 1.05x the scan's time in 2D."""
+    they measured 1.05x the scan's time in 2D. A cell is left out when its nearest point is
+    beyond R_i + skin + the largest radius in that cell (``crmax``; the axes and rows by the
+    largest of all, ``rmax``): no bubble of it can be within R_i + R_j + skin."""
     dim = x.shape[1]
     ncx = ncell[0]
     ncy = ncell[1]
@@ -413,9 +415,10 @@ def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, o
                     gx, nx, kxc = 0.0, cx, 0.0
                 else:
                     gx, nx, kxc = gxh, xa, kxa
-                if gzy + gx >= cmax2:
-                    continue
                 nc = row + nx
+                cc = ri + crmax[nc] + skin
+                if gzy + gx >= cc * cc:
+                    continue  # the cell is beyond R_i + (its largest radius) + skin
                 e1 = start[nc + 1]
                 q0 = start[nc]
                 if q0 < e1 and order[q0] <= i:
@@ -426,6 +429,22 @@ def _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start, o
                                     kxc * lx, 0.0, dyc, dzc, np.int8(kxc), my, mz, pi, pj, m,
                                     count, lo_cap, hi_cap)
     return count
+
+
+@njit(cache=True)
+def _cell_rmax(rad, cell_of, ncells):
+    """(the largest radius, the largest radius in each of the ``ncells`` cells; 0 in an
+    empty one), for the scans' test of a cell's reach."""
+    crmax = np.zeros(ncells)
+    rmax = 0.0
+    for i in range(rad.shape[0]):
+        r = rad[i]
+        c = cell_of[i]
+        if r > crmax[c]:
+            crmax[c] = r
+        if r > rmax:
+            rmax = r
+    return rmax, crmax
 
 
 @njit(cache=True)
@@ -445,18 +464,15 @@ def _scan_into(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, pi, pj,
     retries with longer ones)."""
     n = x.shape[0]
     cap = pi.shape[0]
-    rmax = 0.0
-    for i in range(n):
-        if rad[i] > rmax:
-            rmax = rad[i]
+    rmax, crmax = _cell_rmax(rad, cell_of, start.shape[0] - 1)
     count = np.int64(0)  # not a literal: one compiled scan for every caller
     if _wrapped_grid(x, tilt, ncell):
         for i in range(n):
-            count = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of, start,
-                                         order, pi, pj, m, count, np.int64(0), cap)
+            count = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, crmax, cell_of,
+                                         start, order, pi, pj, m, count, np.int64(0), cap)
     else:
         for i in range(n):
-            count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of, start,
+            count = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, crmax, cell_of, start,
                                  order, pi, pj, m, count, np.int64(0), cap)
     return count
 
@@ -491,21 +507,19 @@ def _scan_chunks_par(x, s, rad, box, tilt, ncell, skin, cell_of, start, order, b
     ``c * per`` in bpi, bpj, bm and counted in ``counts[c]`` (beyond ``per``: overflowed)."""
     n = x.shape[0]
     nch = counts.shape[0]
-    rmax = 0.0
-    for i in range(n):
-        if rad[i] > rmax:
-            rmax = rad[i]
+    rmax, crmax = _cell_rmax(rad, cell_of, start.shape[0] - 1)
     wrapped = _wrapped_grid(x, tilt, ncell)
     for c in prange(nch):
         cnt = np.int64(0)
         lo = c * per
         if wrapped:
             for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
-                cnt = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, cell_of,
-                                           start, order, bpi, bpj, bm, cnt, lo, lo + per)
+                cnt = _scan_bubble_wrapped(i, x, s, rad, box, ncell, skin, rmax, crmax,
+                                           cell_of, start, order, bpi, bpj, bm, cnt, lo,
+                                           lo + per)
         else:
             for i in range(c * BUILD_CHUNK, min(n, (c + 1) * BUILD_CHUNK)):
-                cnt = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, rmax, cell_of,
+                cnt = _scan_bubble(i, x, s, rad, box, tilt, ncell, skin, crmax, cell_of,
                                    start, order, bpi, bpj, bm, cnt, lo, lo + per)
         counts[c] = cnt
 

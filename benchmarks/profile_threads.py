@@ -57,7 +57,7 @@ def wrap(mod, name, label=None):
 for n in ("_pair_geometry_par", "pair_geometry", "_max_shift", "_max_shift_par", "_incidence",
           "build_cells", "_cell_of_par", "_pairs_from_cells", "_owner_partition",
           "_pairs_from_cells_par", "check_finite_state", "wrap_positions",
-          "_local_shift_ok"):
+          "_local_shift_ok", "_local_shift_ok_par"):
     if hasattr(neighbors, n):
         wrap(neighbors, n)
 wrap(neighbors.PairList, "build", "PairList.build (rest)")

@@ -170,3 +170,94 @@ def test_local_test_cells_are_the_same_on_threads(monkeypatch, rng):
     assert found[0][0] and found[1][0]
     assert np.array_equal(found[0][1], found[1][1])
     assert len(np.unique(found[0][1])) > 27  # more than one cell's neighbourhood
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_threaded_local_test_answers_as_the_serial_one(dim, monkeypatch, rng):
+    """The local test on threads (the bubbles in parts, each with its own cells' two largest
+    shifts and hot bubbles, then merged) gives the serial answer for every partition: near
+    pairs that reach the skin together, far ones that do not, a hot bubble alone in its cell,
+    too many hot bubbles, a shift that is not finite; and PairList takes it on threads."""
+    from foamlab.engine import neighbors as nb
+    from foamlab.engine.parallel import use_threads
+
+    n = 2000 if dim == 2 else 3000
+    box = np.full(dim, 20.0 if dim == 2 else 10.0)
+    rad = rng.uniform(0.15, 0.3, n)
+    skin = 0.4
+    pl = PairList(skin=skin)
+    x = rng.uniform(0, 1, (n, dim)) * box
+    pl.build(x.copy(), rad, box, 0.0)
+    pl._local_valid(x, rad)  # the grid of the build positions
+    _, cell_of, ncell = pl._cells
+    assert np.prod(ncell) > 5**dim  # cells beyond one neighbourhood
+    answers = {True: 0, False: 0}
+    calls = []
+    real = nb._local_shift_ok_par
+
+    def spy(*a):
+        calls.append(a[-1])
+        return real(*a)
+
+    for trial in range(60):
+        moved = x + rng.normal(0, 0.01, x.shape)
+        grow = rad * (1 + rng.uniform(0, 0.01, n))
+        kind = trial % 6
+        k = rng.integers(n, size=2 + trial % 5)
+        if kind == 1:  # a few bubbles far past half the skin, anywhere
+            moved[k] += 0.3 * skin
+        elif kind == 2:  # two in one cell both past half the skin
+            i = int(rng.integers(n))
+            j = int(np.flatnonzero(cell_of == cell_of[i])[-1])
+            moved[[i, j], 0] += rng.uniform(0.5, 0.55) * skin
+        elif kind == 3:  # more hot bubbles than the cap
+            moved[rng.permutation(n)[: max(64, n // 32) + 1]] += 0.51 * skin
+        elif kind == 4:  # not finite
+            moved[int(rng.integers(n)), -1] = np.nan if trial % 2 else np.inf
+        elif kind == 5:  # one hot bubble, nothing near it
+            moved[k[0]] += 0.9 * skin
+        want = nb._local_shift_ok(moved, pl._x_ref, grow, pl._rad_ref, cell_of, ncell, skin)
+        for parts in (1, 2, 3, 7):
+            got = nb._local_shift_ok_par(moved, pl._x_ref, grow, pl._rad_ref, cell_of, ncell,
+                                         skin, parts)
+            assert got == want, (trial, parts)
+        answers[bool(want)] += 1
+        with monkeypatch.context() as mp, use_threads(2):
+            mp.setattr(nb, "MIN_BUBBLES", 1)
+            mp.setattr(nb, "_local_shift_ok_par", spy)
+            assert pl._local_valid(moved, grow) == want
+        assert calls == [2] * (trial + 1)  # PairList took the threaded test, on 2 parts
+    assert answers[True] >= 10 and answers[False] >= 10
+
+
+def test_threaded_local_test_keeps_the_cap_on_hot_bubbles(rng):
+    """More hot bubbles (past half the skin) than the cap, each far from the others: no two
+    reach the skin together, yet the list is rebuilt (the serial rule), on threads too; one
+    fewer than the cap keeps it."""
+    from foamlab.engine import neighbors as nb
+
+    g = 30  # cells of width 1 a side, about two bubbles a cell
+    n = 2000
+    box = np.full(2, float(g))
+    rad = np.full(n, 0.3)
+    skin = 0.4
+    x = rng.uniform(0, g, (n, 2))
+    pl = PairList(skin=skin)
+    pl.build(x.copy(), rad, box, 0.0)
+    pl._local_valid(x, rad)
+    _, cell_of, ncell = pl._cells
+    assert tuple(ncell[:2]) == (g, g)
+    cap = max(64, n // 32)
+    # one bubble in each of the cells 3 apart along both axes (100 cells)
+    lattice = {int(a + g * b) for a in range(0, g, 3) for b in range(0, g, 3)}
+    picks = [int(np.flatnonzero(cell_of == c)[0]) for c in sorted(lattice)
+             if (cell_of == c).any()]
+    assert len(picks) > cap
+    for count, want in ((cap + 1, False), (cap, True)):
+        moved = x.copy()
+        moved[picks[:count], 0] += 0.51 * skin
+        assert nb._local_shift_ok(moved, pl._x_ref, rad, pl._rad_ref, cell_of, ncell,
+                                  skin) == want
+        for parts in (1, 2, 5):
+            assert nb._local_shift_ok_par(moved, pl._x_ref, rad, pl._rad_ref, cell_of, ncell,
+                                          skin, parts) == want

@@ -30,7 +30,7 @@ from numba import njit, prange
 
 from .errors import DriftedState, NonFiniteState
 from .geometry import _wrap_range, wrap_positions
-from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, PAIR_BLOCK, threaded
+from .parallel import BUBBLE_BLOCK, MIN_BUBBLES, MIN_PAIRS, PAIR_BLOCK, threaded, threads
 
 
 @njit(cache=True)
@@ -663,25 +663,95 @@ def _local_shift_ok(x, x_ref, rad, rad_ref, cell_of, ncell, budget):
             hv[nh] = v
             nh += 1
     for h in range(nh):
-        v = hv[h]
-        c = cell_of[hot[h]]
-        cx = c % nx
-        cy = (c // nx) % ny
-        cz = c // (nx * ny)
-        z0, kz = _window(cz, nz)
-        y0, ky = _window(cy, ny)
-        x0, kx = _window(cx, nx)
-        for az in range(kz):
-            bz = (z0 + az) % nz
-            for ay in range(ky):
-                by = (y0 + ay) % ny
-                for ax in range(kx):
-                    b = (x0 + ax) % nx + nx * (by + ny * bz)
-                    # the largest shift of cell b other than this bubble's own
-                    other = t2[b] if b == c and t1[b] == v else t1[b]
-                    if not v + other < budget:
-                        return False
+        if not _hot_ok(hv[h], cell_of[hot[h]], t1, t2, nx, ny, nz, budget):
+            return False
     return True
+
+
+@njit(cache=True, inline="always")
+def _hot_ok(v, c, t1, t2, nx, ny, nz, budget):
+    """Does a bubble of shift ``v`` in cell ``c`` have, in every cell within 2 of its own,
+    no other shift that reaches ``budget`` with it (``t1, t2`` the cells' two largest)?"""
+    cx = c % nx
+    cy = (c // nx) % ny
+    cz = c // (nx * ny)
+    z0, kz = _window(cz, nz)
+    y0, ky = _window(cy, ny)
+    x0, kx = _window(cx, nx)
+    for az in range(kz):
+        bz = (z0 + az) % nz
+        for ay in range(ky):
+            by = (y0 + ay) % ny
+            for ax in range(kx):
+                b = (x0 + ax) % nx + nx * (by + ny * bz)
+                # the largest shift of cell b other than this bubble's own
+                other = t2[b] if b == c and t1[b] == v else t1[b]
+                if not v + other < budget:
+                    return False
+    return True
+
+
+@njit(parallel=True, cache=True)
+def _local_shift_ok_par(x, x_ref, rad, rad_ref, cell_of, ncell, budget, parts):
+    """:func:`_local_shift_ok` on threads, the same answer: the bubbles in ``parts``
+    contiguous ranges, each keeping the two largest shifts of every cell and its hot bubbles
+    in arrays of its own; the cells' two largest then merged (maxima: the same values for
+    any partition), and the hot bubbles checked against them. Holds ``2 parts`` floats a
+    cell while it runs."""
+    n, dim = x.shape
+    nx, ny, nz = ncell[0], ncell[1], ncell[2]
+    ncl = nx * ny * nz
+    cap = max(64, n // 32)
+    half = 0.5 * budget
+    tt = np.zeros((parts, 2, ncl))
+    hot = np.empty((parts, cap), np.int64)
+    hv = np.empty((parts, cap))
+    nh = np.zeros(parts, np.int64)
+    bad = np.zeros(parts, np.bool_)
+    for p in prange(parts):
+        t1 = tt[p, 0]
+        t2 = tt[p, 1]
+        cnt = 0
+        for i in range(p * n // parts, (p + 1) * n // parts):
+            v = _bubble_shift(x, x_ref, rad, rad_ref, i, dim)
+            if not v < budget:  # (NaN too)
+                bad[p] = True
+                break
+            c = cell_of[i]
+            a1 = t1[c]
+            t2[c] = max(t2[c], min(a1, v))
+            t1[c] = max(a1, v)
+            if v >= half:
+                if cnt == cap:
+                    bad[p] = True
+                    break
+                hot[p, cnt] = i
+                hv[p, cnt] = v
+                cnt += 1
+        nh[p] = cnt
+    if bad.any() or nh.sum() > cap:
+        return False
+    # the two largest of each cell over the parts (the top two of the union of the parts'
+    # top twos), into part 0's arrays
+    for c in prange(ncl):
+        m1 = 0.0
+        m2 = 0.0
+        for p in range(parts):
+            for k in range(2):
+                v = tt[p, k, c]
+                m2 = max(m2, min(m1, v))
+                m1 = max(m1, v)
+        tt[0, 0, c] = m1
+        tt[0, 1, c] = m2
+    t1 = tt[0, 0]
+    t2 = tt[0, 1]
+    ok = np.ones(parts, np.bool_)
+    for p in prange(parts):
+        for h in range(nh[p]):
+            if not _hot_ok(hv[p, h], cell_of[hot[p, h]], t1, t2, nx, ny, nz, budget):
+                ok[p] = False
+                break
+    return ok.all()
 
 
 @njit(cache=True)
@@ -1334,6 +1404,9 @@ class PairList:
                 _cell_of_range(s, ncell, cell_of, 0, n)
             self._cells = (self.version, cell_of, ncell)
         _, cell_of, ncell = self._cells
+        if threaded(n, MIN_BUBBLES):
+            return bool(_local_shift_ok_par(x, self._x_ref, rad, self._rad_ref, cell_of,
+                                            ncell, self.skin, threads()))
         return bool(_local_shift_ok(x, self._x_ref, rad, self._rad_ref, cell_of, ncell,
                                     self.skin))
 

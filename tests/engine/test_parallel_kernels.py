@@ -331,3 +331,32 @@ def test_threaded_kernels_run_on_tbb_where_it_is_installed(env_layer):
     want = "omp" if env_layer == "omp" or not installed else "tbb"
     assert layer == before == recorded == want
     assert loaded == str(installed and env_layer != "omp")
+
+
+def test_zero_fills_every_value_on_threads_and_leaves_other_memory(monkeypatch):
+    """``zero`` sets every value of a long array to +0.0 on threads (blocks that do not
+    divide the size), a short or non-contiguous one through numpy, and nothing beside it."""
+    from foamlab.engine import parallel as pa
+
+    monkeypatch.setattr(pa, "MIN_VALUES", 1000)
+    calls = []
+    real = pa._zero_par
+    monkeypatch.setattr(pa, "_zero_par", lambda af: calls.append(af.size) or real(af))
+    n = 3 * pa.BUBBLE_BLOCK + 17
+    base = np.full((n + 2, 3), -2.5)
+    with use_threads(2):
+        a = base[1:-1]  # contiguous rows inside a larger block
+        pa.zero(a)
+        assert calls == [3 * n]
+        assert a.tobytes() == np.zeros((n, 3)).tobytes()  # +0.0 everywhere, no -0.0
+        assert (base[0] == -2.5).all() and (base[-1] == -2.5).all()
+        strided = np.full((n, 4), 7.0)[:, :3]  # not contiguous: numpy fills it in place
+        pa.zero(strided)
+        assert calls == [3 * n] and (strided == 0.0).all()
+        short = np.ones(999)
+        pa.zero(short)
+        assert calls == [3 * n] and (short == 0.0).all()
+    one = np.ones((n, 2))
+    with use_threads(1):
+        pa.zero(one)  # one thread: numpy
+    assert calls == [3 * n] and (one == 0.0).all()

@@ -24,6 +24,7 @@ import numpy as np
 
 from .effects import Effect, Evaluation
 from .neighbors import PairList
+from .parallel import zero
 
 
 @dataclass(frozen=True)
@@ -144,10 +145,10 @@ class StageDynamics:
         ev.sole_pair_user = self.sole_pair_user
         film = self.film_with_elastic
         if film is not None:
-            dv[:] = 0.0  # before the forces: the elastic pass may add the film fluxes
+            zero(dv)  # before the forces: the elastic pass may add the film fluxes
             ev.film_k, ev.film_dv = film.consts.k_film, dv
         if self.moves_positions:
-            dx[:] = 0.0
+            zero(dx)
             for e in self.force_effects:
                 e.add_forces(ev, dx, self.mu0)
             for e in self.flow_effects:
@@ -155,7 +156,7 @@ class StageDynamics:
         ev.film_dv = None
         if self.moves_volumes:
             if film is None:
-                dv[:] = 0.0
+                zero(dv)
             for e in self.volume_effects:
                 e.add_volume_rates(ev, dv)
         self.n_evaluations += 1

@@ -147,9 +147,11 @@ def test_local_test_rebuilds_for_two_near_bubbles_and_not_for_two_far_ones(dim):
     assert not pl.is_valid(x, rad, box, 0.0)
 
 
-def test_local_test_cells_are_the_same_on_threads(monkeypatch, rng):
-    """The local test's grid of the build positions, assigned on threads, is the serial
-    one, and so is its decision."""
+@pytest.mark.parametrize("tilt", [0.0, 0.35])
+def test_local_test_cells_are_the_same_on_threads(monkeypatch, rng, tilt):
+    """The local test's grid of the build positions, wrapped and assigned on threads, is
+    the serial one (a sheared box, positions on the box's edges too), and so is its
+    decision."""
     from foamlab.engine import neighbors as nb
     from foamlab.engine.parallel import use_threads
 
@@ -157,6 +159,9 @@ def test_local_test_cells_are_the_same_on_threads(monkeypatch, rng):
     box = np.full(dim, 12.0)
     rad = rng.uniform(0.3, 0.5, n)
     x = rng.uniform(-3, 15, (n, dim))  # not wrapped: the grid is of the wrapped positions
+    x[:3] = 0.0
+    x[3:6] = box
+    x[6, 1] = -box[1]
     moved = x + rng.normal(0, 0.02, x.shape)
     moved[17] += 0.17  # one bubble past half the skin (0.29), not the skin
     found = []
@@ -164,9 +169,9 @@ def test_local_test_cells_are_the_same_on_threads(monkeypatch, rng):
         monkeypatch.setattr(nb, "MIN_BUBBLES", minimum)
         pl = PairList(skin=0.5)
         with use_threads(threads):
-            pl.build(x.copy(), rad, box, 0.0)
+            pl.build(x.copy(), rad, box, tilt)
             assert 2 * max_shift(moved, pl._x_ref, rad, pl._rad_ref) >= pl.skin
-            found.append((pl.is_valid(moved, rad, box, 0.0), pl._cells[1].copy()))
+            found.append((pl.is_valid(moved, rad, box, tilt), pl._cells[1].copy()))
     assert found[0][0] and found[1][0]
     assert np.array_equal(found[0][1], found[1][1])
     assert len(np.unique(found[0][1])) > 27  # more than one cell's neighbourhood

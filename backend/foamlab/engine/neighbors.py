@@ -1393,14 +1393,18 @@ class PairList:
         if self._cells is None or self._cells[0] != self.version:
             box, tilt = self._box_ref, self._tilt_ref
             ncell = cell_grid(box, tilt, 2.0 * self._rmax_ref + self.skin, n)
-            xw = wrap_positions(self._x_ref, box, tilt)
-            s = np.empty_like(xw)
-            _frac_range(xw, box, tilt, s, np.int64(0), n)
-            del xw
             cell_of = np.empty(n, np.int32)  # (at most 4n cells: int32 to 5 * 10^8)
-            if threaded(n, MIN_BUBBLES):
+            if threaded(n, MIN_BUBBLES):  # (the same values: the build's threaded passes)
+                xw = np.empty_like(self._x_ref)
+                s = np.empty_like(xw)
+                _wrap_frac_par(self._x_ref, self._rad_ref, box, tilt, xw, s)
+                del xw
                 _cell_of_par(s, ncell, cell_of)
             else:
+                xw = wrap_positions(self._x_ref, box, tilt)
+                s = np.empty_like(xw)
+                _frac_range(xw, box, tilt, s, np.int64(0), n)
+                del xw
                 _cell_of_range(s, ncell, cell_of, 0, n)
             self._cells = (self.version, cell_of, ncell)
         _, cell_of, ncell = self._cells

@@ -95,3 +95,37 @@ def test_runs_with_the_reorder_are_the_runs_with_the_second_build(monkeypatch, d
     with_build = _run_hash(monkeypatch, False, dim)
     assert with_reorder[1] > nb.SORT_EVERY + 1  # a re-sort inside the run
     assert with_reorder == with_build
+
+
+@pytest.mark.parametrize("dim,n,tilt,special", CASES,
+                         ids=["2d", "3d", "2d-sheared", "3d-thin-axis", "2d-threaded",
+                              "3d-threaded", "3d-big-bubbles"])
+def test_threaded_renumbering_is_the_serial_one(monkeypatch, dim, n, tilt, special):
+    """The renumbering on threads (the pairs in ranges, counted a row each, placed where the
+    serial scatter puts them, rows sorted in blocks) writes the serial kernel's list byte for
+    byte, for any number of ranges, on every kind of grid; ranges that do not divide the
+    pairs, and more ranges than threads."""
+    monkeypatch.setattr(nb, "SORT_MIN_N", 100)
+    x, rad, box = random_foam(dim, n, seed=5)
+    if special == "big":
+        rad[::400] *= 3.0
+    if isinstance(special, tuple):
+        box = box * np.array(special)
+        x = x * np.array(special)
+    pl = nb.PairList(0.3)
+    pl.n_builds = nb.SORT_EVERY
+    pl.build(x, rad, box, tilt, wrap=True)
+    cell_of, ncell = pl._sort_cells
+    perm = np.asarray(pl.cell_order, dtype=np.int64)
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(n, dtype=np.int64)
+    p, d = pl.m.shape
+    want = [np.full(p, -5, np.int32), np.full(p, -5, np.int32), np.full((p, d), 9, np.int8)]
+    nb._reordered_pairs(pl.pi, pl.pj, pl.m, inv, cell_of[perm], ncell, *want,
+                        np.zeros(n + 1, np.int64))
+    assert (want[0][1:] >= want[0][:-1]).all() and (want[0] < want[1]).all()
+    for parts in (1, 2, 3, 8):
+        got = [np.full(p, -5, np.int32), np.full(p, -5, np.int32), np.full((p, d), 9, np.int8)]
+        nb._reordered_pairs_par(pl.pi, pl.pj, pl.m, inv, cell_of[perm], ncell, *got, parts)
+        for a, b in zip(got, want, strict=True):
+            assert same(a, b), parts

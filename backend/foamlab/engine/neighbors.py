@@ -1019,60 +1019,36 @@ def _offset_key(cc, nc3, a, b, n):
     return k * n + b
 
 
-@njit(cache=True)
-def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, row):
-    """The pair list (pi, pj, m) of a state whose bubbles were then renumbered (old bubble b
-    is new ``inv[b]``, the new bubbles in cell order: ``cell_of`` their cells, ascending),
-    written into (npi, npj, nm) in the order the scan gives for the renumbered state: each
-    pair as (lower, higher) new index (the image negated where the two swap), the rows by i,
-    and within a row the j by the scan's visiting order, the neighbour cell's offset (z, y,
-    x, each -1, 0, 1; an axis of fewer than 3 cells is one) and then j
-    (:func:`_offset_key`). The same pairs: the scan tests a pair's distance the same way
-    from either end (a negated difference rounds to the negated value). ``row`` [n + 1,
-    zeros] is work space; the rest (the cell coordinates, 12 bytes a bubble, and the keys of
-    the longest row) is allocated here, so that the re-sort's peak memory stays near the two
-    lists'."""
-    p = pi.shape[0]
-    dim = m.shape[1]
-    n = inv.shape[0]
+@njit(cache=True, inline="always")
+def _cell_coords_range(cell_of, ncell, cc, lo, hi):
+    """The cell coordinates (z, y, x) of bubbles [lo, hi) into cc."""
     ncx = ncell[0]
     ncy = ncell[1]
-    ncz = ncell[2] if dim == 3 else 1
-    nc3 = (ncz, ncy, ncx)
-    # the cell coordinates (z, y, x) of each new bubble (each below the cell count, at most
-    # 4 n: int32 for any N below 5e8)
-    cc = np.empty((n, 3), np.int32)
-    for b in range(n):
+    for b in range(lo, hi):
         c = cell_of[b]
         cc[b, 2] = c % ncx
         cc[b, 1] = (c // ncx) % ncy
         cc[b, 0] = c // (ncx * ncy)
-    for q in range(p):
-        a = inv[pi[q]]
-        b = inv[pj[q]]
-        row[min(a, b) + 1] += 1
-    longest = 0
-    for r in range(n):
-        longest = max(longest, row[r + 1])
-        row[r + 1] += row[r]
-    for q in range(p):
-        a = inv[pi[q]]
-        b = inv[pj[q]]
-        sign = np.int8(1)
-        if a > b:
-            a, b = b, a
-            sign = np.int8(-1)
-        w = row[a]
-        row[a] += 1
-        npi[w] = a
-        npj[w] = b
-        for d in range(dim):
-            nm[w, d] = sign * m[q, d]
-    # the rows now end where the next begins: sort each by its keys (a few pairs a row)
-    key = np.empty(longest, np.int64)
-    lo = 0
-    for r in range(n):
-        hi = row[r]
+
+
+@njit(cache=True, inline="always")
+def _renumbered_pair(pi, pj, inv, q):
+    """Pair q renumbered: (lower, higher new index, the sign of its image)."""
+    a = inv[pi[q]]
+    b = inv[pj[q]]
+    if a > b:
+        return b, a, np.int8(-1)
+    return a, b, np.int8(1)
+
+
+@njit(cache=True)
+def _sort_rows(npj, nm, cc, nc3, rstart, r0, r1, key, n):
+    """Sort rows [r0, r1) (row r: entries ``rstart[r]`` to ``rstart[r + 1]``) of (npj, nm)
+    by :func:`_offset_key`, by insertion (a few pairs a row; the keys are distinct)."""
+    dim = nm.shape[1]
+    for r in range(r0, r1):
+        lo = rstart[r]
+        hi = rstart[r + 1]
         for u in range(lo, hi):
             key[u - lo] = _offset_key(cc, nc3, r, npj[u], n)
         for u in range(lo + 1, hi):
@@ -1094,7 +1070,99 @@ def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, row):
             nm[v + 1, 1] = m1
             if dim == 3:
                 nm[v + 1, 2] = m2
-        lo = hi
+
+
+@njit(cache=True)
+def _reordered_pairs(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, row):
+    """The pair list (pi, pj, m) of a state whose bubbles were then renumbered (old bubble b
+    is new ``inv[b]``, the new bubbles in cell order: ``cell_of`` their cells, ascending),
+    written into (npi, npj, nm) in the order the scan gives for the renumbered state: each
+    pair as (lower, higher) new index (the image negated where the two swap), the rows by i,
+    and within a row the j by the scan's visiting order, the neighbour cell's offset (z, y,
+    x, each -1, 0, 1; an axis of fewer than 3 cells is one) and then j
+    (:func:`_offset_key`). The same pairs: the scan tests a pair's distance the same way
+    from either end (a negated difference rounds to the negated value). ``row`` [n + 1,
+    zeros] is work space; the rest (the cell coordinates, 12 bytes a bubble, and the keys of
+    the longest row) is allocated here, so that the re-sort's peak memory stays near the two
+    lists'."""
+    p = pi.shape[0]
+    dim = m.shape[1]
+    n = inv.shape[0]
+    nc3 = (ncell[2] if dim == 3 else 1, ncell[1], ncell[0])
+    # the cell coordinates (z, y, x) of each new bubble (each below the cell count, at most
+    # 4 n: int32 for any N below 5e8)
+    cc = np.empty((n, 3), np.int32)
+    _cell_coords_range(cell_of, ncell, cc, np.int64(0), n)
+    for q in range(p):
+        a, b, sign = _renumbered_pair(pi, pj, inv, q)
+        row[a + 1] += 1
+    longest = 0
+    for r in range(n):
+        longest = max(longest, row[r + 1])
+        row[r + 1] += row[r]
+    for q in range(p):
+        a, b, sign = _renumbered_pair(pi, pj, inv, q)
+        w = row[a]
+        row[a] += 1
+        npi[w] = a
+        npj[w] = b
+        for d in range(dim):
+            nm[w, d] = sign * m[q, d]
+    # row r now ends where row r + 1 began: shifted by one, the rows' starts again
+    for r in range(n, 0, -1):
+        row[r] = row[r - 1]
+    row[0] = 0
+    # each row in the scan's order of its j
+    _sort_rows(npj, nm, cc, nc3, row, np.int64(0), n, np.empty(longest, np.int64), n)
+
+
+@njit(parallel=True, cache=True)
+def _reordered_pairs_par(pi, pj, m, inv, cell_of, ncell, npi, npj, nm, parts):
+    """:func:`_reordered_pairs` on threads, the same list: the pairs in ``parts`` contiguous
+    ranges, each counting its pairs a row (``parts`` int32 counts a bubble); a row's pairs
+    then go where the serial scatter puts them (the ranges' counts before it, in range
+    order), and the rows are sorted in ``parts`` ranges of bubbles."""
+    p = pi.shape[0]
+    dim = m.shape[1]
+    n = inv.shape[0]
+    nc3 = (ncell[2] if dim == 3 else 1, ncell[1], ncell[0])
+    cc = np.empty((n, 3), np.int32)
+    for k in prange(parts):
+        _cell_coords_range(cell_of, ncell, cc, k * n // parts, (k + 1) * n // parts)
+    cnt = np.zeros((parts, n), np.int32)
+    for k in prange(parts):
+        for q in range(k * p // parts, (k + 1) * p // parts):
+            a, b, sign = _renumbered_pair(pi, pj, inv, q)
+            cnt[k, a] += 1
+    # the rows' starts (a running sum over the rows), then each range's place in each row
+    rstart = np.empty(n + 1, np.int64)
+    rstart[0] = 0
+    longest = 0
+    for r in range(n):
+        c = 0
+        for k in range(parts):
+            c += cnt[k, r]
+        longest = max(longest, c)
+        rstart[r + 1] = rstart[r] + c
+    for k in prange(parts):
+        for r in range(k * n // parts, (k + 1) * n // parts):
+            w = rstart[r]
+            for h in range(parts):
+                c = cnt[h, r]
+                cnt[h, r] = w  # (now the next free place of range h in row r)
+                w += c
+    for k in prange(parts):
+        for q in range(k * p // parts, (k + 1) * p // parts):
+            a, b, sign = _renumbered_pair(pi, pj, inv, q)
+            w = cnt[k, a]
+            cnt[k, a] = w + 1
+            npi[w] = a
+            npj[w] = b
+            for d in range(dim):
+                nm[w, d] = sign * m[q, d]
+    for k in prange(parts):
+        _sort_rows(npj, nm, cc, nc3, rstart, k * n // parts, (k + 1) * n // parts,
+                   np.empty(longest, np.int64), n)
 
 
 SORT_MIN_N = 4096
@@ -1448,8 +1516,12 @@ class PairList:
         inv[perm] = np.arange(perm.shape[0], dtype=np.int64)
         p, dim = self.m.shape
         pi, pj, m = _pair_buffers(p, dim)
-        _reordered_pairs(self.pi, self.pj, self.m, inv, cell_of[perm], ncell, pi, pj, m,
-                         np.zeros(perm.shape[0] + 1, np.int64))
+        if threaded(perm.shape[0], MIN_BUBBLES):
+            _reordered_pairs_par(self.pi, self.pj, self.m, inv, cell_of[perm], ncell, pi, pj,
+                                 m, min(threads(), 8))
+        else:
+            _reordered_pairs(self.pi, self.pj, self.m, inv, cell_of[perm], ncell, pi, pj, m,
+                             np.zeros(perm.shape[0] + 1, np.int64))
         self._release()
         self.pi, self.pj, self.m = pi, pj, m
         self.cell_order = np.arange(perm.shape[0], dtype=np.int64)  # cells ascend now

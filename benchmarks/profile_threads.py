@@ -57,9 +57,14 @@ def wrap(mod, name, label=None):
 for n in ("_pair_geometry_par", "pair_geometry", "_max_shift", "_max_shift_par", "_incidence",
           "build_cells", "_cell_of_par", "_pairs_from_cells", "_owner_partition",
           "_pairs_from_cells_par", "check_finite_state", "wrap_positions",
-          "_local_shift_ok", "_local_shift_ok_par"):
+          "_local_shift_ok", "_local_shift_ok_par", "_wrap_frac_par", "_reordered_pairs",
+          "_reordered_pairs_par"):
     if hasattr(neighbors, n):
         wrap(neighbors, n)
+from foamlab.engine import parallel as _parallel
+for n in ("_zero_par",):
+    if hasattr(_parallel, n):
+        wrap(_parallel, n)
 wrap(neighbors.PairList, "build", "PairList.build (rest)")
 for n in ("elastic_forces_auto", "_elastic_owned", "fused_elastic_threaded", "_fused_owned",
           "_stitch", "fused_elastic_film", "fused_elastic_film_threaded", "_fused_film_owned"):

@@ -625,6 +625,35 @@ def _window(c, nc):
     return c - 2, 5
 
 
+@njit(cache=True, inline="always")
+def _shift_pass(x, x_ref, rad, rad_ref, cell_of, budget, t1, t2, hot, hv, lo, hi):
+    """Bubbles [lo, hi) of the local test's pass: each cell's two largest shifts into t1,
+    t2 and the bubbles of half ``budget`` or more into hot, hv (their capacity); returns how
+    many, or -1 for a shift that is not below ``budget`` (NaN too) or more than the
+    capacity."""
+    dim = x.shape[1]
+    cap = hot.shape[0]
+    half = 0.5 * budget
+    nh = 0
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        v = _bubble_shift(x, x_ref, rad, rad_ref, i, dim)
+        if not v < budget:  # (NaN too)
+            return -1
+        c = cell_of[i]
+        # the cell's two largest, without a branch (1.9x faster than with one, 3D and 2D
+        # at N = 10^6)
+        a1 = t1[c]
+        t2[c] = max(t2[c], min(a1, v))
+        t1[c] = max(a1, v)
+        if v >= half:
+            if nh == cap:
+                return -1
+            hot[nh] = i
+            hv[nh] = v
+            nh += 1
+    return nh
+
+
 @njit(cache=True)
 def _local_shift_ok(x, x_ref, rad, rad_ref, cell_of, ncell, budget):
     """Is ``m_i + m_j < budget`` for every two bubbles whose build positions lie in cells
@@ -644,24 +673,9 @@ def _local_shift_ok(x, x_ref, rad, rad_ref, cell_of, ncell, budget):
     cap = max(64, n // 32)
     hot = np.empty(cap, np.int64)
     hv = np.empty(cap)
-    nh = 0
-    half = 0.5 * budget
-    for i in range(np.uint64(0), np.uint64(n)):
-        v = _bubble_shift(x, x_ref, rad, rad_ref, i, dim)
-        if not v < budget:  # (NaN too)
-            return False
-        c = cell_of[i]
-        # the cell's two largest, without a branch (1.9x faster than with one, 3D and 2D
-        # at N = 10^6)
-        a1 = t1[c]
-        t2[c] = max(t2[c], min(a1, v))
-        t1[c] = max(a1, v)
-        if v >= half:
-            if nh == cap:
-                return False
-            hot[nh] = i
-            hv[nh] = v
-            nh += 1
+    nh = _shift_pass(x, x_ref, rad, rad_ref, cell_of, budget, t1, t2, hot, hv, np.int64(0), n)
+    if nh < 0:
+        return False
     for h in range(nh):
         if not _hot_ok(hv[h], cell_of[hot[h]], t1, t2, nx, ny, nz, budget):
             return False
@@ -702,34 +716,14 @@ def _local_shift_ok_par(x, x_ref, rad, rad_ref, cell_of, ncell, budget, parts):
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
     ncl = nx * ny * nz
     cap = max(64, n // 32)
-    half = 0.5 * budget
     tt = np.zeros((parts, 2, ncl))
     hot = np.empty((parts, cap), np.int64)
     hv = np.empty((parts, cap))
     nh = np.zeros(parts, np.int64)
-    bad = np.zeros(parts, np.bool_)
     for p in prange(parts):
-        t1 = tt[p, 0]
-        t2 = tt[p, 1]
-        cnt = 0
-        for i in range(p * n // parts, (p + 1) * n // parts):
-            v = _bubble_shift(x, x_ref, rad, rad_ref, i, dim)
-            if not v < budget:  # (NaN too)
-                bad[p] = True
-                break
-            c = cell_of[i]
-            a1 = t1[c]
-            t2[c] = max(t2[c], min(a1, v))
-            t1[c] = max(a1, v)
-            if v >= half:
-                if cnt == cap:
-                    bad[p] = True
-                    break
-                hot[p, cnt] = i
-                hv[p, cnt] = v
-                cnt += 1
-        nh[p] = cnt
-    if bad.any() or nh.sum() > cap:
+        nh[p] = _shift_pass(x, x_ref, rad, rad_ref, cell_of, budget, tt[p, 0], tt[p, 1],
+                            hot[p], hv[p], p * n // parts, (p + 1) * n // parts)
+    if nh.min() < 0 or nh.sum() > cap:
         return False
     # the two largest of each cell over the parts (the top two of the union of the parts'
     # top twos), into part 0's arrays

@@ -266,3 +266,27 @@ def test_threaded_local_test_keeps_the_cap_on_hot_bubbles(rng):
         for parts in (1, 2, 5):
             assert nb._local_shift_ok_par(moved, pl._x_ref, rad, pl._rad_ref, cell_of, ncell,
                                           skin, parts) == want
+
+
+def test_threaded_local_test_leaves_a_dilute_foam_to_the_serial_one(monkeypatch, rng):
+    """The threaded local test holds two floats a cell for each range. Where the foam has
+    more than two cells a bubble (dilute), that would outgrow the foam: one range, the
+    serial test, the same answer."""
+    from foamlab.engine import neighbors as nb
+    from foamlab.engine.parallel import use_threads
+
+    n = 500
+    box = np.full(2, 60.0)  # cells of width 1: 3600 cells, 7 a bubble
+    rad = np.full(n, 0.3)
+    x = rng.uniform(0, 60, (n, 2))
+    pl = PairList(skin=0.4)
+    pl.build(x.copy(), rad, box, 0.0)
+    moved = x.copy()
+    moved[:3, 0] += 0.25
+    calls = []
+    monkeypatch.setattr(nb, "MIN_BUBBLES", 1)
+    monkeypatch.setattr(nb, "_local_shift_ok_par", lambda *a: calls.append(a) or True)
+    with use_threads(2):
+        assert pl.is_valid(moved, rad, box, 0.0)
+        assert np.prod(pl._cells[2]) > 2 * n
+    assert calls == []

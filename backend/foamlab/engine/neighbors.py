@@ -1470,9 +1470,12 @@ class PairList:
                 _cell_of_range(s, ncell, cell_of, 0, n)
             self._cells = (self.version, cell_of, ncell)
         _, cell_of, ncell = self._cells
-        if threaded(n, MIN_BUBBLES):
+        # ranges: each holds two floats a cell, at most 8 a bubble in all (a dilute foam has
+        # up to 4 cells a bubble: then one range, the serial test)
+        parts = min(threads(), 4 * n // max(1, int(np.prod(ncell))))
+        if threaded(n, MIN_BUBBLES) and parts > 1:
             return bool(_local_shift_ok_par(x, self._x_ref, rad, self._rad_ref, cell_of,
-                                            ncell, self.skin, threads()))
+                                            ncell, self.skin, parts))
         return bool(_local_shift_ok(x, self._x_ref, rad, self._rad_ref, cell_of, ncell,
                                     self.skin))
 

@@ -360,3 +360,35 @@ def test_zero_fills_every_value_on_threads_and_leaves_other_memory(monkeypatch):
     with use_threads(1):
         pa.zero(one)  # one thread: numpy
     assert calls == [3 * n] and (one == 0.0).all()
+
+
+def test_threaded_counting_sort_is_the_serial_one(rng):
+    """The counting sort of bubbles into cells on threads (ranges counting a cell each, a
+    range's bubbles after the earlier ranges' in each cell) gives the serial starts and
+    order: empty cells, one crowded cell, ranges that do not divide the bubbles."""
+    for ntot, n in ((50, 1000), (7, 5003), (3000, 2000), (1, 300)):
+        cell_of = rng.integers(0, ntot, n).astype(np.int64)
+        if ntot > 7:
+            cell_of[rng.random(n) < 0.3] = ntot // 2  # a crowded cell
+        want = nb._counting_sort(cell_of, ntot)
+        assert np.array_equal(np.sort(want[1]), np.arange(n))
+        for parts in (1, 2, 3, 8):
+            got = nb._counting_sort_par(cell_of, ntot, parts)
+            assert same(got[0], want[0]) and same(got[1], want[1]), (ntot, n, parts)
+
+
+def test_build_cells_sorts_on_threads_only_where_cells_are_few(monkeypatch, rng):
+    """build_cells takes the threaded sort where the foam has a cell a bubble or fewer (its
+    ranges' counts stay small), the serial one elsewhere: the same cells either way."""
+    calls = []
+    real = nb._counting_sort_par
+    monkeypatch.setattr(nb, "_counting_sort_par", lambda *a: calls.append(a[2]) or real(*a))
+    s = rng.random((9000, 2))
+    for ncell, threaded in ((np.array([30, 30, 1]), True), (np.array([90, 90, 1]), True), (np.array([150, 150, 1]), False)):
+        want = nb._build_cells(s, ncell)
+        with use_threads(2):
+            got = nb.build_cells(s, ncell)
+        for a, b in zip(got, want, strict=True):
+            assert same(a, b)
+        assert bool(calls) == threaded
+        calls.clear()

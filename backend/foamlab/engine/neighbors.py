@@ -85,6 +85,34 @@ def _counting_sort(cell_of, ntot):
     return start, order
 
 
+@njit(parallel=True, cache=True)
+def _counting_sort_par(cell_of, ntot, parts):
+    """:func:`_counting_sort` on threads, the same result: the bubbles in ``parts``
+    contiguous ranges, each counting its bubbles a cell (int32, ``parts`` a cell); a range's
+    bubbles of a cell then go after the earlier ranges' (index order within a cell)."""
+    n = cell_of.shape[0]
+    cnt = np.zeros((parts, ntot), np.int32)
+    for k in prange(parts):
+        for i in range(k * n // parts, (k + 1) * n // parts):
+            cnt[k, cell_of[i]] += 1
+    start = np.empty(ntot + 1, np.int64)
+    start[0] = 0
+    for c in range(ntot):
+        w = start[c]
+        for k in range(parts):
+            v = cnt[k, c]
+            cnt[k, c] = w  # (now range k's first place in cell c)
+            w += v
+        start[c + 1] = w
+    order = np.empty(n, np.int64)
+    for k in prange(parts):
+        for i in range(k * n // parts, (k + 1) * n // parts):
+            c = cell_of[i]
+            order[cnt[k, c]] = i
+            cnt[k, c] += 1
+    return start, order
+
+
 @njit(cache=True)
 def _build_cells(s, ncell):
     """Counting sort of particles into cells. s: fractional coords [n, dim] in [0, 1).
@@ -101,14 +129,21 @@ def _build_cells(s, ncell):
 
 
 def build_cells(s, ncell):
-    """:func:`_build_cells`, the cell assignment on threads for large N (same result)."""
+    """:func:`_build_cells`, the cell assignment and the counting sort on threads for large N
+    (the same result)."""
     n, dim = s.shape
     if not threaded(n, MIN_BUBBLES):
         return _build_cells(s, ncell)
     cell_of = np.empty(n, np.int64)
     _cell_of_par(s, ncell, cell_of)
     ncz = int(ncell[2]) if dim == 3 else 1
-    start, order = _counting_sort(cell_of, int(ncell[0] * ncell[1]) * ncz)
+    ntot = int(ncell[0] * ncell[1]) * ncz
+    # ranges: an int32 a cell each, at most 8 bytes a bubble in all
+    parts = min(threads(), 2 * n // max(1, ntot))
+    if parts > 1:
+        start, order = _counting_sort_par(cell_of, ntot, parts)
+    else:
+        start, order = _counting_sort(cell_of, ntot)
     return cell_of, start, order
 
 

@@ -384,7 +384,8 @@ def test_build_cells_sorts_on_threads_only_where_cells_are_few(monkeypatch, rng)
     real = nb._counting_sort_par
     monkeypatch.setattr(nb, "_counting_sort_par", lambda *a: calls.append(a[2]) or real(*a))
     s = rng.random((9000, 2))
-    for ncell, threaded in ((np.array([30, 30, 1]), True), (np.array([90, 90, 1]), True), (np.array([150, 150, 1]), False)):
+    for side, threaded in ((30, True), (90, True), (150, False)):
+        ncell = np.array([side, side, 1])
         want = nb._build_cells(s, ncell)
         with use_threads(2):
             got = nb.build_cells(s, ncell)

@@ -701,7 +701,7 @@ def _local_shift_ok(x, x_ref, rad, rad_ref, cell_of, ncell, budget):
     bubbles with ``m_i >= budget / 2`` (the larger of any two that reach the budget is one);
     each of those is then checked against the largest other shift of the cells around it.
     More of them than ``n / 32`` (at least 64) gives False: the list is near its end."""
-    n, dim = x.shape
+    n = x.shape[0]
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
     t1 = np.zeros(nx * ny * nz)
     t2 = np.zeros(nx * ny * nz)
@@ -747,7 +747,7 @@ def _local_shift_ok_par(x, x_ref, rad, rad_ref, cell_of, ncell, budget, parts):
     in arrays of its own; the cells' two largest then merged (maxima: the same values for
     any partition), and the hot bubbles checked against them. Holds ``2 parts`` floats a
     cell while it runs."""
-    n, dim = x.shape
+    n = x.shape[0]
     nx, ny, nz = ncell[0], ncell[1], ncell[2]
     ncl = nx * ny * nz
     cap = max(64, n // 32)

@@ -144,12 +144,15 @@ def _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, hi, jhi, rb, db,
     """:func:`_fused_range` over pairs [lo, hi), the same values, in strips of
     :data:`STRIP` pairs. The pair list's geometry loop writes a strip's r, d, s into
     ``rb, db, sb`` (STRIP long: they stay in the L1 cache), a second loop lists its touching
-    pairs into ``kb`` (:func:`_strip_touching`), a third scatters their forces. The first
-    loop has no stores into ``out`` and vectorises; one loop doing both does not. Measured
-    1.0-1.7x faster than :func:`_fused_range` and than the two whole passes with stored
-    geometry (2D and 3D, N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running
-    sum over [lo, hi), as there, continued from ``e0``; returned with the count of the last
-    strip's touching pairs (still listed in ``kb``)."""
+    pairs into ``kb`` (:func:`_strip_touching`), a third scatters their forces. No loop
+    vectorises (the geometry's reads are gathers; where LLVM is told that no arrays alias it
+    emits gather instructions, measured 1.8-2.7x slower here, docs/benchmarks.md); the
+    strips gain by keeping the geometry in the L1 cache and by scattering the touching pairs
+    only, listed without an unpredictable branch. Measured 1.0-1.7x faster than
+    :func:`_fused_range` and than the two whole passes with stored geometry (2D and 3D,
+    N = 10^4 to 10^6, docs/benchmarks.md). The energy is one running sum over [lo, hi), as
+    there, continued from ``e0``; returned with the count of the last strip's touching pairs
+    (still listed in ``kb``)."""
     dim = out.shape[1]
     energy = e0
     nc = 0

@@ -141,6 +141,59 @@ def test_euler_check_is_axpy_finite_and_the_stepped_shift(dim, threads):
             assert not it.axpy_finite(h, g, x)
 
 
+def _shift_reference(x, xr, rad, rr):
+    """max_i (|x_i - xr_i| + max(R_i - R_ref_i, 0)) by numpy, the same operations in the same
+    order per bubble; a NaN shift never wins, and the maximum is 0 at least."""
+    d = x - xr
+    d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+    if x.shape[1] == 3:
+        d2 = d2 + d[:, 2] * d[:, 2]
+    g = rad - rr
+    u = np.sqrt(d2) + np.where(g > 0.0, g, 0.0)
+    u = u[~np.isnan(u)]
+    return max(0.0, float(u.max())) if u.size else 0.0
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_shift_loops_give_the_numpy_shift_across_strips_and_with_nan_and_inf(dim):
+    """The shift loops (a strip's shifts, then their maximum on the bits) against numpy: at
+    sizes around the strip's, with NaN and infinite positions and radii; and the euler check
+    (finite, the stepped state's shift) against numpy's x + h f."""
+    rng = np.random.default_rng(17)
+    s = nb.SHIFT_STRIP
+    with np.errstate(invalid="ignore", over="ignore"):
+        for n in (0, 1, s - 1, s, s + 1, 3 * s + 7):
+            for case in ("plain", "nan", "inf", "nan radius", "all nan"):
+                x = rng.normal(size=(n, dim))
+                xr = x + 0.01 * rng.normal(size=(n, dim))
+                rad = rng.random(n) + 0.5
+                rr = rad + 0.01 * rng.normal(size=n)
+                if n and case == "nan":
+                    x[rng.integers(0, n, 3), rng.integers(0, dim, 3)] = np.nan
+                if n and case == "inf":
+                    x[n // 2, 0] = np.inf
+                if n and case == "nan radius":
+                    rad[rng.integers(0, n, 3)] = np.nan
+                if case == "all nan":
+                    x[:] = np.nan
+                want = _shift_reference(x, xr, rad, rr)
+                got = nb._max_shift(x, xr, rad, rr)
+                assert same(got, want), (n, case, got, want)
+                if n > 2:  # a range that starts and ends inside strips
+                    got = nb._max_shift_range(x, xr, rad, rr, np.int64(1), n - 1)
+                    assert same(got, _shift_reference(x[1:-1], xr[1:-1], rad[1:-1],
+                                                      rr[1:-1]))
+                f = rng.normal(size=(n, dim))
+                if n and case == "inf":
+                    f[n // 3, dim - 1] = -np.inf  # a stepped position not finite
+                h = 0.3
+                fin, shift = it._euler_check(xr, f, h, rad, x, rr, True)
+                stepped = xr + h * f
+                assert fin == bool(np.isfinite(stepped).all()), (n, case)
+                assert same(shift, _shift_reference(stepped, x, rad, rr)), (n, case)
+                assert it._euler_check(xr, f, h, rad, x, rr, False) == (fin, 0.0)
+
+
 def test_a_shift_from_before_a_rebuild_or_another_box_is_not_used():
     x, rad, box, pl = random_foam(2, 400, seed=2, skin=0.3)
     far = x.copy()

@@ -117,14 +117,18 @@ def _minima() -> tuple[tuple[int, int, int], str | None]:
 (MIN_PAIRS, MIN_BUBBLES, MIN_VALUES), MINIMA_ERROR = _minima()  # (values: flat loops)
 
 
-OWNERS_PER_THREAD = 2  # owner blocks per thread of the threaded scatters: the speed only
+# owner blocks per thread of the threaded scatters: the speed only. One a thread measured
+# 1.00-1.06x faster steps than two on two threads (2D and 3D, euler and pc2, N = 10^5 to 10^6,
+# docs/benchmarks.md "Twenty-second round"), and halves the cross pairs on many cores
+OWNERS_PER_THREAD = 1
 
 
 def owner_count(n_pairs: int, k: int) -> int:
     """Owner blocks of a threaded scatter on ``k`` threads (at most one per sum block of
-    :data:`PAIR_BLOCK` pairs). More owners balance the threads better but make more pairs
-    cross from one owner to another (3D, N = 10^5: 5% of the pairs with 4 owners, 10% with
-    8, 20% with 16). The choice sets the speed only, never a result."""
+    :data:`PAIR_BLOCK` pairs). More owners could balance the threads better but make more
+    pairs cross from one owner to another, each computed twice (3D, N = 10^5: 5% of the
+    pairs with 4 owners, 10% with 8, 20% with 16). The choice sets the speed only, never a
+    result."""
     return max(1, min(n_blocks(n_pairs, PAIR_BLOCK), OWNERS_PER_THREAD * max(1, int(k))))
 
 

@@ -660,17 +660,10 @@ def _strip_max(u, count, best):
 
 @njit(cache=True)
 def _max_shift_range(x, x_ref, rad, rad_ref, lo, hi):
-    """The largest :func:`_bubble_shift` of bubbles [lo, hi) (0 at least): in strips of
-    :data:`SHIFT_STRIP`, the shifts of a strip by a loop that vectorises
-    (:func:`_shift_strip`), then their maximum (measured 1.4-1.6x faster than one loop doing
+    """The largest :func:`_bubble_shift` of bubbles [lo, hi) (0 at least; 2D or 3D): in
+    strips of :data:`SHIFT_STRIP`, the shifts of a strip by a loop that vectorises
+    (:func:`_shift_strip`), then their maximum (measured 1.5-1.7x faster than one loop doing
     both, 2D and 3D, N = 10^4 and 10^5; the same value)."""
-    if x.shape[1] not in (2, 3):  # (the strips are written for 2 and 3 components)
-        best = 0.0
-        for i in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
-            v = _bubble_shift(x, x_ref, rad, rad_ref, i, x.shape[1])
-            if v > best:
-                best = v
-        return best
     u = np.empty(SHIFT_STRIP)
     best = 0.0
     for a in range(np.uint64(lo), np.uint64(hi), np.uint64(SHIFT_STRIP)):

@@ -648,13 +648,15 @@ def _strip_max(u, count, best):
     NaN, which never wins (as ``>`` in the loops before the strips). Taken on the bits: for
     values from +0.0 to +inf the int64 of the bits orders as the values, a NaN's bits are
     beyond +inf's and are counted as 0, so the loop is an integer maximum, which
-    vectorises."""
+    vectorises. ``u`` is a scratch buffer: its first entry is overwritten (the maximum's bits
+    are read back as a float through it, without allocating on the hot path)."""
     ub = u.view(np.int64)
     m = np.int64(0)
     for t in range(np.uint64(0), np.uint64(count)):
         k = ub[t]
         m = max(m, k if k <= _INF_BITS else np.int64(0))
-    v = np.array([m]).view(np.float64)[0]
+    ub[0] = m
+    v = u[0]
     return v if v > best else best
 
 

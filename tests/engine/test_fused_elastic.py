@@ -202,3 +202,61 @@ def test_a_coarsening_run_is_the_same_with_the_film_in_the_elastic_pass(dim, mon
     assert len(x1) < 260  # bubbles were removed on the way
     assert x0.tobytes() == x1.tobytes() and v0.tobytes() == v1.tobytes()
     assert i0.tobytes() == i1.tobytes()
+
+
+@pytest.mark.parametrize("dim,tilt", [(2, 0.0), (3, 0.0), (2, -0.3)],
+                         ids=["2d", "3d", "2d-sheared-negative"])
+def test_pair_geometry_is_the_image_expression_bit_for_bit(dim, tilt):
+    """The pair loops leave the image vector out for the pairs that have none and compute
+    the image pairs again: the result is ``x_j - x_i + m_x lx + m_y tilt ly`` (and so on)
+    as numpy evaluates it, byte for byte, in the stored geometry, its threaded loop and the
+    fused passes' strips, a pair at a signed-zero distance included (-0.0 - +0.0 + 0 lx is
+    +0.0)."""
+    x, rad, box, pl = foam(dim, 12000 if dim == 2 else 6000, tilt)
+    pi, pj, m = pl.pi, pl.pj, pl.m
+    img = pl.images
+    assert np.array_equal(img, np.flatnonzero(np.any(m != 0, axis=1)))
+    assert img.dtype == np.uint64 and 0 < img.size < pl.n_pairs
+    plain = np.flatnonzero(~np.any(m != 0, axis=1))
+    q = plain[3]  # a pair without image at a -0.0 x offset
+    x[pi[q], 0] = 0.0
+    x[pj[q], 0] = -0.0
+    if dim == 3:
+        x[pj[q], 2] = -0.0
+        x[pi[q], 2] = 0.0
+    lx, ly = box[0], box[1]
+    ref = np.empty((pl.n_pairs, dim))
+    ref[:, 0] = x[pj, 0] - x[pi, 0] + m[:, 0] * lx + m[:, 1] * (tilt * ly)
+    ref[:, 1] = x[pj, 1] - x[pi, 1] + m[:, 1] * ly
+    if dim == 3:
+        ref[:, 2] = x[pj, 2] - x[pi, 2] + m[:, 2] * box[2]
+    assert np.signbit(ref[q, 0]) == False  # noqa: E712  (the zero terms made it +0.0)
+    d2 = ref[:, 0] * ref[:, 0] + ref[:, 1] * ref[:, 1]
+    d_ref = np.sqrt(d2 + ref[:, 2] * ref[:, 2] if dim == 3 else d2)
+    p = pl.n_pairs
+    for kern in (nb.pair_geometry, nb._pair_geometry_par):
+        for given in (None, img):
+            r, d, s = np.empty((p, dim)), np.empty(p), np.empty(p)
+            kern(x, rad, pi, pj, m, box, tilt, r, d, s, given)
+            assert r.tobytes() == ref.tobytes() and d.tobytes() == d_ref.tobytes()
+            assert s.tobytes() == (rad[pi] + rad[pj]).tobytes()
+    # the fused passes' strips: the two-pass forces of the reference geometry
+    a, b = np.zeros_like(x), np.zeros_like(x)
+    ea = el.scaled_elastic_forces(ref, d_ref, rad[pi] + rad[pj], pi, pj, 1.3, 0.7, a)
+    eb = el.fused_elastic_forces(x, rad, pi, pj, m, box, tilt, 1.3, 0.7, b, img)
+    assert ea == eb and a.tobytes() == b.tobytes()
+
+
+def test_the_list_finds_its_image_pairs_again_when_it_changes():
+    x, rad, box, pl = foam(2, 3000, 0.0)
+    first = pl.images
+    assert pl.images is first  # kept while the list is the same
+    k = int(pl.pi[first[0]])
+    pl.drop_particle(k)
+    again = pl.images
+    assert again is not first
+    assert np.array_equal(again, np.flatnonzero(np.any(pl.m != 0, axis=1)))
+    x = np.delete(x, k, axis=0)
+    rad = np.delete(rad, k)
+    pl.build(x, rad, box, 0.0)
+    assert np.array_equal(pl.images, np.flatnonzero(np.any(pl.m != 0, axis=1)))

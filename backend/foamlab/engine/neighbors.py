@@ -1302,6 +1302,7 @@ class PairList:
         self._sort_cells = None  # (cells, grid) of a build that a re-sort follows
         self._cells = None  # (version, cells, grid) of the local validity test
         self._geom = None
+        self._img = None  # (m, image pairs) of :attr:`images`, for this list's m
         self._inc = None  # (start, entries) of :meth:`incidence`, for this list
         self._own = None  # (key, partition) of :meth:`owners`, for this list
         # (partition, buffers) the threaded scatters keep with it (effects.elastic._owners)
@@ -1331,8 +1332,17 @@ class PairList:
         r, d, s = self._geom
         kern = _pair_geometry_par if threaded(p, MIN_PAIRS) else pair_geometry
         kern(x, rad, self.pi, self.pj, self.m, np.asarray(box, dtype=np.float64), float(tilt),
-             r, d, s)
+             r, d, s, self.images)
         return r, d, s
+
+    @property
+    def images(self) -> np.ndarray:
+        """The listed pairs across the box's faces (nonzero image vector), sorted indices
+        (uint64), found once per list (:func:`_image_pairs`)."""
+        if self._img is None or self._img[0] is not self.m:
+            self._img = None
+            self._img = (self.m, _image_pairs(self.m))
+        return self._img[1]
 
     def incidence(self, n: int):
         """(start [n + 1], entries [2p]): the pairs of each bubble in pair-list order (entry
@@ -1471,6 +1481,7 @@ class PairList:
         invalid, so the next :meth:`ensure` rebuilds)."""
         dim = self.m.shape[1]
         self._geom = None
+        self._img = None
         self._inc = None
         self._own = None
         self._scatter = None
@@ -1655,61 +1666,121 @@ class PairList:
 
 
 @njit(cache=True)
-def _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, lo, hi):
-    """Pairs [lo, hi) of :func:`pair_geometry`."""
+def _image_pairs(m):
+    """The pairs (sorted indices, uint64) whose image vector is not zero: the pairs across
+    the box's faces, which the pair loops correct after their loop over all pairs
+    (:func:`_pair_geometry_range`)."""
+    p = m.shape[0]
+    dim = m.shape[1]
+    flag = np.empty(p, np.bool_)
+    count = 0
+    for q in range(p):
+        nz = m[q, 0] != 0 or m[q, 1] != 0
+        if dim == 3:
+            nz = nz or m[q, 2] != 0
+        flag[q] = nz
+        count += nz
+    img = np.empty(count, np.uint64)
+    k = 0
+    for q in range(p):
+        if flag[q]:
+            img[k] = q
+            k += 1
+    return img
+
+
+@njit(cache=True)
+def _pair_geometry_range(x, rad, pi, pj, m, img, box, tilt, r, d, s, lo, hi, base):
+    """Pairs [lo, hi) of :func:`pair_geometry`, pair q written at ``q - base`` of r, d, s
+    (``base`` = 0: the list's arrays; ``base = lo``: a strip's buffers). ``img``: the
+    list's image pairs (:func:`_image_pairs`).
+
+    The loop over all pairs leaves the image vector out: ``x_j - x_i + 0.0`` is exactly
+    ``x_j - x_i + 0 lx + 0 sh`` (adding +0.0 turns a -0.0 into +0.0, as the zero terms
+    did; LLVM keeps it, since it is no identity in IEEE arithmetic), and the image pairs
+    (1-8 % of them) are then computed again with their images, the same expressions as
+    before. The same bits, without the three int8 loads, conversions and four multiplies
+    per pair: 1.10-1.14x faster fused elastic passes (2D and 3D, N = 10^4 and 10^5,
+    docs/benchmarks.md)."""
     dim = x.shape[1]
     lx = box[0]
     ly = box[1]
     sh = tilt * ly
+    lo = np.uint64(lo)
+    hi = np.uint64(hi)
+    base = np.uint64(base)
     if dim == 2:
-        for q in range(np.uint64(lo), np.uint64(hi)):  # unsigned: no wraparound
+        for q in range(lo, hi):  # unsigned: no wraparound
             # unsigned bubble indices (no wraparound tests): 1.4x faster in 2D (in 3D they
             # measured 0.8-1.0x, and stay signed there)
             i = np.uint64(pi[q])
             j = np.uint64(pj[q])
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            r[q, 0] = rx
-            r[q, 1] = ry
-            d[q] = math.sqrt(rx * rx + ry * ry)
-            s[q] = rad[i] + rad[j]
+            rx = x[j, 0] - x[i, 0] + 0.0
+            ry = x[j, 1] - x[i, 1] + 0.0
+            k = q - base
+            r[k, 0] = rx
+            r[k, 1] = ry
+            d[k] = math.sqrt(rx * rx + ry * ry)
+            s[k] = rad[i] + rad[j]
     else:
-        lz = box[2]
-        for q in range(np.uint64(lo), np.uint64(hi)):
+        for q in range(lo, hi):
             i = pi[q]
             j = pj[q]
-            rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
-            ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
-            rz = x[j, 2] - x[i, 2] + m[q, 2] * lz
-            r[q, 0] = rx
-            r[q, 1] = ry
-            r[q, 2] = rz
-            d[q] = math.sqrt(rx * rx + ry * ry + rz * rz)
-            s[q] = rad[i] + rad[j]
+            rx = x[j, 0] - x[i, 0] + 0.0
+            ry = x[j, 1] - x[i, 1] + 0.0
+            rz = x[j, 2] - x[i, 2] + 0.0
+            k = q - base
+            r[k, 0] = rx
+            r[k, 1] = ry
+            r[k, 2] = rz
+            d[k] = math.sqrt(rx * rx + ry * ry + rz * rz)
+            s[k] = rad[i] + rad[j]
+    # the image pairs of [lo, hi), again with their images
+    u = np.searchsorted(img, lo)
+    while u < img.shape[0] and img[u] < hi:
+        q = img[u]
+        i = pi[q]
+        j = pj[q]
+        rx = x[j, 0] - x[i, 0] + m[q, 0] * lx + m[q, 1] * sh
+        ry = x[j, 1] - x[i, 1] + m[q, 1] * ly
+        k = q - base
+        r[k, 0] = rx
+        r[k, 1] = ry
+        if dim == 3:
+            rz = x[j, 2] - x[i, 2] + m[q, 2] * box[2]
+            r[k, 2] = rz
+            d[k] = math.sqrt(rx * rx + ry * ry + rz * rz)
+        else:
+            d[k] = math.sqrt(rx * rx + ry * ry)
+        u += 1
 
 
 @njit(cache=True)
-def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s):
+def pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s, img=None):
     """For every listed pair: r_ij [p, dim], d = |r_ij| [p], s = R_i + R_j [p] (in place).
 
     Computed once per right-hand-side evaluation and shared by the effects that need it.
+    ``img``: the list's image pairs (:attr:`PairList.images`; found here when None).
     """
-    _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, np.int64(0),
-                         pi.shape[0])
+    imgs = _image_pairs(m) if img is None else img
+    _pair_geometry_range(x, rad, pi, pj, m, imgs, box, tilt, r, d, s, np.uint64(0),
+                         np.uint64(pi.shape[0]), np.uint64(0))
 
 
 GEOMETRY_BLOCK = 8192  # pairs per iteration of the threaded pair geometry (the speed only)
 
 
 @njit(parallel=True, cache=True)
-def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s):
+def _pair_geometry_par(x, rad, pi, pj, m, box, tilt, r, d, s, img=None):
     """:func:`pair_geometry` on threads, in blocks of GEOMETRY_BLOCK pairs, each the serial
     loop (the same values; one pair per prange iteration measured 1.5x the serial loop's
     work in 2D, N = 10^5)."""
     p = pi.shape[0]
+    imgs = _image_pairs(m) if img is None else img
     for b in prange((p + GEOMETRY_BLOCK - 1) // GEOMETRY_BLOCK):
-        _pair_geometry_range(x, rad, pi, pj, m, box, tilt, r, d, s, b * GEOMETRY_BLOCK,
-                             min(p, (b + 1) * GEOMETRY_BLOCK))
+        _pair_geometry_range(x, rad, pi, pj, m, imgs, box, tilt, r, d, s,
+                             np.uint64(b * GEOMETRY_BLOCK),
+                             np.uint64(min(p, (b + 1) * GEOMETRY_BLOCK)), np.uint64(0))
 
 
 @njit(cache=True)

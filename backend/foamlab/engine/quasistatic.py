@@ -66,7 +66,7 @@ from .errors import StateOutOfRange, StepSizeFloor
 from .geometry import radii_from_volumes, volume_prefactor
 from .integrators import PC2, Integrator, _first_crossing, ab2_predict, trapezoid_correct_volumes
 from .minimize import _max_norm
-from .neighbors import PairList, max_shift, pair_geometry
+from .neighbors import PairList, _image_pairs, max_shift, pair_geometry
 from .rheology.direct import SymmetricFactor, pardiso_available
 from .sparse_cholesky import CholeskyPattern
 from .state import State
@@ -322,8 +322,9 @@ def _euler_chunk(x, rad, pi, pj, m, box, tilt, f0, c, nmax, slack, r, d, s, f, t
     flips = 0
     tau = 0.0
     slack2 = slack * slack
+    img = _image_pairs(m)
     for step in range(nmax):
-        pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s)
+        pair_geometry(x, rad, pi, pj, m, box, tilt, r, d, s, img)
         f[:] = 0.0
         elastic_forces(r, d, s, pi, pj, f0, f)
         lam[:] = 0.0

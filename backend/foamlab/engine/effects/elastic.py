@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..laws import contact_area, harmonic_energy, harmonic_force, overlap
-from ..neighbors import _pair_geometry_range
+from ..neighbors import _image_pairs, _pair_geometry_range
 from ..parallel import MIN_PAIRS, PAIR_BLOCK, n_blocks, owner_count, threaded, threads
 from .base import Effect, Evaluation
 
@@ -139,7 +139,7 @@ def _strip_touching(db, sb, kb, count):
 
 
 @njit(cache=True)
-def _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, hi, jhi, rb, db, sb, kb,
+def _fused_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, out, lo, hi, jhi, rb, db, sb, kb,
                   e0=0.0):
     """:func:`_fused_range` over pairs [lo, hi), the same values, in strips of
     :data:`STRIP` pairs. The pair list's geometry loop writes a strip's r, d, s into
@@ -158,11 +158,8 @@ def _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, hi, jhi, rb, db,
     nc = 0
     for a in range(np.uint64(lo), np.uint64(hi), np.uint64(STRIP)):
         b = min(np.uint64(hi), a + np.uint64(STRIP))
-        # the strip's geometry: the pair list's own loop on views of the strip's pairs
-        # (its own copy: at N = 10^4 in 2D, the copy for a literal start 0 measured 1-5 %
-        # faster than the int64 one, both timed in one process; kept so on purpose)
-        _pair_geometry_range(x, rad, pi[a:b], pj[a:b], m[a:b], box, tilt, rb, db, sb, 0,
-                             b - a)
+        # the strip's geometry: the pair list's own loop, written into the strip's buffers
+        _pair_geometry_range(x, rad, pi, pj, m, img, box, tilt, rb, db, sb, a, b, a)
         # the touching pairs of the strip, listed without a branch. A pair apart at a finite
         # distance adds exactly +0.0 or -0.0 to a force and +0.0 to the energy, which leaves
         # a sum's bits as they are (the sums start at +0.0 and never become -0.0); a pair at
@@ -190,7 +187,7 @@ def _strip_buffers(dim):
 
 
 @njit(cache=True)
-def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
+def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out, img=None):
     """:func:`scaled_elastic_forces` of the pair geometry of ``x`` without storing it (one
     pass over the pairs, in strips (:func:`_fused_strips`), instead of two, and no r, d, s
     arrays to write and read back: 40 bytes per pair in 3D); the same bits. :class:`Elastic`
@@ -199,18 +196,19 @@ def fused_elastic_forces(x, rad, pi, pj, m, box, tilt, f0, drag, out):
     p = pi.shape[0]
     dim = x.shape[1]
     rb, db, sb, kb = _strip_buffers(dim)
+    imgs = _image_pairs(m) if img is None else img
     energy = 0.0
     for b in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
         # the argument types of the film pass's call (unsigned bounds, the energy from
         # +0.0), so that one compiled strip kernel serves both
-        energy += _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out,
+        energy += _fused_strips(x, rad, pi, pj, m, imgs, box, tilt, c, f0, out,
                                 np.uint64(b * PAIR_BLOCK), np.uint64(min(p, (b + 1) * PAIR_BLOCK)),
                                 None, rb, db, sb, kb, 0.0)[0]
     return energy
 
 
 @njit(cache=True)
-def _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, lo, hi, jhi,
+def _elastic_film_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, k_film, out, dv, lo, hi, jhi,
                          rb, db, sb, kb, e0=0.0):
     """:func:`_fused_strips` over pairs [lo, hi) with the film fluxes of each strip's
     touching pairs added to ``dv`` after its forces (to a pair's j only if ``jhi`` is None
@@ -224,7 +222,7 @@ def _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, l
         b = min(np.uint64(hi), a + np.uint64(STRIP))
         # one strip's forces, the running energy continued; its touching pairs stay listed
         # in kb, and their film fluxes follow, in pair order
-        e, nc = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, a, b, jhi,
+        e, nc = _fused_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, out, a, b, jhi,
                               rb, db, sb, kb, e)
         for t in range(nc):
             k = kb[t]
@@ -242,7 +240,7 @@ def _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, l
 
 
 @njit(cache=True)
-def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
+def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv, img=None):
     """:func:`fused_elastic_forces` and the film fluxes of
     :func:`foamlab.engine.effects.gas_film.film_rates` in one pass over the pairs: each strip's
     geometry is computed once into the L1 buffers, its touching pairs listed, their forces
@@ -253,9 +251,10 @@ def fused_elastic_film(x, rad, pi, pj, m, box, tilt, f0, drag, k_film, out, dv):
     c = f0 / drag
     p = pi.shape[0]
     rb, db, sb, kb = _strip_buffers(x.shape[1])
+    imgs = _image_pairs(m) if img is None else img
     energy = 0.0
     for blk in range((p + PAIR_BLOCK - 1) // PAIR_BLOCK):
-        energy += _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv,
+        energy += _elastic_film_strips(x, rad, pi, pj, m, imgs, box, tilt, c, f0, k_film, out, dv,
                                        blk * PAIR_BLOCK, min(p, (blk + 1) * PAIR_BLOCK), None,
                                        rb, db, sb, kb)
     return energy
@@ -339,8 +338,8 @@ def _stitch(eblk, head, qq, sb):
 
 
 @njit(parallel=True, cache=True)
-def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, estart, xin,
-                 eblk, head, out, runs):
+def _fused_owned(x, rad, pi, pj, m, img, box, tilt, c, f0, bb, qq, sb, rstart, recv, estart,
+                 xin, eblk, head, out, runs):
     """The threaded pass of :func:`fused_elastic_threaded`, one parallel region: every owner
     block adds its receivers' incoming forces, then scatters its own pairs, each sum block's
     energy into eblk (the owner's head pairs one by one into head); the pairs of its run
@@ -365,17 +364,17 @@ def _fused_owned(x, rad, pi, pj, m, box, tilt, c, f0, bb, qq, sb, rstart, recv, 
             hi = min(p, (b + 1) * PAIR_BLOCK, qb)
             c1 = min(max(runs[o, 0], lo), hi)  # [c1, c2): no cross pair, no test
             c2 = min(max(runs[o, 1], c1), hi)
-            e = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, lo, c1, jhi, rbuf,
+            e = _fused_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, out, lo, c1, jhi, rbuf,
                               dbuf, sbuf, kbuf)[0]
-            e = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, c1, c2, None, rbuf,
+            e = _fused_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, out, c1, c2, None, rbuf,
                               dbuf, sbuf, kbuf, e)[0]
-            eblk[b] = _fused_strips(x, rad, pi, pj, m, box, tilt, c, f0, out, c2, hi, jhi,
+            eblk[b] = _fused_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, out, c2, hi, jhi,
                                     rbuf, dbuf, sbuf, kbuf, e)[0]
 
 
 @njit(parallel=True, cache=True)
-def _fused_film_owned(x, rad, pi, pj, m, box, tilt, c, f0, k_film, bb, qq, sb, rstart, recv,
-                      estart, xin, eblk, head, out, dv, runs):
+def _fused_film_owned(x, rad, pi, pj, m, img, box, tilt, c, f0, k_film, bb, qq, sb, rstart,
+                      recv, estart, xin, eblk, head, out, dv, runs):
     """:func:`_fused_owned` with the film fluxes (:func:`fused_elastic_film` on threads):
     every owner block adds its receivers' incoming forces and fluxes, then its own pairs'
     forces and fluxes strip by strip (:func:`_elastic_film_strips`), in one parallel
@@ -392,7 +391,7 @@ def _fused_film_owned(x, rad, pi, pj, m, box, tilt, c, f0, k_film, bb, qq, sb, r
         q0 = sb[o] * PAIR_BLOCK
         rbuf, dbuf, sbuf, kbuf = _strip_buffers(dim)  # each owner its own
         for q in range(qa, q0):
-            head[o, q - qa] = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film,
+            head[o, q - qa] = _elastic_film_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, k_film,
                                                    out, dv, q, q + 1, jhi, rbuf, dbuf, sbuf,
                                                    kbuf)
         for b in range(sb[o], sb[o + 1]):
@@ -400,12 +399,12 @@ def _fused_film_owned(x, rad, pi, pj, m, box, tilt, c, f0, k_film, bb, qq, sb, r
             hi = min(p, (b + 1) * PAIR_BLOCK, qb)
             c1 = min(max(runs[o, 0], lo), hi)  # [c1, c2): no cross pair, no test
             c2 = min(max(runs[o, 1], c1), hi)
-            e = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, lo,
-                                     c1, jhi, rbuf, dbuf, sbuf, kbuf)
-            e = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv, c1,
-                                     c2, None, rbuf, dbuf, sbuf, kbuf, e)
-            eblk[b] = _elastic_film_strips(x, rad, pi, pj, m, box, tilt, c, f0, k_film, out, dv,
-                                           c2, hi, jhi, rbuf, dbuf, sbuf, kbuf, e)
+            e = _elastic_film_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, k_film, out, dv,
+                                     lo, c1, jhi, rbuf, dbuf, sbuf, kbuf)
+            e = _elastic_film_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, k_film, out, dv,
+                                     c1, c2, None, rbuf, dbuf, sbuf, kbuf, e)
+            eblk[b] = _elastic_film_strips(x, rad, pi, pj, m, img, box, tilt, c, f0, k_film, out,
+                                           dv, c2, hi, jhi, rbuf, dbuf, sbuf, kbuf, e)
 
 
 def fused_elastic_film_threaded(x, rad, pairs, box, tilt, f0, drag, k_film, out, dv):
@@ -415,17 +414,18 @@ def fused_elastic_film_threaded(x, rad, pairs, box, tilt, f0, drag, k_film, out,
     own = _owners(pairs, out.shape[0])
     if own is None:
         return fused_elastic_film(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
-                                  k_film, out, dv)
+                                  k_film, out, dv, pairs.images)
     (bb, qq, sb, rstart, recv, estart, xin), head, eblk, runs = own
-    _fused_film_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, k_film,
-                      bb, qq, sb, rstart, recv, estart, xin, eblk, head, out, dv, runs)
+    _fused_film_owned(x, rad, pairs.pi, pairs.pj, pairs.m, pairs.images, box, tilt, f0 / drag,
+                      f0, k_film, bb, qq, sb, rstart, recv, estart, xin, eblk, head, out, dv,
+                      runs)
     return _stitch(eblk, head, qq, sb)
 
 
 def _fused_elastic_film_pairs(x, rad, pairs, box, tilt, f0, drag, k_film, out, dv):
     """:func:`fused_elastic_film` with the pair list as one argument (as the threaded one)."""
     return fused_elastic_film(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag, k_film,
-                              out, dv)
+                              out, dv, pairs.images)
 
 
 def _owners(pairs, n):
@@ -473,9 +473,10 @@ def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
     own = _owners(pairs, out.shape[0])
     if own is None:
         return fused_elastic_forces(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0, drag,
-                                    out)
+                                    out, pairs.images)
     (bb, qq, sb, rstart, recv, estart, xin), head, eblk, runs = own
-    _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, box, tilt, f0 / drag, f0, bb, qq, sb,
+    _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, pairs.images, box, tilt, f0 / drag, f0,
+                 bb, qq, sb,
                  rstart, recv, estart, xin, eblk, head, out, runs)
     return _stitch(eblk, head, qq, sb)
 
@@ -575,7 +576,8 @@ class Elastic(Effect):
             if p >= FUSE_MIN_PAIRS:
                 ev.energy = fused_elastic_forces(ev.x, ev.rad, pl.pi, pl.pj, pl.m,
                                                  np.asarray(ev.box, dtype=np.float64),
-                                                 float(ev.tilt), self.consts.f0, drag, out)
+                                                 float(ev.tilt), self.consts.f0, drag, out,
+                                                 pl.images)
                 return
         r, d, s = ev.geometry()
         ev.energy = elastic_forces_auto(r, d, s, pl, self.consts.f0, drag, out)

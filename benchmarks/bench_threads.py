@@ -14,7 +14,8 @@ With ``--ab OLD_BACKEND`` (``--sizes``, ``--dims``, ``--rounds``, ``--steps``, `
 another source tree against this one, interleaved, per-core rates side by side and whether the
 two end on the same positions bit for bit; ``--concurrent`` runs the two trees' processes at
 the same time in every round, one on each core, so that a host whose speed drifts between
-runs slows both alike (the ratio per round and its median are printed too). A tree from
+runs slows both alike. The ratio of each round and the new tree's rate in each round are
+printed with their medians. A tree from
 before the threaded kernels runs on its one thread.
 
 ``python benchmarks/bench_threads.py --scaling --interleave [--sizes 10000,1000000]
@@ -223,7 +224,8 @@ def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20,
     per-core rates from process CPU time, best of the rounds, and whether both end on the
     same positions (bit for bit). ``concurrent``: in every round the two processes run at
     the same time, one on each core, so that both see the same minutes of a host whose speed
-    drifts (the ratio is then also printed per round, with its median)."""
+    drifts. The ratio of each round (the two processes of the round, one after the other or
+    at the same time) and the new tree's rate in each round are printed with their medians."""
     print(f"# one thread, euler elastic; {steps} steps after {warm}; rounds {rounds}; "
           f"old = {old}{'; old and new at the same time' if concurrent else ''}",
           flush=True)
@@ -246,12 +248,13 @@ def scaling_ab(old: str, sizes, rounds, steps, dims=(2, 3), warm: int = 20,
                 for tag in tags:
                     be = old if tag == "old" else BACKEND[0]
                     res[tag].append(step_rate(dim, n, 1, False, steps, backend=be, warm=warm))
-            if concurrent:
-                per = [b["cpu_ps"] / a["cpu_ps"] for a, b in zip(res["old"], res["new"],
-                                                                   strict=True)]
-                print(f"# {dim}D N = {n}: new/old in each round "
-                      f"{', '.join(f'{v:.2f}' for v in per)}; median "
-                      f"{sorted(per)[len(per) // 2]:.2f}", flush=True)
+            per = [b["cpu_ps"] / a["cpu_ps"] for a, b in zip(res["old"], res["new"],
+                                                               strict=True)]
+            print(f"# {dim}D N = {n}: new/old in each round "
+                  f"{', '.join(f'{v:.2f}' for v in per)}; median "
+                  f"{sorted(per)[len(per) // 2]:.2f}; new per core in each round "
+                  f"{', '.join(_g(x['cpu_ps']) for x in res['new'])}; median "
+                  f"{_g(sorted(x['cpu_ps'] for x in res['new'])[len(per) // 2])}", flush=True)
             cpu = {k: max(x["cpu_ps"] for x in v) for k, v in res.items()}
             wall = {k: max(x["wall_ps"] for x in v) for k, v in res.items()}
             rss = {k: min(x["rss"] for x in v) / 2**20 for k, v in res.items()}

@@ -1700,7 +1700,7 @@ def _pair_geometry_range(x, rad, pi, pj, m, img, box, tilt, r, d, s, lo, hi, bas
     did; LLVM keeps it, since it is no identity in IEEE arithmetic), and the image pairs
     (1-8 % of them) are then computed again with their images, the same expressions as
     before. The same bits, without the three int8 loads, conversions and four multiplies
-    per pair: 1.10-1.14x faster fused elastic passes (2D and 3D, N = 10^4 and 10^5,
+    per pair: 1.10-1.15x faster fused elastic passes (2D and 3D, N = 10^4 and 10^5,
     docs/benchmarks.md)."""
     dim = x.shape[1]
     lx = box[0]

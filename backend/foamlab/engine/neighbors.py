@@ -1632,6 +1632,7 @@ class PairList:
         self._sort_cells = None
         if self._x_ref is None:
             return
+        self._img = None
         self._inc = None
         self._own = None
         self._scatter = None
@@ -1654,6 +1655,7 @@ class PairList:
         }
 
     def load_state_dict(self, d: dict) -> None:
+        self._img = None
         self._inc = None
         self._own = None
         self._scatter = None

@@ -68,13 +68,14 @@ PRESETS: dict[str, dict] = {
 
 
 # Wall time of `foamlab run --preset NAME` (numba cache warm), on a 2-core Xeon @ 2.60 GHz
-# shared with other jobs (docs/benchmarks.md): the small ones measured (quick 4.1 s, quick-3d
-# 5.6 s, interpreter start included); the paper ones estimated from the φ = 0.90 preset's
-# 68.9 s without G* probes (docs/benchmarks.md) plus its four G* probes at N ≤ 3000.
+# shared with other jobs (docs/benchmarks.md): the small ones measured (quick 3.7-4.1 s,
+# quick-3d 5.6-7.3 s, interpreter start included; quick-3d stops at the box limit); the paper
+# ones estimated from the φ = 0.90 preset's 68.9 s without G* probes (docs/benchmarks.md)
+# plus its four G* probes at N ≤ 3000.
 EXPECTED_RUN_TIME = {
     **{f"paper-phi-{phi:.2f}": "~1-2 min (estimate)" for phi in PAPER_PHIS},
     "quick": "~4 s",
-    "quick-3d": "~6 s",
+    "quick-3d": "~7 s",
 }
 
 

@@ -69,21 +69,34 @@ export function downloadText(name, text, type) {
   setTimeout(() => URL.revokeObjectURL(url), 1000);
 }
 
-/** G* spectra as a long CSV: one row per (spectrum, omega). */
+// the columns of GET /api/jobs/{id}/gstar?format=csv (docs/service.md), in its order
+const GSTAR_COLUMNS = ["index", "t", "t_star", "t_star_target", "omega", "omega_t_star",
+  "g_prime", "g_double_prime", "g0", "g_aff", "tau_r", "n_rattlers", "damping", "converged",
+  "unjammed", "shear_stable", "max_force", "min_eigenvalue", "fire_steps", "newton_steps",
+  "pushes", "reason"];
+
+// G* spectra as the API's CSV: a row per (spectrum, frequency), the per-spectrum values
+// repeated, "nan" where a value is absent, booleans as true / false, text quoted where it
+// holds a comma, a quote or a line break
 export function gstarCsv(spectra) {
-  const lines = ["t,t_star,omega,omega_t_star,g_prime,g_double_prime,g0,g_aff,tau_r,damping," +
-                 "converged,unjammed,max_force,min_eigenvalue,reason"];
-  const text = (v) => (v === null || v === undefined) ? "" :
-    /[",\r\n]/.test(String(v)) ? `"${String(v).replaceAll('"', '""')}"` : String(v);
-  for (const s of spectra) {
-    s.omega.forEach((w, i) => {
-      lines.push([s.t, s.t_star, w, s.omega_t_star ? s.omega_t_star[i] : "", s.g_prime[i],
-                  s.g_double_prime[i], s.g0, s.g_aff, s.tau_r ?? "", s.damping,
-                  text(s.converged), text(s.unjammed), text(s.max_force),
-                  text(s.min_eigenvalue), text(s.reason)].join(","));
+  const cell = (v) => {
+    if (v === null || v === undefined || (typeof v === "number" && Number.isNaN(v))) return "nan";
+    if (typeof v === "boolean") return v ? "true" : "false";
+    if (typeof v === "number") return v === Infinity ? "inf" : v === -Infinity ? "-inf" : String(v);
+    const t = String(v);
+    return /[",\r\n]/.test(t) ? `"${t.replaceAll('"', '""')}"` : t;
+  };
+  const lines = [GSTAR_COLUMNS.join(",")];
+  spectra.forEach((s, k) => {
+    (s.omega || []).forEach((_, i) => {
+      lines.push(GSTAR_COLUMNS.map((c) => {
+        let v = c === "index" && (s.index === null || s.index === undefined) ? k : s[c];
+        if (Array.isArray(v)) v = i < v.length ? v[i] : null;
+        return cell(v);
+      }).join(","));
     });
-  }
-  return lines.join("\n") + "\n";
+  });
+  return lines.join("\r\n") + "\r\n";
 }
 
 export function el(tag, attrs, ...children) {

@@ -10,7 +10,7 @@
 // looks back at an earlier one (following stops, the slider's label says so) until Follow is
 // pressed again. The time left is estimated by eta.js from the progress frames.
 
-import { api, downloadText, el, followJob, fmtDuration, gstarCsv, TERMINAL } from "./api.js";
+import { api, el, followJob, fmtDuration, TERMINAL } from "./api.js";
 import { Eta, etaText } from "./eta.js";
 
 const FP = () => window.FoamPlots;
@@ -511,8 +511,7 @@ export class Live {
       el("a", { href: `${base}/series?format=csv`, download: `${name}-series.csv` }, "series.csv"),
       el("a", { href: `${base}/series`, download: `${name}-series.json` }, "series.json"),
       el("a", { href: `${base}/gstar`, download: `${name}-gstar.json` }, "gstar.json"),
-      el("a", { href: "#", onclick: (e) => { e.preventDefault();
-        downloadText(`${name}-gstar.csv`, gstarCsv(r.gstar), "text/csv"); } }, "gstar.csv"),
+      el("a", { href: `${base}/gstar?format=csv`, download: `${name}-gstar.csv` }, "gstar.csv"),
       el("a", { href: `${base}/archive`, download: `${name}.zip` }, "archive.zip"));
   }
 }

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 
@@ -103,6 +105,26 @@ def test_preset_run_fills_plots_and_completes(page, lab):
         page.click("#live-downloads a:text('series.csv')")
     head = open(dl.value.path()).readline()
     assert head.startswith("t,t_star,N,mean_R")
+    # the G* CSV is the API's table; the one the page builds for overlaid runs has its
+    # columns and values
+    with page.expect_download() as dl:
+        page.click("#live-downloads a:text('gstar.csv')")
+    api_csv = lab.api("GET", f"/api/jobs/{jid}/gstar?format=csv").text
+    assert open(dl.value.path(), newline="").read() == api_csv
+    spectra = lab.api("GET", f"/api/jobs/{jid}/gstar").json()
+    js_csv = page.evaluate("async (s) => (await import('/js/api.js')).gstarCsv(s)", spectra)
+    rows_api = list(csv.DictReader(io.StringIO(api_csv)))
+    rows_js = list(csv.DictReader(io.StringIO(js_csv)))
+    assert len(rows_api) == len(rows_js) > 3
+    assert list(rows_js[0]) == list(rows_api[0])
+    for ra, rj in zip(rows_api, rows_js, strict=True):
+        for col, va in ra.items():
+            try:
+                fa, fj = float(va), float(rj[col])
+            except ValueError:
+                assert rj[col] == va, col
+                continue
+            assert fj == fa or (math.isnan(fa) and math.isnan(fj)), col
     # omega in 1/t* units
     page.select_option("#w-units", "tstar")
     page.wait_for_timeout(300)

@@ -115,3 +115,15 @@ def test_cli_unreadable_scene_file_exits_2(tmp_path, content, needle, capsys):
         f.write_text(content)
     assert main(["run", str(f), "--out", str(tmp_path / "o")]) == 2
     assert needle in capsys.readouterr().err
+
+
+def test_python_dash_m_foamlab_is_the_foamlab_command(tmp_path):
+    """``python -m foamlab`` runs the CLI: its listing, and its exit code on bad input."""
+    p = subprocess.run([sys.executable, "-m", "foamlab", "presets"], capture_output=True,
+                       text=True)
+    assert p.returncode == 0 and "quick-3d" in p.stdout
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps({"n": 10, "phi": 1.5}))
+    p = subprocess.run([sys.executable, "-m", "foamlab", "run", str(f), "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True)
+    assert p.returncode == 2 and "phi" in p.stderr

@@ -1,0 +1,8 @@
+"""``python -m foamlab``: the ``foamlab`` command (:mod:`foamlab.cli`)."""
+
+import sys
+
+from .cli.main import main
+
+if __name__ == "__main__":
+    sys.exit(main())

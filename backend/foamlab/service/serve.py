@@ -5,6 +5,11 @@ from __future__ import annotations
 import shutil
 import sys
 
+# the serve flag of each setting (the others are named by their FOAMLAB_* variable)
+_FLAGS = {"host": "--host", "port": "--port", "data_dir": "--data", "workers": "--workers",
+          "token": "--token", "token_file": "--token-file", "executor": "--executor",
+          "scheduler": "--scheduler"}
+
 
 def register(sub) -> None:
     p = sub.add_parser("serve", help="start the lab: dashboard and HTTP API",
@@ -68,6 +73,7 @@ def cmd_serve(args) -> int:
                                    "executor": args.executor,
                                    "scheduler": args.scheduler}.items()
                  if v is not None}
+    flags = set(overrides)  # the settings given as flags (the rest come from FOAMLAB_*)
     if args.token is not None or args.token_file is not None:
         # a flag wins over the environment, whichever of the two it is
         overrides.setdefault("token", None)
@@ -77,8 +83,11 @@ def cmd_serve(args) -> int:
     except ValidationError as exc:
         for e in exc.errors():
             loc = ".".join(map(str, e["loc"]))
+            # named as the user gave it: the flag, or the environment variable
+            name = (_FLAGS.get(loc, loc) if loc in flags else f"FOAMLAB_{loc.upper()}") \
+                if loc else ""
             msg = e["msg"].removeprefix("Value error, ")
-            print(f"foamlab: error: {loc + ': ' if loc else ''}{msg}", file=sys.stderr)
+            print(f"foamlab: error: {name + ': ' if name else ''}{msg}", file=sys.stderr)
         return 2
     fresh = not settings.data_dir.exists()
     lock = DataDirLock(settings.data_dir)

@@ -403,3 +403,19 @@ def test_nearly_full_disk_refuses_new_jobs(tmp_path):
 
 
 _ = threading
+
+
+def test_a_bad_serve_setting_is_named_as_it_was_given(tmp_path):
+    """A flag's bad value is named by the flag, an environment variable's by the variable;
+    nothing is created."""
+    data = tmp_path / "d"
+    r = subprocess.run([FOAMLAB, "serve", "--port", "99999", "--data", str(data)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.startswith("foamlab: error: --port: ") and "65535" in r.stderr, r.stderr
+    env = {**os.environ, "FOAMLAB_WORKERS": "0"}
+    r = subprocess.run([FOAMLAB, "serve", "--data", str(data)], capture_output=True,
+                       text=True, timeout=60, env=env)
+    assert r.returncode == 2 and r.stderr.startswith("foamlab: error: FOAMLAB_WORKERS: "), \
+        r.stderr
+    assert not data.exists()

@@ -401,5 +401,5 @@
   }
 
   window.FoamPlots = { bubbles, series, pdf, gstar, gstarTrusted, accuracy, decodeSnapshot, fmt,
-                       SERIES, XMODES, PALETTE, seriesXY };
+                       SERIES, XMODES, PALETTE, seriesXY, emptyNote };
 })();

@@ -6,6 +6,8 @@
 import { ApiError, TERMINAL, request as call } from "./api.js";
 
 const $ = (id) => document.getElementById(id);
+// the grey note of an empty plot (plots.js)
+const emptyNote = (text) => window.FoamPlots.emptyNote(text);
 
 /** "0.86, 0.9, 1e-3, true, pc2" -> [0.86, 0.9, 0.001, true, "pc2"] (JSON where it parses). */
 export function parseValues(text) {
@@ -348,6 +350,7 @@ export class Sweeps {
     window.Plotly.react($("plot-sw-overlay"), traces, {
       margin: { l: 55, r: 10, t: 10, b: 40 }, xaxis: { type: "log", title: { text: axisLabel("t_star") } },
       yaxis: { title: { text: axisLabel(obs) }, automargin: true }, showlegend: traces.length <= 12,
+      annotations: this.series.size ? [] : emptyNote("no finished point yet"),
       legend: { font: { size: 10 }, orientation: "h", y: -0.18 },
     }, { displaylogo: false, responsive: true });
   }
@@ -378,6 +381,7 @@ export class Sweeps {
     window.Plotly.react($("plot-sw-summary"), traces, {
       margin: { l: 55, r: 10, t: 10, b: 40 }, xaxis: { title: { text: axisLabel(xf) }, automargin: true },
       yaxis: { title: { text: axisLabel(qty) }, automargin: true }, legend: { font: { size: 10 } },
+      annotations: traces.some((t) => t.x.length) ? [] : emptyNote("no finished point yet"),
     }, { displaylogo: false, responsive: true });
   }
 

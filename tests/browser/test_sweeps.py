@@ -55,6 +55,8 @@ def test_sweep_runs_plots_and_opens_a_point(page, lab):
     xs = page.evaluate("() => document.getElementById('plot-sw-summary').data.map(t => t.x)")
     assert xs == [[0.86, 0.9], [0.86, 0.9]]
     # axis titles in words and units, not column names
+    assert page.evaluate("""() => ['plot-sw-overlay', 'plot-sw-summary'].map(id =>
+        (document.getElementById(id).layout.annotations || []).length)""") == [0, 0]
     titles = page.evaluate("""() => ['plot-sw-overlay', 'plot-sw-summary'].map(id => {
         const l = document.getElementById(id).layout;
         return [l.xaxis.title.text, l.yaxis.title.text]; })""")
@@ -100,6 +102,10 @@ def test_cancel_stops_the_sweep(page, lab):
     page.wait_for_function("document.getElementById('panel-sweeps').dataset.status === "
                            "'cancelled'", timeout=20_000)
     assert page.locator("#sw-table tbody tr[data-status=cancelled]").count() == 3
+    # no point finished: both plots say so
+    notes = page.evaluate("""() => ['plot-sw-overlay', 'plot-sw-summary'].map(id =>
+        (document.getElementById(id).layout.annotations || []).map(a => a.text))""")
+    assert notes == [["no finished point yet"], ["no finished point yet"]], notes
     shot(page, "sweeps-cancelled")
     page.click("#sw-delete")
     page.wait_for_function("document.getElementById('panel-sweeps').dataset.sweepId === ''")

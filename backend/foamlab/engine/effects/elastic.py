@@ -476,8 +476,7 @@ def fused_elastic_threaded(x, rad, pairs, box, tilt, f0, drag, out):
                                     out, pairs.images)
     (bb, qq, sb, rstart, recv, estart, xin), head, eblk, runs = own
     _fused_owned(x, rad, pairs.pi, pairs.pj, pairs.m, pairs.images, box, tilt, f0 / drag, f0,
-                 bb, qq, sb,
-                 rstart, recv, estart, xin, eblk, head, out, runs)
+                 bb, qq, sb, rstart, recv, estart, xin, eblk, head, out, runs)
     return _stitch(eblk, head, qq, sb)
 
 
